@@ -36,15 +36,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="run a procedure and record a session")
-    r.add_argument("procedure")
+    r.add_argument("procedure", help="a procedure file, or the name of one in the lab's "
+                   "procedure folder or shipped with labkit (`labkit procedures` lists them)")
     r.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
     r.add_argument("--imu", help="'sim' or a serial port / pyserial URL (overrides the station)")
     r.add_argument("--table", help="'sim' or a VISA resource (overrides the station)")
     r.add_argument("--mounting", default="M1", help="mounting id recorded in the session")
     r.add_argument("--operator", help="operator name (default: login name)")
     r.add_argument("--out", default="sessions", help="folder for the session file")
-    r.add_argument("--speed", type=_speed, help="simulated clock factor (simulators only; "
-                   "default: as fast as the simulators keep up)")
+    r.add_argument("--speed", type=_speed, help="simulators only: run the simulated clock at this "
+                   "multiple of real time (1 = real time). Default: virtual time, as fast as the "
+                   "simulators answer, the same data for one seed on any machine")
     r.add_argument("--seed", type=int, help="simulator seed (default: random, recorded)")
     r.add_argument("--no-calibrate", action="store_true", help="do not calibrate at the end")
     r.add_argument("--quiet", action="store_true", help="no progress or log, only results")
@@ -55,60 +57,69 @@ def build_parser() -> argparse.ArgumentParser:
                    "velocity_trip_at_s, axis (table). Times are simulator-clock seconds from "
                    "its start; see docs/reliability.md")
 
-    c = sub.add_parser("check", help="validate a procedure and print its plan")
-    c.add_argument("procedure")
-    c.add_argument("--station")
+    c = sub.add_parser("check", help="validate a procedure and print its plan: every command the "
+                       "run will send")
+    c.add_argument("procedure", help="a procedure file or name (as for run)")
+    c.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
+
+    pr = sub.add_parser("procedures", help="list the procedures labkit finds by name")
+    pr.add_argument("--station", help="station file whose procedures_dir is searched first")
 
     s = sub.add_parser("sim", help="start both simulators until Ctrl-C")
-    s.add_argument("--speed", type=_speed, default=1.0)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--framing", choices=["tcp", "gpib"], default="tcp")
+    s.add_argument("--speed", type=_speed, default=1.0,
+                   help="simulated clock as a multiple of real time (default 1)")
+    s.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    s.add_argument("--framing", choices=["tcp", "gpib"], default="tcp",
+                   help="the table simulator's reply framing (default tcp)")
 
     i = sub.add_parser("info", help="summarise a session file")
-    i.add_argument("session")
+    i.add_argument("session", help="session file (.h5)")
 
     im = sub.add_parser("import", help="build a session from a raw IMU byte capture")
-    im.add_argument("raw")
-    im.add_argument("--rate-hz", type=float, required=True)
+    im.add_argument("raw", help="raw IMU400CD byte capture")
+    im.add_argument("--rate-hz", type=float, required=True,
+                    help="the rate the capture was taken at (Hz)")
     im.add_argument("--mode", choices=["continuous", "polled"], default="continuous")
     im.add_argument("--table-position", type=_floats3, default=(0.0, 0.0, 0.0),
                     metavar="OUTER,MIDDLE,INNER", help="table angles in degrees")
     im.add_argument("--table-rate", type=_floats3, default=(0.0, 0.0, 0.0),
                     metavar="OUTER,MIDDLE,INNER", help="table rates in deg/s")
-    im.add_argument("--label", default="imported")
-    im.add_argument("--serial", type=int)
-    im.add_argument("--mounting", default="import")
-    im.add_argument("--out", default="sessions")
+    im.add_argument("--label", default="imported", help="label of the record segment")
+    im.add_argument("--serial", type=int, help="the unit's serial number")
+    im.add_argument("--mounting", default="import", help="mounting id recorded in the session")
+    im.add_argument("--out", default="sessions", help="folder for the session file")
 
     k = sub.add_parser("calibrate", help="estimate biases and drifts of sessions")
-    k.add_argument("sessions", nargs="+")
+    k.add_argument("sessions", nargs="+", help="session files (.h5); other files are skipped")
     k.add_argument("--json", action="store_true", help="one JSON document per session")
     k.add_argument("--compare-integration", action="store_true",
                    help="free integration versus filter (thesis table 4.5 cases)")
-    k.add_argument("--no-store", action="store_true", help="do not write results into the file")
+    k.add_argument("--store", action="store_true",
+                   help="append the result to each session file (never overwriting one)")
     k.add_argument("--recompute", action="store_true",
                    help="run the filter even if the file holds a result of the same configuration")
 
     rp = sub.add_parser("report", help="report across sessions and mountings")
-    rp.add_argument("sessions", nargs="+")
-    rp.add_argument("-o", "--out", required=True)
+    rp.add_argument("sessions", nargs="+", help="session files or folders of them")
+    rp.add_argument("-o", "--out", required=True, help="folder to write the report into")
 
     st = sub.add_parser("station", help="station file tools")
     st_sub = st.add_subparsers(dest="station_command", required=True, metavar="SUBCOMMAND")
     stc = st_sub.add_parser("check", help="validate a station file and identify its instruments")
-    stc.add_argument("file", nargs="?")
+    stc.add_argument("file", nargs="?", help="station file (default: the built-in one)")
 
     sc = sub.add_parser("schema", help="write the procedure JSON Schema (for editors)")
     sc.add_argument("-o", "--out", help="file to write (default: standard output)")
 
     rep = sub.add_parser("repair", help="make a crashed session file readable by every tool")
-    rep.add_argument("session")
+    rep.add_argument("session", help="session file (.h5)")
     return p
 
 
 def cmd_run(a) -> int:
+    global _HARD_EXIT
     from labkit.procedure.runner import RunOptions, parse_sim_faults, run
-    from labkit.ui import RunUI
+    from labkit.ui import RunUI, print_end
 
     imu_faults, table_faults = parse_sim_faults(a.sim_fault)
     ui = RunUI(quiet=a.quiet)
@@ -116,18 +127,29 @@ def cmd_run(a) -> int:
                          mounting=a.mounting, operator=a.operator, out_dir=a.out, speed=a.speed,
                          seed=a.seed, calibrate=not a.no_calibrate, sim_imu_faults=imu_faults,
                          sim_table_faults=table_faults), ui)
-    print(f"status: {res.status} ({res.reason})")
-    if res.calibration is not None:
-        print(res.calibration.summary_table())
-    print(res.path)
-    return 0 if res.status == "completed" else 1
+    print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
+    _HARD_EXIT = _HARD_EXIT or getattr(res, "hdf5_write_failed", False)
+    return res.exit_code
 
 
 def cmd_check(a) -> int:
-    from labkit.procedure.plan import compile_plan, format_plan
     from labkit.core.station import load_station
+    from labkit.procedure.plan import compile_plan, format_plan
+    from labkit.procedure.resolve import resolve_procedure
 
-    print(format_plan(compile_plan(a.procedure, load_station(a.station))))
+    station = load_station(a.station)
+    proc = resolve_procedure(a.procedure, station.procedures_dir)
+    print(format_plan(compile_plan(str(proc.path), station)))
+    return 0
+
+
+def cmd_procedures(a) -> int:
+    from labkit.core.station import load_station
+    from labkit.procedure.resolve import list_procedures
+
+    station = load_station(a.station)
+    for name, source, desc in list_procedures(station.procedures_dir):
+        print(f"{name:<20} {source:<20} {desc}")
     return 0
 
 
@@ -150,7 +172,7 @@ def cmd_sim(a) -> int:
 
 
 def cmd_info(a) -> int:
-    from labkit.session.reader import summarize
+    from labkit.session.summary import summarize
 
     print(summarize(a.session))
     return 0
@@ -178,7 +200,7 @@ def cmd_calibrate(a) -> int:
                 from labkit.calib.run import format_comparison
                 print(format_comparison(path, rows))
             continue
-        res = calibrate_session(path, store=not a.no_store, reuse=not a.recompute)
+        res = calibrate_session(path, store=a.store, reuse=not a.recompute)
         if a.json:
             print(json.dumps(res.to_json_dict(session_path=path)))
         else:
@@ -220,13 +242,14 @@ def cmd_schema(a) -> int:
 
 
 def cmd_repair(a) -> int:
-    from labkit.session.reader import repair_session
+    from labkit.session.repair import repair_session
 
     print(repair_session(a.session))
     return 0
 
 
-COMMANDS = {"run": cmd_run, "check": cmd_check, "sim": cmd_sim, "info": cmd_info,
+COMMANDS = {"run": cmd_run, "check": cmd_check, "procedures": cmd_procedures, "sim": cmd_sim,
+            "info": cmd_info,
             "import": cmd_import, "calibrate": cmd_calibrate, "report": cmd_report,
             "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair}
 

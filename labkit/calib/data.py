@@ -6,6 +6,7 @@ from typing import Literal
 
 import numpy as np
 
+from labkit.core.errors import SessionError
 from labkit.core.site import LABSIM, Site
 
 
@@ -34,3 +35,54 @@ class CalibInput:
     site: Site = LABSIM
     nominal_rate_hz: float = 133.0
     meta: dict = field(default_factory=dict)
+
+
+def calib_input(session, labels: list[str] | None = None, site: Site | None = None) -> CalibInput:
+    """Samples and reference segments of a Session (labkit.session.store) for calibration.
+
+    Segment choice: the given labels, else every segment of kind 'static' or 'rate'.
+    Reference: IMU (roll, pitch, yaw) = table (inner, middle, outer) angles, the IMU at table
+    zero having x = N, y = E, z = D; kind 'static' when all axis rates are 0, else 'rate' with
+    the yaw rate of the outer axis (a turning middle or inner axis has no calibration model).
+    """
+    path = session.path
+    segs = list(session.segments)
+    if labels is None:
+        segs = [s for s in segs if s.kind in ("static", "rate")]
+    else:
+        missing = sorted(set(labels) - {s.label for s in segs})
+        if missing:
+            raise SessionError(f"{path}: no segment labelled {missing}; segments are "
+                               f"{[s.label for s in segs]}")
+        segs = [s for s in segs if s.label in labels]
+    imu = session.imu
+    t = imu.t_s
+    t_last = float(t[-1]) if len(t) else np.nan
+    segments = [_segment(path, s, t_last) for s in sorted(segs, key=lambda s: s.t_start_s)]
+    # The filter starts where the reference starts: samples before the first segment (the
+    # warm-up) would only let the navigation drift with nothing to hold it. A polled unit
+    # asked twice within one internal sample answers the same sample twice; keep it once.
+    keep = np.ones(len(t), bool)
+    if segments:
+        keep &= (t >= segments[0].t_start_s) & (t <= segments[-1].t_end_s)
+    prev_max = np.maximum.accumulate(np.concatenate([[-np.inf], t[:-1]]))
+    keep &= t > prev_max
+    site, source = (site, "argument") if site is not None else (session.site, session.site_source)
+    return CalibInput(
+        t_s=t[keep], rate_dps=imu.rate_dps[keep], accel_mps2=imu.accel_mps2[keep],
+        segments=segments, site=site, nominal_rate_hz=float(session.meta["nominal_rate_hz"]),
+        meta={**session.meta, "session_path": str(path), "status": session.status,
+              "site_source": source, "samples_recorded": int(len(t)),
+              "samples_dropped_duplicate": int(np.count_nonzero(~(t > prev_max)))})
+
+
+def _segment(path, s, t_last: float) -> Segment:
+    outer, middle, inner = s.rate_dps
+    if middle != 0 or inner != 0:
+        raise SessionError(f"{path}: segment {s.label!r} turns the middle or inner axis "
+                           f"({middle:g}, {inner:g} deg/s); calibration models a yaw rate only")
+    t_end = s.t_end_s if np.isfinite(s.t_end_s) else t_last   # left open by a crash
+    o, m, i = s.attitude_deg
+    return Segment(label=s.label, kind="static" if outer == 0 else "rate",
+                   t_start_s=float(s.t_start_s), t_end_s=float(t_end),
+                   attitude_deg=(float(i), float(m), float(o)), yaw_rate_dps=float(outer))

@@ -1,65 +1,48 @@
-"""Session files in, calibration results out (and stored back into the session)."""
+"""Sessions in, calibration results out. A session is opened once (labkit.session.store); calib
+works on the Session it returns and never opens files itself. `store_result` appends a result
+to the session file (`labkit calibrate --store`, and `labkit run` at the end of its run)."""
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from datetime import datetime, timezone
 
 import numpy as np
 
+from labkit.calib.data import CalibInput, calib_input
 from labkit.calib.filter import FilterConfig, calibrate, compare_integration
 from labkit.calib.result import CalibResult
-from labkit.core.jsonconv import to_jsonable
 from labkit.core.errors import LabkitError, SessionError
+from labkit.core.jsonconv import to_jsonable
 
 NAME_PREFIX = "spkf"
 
 
-def _input(path):
-    from labkit.session.reader import SessionReader
-
-    with SessionReader(path) as r:
-        data = r.calib_input()
-        status = r.status
+def session_input(session) -> CalibInput:
+    data = calib_input(session)
     if not data.segments:
-        raise SessionError(f"{path}: no record segment to calibrate (status {status})")
+        raise SessionError(f"{session.path}: no record segment to calibrate (status {session.status})")
     if len(data.t_s) < 10:
-        raise SessionError(f"{path}: only {len(data.t_s)} IMU samples; nothing to calibrate")
-    data.meta = {**(data.meta or {}), "session_status": status}
+        raise SessionError(f"{session.path}: only {len(data.t_s)} IMU samples; nothing to calibrate")
+    data.meta = {**(data.meta or {}), "session_status": session.status}
     return data
 
 
-def config_for_session(path, base: FilterConfig | None = None) -> FilterConfig:
+def config_for_session(session, base: FilterConfig | None = None) -> FilterConfig:
     """The filter configuration that matches how the session's samples were taken.
 
     A polled unit answers each poll with one instantaneous sample of its native-rate stream,
     not an average since the last poll: every sample carries the native stream's noise, so the
     white-noise density the filter must assume grows by sqrt(native rate / poll rate). (This is
     why 20 Hz polled data calibrates worse than the 133 Hz stream.)"""
-    from dataclasses import replace
-
-    from labkit.session.reader import SessionReader
-
     base = base or FilterConfig()
-    with SessionReader(path) as r:
-        meta = r.meta
-        native_hz = _native_rate_hz(r.station_yaml)
-    mode = meta.get("stream_mode") or (meta.get("metadata") or {}).get("imu_mode")
-    rate_hz = float(meta.get("nominal_rate_hz") or native_hz)
-    if mode != "polled" or rate_hz >= native_hz:
+    native_hz = session.native_rate_hz
+    rate_hz = float(session.meta.get("nominal_rate_hz") or native_hz)
+    if session.stream_mode != "polled" or rate_hz >= native_hz:
         return base
     k = math.sqrt(native_hz / rate_hz)
     return replace(base, arw_dps_rthz=base.arw_dps_rthz * k, vrw_mps_rthz=base.vrw_mps_rthz * k)
-
-
-def _native_rate_hz(station_yaml: str) -> float:
-    import yaml
-
-    try:
-        doc = yaml.safe_load(station_yaml) or {}
-        return float(doc["imu"]["native_rate_hz"])
-    except Exception:   # an imported or older session: the unit's documented rate
-        return 133.0
 
 
 def _stored_name(res: CalibResult) -> str:
@@ -68,7 +51,7 @@ def _stored_name(res: CalibResult) -> str:
 
 
 def store_result(path, res: CalibResult, name: str | None = None) -> str:
-    from labkit.session.reader import store_calibration
+    from labkit.session.store import SessionStore
 
     name = name or _stored_name(res)
     arrays = {f"history_{k}": np.asarray(v) for k, v in res.history.items()}
@@ -76,62 +59,77 @@ def store_result(path, res: CalibResult, name: str | None = None) -> str:
     arrays["accel_bias_sigma_mps2"] = res.accel_bias_sigma_mps2
     arrays["gyro_drift_dps"] = res.gyro_drift_dps
     arrays["gyro_drift_sigma_dps"] = res.gyro_drift_sigma_dps
-    store_calibration(path, name, arrays, {"result": res.to_json_dict(str(path))})
+    SessionStore.add_result(path, name, arrays, {"result": res.to_json_dict(str(path))})
     return name
 
 
-def load_calibration(path, n_states: int = 15) -> CalibResult | None:
+def stored_result(session, n_states: int = 15) -> CalibResult | None:
     """The newest stored result of this filter size, with its history; None if there is none."""
-    from labkit.session.reader import SessionReader
-
-    with SessionReader(path) as r:
-        names = sorted(c["name"] for c in r.calibrations()
-                       if c["name"].startswith(f"{NAME_PREFIX}{n_states}_"))
-        if not names:
-            return None
-        arrays, attrs = r.calibration(names[-1])
-    d = dict(attrs["result"])
-    d["history"] = {k[len("history_"):]: v for k, v in arrays.items() if k.startswith("history_")}
+    found = session.result(f"{NAME_PREFIX}{n_states}_")
+    if found is None:
+        return None
+    d = dict(found.attrs["result"])
+    d["history"] = {k[len("history_"):]: v for k, v in found.arrays.items()
+                    if k.startswith("history_")}
     return CalibResult.from_json_dict(d)
 
 
-def calibrate_session(path, store: bool = True, config: FilterConfig | None = None,
-                      progress=None, reuse: bool = True) -> CalibResult:
-    """Calibrate a session; a stored result of the same filter configuration is reused, so
-    calibrating twice gives the same numbers without growing the file."""
+def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
+                     reuse: bool = True) -> CalibResult:
+    """Calibrate an opened session; a stored result of the same filter configuration is reused,
+    so calibrating twice gives the same numbers."""
     if config is None:
-        config = config_for_session(path)
+        config = config_for_session(session)
     if reuse:
-        found = load_calibration(path, config.n_states)
+        found = stored_result(session, config.n_states)
         if found is not None and _same_config(found.config, config.to_dict()):
             return found
-    data = _input(path)
+    data = session_input(session)
     if progress:
-        progress(f"calibrating {path}: {len(data.t_s)} samples, "
+        progress(f"calibrating {session.path.name}: {len(data.t_s)} samples, "
                  f"{len(data.segments)} segment(s)")
     try:
-        res = calibrate(data, config)
+        return calibrate(data, config)
     except SessionError:
         raise
     except LabkitError as e:   # the filter names the sample; say which file it came from
-        raise SessionError(f"{path}: {e}") from e
-    if store:
+        raise SessionError(f"{session.path}: {e}") from e
+
+
+def calibrate_session(path, store: bool = False, config: FilterConfig | None = None,
+                      progress=None, reuse: bool = True) -> CalibResult:
+    """Open a session once, calibrate it, optionally append the result to it."""
+    from labkit.session.store import SessionStore
+
+    session = SessionStore.open(path)
+    res = calibrate_loaded(session, config, progress, reuse)
+    if store and not _is_stored(session, res):
         store_result(path, res)
     return res
 
 
+def _is_stored(session, res: CalibResult) -> bool:
+    found = stored_result(session, res.n_states)
+    return found is not None and _same_config(found.config, res.config) and \
+        np.array_equal(found.accel_bias_mps2, res.accel_bias_mps2)
+
+
 def _same_config(stored: dict, current: dict) -> bool:
     """A stored config went through JSON; compare the current one in the same form."""
-    return json.dumps(stored, sort_keys=True) == json.dumps(to_jsonable(current), sort_keys=True)
+    return json.dumps(to_jsonable(stored), sort_keys=True) == json.dumps(to_jsonable(current),
+                                                                         sort_keys=True)
 
 
 def compare_integration_session(path) -> list[dict]:
-    data = _input(path)
+    from labkit.session.store import SessionStore
+
+    session = SessionStore.open(path)
+    data = session_input(session)
     kinds = {s.kind for s in data.segments}
     if kinds != {"static"}:
         raise SessionError(f"{path}: the free-integration comparison needs a static session "
                            f"(segments here: {', '.join(sorted(kinds))})")
-    res = calibrate(data, config_for_session(path))
+    res = calibrate(data, config_for_session(session))
     return compare_integration(data, res)
 
 

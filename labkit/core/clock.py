@@ -1,64 +1,370 @@
-"""Clocks. The engine and the simulators ask a clock for time and sleep through it.
+"""Clocks. Everything in labkit that waits, waits through a clock, so one code path serves the
+bench (wall time), a rehearsal at a chosen speed (scaled wall time) and the simulated lab in
+virtual time, where the world owns the only clock and time advances in lockstep with the traffic.
 
-A `SimClock` is a linear function of the host's monotonic clock, so two processes that share
-(t0_mono_s, speed) agree on simulated time without talking to each other.
+The contract every clock keeps:
+- `now()`: seconds since the clock's epoch (simulated seconds on the simulators);
+- `participant(name)`: a handle for a thread that acts on instruments; it is *busy* from creation
+  until it waits, and the clock never moves past a time at which some participant is busy;
+- `wait(wake, timeout_s)`: idle until `wake` is set or `timeout_s` of clock time has passed;
+- `waiting(deadline_s)`: idle while blocked in I/O that only the passing of time can answer (a
+  serial read); the clock may run on to the deadline, not past it;
+- `note_io(link, tx=, rx=)`: bytes written to / read from a simulated serial link, so virtual time
+  does not advance while bytes are in flight. Wall clocks ignore it.
+Wall clocks implement participants as no-ops: on the bench nothing waits for anyone.
 """
 from __future__ import annotations
 
+import contextlib
+import socket
+import struct
+import threading
 import time
-from typing import Protocol
+from typing import Iterator, Protocol
 
 
 class Clock(Protocol):
-    speed: float
+    virtual: bool
+    speed: float | None            # None: as fast as the traffic allows (virtual time)
 
-    def now(self) -> float:
-        """Seconds since the clock's epoch (simulated seconds for a SimClock)."""
-
-    def sleep(self, dt_s: float) -> None:
-        """Sleep for dt_s seconds of this clock's time."""
-
-    def from_monotonic(self, t_mono_s: float) -> float:
-        """Convert a host time.monotonic() stamp to this clock's time."""
-
-
-class RealClock:
-    """Wall time; the clock of a run that touches any real instrument."""
-
-    speed = 1.0
-
-    def __init__(self, t0_mono_s: float | None = None):
-        self.t0_mono_s = time.monotonic() if t0_mono_s is None else t0_mono_s
-
-    def now(self) -> float:
-        return time.monotonic() - self.t0_mono_s
-
-    def sleep(self, dt_s: float) -> None:
-        if dt_s > 0:
-            time.sleep(dt_s)
-
-    def from_monotonic(self, t_mono_s):
-        return t_mono_s - self.t0_mono_s
+    def now(self) -> float: ...
+    def participant(self, name: str) -> "Participant": ...
+    def wait(self, wake: threading.Event | None, timeout_s: float) -> bool: ...
+    def sleep(self, dt_s: float) -> None: ...
+    def waiting(self, deadline_s: float | None): ...
+    def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None: ...
 
 
-class SimClock(RealClock):
-    """Simulated time = speed * (host monotonic - t0)."""
+class Participant(Protocol):
+    name: str
+
+    def bind(self) -> None: ...
+    def close(self) -> None: ...
+
+
+# ---------------------------------------------------------------------------- wall clocks
+
+class _NoParticipant:
+    def __init__(self, name: str):
+        self.name = name
+
+    def bind(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class WallClock:
+    """Clock time = speed x (host monotonic time - t0). Two processes that share (t0, speed)
+    agree on the time without talking to each other."""
+
+    virtual = False
 
     def __init__(self, speed: float = 1.0, t0_mono_s: float | None = None):
         if not speed > 0:
             raise ValueError(f"clock speed must be > 0, got {speed!r}")
-        super().__init__(t0_mono_s)
         self.speed = float(speed)
+        self.t0_mono_s = time.monotonic() if t0_mono_s is None else float(t0_mono_s)
 
     def now(self) -> float:
         return (time.monotonic() - self.t0_mono_s) * self.speed
+
+    def from_monotonic(self, t_mono_s: float) -> float:
+        return (t_mono_s - self.t0_mono_s) * self.speed
+
+    def participant(self, name: str) -> _NoParticipant:
+        return _NoParticipant(name)
+
+    def wait(self, wake: threading.Event | None, timeout_s: float) -> bool:
+        if wake is None:
+            self.sleep(timeout_s)
+            return False
+        return wake.wait(max(timeout_s, 0.0) / self.speed)
 
     def sleep(self, dt_s: float) -> None:
         if dt_s > 0:
             time.sleep(dt_s / self.speed)
 
-    def from_monotonic(self, t_mono_s):
-        return (t_mono_s - self.t0_mono_s) * self.speed
+    @contextlib.contextmanager
+    def waiting(self, deadline_s: float | None) -> Iterator[None]:
+        yield
 
-    def to_monotonic(self, t_s: float) -> float:
-        return self.t0_mono_s + t_s / self.speed
+    def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
+        pass
+
+
+class RealClock(WallClock):
+    """Wall time: the only clock of a run that touches a real instrument."""
+
+    def __init__(self, t0_mono_s: float | None = None):
+        super().__init__(1.0, t0_mono_s)
+
+
+SimClock = WallClock      # a scaled wall clock: simulators at a chosen speed
+
+
+# ---------------------------------------------------------------------------- virtual time
+
+# One message per state change, fixed size: kind, tick, time or deadline (inf: none), then up to
+# MAX_LINKS (link id, tx, rx, closed) counters.
+MAX_LINKS = 4
+_HEAD = struct.Struct("<BIdB")
+_LINK = struct.Struct("<BQQB")
+MSG_IDLE, MSG_BUSY, MSG_TIME, MSG_HELLO, MSG_ACK = 1, 2, 3, 4, 5
+LINK_IDS = {"imu": 1, "gps": 2, "aux": 3}
+MSG_SIZE = _HEAD.size + MAX_LINKS * _LINK.size
+
+
+def pack(kind: int, seq: int, t_s: float, links: dict | None = None) -> bytes:
+    links = links or {}
+    out = [_HEAD.pack(kind, seq, t_s, len(links))]
+    for name, (tx, rx, closed) in list(links.items())[:MAX_LINKS]:
+        out.append(_LINK.pack(LINK_IDS[name], tx, rx, int(closed)))
+    body = b"".join(out)
+    return body + bytes(MSG_SIZE - len(body))
+
+
+def unpack(msg: bytes) -> tuple[int, int, float, dict]:
+    kind, seq, t_s, n = _HEAD.unpack_from(msg)
+    names = {v: k for k, v in LINK_IDS.items()}
+    links = {}
+    for i in range(n):
+        lid, tx, rx, closed = _LINK.unpack_from(msg, _HEAD.size + i * _LINK.size)
+        links[names[lid]] = (tx, rx, bool(closed))
+    return kind, seq, t_s, links
+
+
+def recv_exact(sock: socket.socket, n: int) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        chunk = sock.recv(n - len(buf))
+        if not chunk:
+            raise ConnectionError("lockstep peer closed the connection")
+        buf += chunk
+    return bytes(buf)
+
+
+_BUSY, _WAITING = 0, 1
+
+
+class _Part:
+    """One acting thread of a lockstep process."""
+
+    def __init__(self, clock: "LockstepClock", name: str):
+        self.clock, self.name = clock, name
+        self.state = _BUSY
+        self.deadline = float("inf")
+        self.wake: threading.Event | None = None
+        self.closed = False
+
+    def bind(self) -> None:
+        self.clock._local.part = self
+
+    def close(self) -> None:
+        self.clock._remove(self)
+
+    def __enter__(self):
+        self.bind()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class LockstepWake(threading.Event):
+    """An event that, when set, makes the participant waiting on it busy at once: virtual time
+    stops for it (set from any thread or a signal handler)."""
+
+    def __init__(self, clock: "LockstepClock"):
+        super().__init__()
+        self._clock = clock
+
+    def set(self) -> None:
+        super().set()
+        self._clock._woken(self)
+
+
+class LockstepClock:
+    """A process's agent of the virtual clock served by the simulators (labkit.sim.lockstep).
+
+    The agent tells the hub when every participant of this process is idle (and until when) and
+    how many bytes it has sent and read on each simulated serial link; the hub advances time when
+    every process is idle and no byte is in flight, and says so. Waits never poll virtual time:
+    a participant blocks until the hub's new time reaches its deadline or its wake is set.
+    """
+
+    virtual = True
+    speed = None
+    # A wait in a signal-handling thread wakes this often (wall seconds) to let handlers run.
+    _WALL_TICK_S = 0.05
+
+    def __init__(self, address: str):
+        self.address = address
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.connect(address)
+        self._lock = threading.RLock()
+        self._cv = threading.Condition(self._lock)
+        self._t = 0.0
+        self._tick = 0          # the hub's latest tick this agent has acted on
+        self._parts: list[_Part] = []
+        self._io: dict[str, list] = {}
+        self._reported: tuple | None = None
+        self._dead: Exception | None = None
+        self._local = threading.local()
+        kind, tick, t, _ = unpack(recv_exact(self._sock, MSG_SIZE))
+        if kind != MSG_HELLO:
+            raise ConnectionError(f"{address}: not a lockstep clock (message kind {kind})")
+        self._t, self._tick = t, tick
+        self.participant("main").bind()
+        self._rx = threading.Thread(target=self._receive, name="lockstep-agent", daemon=True)
+        self._rx.start()
+
+    # -- clock --------------------------------------------------------------------------------
+    def now(self) -> float:
+        return self._t
+
+    def participant(self, name: str) -> _Part:
+        with self._lock:
+            p = _Part(self, name)
+            self._parts.append(p)
+            self._report()
+            return p
+
+    def _current(self) -> _Part:
+        p = getattr(self._local, "part", None)
+        if p is None or p.closed:
+            # A thread the clock does not know acts on a simulated instrument: time could run
+            # past it. Make it a participant now (late is better than never) and say so once.
+            p = self.participant(threading.current_thread().name)
+            p.bind()
+        return p
+
+    def wake(self) -> LockstepWake:
+        return LockstepWake(self)
+
+    def wait(self, wake: threading.Event | None, timeout_s: float) -> bool:
+        p = self._current()
+        with self._cv:
+            if wake is not None and wake.is_set():
+                return True
+            p.deadline = self._t + max(float(timeout_s), 0.0)
+            p.wake = wake
+            p.state = _WAITING
+            self._report()
+            while p.state == _WAITING and self._dead is None:
+                if wake is not None and wake.is_set():   # a plain Event (not LockstepWake)
+                    p.state = _BUSY
+                    break
+                self._cv.wait(self._WALL_TICK_S)
+            p.state, p.wake, p.deadline = _BUSY, None, float("inf")
+            if self._dead is not None:
+                raise self._dead
+            return bool(wake is not None and wake.is_set())
+
+    def sleep(self, dt_s: float) -> None:
+        self.wait(None, dt_s)
+
+    @contextlib.contextmanager
+    def waiting(self, deadline_s: float | None) -> Iterator[None]:
+        p = self._current()
+        with self._lock:
+            if deadline_s is not None and deadline_s <= self._t:
+                yield
+                return
+            p.deadline = float("inf") if deadline_s is None else float(deadline_s)
+            p.state = _WAITING
+            self._report()
+        try:
+            yield
+        finally:
+            with self._lock:
+                # Leaving the wait without telling the hub is safe: bytes that arrived hold the
+                # clock through the link counters, and time never passes the deadline given.
+                p.state, p.deadline = _BUSY, float("inf")
+
+    def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
+        with self._lock:
+            c = self._io.setdefault(link, [0, 0, False])
+            c[0] += tx
+            c[1] += rx
+            c[2] = c[2] or closed
+            self._report()
+
+    # -- agent --------------------------------------------------------------------------------
+    def _remove(self, p: _Part) -> None:
+        with self._lock:
+            if not p.closed:
+                p.closed = True
+                self._parts = [q for q in self._parts if q is not p]
+                self._report()
+
+    def _woken(self, wake: threading.Event) -> None:
+        with self._cv:
+            for p in self._parts:
+                if p.state == _WAITING and p.wake is wake:
+                    p.state = _BUSY
+            self._report()
+            self._cv.notify_all()
+
+    def _report(self) -> None:
+        """Send IDLE (with the earliest deadline and the link counters) when every participant
+        waits, BUSY when one stopped waiting without the hub's say; only on a change."""
+        if self._dead is not None:
+            return
+        idle = all(p.state == _WAITING for p in self._parts)
+        deadline = min((p.deadline for p in self._parts), default=float("inf"))
+        links = {k: (v[0], v[1], v[2]) for k, v in self._io.items()}
+        state = (idle, deadline if idle else None, tuple(sorted(links.items())) if idle else None)
+        if state == self._reported:
+            return
+        self._reported = state
+        # The tick acknowledges the latest time heard: the hub ignores an idle report written
+        # before this process learnt of the last advance.
+        msg = pack(MSG_IDLE if idle else MSG_BUSY, self._tick, deadline, links if idle else None)
+        try:
+            self._sock.sendall(msg)
+        except OSError as e:
+            self._dead = ConnectionError(f"lockstep clock {self.address}: {e}")
+            self._cv.notify_all()
+
+    def _receive(self) -> None:
+        try:
+            while True:
+                kind, tick, t, _ = unpack(recv_exact(self._sock, MSG_SIZE))
+                if kind != MSG_TIME:
+                    continue
+                with self._cv:
+                    self._t, self._tick = t, tick
+                    for p in self._parts:
+                        if p.state == _WAITING and p.deadline <= t:
+                            p.state = _BUSY
+                    # The hub lets the simulators produce what happened up to t only once every
+                    # process knows it is t: a byte read now is stamped with the right time.
+                    self._sock.sendall(pack(MSG_ACK, tick, t))
+                    self._reported = None          # the hub expects a fresh state after a tick
+                    self._report()
+                    self._cv.notify_all()
+        except (OSError, ConnectionError) as e:
+            with self._cv:
+                self._dead = ConnectionError(f"lockstep clock {self.address}: the simulators' "
+                                             f"clock went away ({e})")
+                self._cv.notify_all()
+
+    def close(self) -> None:
+        try:
+            self._sock.close()
+        except OSError:
+            pass
+
+
+def wake_event(clock) -> threading.Event:
+    """An event the given clock's waits notice at once."""
+    maker = getattr(clock, "wake", None)
+    return maker() if maker is not None else threading.Event()

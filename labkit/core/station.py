@@ -83,6 +83,10 @@ class TableConfig(_Model):
     # states its envelope here; labkit says so on every check and run.
     physical_envelope: dict[AxisName, PhysicalAxis] | None = None
     axes: Axes = Field(default_factory=Axes)
+    # The guardian keeps a connection of its own to stop the table if a run dies (kill -9).
+    # 'none' only for a controller that refuses a second connection: a killed run then leaves
+    # the table as it was, and every run says so.
+    guardian: Literal["own_connection", "none"] = "own_connection"
 
     def physical(self) -> dict[AxisName, PhysicalAxis]:
         return {**TABLE_53M2B, **(self.physical_envelope or {})}
@@ -151,6 +155,7 @@ class Mounting(_Model):
 
 class Station(_Model):
     site: Site = Field(default_factory=Site)
+    procedures_dir: str | None = None          # the lab's procedures, looked up by name
     imu: ImuConfig = Field(default_factory=ImuConfig)
     table: TableConfig = Field(default_factory=TableConfig)
     mounting: Mounting = Field(default_factory=Mounting)

@@ -71,3 +71,20 @@ def commands_safe_stop(axis_numbers) -> list[str]:
 def commands_limits(axis_number: int, mode: str, rate_dps: float, accel_dps2: float, jerk=None) -> list[str]:
     args = [str(axis_number), mode, num(rate_dps), num(accel_dps2)] + ([num(jerk)] if jerk is not None else [])
     return [":Limit " + ",".join(args)]
+
+
+def commands_position_limits(axis_number: int, low_deg: float, high_deg: float) -> list[str]:
+    """Soft position limits: the controller trips the axis (fault latched) at either one."""
+    return [f":Limit:LowPosition {axis_number},{num(low_deg)}",
+            f":Limit:HighPosition {axis_number},{num(high_deg)}"]
+
+
+def query_limits(axis_number: int, mode: str) -> str:
+    """Rate, acceleration and jerk limit of one profiler mode: `rate,acc,jerk`."""
+    return f":Limit? {axis_number},{mode}"
+
+
+def query_axis_state(axis_numbers) -> str:
+    """Mode then interlock of every axis, one round trip: `Off;Off;Off;Open;Open;Open`."""
+    n = list(axis_numbers)
+    return ":" + ";".join(f"Mode? {a}" for a in n) + ";:" + ";".join(f"Int? {a}" for a in n)

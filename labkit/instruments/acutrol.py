@@ -21,8 +21,8 @@ from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, Ta
 from labkit.instruments.acl_commands import (
     LIMIT_MODES, MAX_DELTA_DEG, commands_limits, commands_move_by, commands_move_to,
     commands_rate, commands_safe_stop, commands_servo, commands_sine, commands_start,
-    commands_stop)
-from labkit.instruments.protocols import TableState
+    commands_stop, query_axis_state)
+from labkit.instruments.protocols import AxisState, Cancelled, SafeStopReport, TableState
 
 _MODES = {"O": "off", "OFF": "off", "P": "position", "POSITION": "position", "R": "rate",
           "RATE": "rate", "S": "synthesis", "SYNTHESIS": "synthesis", "A": "abort", "ABORT": "abort",
@@ -216,13 +216,36 @@ class Acl3000:
             raise TableError(f"{self.resource}: unexpected :Query:System? reply {reply!r}") from None
         return numbers or list(range(1, n + 1))
 
-    def start(self) -> None:
-        """Lockout, ASCII format, faults reset, axes in OFF; checks the configured axes exist."""
+    def check_axes(self) -> None:
+        """The station's axis numbers exist on this controller (asked, nothing commanded)."""
         present = self.query_axes()
         missing = [f"{a} (axis {c.number})" for a, c in self.axes.items() if c.number not in present]
         if missing:
             raise TableError(f"{self.resource}: controller has axes {present}; missing {', '.join(missing)}")
+
+    def start(self) -> None:
+        """Lockout, ASCII format, faults reset, axes in OFF; checks the configured axes exist."""
+        self.check_axes()
         self._command(commands_start([c.number for c in self.axes.values()]))
+
+    def send(self, lines: Sequence[str]) -> None:
+        """Exactly these command lines, in order (the engine sends a plan's steps this way)."""
+        self._command(list(lines))
+
+    def query(self, line: str) -> str:
+        return self._query(line)
+
+    def axis_states(self) -> dict[str, AxisState]:
+        """Mode and interlock of every axis, one round trip."""
+        names = list(self.axes)
+        line = query_axis_state([self._number(a) for a in names])
+        parts = [p.strip() for p in self._query(line).split(";")]
+        k = len(names)
+        if len(parts) != 2 * k:
+            raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
+        return {a: AxisState(_MODES.get(parts[i].upper(), parts[i].lower()),
+                             _INTERLOCK.get(parts[k + i].upper(), parts[k + i].lower()))
+                for i, a in enumerate(names)}
 
     def lockout(self, on: bool) -> None:
         self._command([f":Util:Lock {'ON' if on else 'OFF'}"])
@@ -307,6 +330,24 @@ class Acl3000:
         k = len(nums)
         return TableState(position_deg=dict(zip(names, vals[:k])), rate_dps=dict(zip(names, vals[k:])))
 
+    def read_with_interlocks(self) -> tuple[TableState, dict[str, str]]:
+        """Position, rate and interlock of every axis in one round trip (telemetry)."""
+        names, nums = list(self.axes), [c.number for c in self.axes.values()]
+        line = (":Read:" + ";".join([f"Pos? {n}" for n in nums] + [f"Rate? {n}" for n in nums])
+                + ";:" + ";".join(f"Int? {n}" for n in nums))
+        parts = [p.strip() for p in self._query(line).split(";")]
+        k = len(nums)
+        try:
+            vals = [float(v) for v in parts[:2 * k]]
+        except ValueError:
+            vals = []
+        if len(vals) != 2 * k or len(parts) != 3 * k:
+            raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
+        state = TableState(position_deg=dict(zip(names, vals[:k])),
+                           rate_dps=dict(zip(names, vals[k:])))
+        locks = {a: _INTERLOCK.get(x.upper(), x.lower()) for a, x in zip(names, parts[2 * k:])}
+        return state, locks
+
     # --- limits -------------------------------------------------------------------------------
     def _limit_letter(self, mode: str) -> str:
         m = str(mode)
@@ -346,7 +387,13 @@ class Acl3000:
             if st != "close":
                 raise TableError(f"{self.resource}: {a} axis interlock is {st} while {doing}")
 
-    def wait_in_position(self, axes: Sequence[str] | None = None, timeout_s: float = 60.0) -> None:
+    def _pause(self, cancel) -> None:
+        """One poll interval of clock time; a set `cancel` ends the wait at once."""
+        if self.clock.wait(cancel, self.poll_s):
+            raise Cancelled()
+
+    def wait_in_position(self, axes: Sequence[str] | None = None, timeout_s: float = 60.0,
+                         cancel=None) -> None:
         """Until every axis has finished its profile and sits on its demand at rest."""
         moved = [a for a in self.axes if a in self._position_axes]
         names = self._names(axes if axes is not None else (moved or None))
@@ -381,11 +428,12 @@ class Acl3000:
             if not pending:
                 return
             if self.clock.now() >= deadline:
-                raise TableError(f"{self.resource}: not in position after {timeout_s} s: {'; '.join(pending)}")
-            self.clock.sleep(self.poll_s)
+                raise TableError(f"{self.resource}: not in position after {timeout_s:.2f} s: {'; '.join(pending)}")
+            self._pause(cancel)
 
     def wait_rate_steady(self, axis: str, rate_dps: float, timeout_s: float = 60.0,
-                         tol_dps: float | None = None, settle_s: float = 1.0) -> None:
+                         tol_dps: float | None = None, settle_s: float = 1.0,
+                         cancel=None) -> None:
         """Until the read-back rate has stayed within tol of rate_dps for settle_s."""
         tol = self.rate_tol_dps if tol_dps is None else tol_dps
         n = self._number(axis)
@@ -407,45 +455,73 @@ class Acl3000:
                 since = None
             if now >= deadline:
                 raise TableError(f"{self.resource}: {axis} axis at {rate:.4f} deg/s, not steady at "
-                                 f"{rate_dps} +- {tol} deg/s after {timeout_s} s")
-            self.clock.sleep(self.poll_s)
+                                 f"{rate_dps} +- {tol} deg/s after {timeout_s:.2f} s")
+            self._pause(cancel)
+
+    def wait_at_rest(self, axes: Sequence[str], timeout_s: float = 60.0, cancel=None) -> None:
+        """Until every named axis reads (almost) zero rate."""
+        names = self._names(axes)
+        deadline = self.clock.now() + timeout_s
+        while True:
+            st = self.read()
+            moving = [f"{a} at {st.rate_dps[a]:.4f} deg/s" for a in names
+                      if abs(st.rate_dps[a]) > self.rate_tol_dps]
+            if not moving:
+                return
+            if self.clock.now() >= deadline:
+                raise TableFault(f"{self.resource}: not at rest after {timeout_s:.2f} s: "
+                                 f"{'; '.join(moving)}")
+            self._pause(cancel)
 
     # --- safe stop ----------------------------------------------------------------------------
-    def safe_stop(self) -> list[str]:
-        """Mode off, interlocks open, lockout off; every step tried; never raises."""
-        report: list[str] = []
+    def safe_stop(self, lines: Sequence[str] | None = None, attempts: int = 2) -> SafeStopReport:
+        """Mode off, interlocks open, lockout off, then mode and interlock read back on every
+        axis; the whole sequence is tried again while the read-back shows an axis not off and
+        open. Every line is tried whatever the previous one did. Never raises."""
         nums = [c.number for c in self.axes.values()]
+        lines = list(lines) if lines is not None else commands_safe_stop(nums)
+        sent: list[tuple[str, str]] = []
+        states: dict = {}
         saved, reopened = self.timeout_s, False
+        n = 0
         try:
             self.timeout_s = self.safe_timeout_s
-            if self._inst is None:
-                try:
-                    self.open(self.safe_timeout_s)
-                    report.append(f"opened {self.resource}")
-                except BaseException as e:  # noqa: BLE001 - best effort, report and go on
-                    report.append(f"failed to open {self.resource}: {e}")
-            self._set_timeout(self.safe_timeout_s)
-            for line in commands_safe_stop(nums):
-                for attempt in (1, 2):
+            for n in range(1, attempts + 1):
+                if self._inst is None:
                     try:
-                        self._transact(line, query=False)
-                        report.append(f"ok {line}")
-                        break
-                    except BaseException as e:  # noqa: BLE001 - a stop must try every step
-                        if attempt == 1 and not reopened and isinstance(e, (LinkLost, TableError)) \
-                                and not isinstance(e, AclError):
-                            reopened = True
-                            if self._reopen():
-                                report.append(f"reopened {self.resource} after: {e}")
-                                continue
-                        report.append(f"failed {line}: {e}")
-                        break
+                        self.open(self.safe_timeout_s)
+                    except BaseException as e:  # noqa: BLE001 - best effort, report and go on
+                        sent.append((f"open {self.resource}", f"failed: {e}"))
+                        continue
+                self._set_timeout(self.safe_timeout_s)
+                for line in lines:
+                    for attempt in (1, 2):
+                        try:
+                            self._transact(line, query=False)
+                            sent.append((line, "ok"))
+                            break
+                        except BaseException as e:  # noqa: BLE001 - a stop must try every step
+                            if attempt == 1 and not reopened and isinstance(e, (LinkLost, TableError)) \
+                                    and not isinstance(e, AclError):
+                                reopened = True
+                                if self._reopen():
+                                    continue
+                            sent.append((line, f"failed: {e}"))
+                            break
+                try:
+                    states = self.axis_states()
+                except BaseException as e:  # noqa: BLE001
+                    sent.append(("read back mode and interlocks", f"failed: {e}"))
+                    states = {}
+                report = SafeStopReport(tuple(sent), states, n)
+                if report.confirmed:
+                    return report
         except BaseException as e:  # noqa: BLE001
-            report.append(f"failed: {e}")
+            sent.append(("safe stop", f"failed: {e}"))
         finally:
             self.timeout_s = saved
             self._set_timeout(saved)
-        return report
+        return SafeStopReport(tuple(sent), states, n)
 
     def _set_timeout(self, t_s: float) -> None:
         try:

@@ -13,8 +13,11 @@
 | autobaud           | b    | B; then switch the host baud rate, send a -> A    |
 
 `port` is a device path or any pyserial URL (serial.serial_for_url): the simulator's pty, a
-socket://, rfc2217:// or loop:// address. Reply timeouts are wall seconds on the link; polling
-cadence and the clock model use `clock` time (simulated seconds under a SimClock).
+socket://, rfc2217:// or loop:// address. Replies to commands are waited for in wall seconds (the
+unit answers at once); the stream's cadence, link timeouts and receive times are `clock` time, so
+the same code runs on the bench and, in virtual time, against the simulators. Every byte written
+and read is told to the clock (`note_io`), which in virtual time keeps the simulated world from
+moving on while bytes are in flight.
 """
 from __future__ import annotations
 
@@ -27,11 +30,9 @@ import serial
 
 from labkit.core.errors import ImuError, ImuTimeout, LinkLost
 from labkit.instruments.protocols import ImuChunk, ImuIdentity, ImuSamples, StreamStats
-from labkit.instruments.imu400_codec import (COMMANDS, PACKET_LEN, REPLIES, ClockModel, ImuUnit,
-                                             StreamDecoder,
-                                             decode_buffer, fit_clock_model, unwrap_counter,
-                                             warm_up)
-from labkit.core.clock import RealClock
+from labkit.core.clock import RealClock, wake_event
+from labkit.instruments.imu400_codec import (COMMANDS, PACKET_LEN, REPLIES, ImuUnit, StreamDecoder,
+                                             decode_buffer, warm_up)
 
 SERIAL_REPLY_LEN = 6
 STREAM_MODES = ("continuous", "polled")
@@ -63,11 +64,10 @@ class Imu400:
         self._ser = None
         self._streaming = False
         self._threads: list[threading.Thread] = []
-        self._stop_poll = threading.Event()
+        self._stop_poll = wake_event(self.clock)
         self._stop_read = threading.Event()
         self._draining = threading.Event()
-        self._counters: list[np.ndarray] = []
-        self._chunk_t_mono: list[float] = []
+        self._reader_done = wake_event(self.clock)
 
     # ---------------------------------------------------------------- port
     def open(self) -> None:
@@ -96,6 +96,7 @@ class Imu400:
                 ser.close()
             except Exception:
                 pass
+            self.clock.note_io("imu", closed=True)   # bytes still in flight will not be read
 
     def __enter__(self):
         self.open()
@@ -188,24 +189,23 @@ class Imu400:
         self._on_chunk, self._on_error = on_chunk, on_error
         self._decoder = StreamDecoder(self.unit)
         self.stats = self._decoder.stats
-        self._counters, self._chunk_t_mono = [], []
-        for ev in (self._stop_poll, self._stop_read, self._draining):
+        for ev in (self._stop_poll, self._stop_read, self._draining, self._reader_done):
             ev.clear()
         self.stream_mode = mode
-        self._link_timeout_eff_s = self.link_timeout_s
         # Polled: silence between slow polls is not a lost link, a poll that draws not one byte
         # is. Timing the first unanswered G notices a silent unit within link_timeout_s of it,
         # however slowly we poll (a dropped byte still leaves the rest of the reply).
-        self._unanswered_since = None
-        if mode == "polled":
-            self._link_timeout_eff_s = float("inf")
-        self._ser.reset_input_buffer()
+        self._unanswered_since: float | None = None
+        self._discard_input()
         self._ser.timeout = _READ_POLL_S
         self._write(COMMANDS["continuous" if mode == "continuous" else "polled"])
         self._streaming = True
-        self._threads = [threading.Thread(target=self._reader, name="imu400-reader", daemon=True)]
+        reader = self.clock.participant("imu400-reader")
+        self._threads = [threading.Thread(target=self._reader, args=(reader,),
+                                          name="imu400-reader", daemon=True)]
         if mode == "polled":
-            self._threads.append(threading.Thread(target=self._poller, args=(1.0 / rate_hz,),
+            poller = self.clock.participant("imu400-poller")
+            self._threads.append(threading.Thread(target=self._poller, args=(poller, 1.0 / rate_hz),
                                                   name="imu400-poller", daemon=True))
         for t in self._threads:
             t.start()
@@ -219,13 +219,13 @@ class Imu400:
             t.join(timeout=5)
         if self.error is None and self.stream_mode == "continuous":
             try:
-                self._ser.write(COMMANDS["get"])
+                self._send(COMMANDS["get"])
             except Exception as e:
                 self._lose(f"write failed ({e})")
-        self._draining.set()                 # reader ends after quiet_s without bytes
+        self._draining.set()                 # reader ends after quiet_s of clock time without bytes
         if self.error is not None:
             self._stop_read.set()
-        self._threads[0].join(timeout=_DRAIN_MAX_S + 1.0)
+        self.clock.wait(self._reader_done, _DRAIN_MAX_S + 1.0)
         self._stop_read.set()
         self._threads[0].join(timeout=5)
         self._threads = []
@@ -236,73 +236,75 @@ class Imu400:
             pass                             # the port is gone; self.error says why
         tail = self._decoder.flush()         # the stream has ended: decide the pending bytes
         if len(tail) and self.error is None:
-            self._deliver(ImuChunk(b"", tail, time.monotonic(), time.time()))
-
-    def clock_model(self) -> ClockModel:
-        """Fit t = offset + tick * counter over the last stream, in `clock` seconds.
-
-        Uses the last packet of each read: its receive time bounds its emission most tightly.
-        The counter must advance fewer than 2^15 ticks between packets (poll faster than ~0.25 Hz)."""
-        if not self._counters:
-            raise ImuError(f"{self.port}: no streamed samples to fit a clock model to")
-        lens = np.array([len(c) for c in self._counters])
-        unwrapped = unwrap_counter(np.concatenate(self._counters))
-        last = np.cumsum(lens) - 1
-        t_s = np.array([self.clock.from_monotonic(t) for t in self._chunk_t_mono])
-        return fit_clock_model(unwrapped[last], t_s)
+            self._deliver(ImuChunk(b"", tail, self.clock.now(), time.time()))
 
     # ---------------------------------------------------------------- threads
-    def _reader(self):
-        ser, last_rx = self._ser, time.monotonic()
+    def _reader(self, part):
+        ser, clock = self._ser, self.clock
+        with part:
+            try:
+                self._read_loop(ser, clock)
+            finally:
+                self._reader_done.set()
+
+    def _read_loop(self, ser, clock):
+        last_rx = clock.now()
         drain_start = None
         while not self._stop_read.is_set():
+            if self._draining.is_set():
+                deadline = last_rx + self.quiet_s
+            elif self.stream_mode == "continuous":
+                deadline = last_rx + self.link_timeout_s
+            elif self._unanswered_since is not None:
+                deadline = self._unanswered_since + self.link_timeout_s
+            else:
+                deadline = None
             try:
-                data = ser.read(ser.in_waiting or 1)
-                if data:
-                    more = ser.in_waiting
-                    if more:
-                        data += ser.read(more)
+                with clock.waiting(deadline):
+                    data = self._recv(ser.in_waiting or 1)
+                    if data and ser.in_waiting:
+                        data += self._recv(ser.in_waiting)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return
-            t_mono, t_utc = time.monotonic(), time.time()
+            now, t_utc = clock.now(), time.time()
             if data:
-                last_rx = t_mono
+                last_rx = now
                 self._unanswered_since = None
                 samples = self._decoder.feed(data)
-                if len(samples):
-                    self._counters.append(samples.counter)
-                    self._chunk_t_mono.append(t_mono)
-                if not self._deliver(ImuChunk(data, samples, t_mono, t_utc)):
+                if not self._deliver(ImuChunk(data, samples, now, t_utc)):
                     return
+                continue
             if self._draining.is_set():
-                drain_start = drain_start or t_mono
-                if t_mono - last_rx >= self.quiet_s or t_mono - drain_start > _DRAIN_MAX_S:
+                drain_start = drain_start if drain_start is not None else now
+                if now - last_rx >= self.quiet_s or now - drain_start > _DRAIN_MAX_S:
                     return
-            elif t_mono - last_rx > self._link_timeout_eff_s:
-                self._lose(f"no data for {self._link_timeout_eff_s:g} s while streaming")
+            elif self.stream_mode == "continuous" and now - last_rx > self.link_timeout_s:
+                self._lose(f"no data for {self.link_timeout_s:g} s while streaming")
                 return
             elif self._unanswered_since is not None and \
-                    t_mono - self._unanswered_since > self.link_timeout_s:
+                    now - self._unanswered_since > self.link_timeout_s:
                 self._lose(f"no reply to 'G' within {self.link_timeout_s:g} s")
                 return
 
-    def _poller(self, period_s: float):
-        clock, next_t = self.clock, self.clock.now()
-        while not self._stop_poll.is_set() and self.error is None:
-            try:
-                if self._unanswered_since is None:   # before the write: a fast reply clears it
-                    self._unanswered_since = time.monotonic()
-                self._ser.write(COMMANDS["get"])
-            except Exception as e:
-                self._lose(f"write failed ({e})")
-                return
-            next_t += period_s
-            delay_wall = (next_t - clock.now()) / clock.speed
-            if delay_wall < -1.0:            # far behind (machine busy): resume cadence from now
-                next_t = clock.now()
-            elif delay_wall > 0:
-                self._stop_poll.wait(delay_wall)
+    def _poller(self, part, period_s: float):
+        clock = self.clock
+        with part:
+            next_t = clock.now()
+            while not self._stop_poll.is_set() and self.error is None:
+                try:
+                    if self._unanswered_since is None:   # before the write: a fast reply clears it
+                        self._unanswered_since = clock.now()
+                    self._send(COMMANDS["get"])
+                except Exception as e:
+                    self._lose(f"write failed ({e})")
+                    return
+                next_t += period_s
+                delay = next_t - clock.now()
+                if delay < -1.0:                 # far behind (machine busy): cadence from now
+                    next_t = clock.now()
+                elif delay > 0:
+                    clock.wait(self._stop_poll, delay)
 
     def _deliver(self, chunk: ImuChunk) -> bool:
         try:
@@ -333,9 +335,24 @@ class Imu400:
         if self._streaming:
             raise ImuError(f"{self.port}: streaming; call stop_stream() first")
 
+    def _send(self, data: bytes) -> None:
+        self.clock.note_io("imu", tx=len(data))
+        self._ser.write(data)
+
+    def _recv(self, n: int) -> bytes:
+        data = self._ser.read(n)
+        if data:
+            self.clock.note_io("imu", rx=len(data))
+        return data
+
+    def _discard_input(self) -> int:
+        """Drop what the port holds (counted: in virtual time those bytes were delivered)."""
+        n = self._ser.in_waiting
+        return len(self._recv(n)) if n else 0
+
     def _write(self, cmd: bytes):
         try:
-            self._ser.write(cmd)
+            self._send(cmd)
         except (serial.SerialException, OSError) as e:
             raise ImuError(f"{self.port}: cannot send {_show(cmd)} ({e})") from e
 
@@ -346,7 +363,7 @@ class Imu400:
         self._ser.timeout = self.quiet_s / 4
         try:
             while time.monotonic() < end:
-                data = self._ser.read(self._ser.in_waiting or 1)
+                data = self._recv(self._ser.in_waiting or 1)
                 if data:
                     n += len(data)
                     quiet_since = time.monotonic()
@@ -366,7 +383,7 @@ class Imu400:
         expected = expected or _show(expect)
         ser = self._ser
         try:
-            ser.reset_input_buffer()
+            self._discard_input()
             self._write(cmd)
             reply = bytearray()
             deadline = time.monotonic() + self.timeout_s
@@ -375,11 +392,11 @@ class Imu400:
                 if left <= 0:
                     break
                 ser.timeout = left
-                reply += ser.read(n_reply - len(reply))
+                reply += self._recv(n_reply - len(reply))
             if read_until_quiet and reply:
                 ser.timeout = self.quiet_s
                 while True:
-                    more = ser.read(ser.in_waiting or 1)
+                    more = self._recv(ser.in_waiting or 1)
                     if not more:
                         break
                     reply += more

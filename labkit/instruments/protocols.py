@@ -1,19 +1,20 @@
-"""Small device contracts that the real drivers and the simulated instruments both satisfy.
-
-A simulated and a real instrument differ only in the address they open: the IMU driver opens a
-serial port (a pseudo-terminal for the simulator), the table driver a VISA resource (a TCP socket on
-127.0.0.1 for the simulator).
+"""Small device contracts that the real drivers, the in-process fakes (labkit.testing) and the
+engine all agree on. A simulated and a real instrument differ only in the address they open: the
+IMU driver opens a serial port (a pseudo-terminal for the simulator), the table driver a VISA
+resource (a TCP socket on 127.0.0.1 for the simulator).
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from labkit.core.axes import AXES  # noqa: F401
+from labkit.core.axes import AXES, AxisName  # noqa: F401  (axis order of every per-axis record)
 
 
+# ---------------------------------------------------------------------------- IMU
 
 @dataclass
 class ImuSamples:
@@ -34,8 +35,8 @@ class ImuChunk:
 
     raw: bytes                   # unchanged, including garbage and bad packets
     samples: ImuSamples
-    t_mono_s: float              # host time.monotonic() when the chunk was read
-    t_utc_s: float               # host time.time() at the same instant
+    t_s: float                   # run clock when the bytes were read (receive time)
+    t_utc_s: float               # host UTC at the same instant
 
 
 @dataclass
@@ -45,7 +46,7 @@ class StreamStats:
     skipped_bytes: int = 0       # bytes discarded while searching for a valid packet
 
 
-@dataclass
+@dataclass(frozen=True)
 class ImuIdentity:
     serial: int
     firmware: str
@@ -54,19 +55,66 @@ class ImuIdentity:
 class Imu(Protocol):
     port: str
     stats: StreamStats
+    error: Exception | None      # set by the stream when the link is lost or the consumer fails
 
     def open(self) -> None: ...
     def close(self) -> None: ...
     def identify(self) -> ImuIdentity: ...
+    def set_scaled(self) -> None: ...
     def start_stream(self, on_chunk: Callable[[ImuChunk], None], mode: str = "continuous",
                      rate_hz: float | None = None) -> None: ...
     def stop_stream(self) -> None: ...
 
 
-@dataclass
+# ---------------------------------------------------------------------------- table
+
+@dataclass(frozen=True)
 class TableState:
     position_deg: dict = field(default_factory=dict)   # axis name -> degrees
     rate_dps: dict = field(default_factory=dict)       # axis name -> deg/s
+
+
+@dataclass(frozen=True)
+class AxisState:
+    mode: str                    # off, position, rate, synthesis, abort, ... (lower case)
+    interlock: str               # close, open, fault
+
+    @property
+    def safe(self) -> bool:
+        """Off (or braking to a stop with the servo open) and not powered."""
+        return self.interlock in ("open", "fault") and self.mode in ("off", "abort")
+
+
+@dataclass(frozen=True)
+class SafeStopReport:
+    """What a safe stop did and what the controller said afterwards, axis by axis."""
+
+    lines: tuple[tuple[str, str], ...]            # (line, "ok" or the error), in order sent
+    states: dict                                  # axis -> AxisState read back (missing: unknown)
+    attempts: int
+
+    @property
+    def confirmed(self) -> bool:
+        return set(self.states) == set(AXES) and all(s.safe for s in self.states.values())
+
+    def unsafe_axes(self) -> list[str]:
+        out = []
+        for a in AXES:
+            s = self.states.get(a)
+            if s is None:
+                out.append(f"{a} axis state unknown (no read-back)")
+            elif not s.safe:
+                out.append(f"{a} axis mode {s.mode}, interlock {s.interlock}")
+        return out
+
+    def summary(self) -> str:
+        if self.confirmed:
+            return "all axes off, interlocks open"
+        return "; ".join(self.unsafe_axes())
+
+
+class Cancelled(Exception):
+    """A wait ended early because the engine was asked to stop."""
 
 
 class Table(Protocol):
@@ -75,11 +123,17 @@ class Table(Protocol):
     def open(self) -> None: ...
     def close(self) -> None: ...
     def identify(self) -> str: ...
-    def servo(self, axes: Sequence[str], on: bool) -> None: ...
-    def move_to(self, position_deg: dict) -> None: ...
-    def set_rate(self, axis: str, rate_dps: float) -> None: ...
-    def stop(self, axes: Sequence[str] | None = None) -> None: ...
+    def query_axes(self) -> list[int]: ...
+    def send(self, lines: Sequence[str]) -> None: ...
+    def query(self, line: str) -> str: ...
     def read(self) -> TableState: ...
-    def wait_in_position(self, axes: Sequence[str] | None = None, timeout_s: float = 60.0) -> None: ...
-    def wait_rate_steady(self, axis: str, rate_dps: float, timeout_s: float = 60.0) -> None: ...
-    def safe_stop(self) -> list[str]: ...
+    def axis_states(self) -> dict: ...
+    def interlock_state(self, axis: str) -> str: ...
+    def wait_in_position(self, axes: Sequence[str], timeout_s: float,
+                         cancel: threading.Event | None = None) -> None: ...
+    def wait_rate_steady(self, axis: str, rate_dps: float, timeout_s: float,
+                         tol_dps: float | None = None, settle_s: float = 1.0,
+                         cancel: threading.Event | None = None) -> None: ...
+    def wait_at_rest(self, axes: Sequence[str], timeout_s: float,
+                     cancel: threading.Event | None = None) -> None: ...
+    def safe_stop(self, lines: Sequence[str] | None = None) -> SafeStopReport: ...

@@ -1,39 +1,50 @@
-"""Checks a procedure can ask for between steps: data quality and table state."""
+"""Checks a procedure can ask for between steps: data quality of the last record, table state."""
 from __future__ import annotations
 
 import numpy as np
 
 from labkit.core.axes import AXES
+from labkit.procedure.steps import CheckStep
 
 
-def run_check(engine, step, packet_loss_max=None, temperature_min_c=None,
-              temperature_max_c=None, rate_steady=None, **_ignored) -> tuple[bool, str]:
+def run_check(engine, step: CheckStep) -> tuple[bool, str]:
     results = []
-    if packet_loss_max is not None:
-        results.append(_packet_loss(engine, packet_loss_max))
-    if temperature_min_c is not None or temperature_max_c is not None:
-        results.append(_temperature(engine, temperature_min_c, temperature_max_c))
-    if rate_steady is not None:
-        results.append(_rate_steady(engine, step, **rate_steady))
+    if step.packet_loss_max is not None:
+        results.append(_packet_loss(engine, step.packet_loss_max))
+    if step.timing_faults_max is not None:
+        results.append(_timing(engine, step.timing_faults_max))
+    if step.temperature_min_c is not None or step.temperature_max_c is not None:
+        results.append(_temperature(engine, step.temperature_min_c, step.temperature_max_c))
+    if step.rate_steady_axis is not None:
+        results.append(_rate_steady(engine, step))
     ok = all(r[0] for r in results)
     return ok, "; ".join(r[1] for r in results)
 
 
-def _packet_loss(engine, limit):
-    segs = [s for s in engine.segments if s["kind"] != "warmup"] or engine.segments
-    if not segs:
+def _last_record(engine):
+    segs = [s for s in engine.segments if s.kind != "warmup"] or engine.segments
+    return segs[-1] if segs else None
+
+
+def _packet_loss(engine, limit: float) -> tuple[bool, str]:
+    seg = _last_record(engine)
+    if seg is None:
         return False, "packet loss: nothing recorded yet"
-    seg = segs[-1]
-    expected = (seg["t_end_s"] - seg["t_start_s"]) * engine.recorder_rate_hz()
-    stats = engine.imu.stats
-    bad = stats.bad_packets
-    loss = max(0.0, 1.0 - seg["n_samples"] / expected) if expected > 0 else 0.0
-    ok = loss <= limit
-    return ok, (f"packet loss in {seg['label']!r} {loss:.2%} (limit {limit:.2%}; "
-                f"{seg['n_samples']} of {expected:.0f} expected, {bad} bad packets so far)")
+    expected = seg.expected_samples
+    bad = engine.imu.stats.bad_packets
+    loss = max(0.0, 1.0 - seg.n_samples / expected) if expected > 0 else 0.0
+    return loss <= limit, (f"packet loss in {seg.label!r} {loss:.2%} (limit {limit:.2%}; "
+                           f"{seg.n_samples} of {expected:.0f} expected, {bad} bad packets so far)")
 
 
-def _temperature(engine, lo, hi):
+def _timing(engine, limit: int) -> tuple[bool, str]:
+    q = engine.recorder.timing
+    return q.faults <= limit, (f"timing faults {q.faults} (limit {limit}): {q.backward} backward, "
+                               f"{q.gaps} gaps, {q.duplicates} duplicates, longest interval "
+                               f"{1e3 * q.longest_interval_s:.1f} ms")
+
+
+def _temperature(engine, lo, hi) -> tuple[bool, str]:
     t = engine.recorder.last_temp_c
     if not np.isfinite(t):
         return False, "temperature: no IMU sample yet"
@@ -42,12 +53,13 @@ def _temperature(engine, lo, hi):
     return ok, f"IMU temperature {t:.1f} degC (band {band})"
 
 
-def _rate_steady(engine, step, axis, tolerance_dps):
-    want = float((step.reference or {}).get("rate_dps", {}).get(axis, 0.0))
+def _rate_steady(engine, step: CheckStep) -> tuple[bool, str]:
+    axis, tol = step.rate_steady_axis, step.rate_steady_tolerance_dps
+    want = step.reference.rate_of(axis) if step.reference is not None else 0.0
     _, _, recent = engine.poller.history.last(10)
     if not len(recent):
         return False, f"{axis} rate: no telemetry yet"
     rates = recent[:, AXES.index(axis)]
     err = float(np.max(np.abs(rates - want)))
-    return err <= tolerance_dps, (f"{axis} rate {rates.mean():.4f} deg/s, worst deviation "
-                                  f"{err:.4f} from {want:g} (tolerance {tolerance_dps:g})")
+    return err <= tol, (f"{axis} rate {rates.mean():.4f} deg/s, worst deviation {err:.4f} from "
+                        f"{want:g} (tolerance {tol:g})")

@@ -1,70 +1,102 @@
-"""Procedure + station -> plan: the checked, printable list of what a run will do.
+"""Procedure + station -> plan: the checked, printable list of exactly what a run will send.
 
 `compile_plan` validates the file (schema), then walks the steps tracking each axis's servo,
-mode, angle and rate, so that every demand is checked against the station's envelope and every
-record knows the table's reference motion. Choices made here (docs/procedures.md explains them):
+mode, angle and rate, so that every demand is checked against the station's envelope, every
+record knows the table's reference motion, and every axis with position limits provably stays
+inside them. Choices made here (docs/procedures.md explains them):
 - every motion step completes before the next one starts (the engine waits in position / for a
   steady rate), so durations add up; moves follow a trapezoidal profile at the station's limits;
+- each step has a worst case (`worst_s`): the engine's timeout for it. An axis with position
+  limits may turn only if its worst-case excursion stays inside them: the ramp, every step it
+  turns through at its worst-case duration, the time a stop takes to reach the controller, and
+  the braking distance at the off-mode deceleration;
+- the controller is told the station's limits before the first step and reads them back, so it
+  enforces them whatever is sent later;
 - positioning an axis that is in rate mode is an error: write `stop` first;
 - an angle never set by a position step is unknown: moves from it are timed for the longest
-  path (180 deg, or the far end of a limited axis) and a record needs every angle known;
+  path and a record needs every angle known;
 - a record (and a rate check) needs the IMU configured by an earlier `imu` step, and one
   procedure uses one IMU configuration;
 - motion while an axis's servo is off is an error, and the procedure must end with no axis
-  turning (`stop` or `servo: off`); the engine's safe stop still runs on every exit;
-- a rate on an axis with position limits needs `allow_limited_axis: true`, and the plan then
-  rejects the first step during which the axis would reach a limit.
+  turning (`stop` or `servo: off`); the engine's safe stop runs on every exit anyway.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 
-from labkit.core.errors import ConfigError, EnvelopeError
-from labkit.procedure import schema as sch
 from labkit.core.angles import wrap_deg
-from labkit.core.axes import AXES, check_envelope
+from labkit.core.axes import AXES, AxisName, check_envelope
+from labkit.core.errors import ConfigError, EnvelopeError
 from labkit.core.station import Station
 from labkit.core.yamlsrc import LoadedYaml
+from labkit.instruments import acl_commands as acl
+from labkit.instruments.imu400_codec import COMMANDS, PACKET_LEN
+from labkit.procedure import schema as sch
+from labkit.procedure.steps import (CheckStep, ImuStep, MoveStep, RateStep, RecordStep, Reference,
+                                    ServoStep, Step, StopStep, WaitStep, WarmupStep)
 
-def _acl():
-    """The pure ACL command builders (no I/O, nothing opened)."""
-    try:
-        from labkit.instruments import acl_commands as mod
-    except ImportError:                      # builders re-exported by the driver module
-        from labkit.instruments import acutrol as mod
-    return mod
-
-
-PACKET_BYTES = 18          # IMU400 scaled packet
 BITS_PER_BYTE_8N1 = 10
+# Worst cases. A profile the controller runs is exact; these margins cover a slow read-back, a
+# controller frame or two, and a busy host. Each is the engine's timeout for that step.
+MOTION_FACTOR = 1.5            # worst = 1.5 x the nominal profile time ...
+MOTION_MARGIN_S = 5.0          # ... + 5 s
+RATE_SETTLE_S = 1.0            # a rate is steady after staying within tolerance this long
+RATE_TOLERANCE_DPS = 0.01
+SEGMENT_TAIL_S = 1.0           # a record waits this long (clock time) for packets in flight
+IMU_SETUP_S = 2.0              # mode commands with their replies
+CHECK_S = 0.5
+STOP_LATENCY_S = 0.5           # from any fault to the safe-stop lines at the controller
+LIMIT_MODES_PROGRAMMED = ("P", "R", "O")   # position moves, rate ramps, braking in OFF
 
 
-@dataclass
-class PlanStep:
-    index: int
-    kind: str
-    params: dict
-    line: int
-    expected_duration_s: float
-    commands: list[str]
-    description: str
-    reference: dict = field(default_factory=dict)
+@dataclass(frozen=True)
+class Excursion:
+    """The worst-case angular range a limited axis can sweep while it turns."""
+
+    axis: AxisName
+    low_deg: float
+    high_deg: float
+    limit_low_deg: float
+    limit_high_deg: float
+    rate_line: int
 
 
-@dataclass
+@dataclass(frozen=True)
 class Plan:
     procedure_path: str
     procedure_text: str
     name: str
     station: Station
-    steps: list[PlanStep]
-    total_duration_s: float
-    imu_mode: str              # 'continuous' | 'polled' | 'none'
-    imu_rate_hz: float         # the native rate when the procedure never configures the IMU
+    steps: tuple[Step, ...]
+    imu_mode: str                      # 'continuous' | 'polled' | 'none'
+    imu_rate_hz: float                 # the native rate when the procedure never configures it
+    start_acl: tuple[str, ...]         # before the first step: control, format, limits
+    limit_checks: tuple[tuple[str, tuple[float, float]], ...]   # (query, (rate, accel)) to
+                                       # read back after the start lines; must match
+    safe_stop_acl: tuple[str, ...]     # on every exit, however the run ends
+    excursions: tuple[Excursion, ...] = ()
     description: str = ""
-    start_commands: list[str] = field(default_factory=list)   # sent before the first step
-    safe_stop_commands: list[str] = field(default_factory=list)  # sent on every exit
+
+    @property
+    def procedure_sha256(self) -> str:
+        return hashlib.sha256(self.procedure_text.encode("utf-8")).hexdigest()
+
+    @property
+    def total_duration_s(self) -> float:
+        return sum(s.expected_s for s in self.steps)
+
+    @property
+    def worst_duration_s(self) -> float:
+        return sum(s.worst_s for s in self.steps)
+
+    def command_lines(self) -> list[str]:
+        """Every ACL command line a completed run sends, in order (queries excluded)."""
+        out = list(self.start_acl)
+        for s in self.steps:
+            out += s.acl
+        return out + list(self.safe_stop_acl)
 
 
 def move_time_s(distance_deg: float, max_rate_dps: float, accel_dps2: float) -> float:
@@ -75,9 +107,42 @@ def move_time_s(distance_deg: float, max_rate_dps: float, accel_dps2: float) -> 
     return 2.0 * math.sqrt(d / accel_dps2)                     # triangle: d = a (t/2)^2
 
 
+def motion_worst_s(nominal_s: float) -> float:
+    return MOTION_FACTOR * nominal_s + MOTION_MARGIN_S
+
+
+def start_lines(station: Station) -> list[str]:
+    """Exclusive control, ASCII replies, latched faults cleared, every axis in OFF, then the
+    station's envelope into the controller's own limits."""
+    nums = [station.axis(a).number for a in AXES]
+    return acl.commands_start(nums) + limit_lines(station)
+
+
+def limit_lines(station: Station) -> list[str]:
+    out = []
+    for a in AXES:
+        lim = station.axis(a)
+        for mode in LIMIT_MODES_PROGRAMMED:
+            out += acl.commands_limits(lim.number, mode, lim.max_rate_dps, lim.max_accel_dps2)
+        if lim.limited:
+            out += acl.commands_position_limits(lim.number, lim.position_min_deg,
+                                                lim.position_max_deg)
+    return out
+
+
+def limit_checks(station: Station) -> list[tuple[str, tuple[float, float]]]:
+    """The read-back of the limits the start lines program: query and expected (rate, accel)."""
+    out = []
+    for a in AXES:
+        lim = station.axis(a)
+        out += [(acl.query_limits(lim.number, m), (lim.max_rate_dps, lim.max_accel_dps2))
+                for m in LIMIT_MODES_PROGRAMMED]
+    return out
+
+
 @dataclass
 class _Axis:
-    name: str
+    name: AxisName
     limited: bool
     servo: bool = False
     rate_mode: bool = False
@@ -85,21 +150,29 @@ class _Axis:
     rate_dps: float = 0.0
     rate_line: int = 0          # line and index of the rate step that set the present rate
     rate_index: int = 0
+    r_accel_dps2: float = 0.0   # the rate-mode acceleration limit the controller holds now
+    # worst-case reach while turning: the farthest the axis may be (both ways) at this point
+    reach_low_deg: float = 0.0
+    reach_high_deg: float = 0.0
+    swept_low_deg: float = math.inf
+    swept_high_deg: float = -math.inf
 
 
 class _Compiler:
     def __init__(self, proc: sch.Procedure, loaded: LoadedYaml, station: Station):
         self.proc, self.loaded, self.station = proc, loaded, station
-        self.axes = {a: _Axis(a, station.axis(a).limited) for a in AXES}
+        self.axes = {a: _Axis(a, station.axis(a).limited,
+                              r_accel_dps2=station.axis(a).max_accel_dps2) for a in AXES}
         self.configs = station.axis_configs()
         self.imu: tuple[str, float] | None = None
         self.imu_line = 0
         self.labels: dict[str, int] = {}
         self.last_record: str | None = None
-        self.steps: list[PlanStep] = []
+        self.steps: list[Step] = []
+        self.excursions: dict[AxisName, Excursion] = {}
         self.i = 0
 
-    # -- helpers
+    # -- helpers ------------------------------------------------------------------------------
     def err(self, path: tuple, message: str) -> ConfigError:
         return self.loaded.error(("steps", self.i) + path, message)
 
@@ -109,6 +182,11 @@ class _Compiler:
 
     def number(self, axis: str) -> int:
         return self.station.axis(axis).number
+
+    def base(self, description: str, expected_s: float, worst_s: float, acl_lines=(), imu=()):
+        return dict(index=self.i, line=self.line, description=description,
+                    expected_s=float(expected_s), worst_s=float(worst_s), acl=tuple(acl_lines),
+                    imu=tuple(imu))
 
     def envelope(self, path: tuple, axis: str, **demand) -> None:
         try:
@@ -121,82 +199,87 @@ class _Compiler:
             if not self.axes[a].servo:
                 raise self.err(path, f"the {a} axis servo is off: add `servo: on` before moving it")
 
-    def elapse(self, dt_s: float, what: str) -> None:
-        """Axes in rate mode advance during dt_s."""
+    def elapse(self, expected_s: float, worst_s: float, what: str, skip: _Axis | None = None) -> None:
+        """Axes in rate mode advance during a step."""
         for ax in self.axes.values():
-            if ax.rate_mode:
-                self.advance(ax, dt_s, ax.rate_dps, what)
+            if ax.rate_mode and ax is not skip:
+                self.advance(ax, expected_s, worst_s, ax.rate_dps, what)
 
-    def advance(self, ax: _Axis, dt_s: float, mean_rate_dps: float, what: str) -> None:
-        """Move a turning axis on; a limited axis must stay inside its limits."""
-        if ax.position_deg is None or dt_s <= 0:
+    def advance(self, ax: _Axis, expected_s: float, worst_s: float, mean_rate_dps: float,
+                what: str) -> None:
+        """Move a turning axis on; a limited axis must stay inside its limits even in the worst
+        case, including the stop that may come at any instant."""
+        if ax.position_deg is None or expected_s < 0:
             return
-        new = ax.position_deg + mean_rate_dps * dt_s
+        new = ax.position_deg + mean_rate_dps * expected_s
         if not ax.limited:
             ax.position_deg = wrap_deg(new)
             return
         lim = self.station.axis(ax.name)
-        if not lim.position_min_deg <= new <= lim.position_max_deg:
-            bound = lim.position_max_deg if new > lim.position_max_deg else lim.position_min_deg
-            t_hit = (bound - ax.position_deg) / mean_rate_dps
-            raise self.err((), f"the {ax.name} axis, turning at {ax.rate_dps:g} deg/s since line "
-                               f"{ax.rate_line}, reaches its limit {bound:g} deg {t_hit:.1f} s "
-                               f"into this {what}")
         ax.position_deg = new
+        # worst case: the step runs its full worst time at the axis's present rate
+        travel = abs(ax.rate_dps) * worst_s
+        ax.reach_low_deg = ax.reach_low_deg - (travel if ax.rate_dps < 0 else 0.0)
+        ax.reach_high_deg = ax.reach_high_deg + (travel if ax.rate_dps > 0 else 0.0)
+        brake = abs(ax.rate_dps) * STOP_LATENCY_S + ax.rate_dps ** 2 / (2.0 * lim.max_accel_dps2)
+        low = ax.reach_low_deg - (brake if ax.rate_dps < 0 else 0.0)
+        high = ax.reach_high_deg + (brake if ax.rate_dps > 0 else 0.0)
+        ax.swept_low_deg, ax.swept_high_deg = min(ax.swept_low_deg, low), max(ax.swept_high_deg, high)
+        self.excursions[ax.name] = Excursion(ax.name, ax.swept_low_deg, ax.swept_high_deg,
+                                             lim.position_min_deg, lim.position_max_deg,
+                                             ax.rate_line)
+        if low < lim.position_min_deg or high > lim.position_max_deg:
+            bound = lim.position_max_deg if high > lim.position_max_deg else lim.position_min_deg
+            far = high if high > lim.position_max_deg else low
+            raise self.err((), f"the {ax.name} axis, turning at {ax.rate_dps:g} deg/s since line "
+                               f"{ax.rate_line}, could reach {far:.1f} deg during this {what} in "
+                               f"the worst case (every wait and timeout at its longest, "
+                               f"{STOP_LATENCY_S:g} s to stop and "
+                               f"{ax.rate_dps ** 2 / (2.0 * lim.max_accel_dps2):.2f} deg of "
+                               f"braking), beyond its limit {bound:g} deg")
 
-    def reference(self, need_known: bool) -> dict:
+    def reference(self, need_known: bool) -> Reference:
         unknown = [a for a in AXES if self.axes[a].position_deg is None]
         if need_known and unknown:
             raise self.err((), f"the {', '.join(unknown)} angle is not known: add a position step "
                                f"before recording (the record needs the table's reference attitude)")
-        rates = {a: (self.axes[a].rate_dps if self.axes[a].rate_mode else 0.0) for a in AXES}
-        # attitude_deg names only the axes whose angle is known (all of them for a record).
-        return {"kind": "rate" if any(rates.values()) else "static",
-                "attitude_deg": {a: self.axes[a].position_deg for a in AXES
-                                 if self.axes[a].position_deg is not None},
-                "rate_dps": rates}
+        rates = tuple((self.axes[a].rate_dps if self.axes[a].rate_mode else 0.0) for a in AXES)
+        return Reference("rate" if any(rates) else "static",
+                         tuple(self.axes[a].position_deg for a in AXES), rates)
 
-    def acl(self, lines) -> list[str]:
-        return [f"ACL {c}" for c in lines]
-
-    def add(self, kind, params, duration_s, commands, description, reference=None) -> None:
-        self.steps.append(PlanStep(self.i, kind, params, self.line, float(duration_s),
-                                   list(commands), description, reference or {}))
-
-    # -- steps
+    # -- steps --------------------------------------------------------------------------------
     def servo(self, p: sch.ServoParams) -> None:
-        acl = _acl()
-        axes = list(AXES) if p.axes == "all" else list(dict.fromkeys(p.axes))
+        axes = tuple(AXES) if p.axes == "all" else tuple(dict.fromkeys(p.axes))
         nums = [self.number(a) for a in axes]
-        cmds: list[str] = []
-        duration = 0.0
         if p.state:
-            cmds += acl.commands_servo(nums, True)
+            brake = 0.0
             for a in axes:
                 self.axes[a].servo = True
         else:
-            duration = self.brake(axes)
-            cmds += acl.commands_servo(nums, False)
+            brake = self.brake(axes)
             for a in axes:
                 self.axes[a].servo = False
-        self.add("servo", {"axes": axes, "on": p.state}, duration, self.acl(cmds),
-                 f"servo {'on' if p.state else 'off'}: {', '.join(axes)}")
+        self.steps.append(ServoStep(
+            **self.base(f"servo {'on' if p.state else 'off'}: {', '.join(axes)}", brake,
+                        motion_worst_s(brake), acl.commands_servo(nums, p.state)),
+            axes=axes, on=p.state))
 
     def brake(self, axes) -> float:
         """Bring turning axes to rest at their acceleration limit; they end holding position."""
         dt = 0.0
-        for a in axes:
-            ax = self.axes[a]
+        stopping = [self.axes[a] for a in axes if self.axes[a].rate_mode]
+        for ax in stopping:
+            dt = max(dt, abs(ax.rate_dps) / self.station.axis(ax.name).max_accel_dps2)
+        for ax in stopping:
+            t = abs(ax.rate_dps) / self.station.axis(ax.name).max_accel_dps2
+            self.advance(ax, t, motion_worst_s(t), ax.rate_dps / 2.0, "stop")
+            ax.rate_mode, ax.rate_dps = False, 0.0
+        for ax in self.axes.values():      # axes not stopped here keep turning meanwhile
             if ax.rate_mode:
-                t = abs(ax.rate_dps) / self.station.axis(a).max_accel_dps2
-                self.advance(ax, t, ax.rate_dps / 2.0, "stop")
-                ax.rate_mode, ax.rate_dps = False, 0.0
-                dt = max(dt, t)
-        self.elapse(dt, "stop")               # axes not stopped here keep turning meanwhile
+                self.advance(ax, dt, motion_worst_s(dt), ax.rate_dps, "stop")
         return dt
 
     def position(self, p: sch.PositionParams) -> None:
-        acl = _acl()
         targets = p.targets_deg()
         for a, deg in targets.items():
             path = ("position", f"{a}_deg")
@@ -216,17 +299,18 @@ class _Compiler:
             else:
                 dist = deg - ax.position_deg if ax.limited else wrap_deg(deg - ax.position_deg)
             duration = max(duration, move_time_s(dist, lim.max_rate_dps, lim.max_accel_dps2))
-        self.elapse(duration, "move")
+        self.elapse(duration, motion_worst_s(duration), "move")
         for a, deg in targets.items():
             self.axes[a].position_deg = deg if self.axes[a].limited else wrap_deg(deg)
-        cmds = acl.commands_move_to({self.number(a): d for a, d in targets.items()})
         desc = "move " + ", ".join(f"{a} to {d:g} deg" for a, d in targets.items())
         if notes:
             desc += f" (start angle of {', '.join(notes)} unknown: timed for the longest path)"
-        self.add("position", {"position_deg": dict(targets)}, duration, self.acl(cmds), desc)
+        self.steps.append(MoveStep(
+            **self.base(desc, duration, motion_worst_s(duration),
+                        acl.commands_move_to({self.number(a): d for a, d in targets.items()})),
+            targets_deg=tuple(targets.items())))
 
     def rate(self, p: sch.RateParams) -> None:
-        acl = _acl()
         a, ax, lim = p.axis, self.axes[p.axis], self.station.axis(p.axis)
         self.need_servo(("rate", "axis"), [a])
         if ax.limited and not p.allow_limited_axis:
@@ -236,51 +320,67 @@ class _Compiler:
         if p.rate_dps == 0:
             raise self.err(("rate", "rate_dps"), "a zero rate leaves the axis unlocked: use `stop`")
         self.envelope(("rate", "rate_dps"), a, rate_dps=p.rate_dps)
-        accel = p.accel_dps2 if p.accel_dps2 is not None else lim.max_accel_dps2
         if p.accel_dps2 is not None:
             self.envelope(("rate", "accel_dps2"), a, accel_dps2=p.accel_dps2)
+        accel = p.accel_dps2 if p.accel_dps2 is not None else lim.max_accel_dps2
         if ax.limited and ax.position_deg is None:
             raise self.err(("rate", "axis"), f"the {a} axis has position limits and its angle is not "
                                              "known: add a position step first")
         v0 = ax.rate_dps if ax.rate_mode else 0.0
         ramp_s = abs(p.rate_dps - v0) / accel
-        for o in self.axes.values():      # other turning axes keep turning during the ramp
-            if o.rate_mode and o is not ax:
-                self.advance(o, ramp_s, o.rate_dps, "ramp")
-        ax.rate_mode, ax.rate_dps = True, p.rate_dps
-        ax.rate_line, ax.rate_index = self.line, self.i
-        self.advance(ax, ramp_s, (v0 + p.rate_dps) / 2.0, "ramp")
-        cmds = acl.commands_rate(self.number(a), p.rate_dps)
-        if p.accel_dps2 is not None:      # the rate-mode profiler limit for this ramp
-            cmds = acl.commands_limits(self.number(a), "R", lim.max_rate_dps, accel) + cmds
+        worst = motion_worst_s(ramp_s) + RATE_SETTLE_S
+        lines: list[str] = []
+        if not math.isclose(accel, ax.r_accel_dps2):
+            # the rate-mode profiler limit for this ramp (and until another rate step resets it)
+            lines += acl.commands_limits(lim.number, "R", lim.max_rate_dps, accel)
+            ax.r_accel_dps2 = accel
+        lines += acl.commands_rate(lim.number, p.rate_dps)
+        self.elapse(ramp_s + RATE_SETTLE_S, worst, "ramp", skip=ax)
+        if not ax.rate_mode and ax.limited:
+            ax.reach_low_deg = ax.reach_high_deg = ax.position_deg
+        # this axis: the ramp at the mean rate, then the settle time at the new rate; the worst
+        # case is the new rate (the larger in magnitude, or v0) for the whole worst time
+        ax.rate_mode, ax.rate_line, ax.rate_index = True, self.line, self.i
+        ax.rate_dps = p.rate_dps if abs(p.rate_dps) >= abs(v0) else v0
+        self.advance(ax, ramp_s, worst, (v0 + p.rate_dps) / 2.0, "ramp")
+        ax.rate_dps = p.rate_dps
+        if ax.position_deg is not None:
+            ax.position_deg = (ax.position_deg + p.rate_dps * RATE_SETTLE_S)
+            if not ax.limited:
+                ax.position_deg = wrap_deg(ax.position_deg)
         desc = (f"turn {a} at {p.rate_dps:g} deg/s (ramp {ramp_s:.2f} s at {accel:g} deg/s^2"
-                f"{', station limit' if p.accel_dps2 is None else ''})")
-        self.add("rate", {"axis": a, "rate_dps": p.rate_dps, "accel_dps2": p.accel_dps2},
-                 ramp_s, self.acl(cmds), desc)
+                f"{', station limit' if p.accel_dps2 is None else ''}; steady within "
+                f"{RATE_TOLERANCE_DPS:g} deg/s for {RATE_SETTLE_S:g} s)")
+        self.steps.append(RateStep(**self.base(desc, ramp_s + RATE_SETTLE_S, worst, lines),
+                                   axis=a, rate_dps=p.rate_dps, accel_dps2=accel,
+                                   tolerance_dps=RATE_TOLERANCE_DPS, settle_s=RATE_SETTLE_S))
 
     def stop(self, p: sch.StopParams) -> None:
-        acl = _acl()
-        axes = list(AXES) if p.axes == "all" else list(dict.fromkeys(p.axes))
+        axes = tuple(AXES) if p.axes == "all" else tuple(dict.fromkeys(p.axes))
         duration = self.brake(axes)
-        cmds = acl.commands_stop([self.number(a) for a in axes])
-        self.add("stop", {"axes": axes}, duration, self.acl(cmds),
-                 f"stop {', '.join(axes)} (zero rate, hold position)")
+        self.steps.append(StopStep(
+            **self.base(f"stop {', '.join(axes)} (zero rate, hold position)", duration,
+                        motion_worst_s(duration), acl.commands_stop([self.number(a) for a in axes])),
+            axes=axes))
 
     def wait(self, p: sch.WaitParams) -> None:
-        self.elapse(p.duration_s, "wait")
-        self.add("wait", {"duration_s": p.duration_s, "reason": p.reason}, p.duration_s, [],
-                 f"wait {p.duration_s:g} s" + (f": {p.reason}" if p.reason else ""))
+        self.elapse(p.duration_s, p.duration_s + SEGMENT_TAIL_S, "wait")
+        self.steps.append(WaitStep(
+            **self.base(f"wait {p.duration_s:g} s" + (f": {p.reason}" if p.reason else ""),
+                        p.duration_s, p.duration_s + SEGMENT_TAIL_S),
+            duration_s=p.duration_s, reason=p.reason))
 
     def warmup(self, p: sch.WarmupParams) -> None:
         ref = self.reference(need_known=False)
-        self.elapse(p.duration_s, "warm-up")
-        self.add("warmup", {"duration_s": p.duration_s}, p.duration_s, [],
-                 f"IMU warm-up {p.duration_s:g} s", ref)
+        self.elapse(p.duration_s, p.duration_s + SEGMENT_TAIL_S, "warm-up")
+        self.steps.append(WarmupStep(
+            **self.base(f"IMU warm-up {p.duration_s:g} s", p.duration_s,
+                        p.duration_s + SEGMENT_TAIL_S),
+            duration_s=p.duration_s, reference=ref))
 
     def imu_step(self, p: sch.ImuParams) -> None:
-        from labkit.instruments.imu400_codec import COMMANDS
         native = self.station.imu.native_rate_hz
-        wire_hz = self.station.imu.baudrate / BITS_PER_BYTE_8N1 / PACKET_BYTES
+        wire_hz = self.station.imu.baudrate / BITS_PER_BYTE_8N1 / PACKET_LEN
         if p.mode == "continuous":
             if p.rate_hz is not None and not math.isclose(p.rate_hz, native):
                 raise self.err(("imu", "rate_hz"), f"continuous mode runs at the unit's native "
@@ -300,14 +400,15 @@ class _Compiler:
                                      f"at line {self.imu_line}; one procedure records at one rate")
         if self.imu is None:
             self.imu, self.imu_line = (p.mode, rate), self.line
-        show = lambda k: f"IMU '{COMMANDS[k].decode('ascii')}' ({k})"   # noqa: E731
-        cmds = [show("scaled"), show("continuous" if p.mode == "continuous" else "polled")]
         desc = (f"IMU scaled, continuous at {rate:g} Hz (native rate)" if p.mode == "continuous"
                 else f"IMU scaled, polled at {rate:g} Hz")
-        self.add("imu", {"mode": p.mode, "rate_hz": rate}, 0.0, cmds, desc)
+        self.elapse(0.0, IMU_SETUP_S, "IMU set-up")
+        self.steps.append(ImuStep(**self.base(desc, 0.0, IMU_SETUP_S,
+                                              imu=("scaled", "continuous" if p.mode == "continuous"
+                                                   else "polled")),
+                                  mode=p.mode, rate_hz=rate))
 
     def record(self, p: sch.RecordParams) -> None:
-        from labkit.instruments.imu400_codec import COMMANDS
         if self.imu is None:
             raise self.err(("record",), "the IMU is not configured: add an `imu` step "
                                         "(e.g. imu: {mode: continuous}) before recording")
@@ -317,46 +418,51 @@ class _Compiler:
         ref = self.reference(need_known=True)
         self.labels[p.label] = self.line
         self.last_record = p.label
-        self.elapse(p.duration_s, "record")
+        self.elapse(p.duration_s, p.duration_s + SEGMENT_TAIL_S, "record")
         mode, rate = self.imu
         n = int(round(p.duration_s * rate))
-        cmds = ([f"IMU '{COMMANDS['get'].decode('ascii')}' (get) every {1000.0 / rate:.1f} ms, "
-                 f"{n} polls"] if mode == "polled" else [])
-        att = ", ".join(f"{v:g}" for v in ref["attitude_deg"].values())
-        motion = (f"table static at ({att}) deg" if ref["kind"] == "static" else
+        att = ", ".join(f"{v:g}" for v in ref.attitude_deg)
+        motion = (f"table static at ({att}) deg" if ref.kind == "static" else
                   f"table from ({att}) deg turning " + ", ".join(
-                      f"{a} {r:g} deg/s" for a, r in ref["rate_dps"].items() if r))
-        self.add("record", {"duration_s": p.duration_s, "label": p.label}, p.duration_s, cmds,
-                 f"record {p.label!r} for {p.duration_s:g} s at {rate:g} Hz (~{n} samples); {motion}",
-                 ref)
+                      f"{a} {r:g} deg/s" for a, r in zip(AXES, ref.rate_dps) if r))
+        polls = (f"; IMU '{COMMANDS['get'].decode('ascii')}' (get) every {1000.0 / rate:.1f} ms"
+                 if mode == "polled" else "")
+        self.steps.append(RecordStep(
+            **self.base(f"record {p.label!r} for {p.duration_s:g} s at {rate:g} Hz (~{n} samples); "
+                        f"{motion}{polls}", p.duration_s, p.duration_s + SEGMENT_TAIL_S),
+            duration_s=p.duration_s, label=p.label, reference=ref))
 
     def check(self, p: sch.CheckParams) -> None:
-        params: dict = {"packet_loss_max": p.packet_loss_max,
-                        "temperature_min_c": p.temperature_min_c,
-                        "temperature_max_c": p.temperature_max_c,
-                        "rate_steady": None, "applies_to": self.last_record}
         parts = []
-        on_record = (p.packet_loss_max, p.temperature_min_c, p.temperature_max_c)
+        on_record = (p.packet_loss_max, p.temperature_min_c, p.temperature_max_c,
+                     p.timing_faults_max)
         if any(v is not None for v in on_record) and self.last_record is None:
-            raise self.err(("check",), "packet loss and temperature are checked on the last "
-                                       "record: put this check after a `record` step")
+            raise self.err(("check",), "packet loss, timing and temperature are checked on the "
+                                       "last record: put this check after a `record` step")
         if p.packet_loss_max is not None:
             parts.append(f"packet loss <= {p.packet_loss_max:.3%}")
+        if p.timing_faults_max is not None:
+            parts.append(f"timing faults <= {p.timing_faults_max}")
         if p.temperature_min_c is not None or p.temperature_max_c is not None:
             lo = "" if p.temperature_min_c is None else f"{p.temperature_min_c:g} <= "
             hi = "" if p.temperature_max_c is None else f" <= {p.temperature_max_c:g}"
             parts.append(f"{lo}temperature{hi} degC")
+        axis = tol = None
         if p.rate_steady is not None:
             ax = self.axes[p.rate_steady.axis]
             if not ax.rate_mode:
                 raise self.err(("check", "rate_steady", "axis"),
                                f"the {ax.name} axis is not in rate mode here: nothing to check")
-            params["rate_steady"] = {"axis": ax.name, "tolerance_dps": p.rate_steady.tolerance_dps}
-            parts.append(f"{ax.name} rate {ax.rate_dps:g} +- {p.rate_steady.tolerance_dps:g} deg/s")
+            axis, tol = ax.name, p.rate_steady.tolerance_dps
+            parts.append(f"{ax.name} rate {ax.rate_dps:g} +- {tol:g} deg/s")
         where = f" of {self.last_record!r}" if any(v is not None for v in on_record) else ""
-        # The reference carries the commanded rates the rate check compares with.
-        self.add("check", params, 0.0, [], f"check{where}: " + "; ".join(parts),
-                 self.reference(need_known=False))
+        self.elapse(0.0, CHECK_S, "check")
+        self.steps.append(CheckStep(
+            **self.base(f"check{where}: " + "; ".join(parts), 0.0, CHECK_S),
+            applies_to=self.last_record, packet_loss_max=p.packet_loss_max,
+            timing_faults_max=p.timing_faults_max, temperature_min_c=p.temperature_min_c,
+            temperature_max_c=p.temperature_max_c, rate_steady_axis=axis,
+            rate_steady_tolerance_dps=tol, reference=self.reference(need_known=False)))
 
     def run(self) -> Plan:
         handlers = {"servo": self.servo, "position": self.position, "rate": self.rate,
@@ -373,13 +479,14 @@ class _Compiler:
                               "`stop: all` or `servo: off`")
         # Without an imu step nothing is recorded; the nominal rate keeps the recorder well defined.
         mode, rate = self.imu if self.imu else ("none", self.station.imu.native_rate_hz)
-        acl, nums = _acl(), [self.number(a) for a in AXES]
+        nums = [self.number(a) for a in AXES]
         return Plan(procedure_path=self.loaded.file, procedure_text=self.loaded.text,
                     name=self.proc.name, description=self.proc.description, station=self.station,
-                    steps=self.steps, total_duration_s=sum(s.expected_duration_s for s in self.steps),
-                    imu_mode=mode, imu_rate_hz=rate,
-                    start_commands=[f"ACL {c}" for c in acl.commands_start(nums)],
-                    safe_stop_commands=[f"ACL {c}" for c in acl.commands_safe_stop(nums)])
+                    steps=tuple(self.steps), imu_mode=mode, imu_rate_hz=rate,
+                    start_acl=tuple(start_lines(self.station)),
+                    limit_checks=tuple(limit_checks(self.station)),
+                    safe_stop_acl=tuple(acl.commands_safe_stop(nums)),
+                    excursions=tuple(self.excursions.values()))
 
 
 def compile_loaded(proc: sch.Procedure, loaded: LoadedYaml, station: Station) -> Plan:
@@ -397,7 +504,7 @@ def compile_plan_text(text: str, station: Station, file: str = "<procedure>") ->
     return compile_loaded(proc, loaded, station)
 
 
-def _fmt_duration(t_s: float) -> str:
+def fmt_duration(t_s: float) -> str:
     if t_s < 60:
         return f"{t_s:.1f} s"
     m, s = divmod(t_s, 60.0)
@@ -406,31 +513,40 @@ def _fmt_duration(t_s: float) -> str:
 
 
 def format_plan(plan: Plan) -> str:
-    """What `labkit check` prints: every step with its line, commands and expected duration."""
+    """What `labkit check` prints: every line the engine will send, step by step, with the
+    procedure line, the expected and worst-case duration and the limited axes' excursions."""
     st = plan.station
-    inst = []
-    inst.append("IMU simulator" if st.is_simulated_imu else f"IMU on {st.imu.port}")
-    inst.append("table simulator" if st.is_simulated_table else f"table at {st.table.resource}")
-    out = [f"procedure {plan.name} ({plan.procedure_path})"]
+    inst = ["IMU simulator" if st.is_simulated_imu else f"IMU on {st.imu.port}",
+            "table simulator" if st.is_simulated_table else f"table at {st.table.resource}"]
+    out = [f"procedure {plan.name} ({plan.procedure_path}, sha256 {plan.procedure_sha256[:12]})"]
     if plan.description:
         out.append(f"  {plan.description.strip()}")
     out.append(f"station {st.site.name} ({st.source_path or 'built-in'}): {', '.join(inst)}")
+    if st.table.physical_envelope is not None:
+        out.append("  note: the table's physical envelope comes from the station file "
+                   "(table.physical_envelope), not the 53M-2B's")
     out.append("IMU not used" if plan.imu_mode == "none"
                else f"IMU {plan.imu_mode} at {plan.imu_rate_hz:g} Hz")
     out.append("")
-    if plan.start_commands:
-        out.append("before the first step:")
-        out += [f"{'':>12}{c}" for c in plan.start_commands]
+    out.append("before the first step (the controller is told the station's limits and they are "
+               "read back):")
+    out += [f"{'':>12}ACL {c}" for c in plan.start_acl]
+    out += [f"{'':>12}ACL {q}   (read back: {r:g}, {a:g})" for q, (r, a) in plan.limit_checks]
     t = 0.0
     for s in plan.steps:
-        out.append(f"{s.index + 1:>3}. line {s.line:<4} t={_fmt_duration(t):>14}  {s.kind:<8} "
-                   f"{s.description}  [{s.expected_duration_s:.2f} s]")
-        out += [f"{'':>12}{c}" for c in s.commands]
-        t += s.expected_duration_s
-    if plan.safe_stop_commands:
-        out.append("on every exit, however the run ends (safe stop):")
-        out += [f"{'':>12}{c}" for c in plan.safe_stop_commands]
+        out.append(f"{s.index + 1:>3}. line {s.line:<4} t={fmt_duration(t):>14}  {s.kind:<8} "
+                   f"{s.description}  [{s.expected_s:.2f} s, at most {s.worst_s:.2f} s]")
+        out += [f"{'':>12}ACL {c}" for c in s.acl]
+        out += [f"{'':>12}IMU '{COMMANDS[c].decode('ascii')}' ({c})" for c in s.imu]
+        t += s.expected_s
+    for e in plan.excursions:
+        out.append(f"worst-case excursion of the {e.axis} axis (turning from line {e.rate_line}): "
+                   f"{e.low_deg:.1f} .. {e.high_deg:.1f} deg within its limits "
+                   f"{e.limit_low_deg:g} .. {e.limit_high_deg:g} deg")
+    out.append("on every exit, however the run ends (safe stop, then mode and interlock read back "
+               "on every axis):")
+    out += [f"{'':>12}ACL {c}" for c in plan.safe_stop_acl]
     out.append("")
-    out.append(f"total expected duration: {_fmt_duration(plan.total_duration_s)} "
-               f"({plan.total_duration_s:.1f} s)")
+    out.append(f"total expected duration: {fmt_duration(plan.total_duration_s)} "
+               f"({plan.total_duration_s:.1f} s); at most {fmt_duration(plan.worst_duration_s)}")
     return "\n".join(out)

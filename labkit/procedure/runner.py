@@ -1,40 +1,52 @@
-"""`labkit run`: from a procedure file to a closed session file, with the table safe at the end."""
+"""`labkit run`: from a procedure to a closed session, with the table safe at the end, read back.
+
+Order, so that a refusal costs nothing and nothing is ever left moving:
+1. everything that can be checked without an instrument (station, plan, disk, options);
+2. simulators (if any), then the instrument locks, before the first byte;
+3. the IMU identified (a wrong serial is refused before the table is even opened);
+4. the table opened and identified, the guardian started with a connection of its own;
+5. the session created, the engine run under signal handlers (SIGINT, SIGTERM, SIGHUP, SIGQUIT);
+6. the session closed with the end status, the safe stop's read-back and the data quality, then
+   the guardian dismissed, the locks released, and the record calibrated.
+"""
 from __future__ import annotations
 
 import getpass
-import math
+import json
 import os
 import secrets
 import shutil
+import signal
+import subprocess
+import sys
 import tempfile
+import threading
+import traceback as tb
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
 from labkit import __version__
-from labkit.core.errors import ConfigError, ImuError, LabkitError, SessionError
+from labkit.core.errors import ConfigError, ImuError, LabkitError, SessionError, TableError
+from labkit.core.status import (EXIT_NOT_COMPLETED, EXIT_OK, EXIT_TABLE_UNSAFE, EndStatus)
 from labkit.core.station import SIM
 
-# On the simulators the clock runs as fast as the message traffic allows: table telemetry and IMU
-# polls are round trips of a few hundred microseconds in Python, so about a thousand of them per
-# wall second is what a 2-core machine sustains next to everything else a run does.
-MAX_SIM_SPEED = 100.0
-ROUND_TRIPS_PER_WALL_S = 1000.0
-TELEMETRY_HZ = 12.5   # at least the 10 Hz a session promises, with margin for a busy machine
-# A silent IMU must stop the table within 0.5 s of procedure time: the driver's 1 s default
-# would not. At high simulator speed a wall-clock stall is many simulated seconds anyway, so
-# there the timeout grows (up to 1 s wall) rather than mistake a busy machine for a lost link.
+# Table telemetry: at least the 10 Hz a session promises. In virtual time it is exact; on wall
+# clocks a little margin covers a busy host.
+TELEMETRY_HZ_VIRTUAL = 10.0
+TELEMETRY_HZ_WALL = 12.5
+# A silent IMU must stop the table within 0.5 s: the driver's 1 s default would not.
 IMU_LINK_TIMEOUT_S = 0.25
 # Session size: about 120 bytes per IMU packet (row + raw bytes + read index), telemetry rows
 # of 56 bytes, and a fixed part (datasets, end record, one chunk of slack per dataset).
 SESSION_BYTES_PER_PACKET = 120.0
 SESSION_FIXED_BYTES = 1 << 20
-
-
-def default_sim_speed(plan) -> float:
-    """The fastest clock at which the simulators keep every sample on time."""
-    per_sim_s = TELEMETRY_HZ + (plan.imu_rate_hz if plan.imu_mode == "polled" else 0.0)
-    return min(MAX_SIM_SPEED, ROUND_TRIPS_PER_WALL_S / per_sim_s)
+SIGNAL_REASONS = {
+    signal.SIGINT: "operator interrupt (Ctrl-C)",
+    signal.SIGTERM: "SIGTERM: asked to terminate",
+    signal.SIGHUP: "SIGHUP: the controlling terminal closed or the login session hung up",
+    signal.SIGQUIT: "SIGQUIT: asked to quit",
+}
 
 
 @dataclass
@@ -59,7 +71,29 @@ class RunResult:
     status: str
     reason: str
     simulated: bool
+    table_safe: bool | None = None          # None: the run never owned the table
+    table_state: str = ""
+    found_live: str | None = None
+    quality: dict = field(default_factory=dict)
     calibration: object = None
+    calibration_error: str | None = None
+    error: str | None = None                # what went wrong after the table was owned
+    procedure: object = None
+
+    @property
+    def exit_code(self) -> int:
+        if self.table_safe is False:
+            return EXIT_TABLE_UNSAFE
+        return EXIT_OK if self.status == EndStatus.COMPLETED and not self.error else EXIT_NOT_COMPLETED
+
+
+@dataclass
+class Prepared:
+    station: object
+    plan: object
+    procedure: object
+    speed: float | None             # None: virtual time
+    out: Path
 
 
 def _apply_overrides(station, imu, table):
@@ -70,17 +104,18 @@ def _apply_overrides(station, imu, table):
     return station
 
 
-def resolve_speed(opts: RunOptions, any_real: bool, plan) -> float:
+def resolve_speed(opts: RunOptions, any_real: bool) -> float | None:
     if any_real:
         if opts.speed is not None and opts.speed != 1.0:
-            raise ConfigError("--speed", None, "speed",
-                              "time acceleration is only possible when every instrument is "
-                              "simulated; a real instrument runs in real time")
+            raise ConfigError("--speed", None, "", "time acceleration is only possible when every "
+                                                   "instrument is simulated; a real instrument "
+                                                   "runs in real time")
         return 1.0
-    speed = default_sim_speed(plan) if opts.speed is None else opts.speed
-    if not (speed > 0 and speed <= 10_000):
-        raise ConfigError("--speed", None, "speed", f"must be in (0, 10000], got {speed:g}")
-    return speed
+    if opts.speed is None:
+        return None
+    if not (opts.speed > 0 and opts.speed <= 10_000):
+        raise ConfigError("--speed", None, "", f"must be in (0, 10000], got {opts.speed:g}")
+    return float(opts.speed)
 
 
 def check_out_dir(out_dir: str) -> Path:
@@ -97,8 +132,8 @@ def check_out_dir(out_dir: str) -> Path:
 
 def estimated_session_bytes(plan) -> float:
     packets_per_s = plan.imu_rate_hz if plan.imu_mode != "none" else 0.0
-    per_s = packets_per_s * SESSION_BYTES_PER_PACKET + TELEMETRY_HZ * 56.0
-    return SESSION_FIXED_BYTES + plan.total_duration_s * per_s
+    per_s = packets_per_s * SESSION_BYTES_PER_PACKET + TELEMETRY_HZ_WALL * 56.0
+    return SESSION_FIXED_BYTES + plan.worst_duration_s * per_s
 
 
 def check_free_space(out: Path, plan) -> None:
@@ -110,14 +145,14 @@ def check_free_space(out: Path, plan) -> None:
         return                                  # unknown: the writer reports a full disk itself
     if free < need:
         raise LabkitError(f"not enough space for the session in {out}: {free / 1e6:.1f} MB free, "
-                          f"the procedure ({plan.total_duration_s:.0f} s) needs about "
+                          f"the procedure (at most {plan.worst_duration_s:.0f} s) needs about "
                           f"{need / 1e6:.1f} MB")
 
 
 SIM_FAULT_KEYS = {
     "corrupt_byte_rate": "imu", "drop_byte_rate": "imu", "link_loss_at_s": "imu",
     "close_port_at_s": "imu", "interlock_fault_at_s": "table", "velocity_trip_at_s": "table",
-    "axis": "table"}
+    "axis": "table", "refuse_stop": "table"}
 
 
 def parse_sim_faults(pairs) -> tuple[dict, dict]:
@@ -133,10 +168,10 @@ def parse_sim_faults(pairs) -> tuple[dict, dict]:
         if not dot:
             owner = SIM_FAULT_KEYS.get(name, "")
         if not sep or SIM_FAULT_KEYS.get(name) != owner:
-            raise ConfigError("--sim-fault", None, "sim-fault",
+            raise ConfigError("--sim-fault", None, "",
                               f"expected KEY=VALUE with KEY one of {', '.join(SIM_FAULT_KEYS)}, "
                               f"got {item!r}")
-        if name == "axis":
+        if name in ("axis", "refuse_stop"):
             out[owner][name] = value
         else:
             try:
@@ -149,6 +184,8 @@ def parse_sim_faults(pairs) -> tuple[dict, dict]:
 
 
 def check_sim_faults(imu: dict, table: dict) -> None:
+    import math
+
     from labkit.core.axes import AXES
 
     for name, v in {**imu, **table}.items():
@@ -159,91 +196,190 @@ def check_sim_faults(imu: dict, table: dict) -> None:
             if v not in AXES:
                 raise ConfigError("--sim-fault", None, name,
                                   f"expected one of {', '.join(AXES)}, got {v!r}")
+        elif name == "refuse_stop":
+            if v not in ("mode", "interlock", "both"):
+                raise ConfigError("--sim-fault", None, name,
+                                  f"expected mode, interlock or both, got {v!r}")
         elif not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ConfigError("--sim-fault", None, name, f"expected a finite number >= 0, got {v!r}")
         elif name.endswith("_rate") and not v < 1:
             raise ConfigError("--sim-fault", None, name, f"a per-byte probability is below 1, got {v!r}")
 
 
-def prepare(opts: RunOptions):
+def prepare(opts: RunOptions) -> Prepared:
     """Everything that can be checked without touching an instrument."""
-    from labkit.procedure.plan import compile_plan
     from labkit.core.station import load_station
+    from labkit.procedure.plan import compile_plan
+    from labkit.procedure.resolve import resolve_procedure
 
     station = _apply_overrides(load_station(opts.station), opts.imu, opts.table)
-    plan = compile_plan(opts.procedure, station)
+    proc = resolve_procedure(opts.procedure, station.procedures_dir)
+    plan = compile_plan(str(proc.path), station)
     any_real = not (station.is_simulated_imu and station.is_simulated_table)
-    speed = resolve_speed(opts, any_real, plan)
+    speed = resolve_speed(opts, any_real)
     check_sim_faults(opts.sim_imu_faults, opts.sim_table_faults)
     for faults, simulated, what in ((opts.sim_imu_faults, station.is_simulated_imu, "IMU"),
                                     (opts.sim_table_faults, station.is_simulated_table, "table")):
         if faults and not simulated:
-            raise ConfigError("--sim-fault", None, "sim-fault",
+            raise ConfigError("--sim-fault", None, "",
                               f"faults are injected into simulators only; the {what} is a real "
                               f"instrument")
     out = check_out_dir(opts.out_dir)
     check_free_space(out, plan)
-    return station, plan, speed, out
+    return Prepared(station, plan, proc, speed, out)
+
+
+class SignalGuard:
+    """SIGINT, SIGTERM, SIGHUP and SIGQUIT become stop requests (never an exception in the
+    middle of a command); before the engine exists they are remembered and refuse the start."""
+
+    def __init__(self):
+        self.engine = None
+        self.pending: tuple[str, int] | None = None
+        self._old: dict = {}
+        self._counts: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in SIGNAL_REASONS:
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+    def _handle(self, signum, frame):
+        n = self._counts[signum] = self._counts.get(signum, 0) + 1
+        reason = SIGNAL_REASONS.get(signum, f"signal {signum}")
+        if n > 1 and signum == signal.SIGINT:
+            reason += " twice: straight to the safe state"
+        if self.engine is not None:
+            self.engine.request_stop(reason, immediate=n > 1 or signum != signal.SIGINT)
+        else:
+            self.pending = (reason, n)
+        ui = getattr(self, "ui", None)
+        if ui is not None:
+            ui.signal(reason, first=n == 1, running=self.engine is not None)
+
+    def check(self) -> None:
+        if self.pending is not None and self.engine is None:
+            raise RunRefused(f"{self.pending[0]} before the run started; nothing was moved")
+
+
+class RunRefused(LabkitError):
+    """The run ended before it owned the table: nothing was sent to it."""
+
+
+def _open_clock(prep: Prepared, sims):
+    from labkit.core.clock import RealClock
+
+    if sims is not None:
+        return sims.make_clock()
+    return RealClock()
 
 
 def run(opts: RunOptions, ui) -> RunResult:
-    station, plan, speed, out = prepare(opts)
+    with SignalGuard() as guard:
+        guard.ui = ui
+        return _run(opts, ui, guard)
+
+
+def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
+    from labkit.instruments import locks
+
+    prep = prepare(opts)
+    station, plan = prep.station, prep.plan
     simulated = station.is_simulated_imu or station.is_simulated_table
     seed = opts.seed if opts.seed is not None else secrets.randbits(31)
-    sims = None
-    imu = table = writer = None
+    sims = clock = imu = table = writer = guardian = engine = None
+    held: list = []
+    result = RunResult(None, EndStatus.FAILED.value, "did not start", simulated,
+                       procedure=prep.procedure)
     try:
+        guard.check()
         if simulated:
             from labkit.sim.serve import SimConfig, start_subprocess
+            log_dir = prep.out / ".labkit"
+            log_dir.mkdir(exist_ok=True)
             sims = start_subprocess(SimConfig(
-                speed=speed, seed=seed, site=station.world_site(), framing=station.table.framing,
-                table_log_path=str(out / f".sim-table-{os.getpid()}.log"),
+                speed=prep.speed, seed=seed, site=station.site, framing=station.table.framing,
+                table_log_path=str(log_dir / f"sim-table-{os.getpid()}.log"),
                 mount_misalignment_deg=tuple(getattr(station.mounting.misalignment_deg, k)
                                              for k in "xyz"),
                 imu_faults=opts.sim_imu_faults, table_faults=opts.sim_table_faults))
-            clock = sims.clock
-            ui.banner_simulated(station, speed, sims)
-        else:
-            from labkit.core.clock import RealClock
-            clock = RealClock()
-        imu, table = _open_instruments(station, sims, clock)
-        table_idn = table.identify()
+        clock = _open_clock(prep, sims)
+        port = sims.imu_port if station.is_simulated_imu else station.imu.port
+        resource = sims.table_resource if station.is_simulated_table else station.table.resource
+        ui.banner(station, prep, sims)
+        holder = {"procedure": plan.name, "out": str(prep.out.resolve())}
+        held.append(locks.acquire("table", resource, holder))
+        held.append(locks.acquire("imu", port, holder))
+        guard.check()
+        imu = _open_imu(station, port, clock)
         ident = imu.identify()
+        unit_note = _unit_note(station, ident.serial)
         expected = station.imu.expected_serial
         if expected is not None and ident.serial != expected:
-            raise ImuError(f"{imu.port}: IMU serial {ident.serial} is not the station's "
-                           f"expected serial {expected}; nothing was moved")
-        writer, t0_s = _create_session(opts, station, plan, out, ident, table_idn, simulated,
-                                       sims, seed, speed, clock)
+            raise RunRefused(f"{port}: IMU serial {ident.serial} is not the station's expected "
+                             f"serial {expected}; nothing was sent to the table")
+        imu.unit = station.imu_unit(ident.serial)
+        table = _open_table(station, resource, clock)
+        table_idn = table.identify()
+        guard.check()
+        if station.table.guardian != "none":
+            guardian = Guardian.start(station, resource, plan, prep.out, sims, held)
+        writer, t0_s = _create_session(opts, station, prep, ident, table_idn, simulated, sims,
+                                       seed, clock, guardian, unit_note)
+        if guardian is not None:
+            guardian.tell_session(writer.path)
         from labkit.procedure.engine import Engine
-        engine = Engine(plan, imu, table, writer, clock, t0_s=t0_s, progress=ui.progress(plan),
-                        log=ui.log, telemetry_hz=TELEMETRY_HZ)
+        engine = Engine(plan, imu, table, writer, clock, t0_s=t0_s, ui=ui,
+                        telemetry_hz=TELEMETRY_HZ_VIRTUAL if clock.virtual else TELEMETRY_HZ_WALL)
+        guard.engine = engine
+        ui.attach(clock, t0_s)
+        if guardian is None:
+            engine.event("no guardian (station table.guardian: none): a killed run leaves the "
+                         "table as it is", "warning")
+        if unit_note:
+            engine.event(unit_note, "warning" if "default" in unit_note else "info")
+        if guard.pending is not None:
+            engine.request_stop(guard.pending[0], immediate=True)
         with ui.live():
             end = engine.run()
-        try:
-            _finish_session(writer, imu, end)
-        except Exception as e:  # a full disk surfaces here too: say so, without a traceback
-            why = " ".join(str(e).split())       # HDF5 messages span lines
-            err = SessionError(f"{writer.path}: writing the session failed ({why}); the run "
-                               f"ended '{end.status}' and the table was brought to its safe "
-                               f"state")
-            err.hdf5_write_failed = True
-            raise err from e
-        result = RunResult(writer.path, end.status, end.reason, simulated)
+        result = _finish(writer, engine, end, simulated, prep, sims)
+        if guardian is not None and result.table_safe:
+            guardian.dismiss()
+            guardian = None
+    except LabkitError as e:
+        if engine is None:
+            raise                                 # nothing was commanded: a plain refusal
+        result.error = str(e)
     finally:
-        if table is not None:
-            table.safe_stop()   # the engine already did; idempotent, and covers failures before it ran
-            _quiet(table.close)
-        if imu is not None:
-            _quiet(imu.close)
-        if writer is not None and not getattr(writer, "closed", False):
-            _quiet(lambda: writer.close("failed", "labkit stopped before the run ended"))
+        # A table never owned (refused before the engine) was sent nothing, not even a stop.
+        if engine is not None and not engine.shut_down:
+            rep = engine.shutdown()               # an error before the engine's own end
+            result.table_safe = rep.confirmed if rep is not None else None
+        for dev in (imu, table):
+            if dev is not None:
+                _quiet(dev.close)
+        if writer is not None and not writer.closed:
+            _quiet(lambda: writer.close("failed", result.error or "labkit stopped before the run ended"))
+        if guardian is not None:
+            if result.table_safe:
+                guardian.dismiss()
+            else:
+                guardian.release()                # stays, and stops the table once we are gone
+        if clock is not None and hasattr(clock, "close"):
+            _quiet(clock.close)
         if sims is not None:
             sims.stop()
-            if sims.table_log_path and Path(sims.table_log_path).exists() and writer is not None:
-                _keep_sim_log(sims.table_log_path, writer.path)
-    if opts.calibrate and result.status == "completed":
-        result.calibration = _calibrate(result.path, ui)
+        for lock in held:
+            lock.release()
+    if opts.calibrate and result.status == EndStatus.COMPLETED and result.table_safe \
+            and result.path is not None and not result.error:
+        result.calibration, result.calibration_error = _calibrate(result.path, ui)
     return result
 
 
@@ -254,57 +390,119 @@ def _quiet(fn):
         pass
 
 
-def _keep_sim_log(log_path, session_path):
-    """The table simulator's command log sits beside the session, for audits and tests."""
-    dest = Path(str(session_path)[:-3] + ".table-sim.log")
-    try:
-        os.replace(log_path, dest)
-    except OSError:
-        pass
+def _unit_note(station, serial: int) -> str | None:
+    if serial in station.imu.units:
+        return f"IMU SN {serial}: scaled-mode constants from the station's entry for this unit"
+    return (f"IMU SN {serial}: no units entry for this serial in the station; using 'default' "
+            "scaled-mode constants")
 
 
-def _open_instruments(station, sims, clock):
-    from labkit.instruments.acutrol import Acl3000
+def _open_imu(station, port, clock):
     from labkit.instruments.imu400 import Imu400
 
-    port = sims.imu_port if station.is_simulated_imu else station.imu.port
-    resource = sims.table_resource if station.is_simulated_table else station.table.resource
+    c = station.imu
+    imu = Imu400(port, unit=station.imu_unit(c.expected_serial), baudrate=c.baudrate,
+                 bytesize=c.bytesize, parity=c.parity, stopbits=c.stopbits, timeout_s=c.timeout_s,
+                 link_timeout_s=IMU_LINK_TIMEOUT_S, clock=clock)
+    imu.open()
+    return imu
+
+
+def _open_table(station, resource, clock):
+    from labkit.instruments.acutrol import Acl3000
+
     framing = "tcp" if station.is_simulated_table else station.table.framing
     table = Acl3000(resource, framing=framing, axes=station.axis_configs(), clock=clock,
                     tcp_length_byteorder=station.table.tcp_length_byteorder)
     table.open()
-    c = station.imu
-    imu = Imu400(port, unit=station.imu_unit(c.expected_serial), baudrate=c.baudrate,
-                 bytesize=c.bytesize, parity=c.parity, stopbits=c.stopbits, timeout_s=c.timeout_s,
-                 link_timeout_s=min(1.0, IMU_LINK_TIMEOUT_S * max(clock.speed, 1.0)), clock=clock)
-    try:
-        imu.open()
-    except Exception:
-        table.close()
-        raise
-    return imu, table
+    return table
 
 
-def _create_session(opts, station, plan, out, ident, table_idn, simulated, sims, seed, speed, clock):
+class Guardian:
+    """The run's side of the guardian process (labkit.instruments.guardian)."""
+
+    def __init__(self, proc):
+        self.proc = proc
+
+    @classmethod
+    def start(cls, station, resource, plan, out: Path, sims, held) -> "Guardian":
+        framing = "tcp" if station.is_simulated_table else station.table.framing
+        cfg = {"resource": resource, "framing": framing,
+               "tcp_length_byteorder": station.table.tcp_length_byteorder,
+               "axes": {a: lim.model_dump() for a, lim in station.axis_configs().items()},
+               "safe_stop_lines": list(plan.safe_stop_acl), "run_pid": os.getpid(),
+               "sessions_dir": str(out)}
+        fds = [lock.fd for lock in held]
+        if sims is not None and sims.stdin_fd is not None:
+            fds.append(sims.stdin_fd)             # the simulators live as long as we both do
+        proc = subprocess.Popen([sys.executable, "-m", "labkit.instruments.guardian", "--json",
+                                 json.dumps(cfg)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                text=True, start_new_session=True, pass_fds=fds)
+        line = proc.stdout.readline()
+        try:
+            hello = json.loads(line)
+        except ValueError:
+            hello = {"ready": False, "error": line.strip() or "no answer"}
+        if not hello.get("ready"):
+            proc.kill()
+            raise TableError(f"{resource}: the guardian could not open its own connection to the "
+                             f"controller ({hello.get('error')}); not starting (station "
+                             f"table.guardian: none runs without one)")
+        return cls(proc)
+
+    def tell_session(self, path) -> None:
+        self._say(f"session {path}")
+
+    def _say(self, line: str) -> None:
+        try:
+            self.proc.stdin.write(line + "\n")
+            self.proc.stdin.flush()
+        except OSError:
+            pass
+
+    def dismiss(self) -> None:
+        """The run ended with the table safe: the guardian leaves without acting."""
+        self._say("bye")
+        self.release()
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+    def release(self) -> None:
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+
+
+def _create_session(opts, station, prep, ident, table_idn, simulated, sims, seed, clock,
+                    guardian, unit_note):
     from labkit.session.writer import SessionWriter
 
+    plan = prep.plan
     start = datetime.now(timezone.utc)
     meta = {
         "labkit_version": __version__,
-        "operator": opts.operator or getpass.getuser(),
+        "operator": opts.operator or _user(),
         "mounting_id": opts.mounting,
         "simulated": bool(simulated),
-        "sim_speed": speed if simulated else 1.0,
+        "sim_clock": ("virtual" if clock.virtual else f"x{clock.speed:g} wall") if simulated else None,
         "sim_seed": seed if simulated else None,
         "sim_truth": sims.truth if sims is not None else None,
-        "procedure_path": str(opts.procedure),
+        "sim_table_log": sims.table_log_path if sims is not None else None,
+        "procedure_path": str(prep.procedure.path),
+        "procedure_source": prep.procedure.source,
+        "procedure_sha256": prep.procedure.sha256,
         "procedure_name": plan.name,
         "imu_mode": plan.imu_mode,
         "nominal_rate_hz": plan.imu_rate_hz,
         "imu_port": station.imu.port,
         "table_resource": station.table.resource,
+        "guardian": guardian is not None,
+        "imu_units": unit_note,
     }
-    writer = SessionWriter.create(out, start_utc=start, procedure_name=plan.name,
+    writer = SessionWriter.create(prep.out, start_utc=start, procedure_name=plan.name,
                                   imu_serial=ident.serial, mounting_id=opts.mounting,
                                   metadata=meta, procedure_text=plan.procedure_text,
                                   station_yaml=station.snapshot_yaml())
@@ -312,27 +510,71 @@ def _create_session(opts, station, plan, out, ident, table_idn, simulated, sims,
     return writer, clock.now()
 
 
-def _finish_session(writer, imu, end):
-    st = imu.stats
-    writer.set_quality(st.good_packets, st.bad_packets, st.skipped_bytes)
+def _user() -> str:
     try:
-        model = writer.fit_clock_model()
-        if model is not None:
-            writer.add_event(writer.last_t_s(), "info",
-                             f"IMU clock model: tick {model['tick_s'] * 1e6:.3f} us, "
-                             f"residual {model['residual_rms_s'] * 1e3:.3f} ms")
-    except Exception as e:
-        writer.add_event(writer.last_t_s(), "warning", f"IMU clock model not fitted: {e}")
-    writer.close(end.status, end.reason, end.traceback)
+        return getpass.getuser()
+    except Exception:  # noqa: BLE001 - no login name in some containers
+        return "unknown"
+
+
+def quality_summary(engine) -> dict:
+    imu = engine.imu
+    st = imu.stats
+    t = engine.recorder.timing
+    recorded = sum(s.n_samples for s in engine.segments if s.kind != "warmup")
+    expected = sum(s.expected_samples for s in engine.segments if s.kind != "warmup")
+    return {"good_packets": st.good_packets, "bad_packets": st.bad_packets,
+            "skipped_bytes": st.skipped_bytes, "samples": engine.recorder.n_samples,
+            "recorded_in_segments": recorded, "expected_in_segments": round(expected),
+            "loss_fraction": (max(0.0, 1.0 - recorded / expected) if expected else None),
+            **{f"timing_{k}": v for k, v in t.to_dict().items() if k != "samples"},
+            "telemetry_rows": engine.poller.n}
+
+
+def _finish(writer, engine, end, simulated, prep, sims) -> RunResult:
+    from labkit.session.store import sidecar_path
+
+    stop = end.safe_stop
+    q = quality_summary(engine)
+    result = RunResult(writer.path, end.status.value, end.reason, simulated,
+                       table_safe=stop.confirmed if stop is not None else None,
+                       table_state=stop.summary() if stop is not None else "never commanded",
+                       found_live=end.found_live, quality=q, procedure=prep.procedure)
+    extra = {"safe_stop": ({"confirmed": stop.confirmed, "summary": stop.summary(),
+                            "attempts": stop.attempts,
+                            "states": {a: {"mode": s.mode, "interlock": s.interlock}
+                                       for a, s in stop.states.items()}}
+                           if stop is not None else None),
+             "found_live": end.found_live, "data_quality": q}
+    try:
+        if engine.clock_model is not None:
+            writer.set_clock_model(engine.clock_model)
+        writer.close(end.status.value, end.reason, end.traceback, extra=extra)
+    except Exception as e:  # a full disk surfaces here: keep the end record beside the file
+        why = " ".join(str(e).split())
+        result.error = (f"{writer.path}: writing the session failed ({why}); the run ended "
+                        f"'{end.status.value}'")
+        _write_sidecar(sidecar_path(writer.path, "end"), {"status": end.status.value,
+                                                          "reason": end.reason, "error": why,
+                                                          **extra})
+        result.hdf5_write_failed = True
+    return result
+
+
+def _write_sidecar(path: Path, doc: dict) -> None:
+    from labkit.core.jsonconv import to_jsonable
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(to_jsonable(doc), indent=1) + "\n", encoding="utf-8")
+    except OSError:
+        pass
 
 
 def _calibrate(path, ui):
+    from labkit.calib.run import calibrate_session
+
     try:
-        from labkit.calib.run import calibrate_session
-    except ImportError:
-        return None
-    try:
-        return calibrate_session(path, store=True, progress=ui.log)
+        return calibrate_session(path, store=True), None
     except LabkitError as e:
-        ui.log(f"calibration failed: {e}")
-        return None
+        return None, str(e)

@@ -115,16 +115,20 @@ class CheckParams(_Model):
     """Verify the last record (packet loss, temperature) or the table's rate; fails the run."""
 
     packet_loss_max: Annotated[float, Field(ge=0, le=1, description="fraction, 0.001 = 0.1 %")] | None = None
+    timing_faults_max: Annotated[int, Field(ge=0, le=10_000_000, description="sample times going "
+                                           "backwards, gaps over 1.5 periods and duplicates, "
+                                           "counted together")] | None = None
     temperature_min_c: Annotated[float, Field(ge=-60, le=150)] | None = None
     temperature_max_c: Annotated[float, Field(ge=-60, le=150)] | None = None
     rate_steady: RateSteadyParams | None = None
 
     @model_validator(mode="after")
     def _something_to_check(self):
-        if all(v is None for v in (self.packet_loss_max, self.temperature_min_c,
-                                   self.temperature_max_c, self.rate_steady)):
-            raise ValueError("name at least one of packet_loss_max, temperature_min_c, "
-                             "temperature_max_c, rate_steady")
+        if all(v is None for v in (self.packet_loss_max, self.timing_faults_max,
+                                   self.temperature_min_c, self.temperature_max_c,
+                                   self.rate_steady)):
+            raise ValueError("name at least one of packet_loss_max, timing_faults_max, "
+                             "temperature_min_c, temperature_max_c, rate_steady")
         lo, hi = self.temperature_min_c, self.temperature_max_c
         if lo is not None and hi is not None and not lo < hi:
             raise ValueError(f"temperature_min_c ({lo}) must be below temperature_max_c ({hi})")

@@ -39,39 +39,13 @@ class ReportOptions:
     workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))  # plot processes
 
 
-# --- calibration access (labkit.calib.run owns storage; imported late) ------------------------
-def _load_result(path: str):
-    from labkit.calib.run import load_calibration
-    return load_calibration(path)
-
-
-def _calibrate(path: str, log):
-    from labkit.calib.run import calibrate_session
-    return calibrate_session(path, store=True, progress=log)
-
-
-INTEGRATION_PREFIX = "integration_"
-
-
-def _result_key(result) -> str:
-    """A short digest of the biases a comparison was made with: a new calibration, a new key."""
-    import hashlib
-    v = np.concatenate([np.asarray(result.accel_bias_mps2, float),
-                        np.asarray(result.gyro_drift_dps, float)])
-    return hashlib.sha1(np.round(v, 12).tobytes()).hexdigest()[:12]
-
-
-def _integration_rows(path: str, result):
+def _integration_rows(session, result):
     """Thesis table 4.5 cases on the static record of a session, with the calibrated biases the
-    report shows; computed once and kept in the session beside the calibration."""
+    report shows (computed here: the report never writes into the sessions it reads)."""
     from labkit.calib.filter import compare_integration
-    from labkit.session.reader import SessionReader, store_calibration
+    from labkit.calib.run import session_input
 
-    name = INTEGRATION_PREFIX + _result_key(result)
-    with SessionReader(path) as r:
-        if any(c["name"] == name for c in r.calibrations()):
-            return r.calibration(name)[1]["cases"]
-        data = r.calib_input()
+    data = session_input(session)
     # the record proper: from the first static segment's start to the last one's end (a
     # warm-up before it has no reference to start the integration from)
     segs = [g for g in data.segments if g.kind == "static"]
@@ -80,12 +54,7 @@ def _integration_rows(path: str, result):
     t0, t1 = min(g.t_start_s for g in segs), max(g.t_end_s for g in segs)
     k = (data.t_s >= t0) & (data.t_s <= t1)
     data.t_s, data.rate_dps, data.accel_mps2 = data.t_s[k], data.rate_dps[k], data.accel_mps2[k]
-    rows = compare_integration(data, result)
-    try:
-        store_calibration(path, name, {}, {"cases": rows, "t_start_s": t0, "t_end_s": t1})
-    except LabkitError:
-        pass                    # a read-only or live session: shown, not kept
-    return rows
+    return compare_integration(data, result)
 
 
 # --- per-session facts ---------------------------------------------------------------------
@@ -118,15 +87,15 @@ def resolve_sessions(session_paths) -> list[str]:
 
 def test_type(segments) -> str:
     """'static', or 'yaw R deg/s' when a calibration segment turns the outer axis."""
-    seg = segments[segments["kind"].isin(CALIB_KINDS)]
-    rates = sorted({float(r) for r in seg["outer_dps"] if r != 0})
+    rates = sorted({float(g.rate_dps[0]) for g in segments
+                    if g.kind in CALIB_KINDS and g.rate_dps[0] != 0})
     return "static" if not rates else "yaw " + ", ".join(f"{r:g}" for r in rates) + " deg/s"
 
 
 def data_quality(imu, quality: dict, clock: dict, nominal_rate_hz: float, status: str,
                  opts: ReportOptions) -> dict:
     """Packets, actual versus nominal rate, sample-interval jitter, host latency, verdict."""
-    t = imu["t_s"].to_numpy()
+    t = imu.t_s
     n = len(t)
     good, bad = quality.get("good_packets", 0), quality.get("bad_packets", 0)
     q = {"good_packets": int(good), "bad_packets": int(bad),
@@ -139,7 +108,7 @@ def data_quality(imu, quality: dict, clock: dict, nominal_rate_hz: float, status
         dt = np.diff(t)
         span = float(t[-1] - t[0])
         actual = (n - 1) / span if span > 0 else math.nan
-        lat = imu["t_host_s"].to_numpy() - t
+        lat = imu.t_host_s - t
         expected = round(span * nominal_rate_hz) + 1 if nominal_rate_hz else n
         q.update({"duration_s": span, "actual_rate_hz": actual,
                   "rate_error_pct": 100 * (actual / nominal_rate_hz - 1) if nominal_rate_hz else None,
@@ -180,16 +149,20 @@ def sim_truth(meta: dict) -> dict | None:
 
 
 def _allan_record(imu, segments):
-    """Samples of the longest static calibration segment (else the longest rate segment)."""
-    seg = segments[segments["kind"].isin(CALIB_KINDS)].copy()
-    if not len(seg):
-        return imu, "whole record (no calibration segment)"
-    seg["len"] = seg["t_end_s"].fillna(imu["t_s"].max()) - seg["t_start_s"]
-    seg["rank"] = (seg["kind"] == "static").astype(int)
-    best = seg.sort_values(["rank", "len"], ascending=False).iloc[0]
-    t_end = best["t_end_s"] if np.isfinite(best["t_end_s"]) else imu["t_s"].max()
-    k = (imu["t_s"] >= best["t_start_s"]) & (imu["t_s"] <= t_end)
-    return imu[k], f"segment '{best['label']}' ({best['kind']}, {best['len']:.0f} s)"
+    """Mask of the samples of the longest static calibration segment (else the longest rate
+    segment), and a note saying which."""
+    segs = [g for g in segments if g.kind in CALIB_KINDS]
+    t = imu.t_s
+    if not segs:
+        return np.ones(len(t), bool), "whole record (no calibration segment)"
+    t_max = float(t.max()) if len(t) else 0.0
+
+    def end(g):
+        return g.t_end_s if np.isfinite(g.t_end_s) else t_max
+
+    best = max(segs, key=lambda g: (g.kind == "static", end(g) - g.t_start_s))
+    k = (t >= best.t_start_s) & (t <= end(best))
+    return k, f"segment '{best.label}' ({best.kind}, {end(best) - best.t_start_s:.0f} s)"
 
 
 def _slug(text: str) -> str:
@@ -197,17 +170,14 @@ def _slug(text: str) -> str:
 
 
 def _load_session(path: str, opts: ReportOptions) -> dict:
-    from labkit.session.reader import SessionReader
+    from labkit.session.store import SessionStore
 
-    with SessionReader(path) as r:
-        meta, status, reason = r.meta, r.status, r.reason
-        imu, seg, ev = r.imu(), r.segments(), r.events()
-        quality, clock = r.quality(), r.clock_model()
+    session = SessionStore.open(path)
+    meta, imu = session.meta, session.imu
     nominal = meta.get("nominal_rate_hz")
     nominal = float(nominal) if nominal is not None and np.isfinite(nominal) else None
-    rec, rec_note = _allan_record(imu, seg)
-    cols = [f"gyro_{a}_dps" for a in AXES], [f"accel_{a}_mps2" for a in AXES]
-    gyro, accel = rec[cols[0]].to_numpy(), rec[cols[1]].to_numpy()
+    k, rec_note = _allan_record(imu, session.segments)
+    gyro, accel = imu.rate_dps[k], imu.accel_mps2[k]
     # A sample beyond the unit's range cannot come from the unit: the file is damaged.
     for name, x, limit in (("gyro", gyro, 1e4), ("accelerometer", accel, 1e4)):
         bad = ~np.isfinite(x) | (np.abs(x) > limit)
@@ -215,42 +185,49 @@ def _load_session(path: str, opts: ReportOptions) -> dict:
             i = int(np.argmax(bad.any(axis=1)))
             raise SessionError(f"{path}: imu: {name} sample {i} is {x[i].tolist()}: not a value "
                                "the IMU can produce (damaged file?)")
-    curves = allan_mod.allan_set(rec["t_s"].to_numpy(), gyro, accel, ci=opts.allan_ci)
+    curves = allan_mod.allan_set(imu.t_s[k], gyro, accel, ci=opts.allan_ci)
     return {
         "path": path, "file": pathlib.Path(path).name, "id": meta.get("run_id") or pathlib.Path(path).stem,
         "imu_serial": meta.get("imu_serial"), "mounting_id": str(meta.get("mounting_id", "")),
         "procedure_name": meta.get("procedure_name"), "operator": meta.get("operator"),
         "imu_firmware": meta.get("imu_firmware"), "table_idn": meta.get("table_idn"),
-        "stream_mode": meta.get("stream_mode"), "nominal_rate_hz": nominal,
-        "simulated": bool(meta.get("simulated")), "status": status, "reason": reason,
-        "start_utc": meta.get("start_utc"), "end_utc": meta.get("end_utc"),
-        "labkit_version": meta.get("labkit_version"),
-        "test_type": test_type(seg),
-        "segments": [{"label": s.label, "kind": s.kind, "t_start_s": float(s.t_start_s),
-                      "t_end_s": float(s.t_end_s) if np.isfinite(s.t_end_s) else None,
-                      "attitude_deg": [float(s.outer_deg), float(s.middle_deg), float(s.inner_deg)],
-                      "rate_dps": [float(s.outer_dps), float(s.middle_dps), float(s.inner_dps)]}
-                     for s in seg.itertuples()],
-        "events": [{"t_s": float(e.t_s), "level": e.level, "message": e.message}
-                   for e in ev.itertuples() if e.level in ("warning", "error")],
-        "quality": data_quality(imu, quality, clock, nominal, status, opts),
+        "stream_mode": session.stream_mode, "nominal_rate_hz": nominal,
+        "simulated": bool(meta.get("simulated")), "status": session.status,
+        "reason": session.reason, "start_utc": meta.get("start_utc"),
+        "end_utc": meta.get("end_utc"), "labkit_version": meta.get("labkit_version"),
+        "test_type": test_type(session.segments),
+        "segments": [{"label": g.label, "kind": g.kind, "t_start_s": float(g.t_start_s),
+                      "t_end_s": float(g.t_end_s) if np.isfinite(g.t_end_s) else None,
+                      "attitude_deg": list(g.attitude_deg), "rate_dps": list(g.rate_dps)}
+                     for g in session.segments],
+        "events": [{"t_s": e.t_s, "level": e.level, "message": e.message}
+                   for e in session.events if e.level in ("warning", "error")],
+        "quality": data_quality(imu, session.quality, session.clock_model, nominal,
+                                session.status, opts),
+        "timing": session.timing,
         "sim_truth": sim_truth(meta),
-        "allan_record": rec_note, "_allan": curves,
-        "_temperature": (imu["t_s"].to_numpy(), imu["temp_c"].to_numpy()),
+        "allan_record": rec_note, "_allan": curves, "_session": session,
+        "_temperature": (imu.t_s, imu.temp_c),
     }
 
 
 # --- calibration with progress -------------------------------------------------------------
 def _results(sessions: list[dict], opts: ReportOptions) -> None:
-    """Attach each session's CalibResult: the stored one, else a new calibration (stored)."""
+    """Attach each session's CalibResult: the stored one of the configuration the session calls
+    for, else a new calibration (kept in the report only)."""
+    from labkit.calib.run import _same_config, config_for_session, stored_result
+
     todo = []
     for s in sessions:
         s["_result"], s["calibration_error"] = None, None
+        session = s["_session"]
         try:
-            s["_result"] = _load_result(s["path"])
+            found = stored_result(session)
         except LabkitError as e:
             s["calibration_error"] = str(e)
             continue
+        if found is not None and _same_config(found.config, config_for_session(session).to_dict()):
+            s["_result"] = found
         if s["_result"] is None:
             if opts.calibrate_missing:
                 todo.append(s)
@@ -269,7 +246,9 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
         for s in todo:
             bar.update(task, description=s["file"])
             try:
-                s["_result"] = _calibrate(s["path"], bar.console.log if opts.progress else None)
+                from labkit.calib.run import calibrate_loaded
+                s["_result"] = calibrate_loaded(s["_session"], reuse=False,
+                                                progress=bar.console.log if opts.progress else None)
             except LabkitError as e:
                 s["calibration_error"] = str(e)
             bar.advance(task)
@@ -413,7 +392,7 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
         s["integration"] = None
         if res is not None and opts.integration and s["test_type"] == "static":
             try:
-                s["integration"] = _integration_rows(s["path"], res)
+                s["integration"] = _integration_rows(s["_session"], res)
             except LabkitError as e:
                 s["integration_error"] = str(e)
     estimates = [e for e in (_estimate(s) for s in sessions) if e is not None]

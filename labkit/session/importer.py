@@ -1,8 +1,8 @@
 """Build a session from a raw IMU400CD byte capture made outside labkit (`labkit import`).
 
-A capture has no host receive times, so sample times come from the nominal rate: the k-th decoded
-packet is at t_s = k / rate_hz (a lost packet shifts later samples by one period; the counter,
-kept unchanged, shows where). t_host_s and the raw chunk times are NaN. The table is taken as held
+A capture has no host receive times, so the nominal rate stands in for them: the k-th decoded
+packet was "received" at k / rate_hz, and the clock model fitted to the unit's counter against
+those times gives the sample times (a lost packet then shows as a gap, not a shift). The table is taken as held
 at `table_position_deg` turning at `table_rate_dps` for the whole record: one segment covers it
 and no telemetry is written.
 """
@@ -18,8 +18,8 @@ import numpy as np
 import yaml
 
 from labkit.core.errors import SessionError
-from labkit.instruments.imu400_codec import (ImuUnit, StreamDecoder, fit_clock_model,
-                                             unwrap_counter)
+from labkit.instruments.imu400_codec import (ImuUnit, StreamDecoder, extend_counter,
+                                             fit_clock_model)
 from labkit.session.writer import SessionWriter
 
 _BLOCK_BYTES = 1 << 16
@@ -62,16 +62,17 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
         station_yaml=station_yaml if station_yaml is not None else _NO_STATION,
         flush_interval_s=1.0, background_flush=False)
     try:
-        n, counters = _decode_into(w, raw_path, unit, float(rate_hz), block_bytes)
+        n, exts = _decode_into(w, raw_path, unit, float(rate_hz), block_bytes)
         if n == 0:
             raise SessionError(f"{raw_path}: no valid IMU400 packets in {size} bytes")
         t_end_s = (n - 1) / rate_hz
         kind = "static" if not any(rate) else "rate"
         w.add_segment(label, kind, 0, 0.0, t_end_s, attitude_deg=position, rate_dps=rate)
-        c = unwrap_counter(np.concatenate(counters))
+        c = np.concatenate(exts)
         if np.ptp(c) > 0:
             model = fit_clock_model(c, np.arange(n) / rate_hz).to_dict()
             model["basis"] = "nominal rate (no host times in a capture)"
+            model["applied_to_t_s"] = bool(model["tick_s"] > 0)
             w.set_clock_model(model)
         w.add_event(0.0, "info", f"imported {size} bytes from {raw_path.name}: {n} packets")
         w.close("completed", f"imported from {raw_path}",
@@ -87,7 +88,7 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
 def _decode_into(w: SessionWriter, raw_path: pathlib.Path, unit: ImuUnit, rate_hz: float,
                  block_bytes: int) -> tuple[int, list]:
     dec = StreamDecoder(unit)
-    n, counters = 0, []
+    n, exts, last = 0, [], None
     with open(raw_path, "rb") as f:
         while True:
             block = f.read(block_bytes)
@@ -96,13 +97,15 @@ def _decode_into(w: SessionWriter, raw_path: pathlib.Path, unit: ImuUnit, rate_h
             s = dec.feed(block) if block else dec.flush()
             if len(s):
                 t = (n + np.arange(len(s))) / rate_hz
-                w.append_imu(t, math.nan, s.rate_dps, s.accel_mps2, s.temp_c, s.counter)
-                counters.append(np.asarray(s.counter, np.uint16))
+                ext = extend_counter(s.counter, last)
+                last = int(ext[-1])
+                exts.append(ext)
+                w.append_imu(t, s.counter, ext, s.rate_dps, s.accel_mps2, s.temp_c)
                 n += len(s)
             st = dec.stats
             w.set_quality(st.good_packets, st.bad_packets, st.skipped_bytes)
             if not block:
-                return n, counters
+                return n, exts
 
 
 def _triple(v, name: str) -> tuple:

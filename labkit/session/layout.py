@@ -10,20 +10,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from labkit.core.axes import AXES  # noqa: F401  (column order of every per-axis dataset)
+from labkit.core.status import END_STATUSES as END_STATUS_WORDS
+from labkit.core.status import EndStatus
 
 FORMAT_NAME = "labkit-session"
-FORMAT_VERSION = "1.0"           # major.minor; a reader accepts any minor of its own major
+FORMAT_VERSION = "2.0"           # major.minor; a reader accepts any minor of its own major
+READABLE_MAJORS = ("1", "2")      # 1.x stored a rewritten imu/t_s; 2.x derives it on reading
 
-# End status written by SessionWriter.close(); 'running' is written at creation.
-RUNNING = "running"
-END_STATUSES = (
-    "completed",                  # every step ran
-    "aborted",                    # labkit stopped the run on purpose (safety rule, envelope, table fault)
-    "failed",                     # an unexpected error ended the run; reason + traceback stored
-    "interrupted-by-user",        # Ctrl-C / SIGINT / SIGTERM from the operator
-)
+# End status written by SessionWriter.close() (labkit.core.status.EndStatus); 'running' is
+# written at creation, 'unclosed' is the reader's word for a file whose writer never closed it.
+RUNNING = EndStatus.RUNNING.value
+END_STATUSES = tuple(s.value for s in END_STATUS_WORDS)
 STATUSES = (RUNNING, *END_STATUSES)
-INTERRUPTED = "interrupted"      # reader's view of a file whose writer never closed it
+UNCLOSED = EndStatus.UNCLOSED.value
 
 SEGMENT_KINDS = ("static", "rate", "warmup", "move", "settle", "other")
 EVENT_LEVELS = ("debug", "info", "warning", "error")
@@ -71,12 +70,14 @@ RAW_CHUNKS = Table("raw", 1024, (
 ), "one row per read from the serial port")
 
 IMU = Table("imu", 1024, (
-    Column("t_s", "f8", None, "s", "sample time, run clock"),
-    Column("t_host_s", "f8", None, "s", "host receive time of the packet's chunk, run clock"),
+    Column("t_host_s", "f8", None, "s", "host receive time, run clock (back-dated at the nominal "
+                                         "interval within one read)"),
+    Column("counter", "u2", None, "tick", "the unit's free-running 16-bit time field"),
+    Column("counter_ext", "i8", None, "tick", "the counter extended past its wraps; sample time "
+                                              "t_s = offset + tick * counter_ext (imu/clock_model)"),
     Column("rate_dps", "f8", 3, "deg/s", "gyro x, y, z (roll, pitch, yaw rate)"),
     Column("accel_mps2", "f8", 3, "m/s^2", "specific force x, y, z"),
     Column("temp_c", "f8", None, "degC", "temperature sensor"),
-    Column("counter", "u2", None, "tick", "the unit's free-running 16-bit time field"),
 ), "decoded IMU samples, one row per good packet")
 
 TELEMETRY = Table("table", 1024, (
@@ -114,6 +115,8 @@ HEARTBEAT = "run/heartbeat"               # float64 (2,): UTC seconds of the las
 QUALITY = "imu/quality"                   # int64 (3,): good packets, bad packets, skipped bytes
 QUALITY_FIELDS = ("good_packets", "bad_packets", "skipped_bytes")
 CLOCK_MODEL = "imu/clock_model"           # scalar S4096: JSON {tick_s, offset_s, residual_rms_s, ...}
+TIMING = "imu/timing"                     # scalar S4096: JSON {samples, backward, duplicates, gaps, ...}
+TIMING_LEN = 4096
 CALIBRATION_GROUP = "calibration"         # filled after the run, outside SWMR
 
 # Root attributes, all written before SWMR starts.

@@ -23,6 +23,7 @@ import numpy as np
 
 import labkit
 from labkit.core.errors import SessionError
+from labkit.core.jsonconv import to_jsonable
 from labkit.session import layout as L
 
 _NAME_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -135,7 +136,8 @@ def _create_objects(f: h5py.File, procedure_text: str, station_yaml: str) -> Non
         raw = text.encode("utf-8")
         f.create_dataset(path, data=np.array(raw, dtype=f"S{max(1, len(raw))}"))
     f.create_dataset(L.STATUS, data=np.array(L.RUNNING.encode(), dtype=f"S{L.STATUS_LEN}"))
-    for path, n in ((L.END, L.END_LEN), (L.IDENTITY, L.IDENTITY_LEN), (L.CLOCK_MODEL, L.CLOCK_LEN)):
+    for path, n in ((L.END, L.END_LEN), (L.IDENTITY, L.IDENTITY_LEN), (L.CLOCK_MODEL, L.CLOCK_LEN),
+                    (L.TIMING, L.TIMING_LEN)):
         f.create_dataset(path, data=np.array(b"{}", dtype=f"S{n}"))
     f.create_dataset(L.HEARTBEAT, data=np.zeros(2))
     q = f.create_dataset(L.QUALITY, data=np.zeros(3, dtype="i8"))
@@ -252,11 +254,11 @@ class SessionWriter:
             self._raw_total += len(buf)
             self._maybe_flush_locked()
 
-    def append_imu(self, t_s, t_host_s, rate_dps, accel_mps2, temp_c, counter) -> None:
-        """One row per sample; t_host_s may be a scalar (the chunk's receive time)."""
-        t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        cols = {"t_s": t, "t_host_s": np.broadcast_to(np.asarray(t_host_s, float), t.shape),
-                "rate_dps": rate_dps, "accel_mps2": accel_mps2, "temp_c": temp_c, "counter": counter}
+    def append_imu(self, t_host_s, counter, counter_ext, rate_dps, accel_mps2, temp_c) -> None:
+        """One row per sample: receive time, the unit's counter (raw and extended), the values."""
+        t = np.atleast_1d(np.asarray(t_host_s, dtype=float))
+        cols = {"t_host_s": t, "counter": counter, "counter_ext": counter_ext,
+                "rate_dps": rate_dps, "accel_mps2": accel_mps2, "temp_c": temp_c}
         self._append(L.IMU, cols)
 
     def append_telemetry(self, t_s, position_deg, rate_dps) -> None:
@@ -300,30 +302,8 @@ class SessionWriter:
     def set_clock_model(self, model: dict) -> None:
         self._set_dirty(L.CLOCK_MODEL, _json_bytes(model, L.CLOCK_LEN, L.CLOCK_MODEL))
 
-    def fit_clock_model(self) -> dict | None:
-        """Fit the unit's counter against host receive times over the record so far (the codec's
-        robust line fit), store it as the clock model and return it; None with < 2 samples."""
-        from labkit.instruments.imu400_codec import fit_clock_model, unwrap_counter
-        with self._lock:
-            self.flush()
-            counter, t_host = self._f["imu/counter"][()], self._f["imu/t_host_s"][()]
-            if len(counter) < 2 or np.ptp(counter) == 0:
-                return None
-            c = unwrap_counter(counter)
-            model = fit_clock_model(c, t_host).to_dict()
-            model["basis"] = "host receive time"
-            # Sample times from the unit's own counter are exact in spacing; host receive times
-            # carry read latency and bursts. Use the counter unless the fit is implausible (a
-            # gap long enough to hide a counter wrap, a restarted unit).
-            t_model = model["offset_s"] + model["tick_s"] * c
-            dev = np.median(np.abs(t_model - t_host))
-            usable = len(c) >= 100 and model["tick_s"] > 0 and np.all(np.diff(t_model) >= 0) \
-                and dev < 0.25
-            model["applied_to_t_s"] = bool(usable)
-            if usable:
-                self._f["imu/t_s"][:] = t_model
-            self.set_clock_model(model)
-            return model
+    def set_timing(self, timing: dict) -> None:
+        self._set_dirty(L.TIMING, _json_bytes(timing, L.TIMING_LEN, L.TIMING))
 
     def last_t_s(self) -> float:
         """The latest run-clock time seen in any record (0 before the first)."""
@@ -347,17 +327,19 @@ class SessionWriter:
             self._flush_locked()
             return self.flushed
 
-    def close(self, status: str, reason: str = "", traceback: str | None = None,
-              end_utc: datetime | None = None) -> None:
+    def close(self, status, reason: str = "", traceback: str | None = None,
+              end_utc: datetime | None = None, extra: dict | None = None) -> None:
         """Write the end status and close. Idempotent; an unknown status is stored as 'failed'
-        (the reason says so) rather than lose the end record."""
+        (the reason says so) rather than lose the end record. `extra` (the safe stop's read-back,
+        the data-quality summary) is kept in the end record."""
+        status = str(status)
         with self._lock:
             if self._closed:
                 return
             if status not in L.END_STATUSES:
                 reason = f"unknown end status {status!r}" + (f": {reason}" if reason else "")
                 status = "failed"
-            self._dirty[L.END] = _end_doc(status, reason, traceback, end_utc)
+            self._dirty[L.END] = _end_doc(status, reason, traceback, end_utc, extra)
             self._dirty[L.STATUS] = np.array(status.encode(), dtype=f"S{L.STATUS_LEN}")
             self._stop.set()
             try:
@@ -382,7 +364,7 @@ class SessionWriter:
         if exc_type is None:
             self.close("completed")
         elif issubclass(exc_type, KeyboardInterrupt):
-            self.close("interrupted-by-user", "keyboard interrupt")
+            self.close("interrupted", "keyboard interrupt")
         else:
             import traceback as _tb
             self.close("failed", f"{exc_type.__name__}: {exc}",
@@ -394,7 +376,7 @@ class SessionWriter:
             self._check_open()
             cols = dict(cols)
             row = self._cols[table].append(cols)
-            t = cols.get("t_s", cols.get("t_start_s"))
+            t = cols.get("t_s", cols.get("t_host_s", cols.get("t_start_s")))
             if len(t):
                 self._last_t_s = max(self._last_t_s, float(np.nanmax(t, initial=-np.inf)))
             self._maybe_flush_locked()
@@ -454,10 +436,11 @@ class SessionWriter:
                     return
 
 
-def _end_doc(status: str, reason: str, traceback: str | None, end_utc: datetime | None):
+def _end_doc(status: str, reason: str, traceback: str | None, end_utc: datetime | None,
+             extra: dict | None = None):
     """The end record; text is shortened (the traceback keeps its tail, where it raised) to fit."""
     doc = {"status": status, "reason": reason, "traceback": traceback,
-           "end_utc": utc_iso(end_utc or datetime.now(timezone.utc))}
+           "end_utc": utc_iso(end_utc or datetime.now(timezone.utc)), **to_jsonable(extra or {})}
     for room in (None, L.END_LEN // 4, L.END_LEN // 16, 0):
         if room is not None:
             doc["reason"] = L.fit_text(reason, max(room, 256)).decode("utf-8")

@@ -41,6 +41,9 @@ class TableFaults:
     interlock_fault_at_s: float | None = None
     velocity_trip_at_s: float | None = None
     axis: str = "outer"
+    # A controller that refuses to stop: 'mode' answers :Mode:Off of a moving axis with an
+    # execution error, 'interlock' refuses :Interlock:Open, 'both' refuses both (on `axis`).
+    refuse_stop: str | None = None
 
 
 def _f(x: float) -> str:
@@ -65,7 +68,7 @@ class AclController:
         self.errors: list[tuple[int, str]] = []
         self.esr = self.ese = self.sre = 0
         self._lock = threading.Lock()
-        f = faults or TableFaults()
+        f = self.faults = faults or TableFaults()
         if f.axis not in self.gimbals and (f.interlock_fault_at_s is not None or f.velocity_trip_at_s is not None):
             raise ValueError(f"fault axis {f.axis!r} is not one of {', '.join(self.gimbals)}")
         if f.interlock_fault_at_s is not None:
@@ -178,10 +181,17 @@ class AclController:
                 g.demand_oscillator(amp, f_hz, ph, t)
         return None
 
+    def _refused(self, g: ProfiledGimbal, what: str) -> bool:
+        f = self.faults
+        return (f.refuse_stop in (what, "both") and g.name == f.axis
+                and not (what == "mode" and g.mode == "off"))
+
     def _mode(self, u: Unit, t: float):
         if u.query:
             return _MODE_WORD[self._one(u.args[0]).mode]
         for g in self._targets(u.args[0]):
+            if u.path[1] == "Off" and self._refused(g, "mode"):
+                raise ExecError(-200, f"{g.name} axis: mode change refused (injected fault)")
             g.set_mode(u.path[1].lower(), t)
         return None
 
@@ -194,6 +204,8 @@ class AclController:
                 g.reset_faults(t)
             return None
         for g in self._targets(u.args[0]):
+            if leaf == "Open" and self._refused(g, "interlock"):
+                raise ExecError(-200, f"{g.name} axis: interlock open refused (injected fault)")
             g.close_interlock(t) if leaf == "Close" else g.open_interlock(t)
         return None
 

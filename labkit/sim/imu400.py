@@ -78,7 +78,7 @@ class ImuSimulator:
                  firmware: str = "IMU400CD-200 labkit-sim 1.0", seed: int = 0,
                  faults: ImuFaults = ImuFaults(), output_rate_hz: float = 133.0,
                  tick_s: float = DEFAULT_TICK_S, counter_step: int = 1,
-                 power_on_at_s: float | None = None, loop_period_s: float = 0.002):
+                 power_on_at_s: float | None = None, loop_period_s: float = 0.002, hub=None):
         if not 0 <= serial_number < 2 ** 32:
             raise ValueError(f"serial number must fit in 32 bits, got {serial_number}")
         self.world, self.unit, self.errors, self.faults = world, unit, errors, faults
@@ -99,6 +99,13 @@ class ImuSimulator:
         self._master = self._slave = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        # In virtual time the hub produces the samples (advance_to, before anyone hears of the
+        # new time) and counts every byte either way; otherwise the serving loop keeps up with
+        # the wall-based world clock itself.
+        self._hub = hub
+        self._lock = threading.RLock()
+        if hub is not None:
+            hub.on_advance(self.advance_to)
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> str:
@@ -153,24 +160,53 @@ class ImuSimulator:
         try:
             while not self._stop.is_set():
                 wr = [self._master] if self._out else []
-                r, _, _ = select.select([self._master], wr, [], self.loop_period_s)
+                # In virtual time the hub produces the samples: this loop only answers commands
+                # and flushes output, so it sleeps until there is one or the other.
+                wait_s = self.loop_period_s if self._hub is None else 0.2
+                r, _, _ = select.select([self._master], wr, [], wait_s)
                 cmds = self._read_commands() if r else b""
-                now = self.world.clock.now()
-                f = self.faults
-                if f.close_port_at_s is not None and now >= f.close_port_at_s:
-                    self._close_fds()
-                    return
-                if now < self.truth.t_power_on_s:
-                    continue                   # not powered: the line is dead
-                self._advance(now)
-                if f.link_loss_at_s is not None and now >= f.link_loss_at_s:
-                    self._out.clear()          # silent from here on, commands ignored
-                    continue
-                for c in cmds:
-                    self._command(bytes([c]))
-                self._flush()
+                with self._lock:
+                    if self._master is None:
+                        return
+                    now = self.world.clock.now()
+                    f = self.faults
+                    if f.close_port_at_s is not None and now >= f.close_port_at_s:
+                        self._close_fds()
+                        self._count(rx=len(cmds))
+                        return
+                    if now >= self.truth.t_power_on_s:   # not powered: the line is dead
+                        # (in virtual time the hub usually got here first; a command that
+                        # arrives before it still sees the samples up to now)
+                        self._advance(now)
+                        if f.link_loss_at_s is not None and now >= f.link_loss_at_s:
+                            self._out.clear()          # silent from here on, commands ignored
+                        else:
+                            for c in cmds:
+                                self._command(bytes([c]))
+                    self._flush()
+                    if cmds:
+                        self._count(rx=len(cmds))
         except Exception as e:  # kept for tests; the pty stays open so the driver sees silence
             self.error = e
+
+    def advance_to(self, t_s: float) -> None:
+        """Everything the unit sends up to t_s (virtual time: called by the hub)."""
+        with self._lock:
+            if self._master is None or self.truth is None or t_s < self.truth.t_power_on_s:
+                return
+            f = self.faults
+            if f.link_loss_at_s is not None and t_s >= f.link_loss_at_s:
+                self._advance(t_s)
+                self._out.clear()
+                self._count()
+                return
+            self._advance(t_s)
+            self._flush()
+            self._count()
+
+    def _count(self, rx: int = 0) -> None:
+        if self._hub is not None:
+            self._hub.note_sim_io("imu", rx=rx, pending=len(self._out))
 
     def _read_commands(self) -> bytes:
         try:
@@ -185,11 +221,13 @@ class ImuSimulator:
             raise
 
     def _flush(self):
-        if not self._out:
+        if not self._out or self._master is None:
             return
         try:
             n = os.write(self._master, self._out)
             del self._out[:n]
+            if self._hub is not None and n:
+                self._hub.note_sim_io("imu", tx=n, pending=len(self._out))
         except BlockingIOError:
             pass
         if len(self._out) > _MAX_PENDING_BYTES:

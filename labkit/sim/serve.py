@@ -2,7 +2,13 @@
 
 `labkit run` on simulators uses a child process so the instruments live outside the process under
 test, exactly as real ones do, and keep running (and logging) if labkit itself is killed. The child
-prints one JSON line with the addresses and its clock epoch, then serves until its stdin closes.
+prints one JSON line with the addresses and its clock, then serves until its stdin closes (every
+process holding it has gone: the run and its guardian). It runs in a session of its own, so a
+closed terminal or a signal to the run's process group does not take the table away from the
+run's safe stop.
+
+The world's clock is virtual (`speed` None: the lockstep hub of labkit.sim.lockstep, as fast as
+the traffic allows, the same bytes for one seed at any machine load) or a scaled wall clock.
 """
 from __future__ import annotations
 
@@ -18,7 +24,7 @@ from dataclasses import asdict, dataclass, field, is_dataclass
 
 import numpy as np
 
-from labkit.core.clock import SimClock
+from labkit.core.clock import LockstepClock, SimClock
 from labkit.core.jsonconv import to_jsonable
 from labkit.core.site import Site
 from labkit.sim.world import HeldGimbal, World
@@ -26,7 +32,7 @@ from labkit.sim.world import HeldGimbal, World
 
 @dataclass
 class SimConfig:
-    speed: float = 1.0
+    speed: float | None = None        # None: virtual time (lockstep); a number: x wall time
     seed: int = 0
     site: Site = field(default_factory=Site)
     framing: str = "tcp"
@@ -41,18 +47,41 @@ class SimConfig:
 class SimHandle:
     imu_port: str
     table_resource: str
-    clock: SimClock
+    clock_info: dict               # {"kind": "lockstep", "address"} or {"kind": "wall", speed, t0}
     truth: dict
     table_log_path: str | None = None
     _stop: object = None
     _proc: subprocess.Popen | None = None
     imu_sim: object = None      # the simulator objects, when they run in this process
     table_sim: object = None
+    hub: object = None
+
+    @property
+    def virtual(self) -> bool:
+        return self.clock_info["kind"] == "lockstep"
+
+    @property
+    def speed(self) -> float | None:
+        return self.clock_info.get("speed")
+
+    def make_clock(self):
+        """The clock a process talking to these simulators must use."""
+        if self.virtual:
+            return LockstepClock(self.clock_info["address"])
+        return SimClock(speed=self.clock_info["speed"], t0_mono_s=self.clock_info["t0_mono_s"])
+
+    @property
+    def stdin_fd(self) -> int | None:
+        """The write end of the child's stdin: a guardian holding it keeps the simulators up."""
+        return self._proc.stdin.fileno() if self._proc is not None else None
 
     def stop(self) -> None:
         if self._stop is not None:
             self._stop()
             self._stop = None
+        if self.hub is not None:
+            self.hub.close()
+            self.hub = None
         if self._proc is not None:
             proc, self._proc = self._proc, None
             try:
@@ -77,14 +106,21 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
     from labkit.sim.acutrol import TableFaults, TableSimulator
     from labkit.sim.imu400 import ImuFaults, ImuSimulator
 
-    clock = SimClock(speed=cfg.speed)
+    hub = None
+    if cfg.speed is None:
+        from labkit.sim.lockstep import LockstepHub
+        hub = LockstepHub()
+        clock, clock_info = hub.clock, {"kind": "lockstep", "address": hub.address}
+    else:
+        clock = SimClock(speed=cfg.speed)
+        clock_info = {"kind": "wall", "speed": clock.speed, "t0_mono_s": clock.t0_mono_s}
     world = World(clock=clock, site=cfg.site,
                   mount_misalignment_rad=tuple(np.deg2rad(cfg.mount_misalignment_deg)))
     table = TableSimulator(world, framing=cfg.framing, faults=TableFaults(**cfg.table_faults),
                            log_path=cfg.table_log_path)
     resource = table.start()
     imu = ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
-                       serial_number=cfg.imu_serial)
+                       serial_number=cfg.imu_serial, hub=hub)
     port = imu.start()
 
     def stop():
@@ -94,8 +130,8 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
     truth = {"seed": cfg.seed, "imu": to_jsonable(getattr(imu, "truth", {})),
              "mount_misalignment_deg": list(cfg.mount_misalignment_deg),
              "static_zero": _static_zero_offsets(world, imu)}
-    return SimHandle(port, resource, clock, truth, cfg.table_log_path, stop,
-                     imu_sim=imu, table_sim=table)
+    return SimHandle(port, resource, clock_info, truth, cfg.table_log_path, stop,
+                     imu_sim=imu, table_sim=table, hub=hub)
 
 
 def _static_zero_offsets(world: World, imu) -> dict:
@@ -120,14 +156,14 @@ def _static_zero_offsets(world: World, imu) -> dict:
 def start_subprocess(cfg: SimConfig, timeout_s: float = 60.0) -> SimHandle:
     """Run the simulators in a child process; returns once both are listening."""
     args = [sys.executable, "-m", "labkit.sim.serve", "--json", json.dumps(to_jsonable(cfg))]
-    proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
     line = _readline_with_timeout(proc, timeout_s)
     if not line:
         proc.kill()
         raise RuntimeError("the simulators did not start (no address line from the child process)")
     info = json.loads(line)
-    clock = SimClock(speed=info["speed"], t0_mono_s=info["t0_mono_s"])
-    return SimHandle(info["imu_port"], info["table_resource"], clock, info["truth"],
+    return SimHandle(info["imu_port"], info["table_resource"], info["clock"], info["truth"],
                      info.get("table_log_path"), None, proc)
 
 
@@ -151,11 +187,13 @@ def main(argv=None) -> int:
     p.add_argument("--json", required=True, help="SimConfig as JSON")
     a = p.parse_args(argv)
     cfg = _config_from_json(a.json)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns Ctrl-C; we end when it lets go
+    # The run owns the signals; the simulators end when every holder of stdin lets go.
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):
+        signal.signal(sig, signal.SIG_IGN)
     handle = start_in_process(cfg)
     print(json.dumps({"imu_port": handle.imu_port, "table_resource": handle.table_resource,
-                      "speed": handle.clock.speed, "t0_mono_s": handle.clock.t0_mono_s,
-                      "truth": handle.truth, "table_log_path": cfg.table_log_path}), flush=True)
+                      "clock": handle.clock_info, "truth": handle.truth,
+                      "table_log_path": cfg.table_log_path}), flush=True)
     try:
         # stdin closes when the parent exits, however it exits (even kill -9).
         while sys.stdin.read(1):

@@ -1,0 +1,368 @@
+"""Acquisition: the IMU stream and the table telemetry into the session, off the engine's thread.
+
+The IMU driver's reader hands each chunk to `ImuAcquisition`, which only queues it (a bounded
+queue: the serial reader never waits on the disk); one recorder thread writes the raw bytes and
+samples, extends the unit's 16-bit counter, counts timing faults and keeps what the clock model
+needs. At the end the recorder fits the clock model from what it holds; nothing written is read
+back or rewritten. `TablePoller` reads position, rate and interlocks at a fixed cadence of clock
+time and watches for faults.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from labkit.core.angles import wrap_deg
+from labkit.core.clock import wake_event
+from labkit.instruments.imu400_codec import extend_counter, fit_clock_model
+from labkit.instruments.protocols import ImuChunk
+
+QUEUE_CHUNKS = 4096          # ~30 s of 133 Hz stream in typical reads; a full queue blocks the reader
+COUNTER_WRAP = 1 << 16
+CLOCK_BIN_S = 0.5            # one (counter, receive time) pair kept per bin: the earliest-arriving
+
+
+class SampleMark:
+    """The index of the first sample at or after t_s, known once such a sample has arrived."""
+
+    def __init__(self, t_s: float, wake: threading.Event):
+        self.t_s, self.index, self.done = t_s, None, wake
+
+
+@dataclass
+class TimingQuality:
+    """Sample-time faults found while recording (sample times from the unit's counter)."""
+
+    samples: int = 0
+    backward: int = 0                 # a counter that went back
+    duplicates: int = 0               # the same sample twice (a polled unit asked twice quickly)
+    gaps: int = 0                     # an interval over 1.5 nominal periods (lost samples)
+    longest_interval_s: float = 0.0
+
+    @property
+    def faults(self) -> int:
+        return self.backward + self.duplicates + self.gaps
+
+    def to_dict(self) -> dict:
+        return {"samples": self.samples, "backward": self.backward, "duplicates": self.duplicates,
+                "gaps": self.gaps, "longest_interval_s": self.longest_interval_s,
+                "faults": self.faults}
+
+
+@dataclass
+class _ClockPairs:
+    """(extended counter, receive time) of the last sample of each read, one pair per bin: the
+    read whose receive time lies closest to the emission (least latency) wins its bin."""
+
+    counter: list = field(default_factory=list)
+    t_rx_s: list = field(default_factory=list)
+    tick_s: float | None = None            # coarse tick, known after a few seconds
+    _bin: int | None = None
+
+    def add(self, c: int, t_rx_s: float) -> None:
+        if self.tick_s is None:
+            self.counter.append(c)
+            self.t_rx_s.append(t_rx_s)
+            if len(self.counter) >= 8 and t_rx_s - self.t_rx_s[0] >= 2.0 and c > self.counter[0]:
+                self.tick_s = (t_rx_s - self.t_rx_s[0]) / (c - self.counter[0])
+            return
+        b = int(t_rx_s // CLOCK_BIN_S)
+        if b != self._bin:
+            self._bin = b
+            self.counter.append(c)
+            self.t_rx_s.append(t_rx_s)
+        elif t_rx_s - self.tick_s * c < self.t_rx_s[-1] - self.tick_s * self.counter[-1]:
+            self.counter[-1], self.t_rx_s[-1] = c, t_rx_s
+
+    def fit(self) -> dict | None:
+        c, t = np.asarray(self.counter, float), np.asarray(self.t_rx_s, float)
+        if len(c) < 2 or np.ptp(c) == 0:
+            return None
+        model = fit_clock_model(c, t).to_dict()
+        model["basis"] = "host receive time, earliest read per 0.5 s"
+        t_model = model["offset_s"] + model["tick_s"] * c
+        dev = float(np.median(np.abs(t_model - t)))
+        # Sample times from the unit's own counter are exact in spacing; receive times carry
+        # read latency and bursts. Use the counter unless the fit is implausible (a restarted
+        # unit, a tick of the wrong sign).
+        model["applied_to_t_s"] = bool(len(c) >= 10 and model["tick_s"] > 0 and dev < 0.25)
+        return model
+
+
+class ImuAcquisition:
+    """Callable handed to the IMU driver's stream; records on its own thread."""
+
+    def __init__(self, writer, clock, t0_s: float, nominal_rate_hz: float, stats=None,
+                 queue_chunks: int = QUEUE_CHUNKS):
+        self.writer, self.clock, self.t0_s = writer, clock, t0_s
+        self.stats = stats                  # the driver's live counters, so a crash keeps them too
+        self.dt_s = 1.0 / nominal_rate_hz
+        self.error: BaseException | None = None
+        self.timing = TimingQuality()
+        self.n_samples = 0
+        self.last_temp_c = math.nan
+        self.last_t_s: float | None = None
+        self.queue_high_water = 0
+        self._q: queue.Queue = queue.Queue(maxsize=queue_chunks)
+        self._item = wake_event(clock)
+        self._lock = threading.Lock()
+        self._marks: list[SampleMark] = []
+        self._pairs = _ClockPairs()
+        self._c_ext: int | None = None      # extended counter of the last sample
+        self._t_last_rx: float | None = None
+        self._stopping = False
+        self._part = clock.participant("imu-recorder")
+        self._thread = threading.Thread(target=self._run, name="imu-recorder", daemon=True)
+        self._thread.start()
+
+    def set_nominal_rate(self, rate_hz: float) -> None:
+        self.dt_s = 1.0 / rate_hz
+
+    # -- the driver's side --------------------------------------------------------------------
+    def __call__(self, chunk: ImuChunk) -> None:
+        if self.error is not None:
+            raise RuntimeError(f"recording failed: {self.error}")
+        self._q.put(chunk)
+        self.queue_high_water = max(self.queue_high_water, self._q.qsize())
+        self._item.set()
+
+    # -- marks (segment boundaries by sample time) -------------------------------------------
+    def mark(self, t_s: float) -> SampleMark:
+        m = SampleMark(t_s, wake_event(self.clock))
+        with self._lock:
+            if self.last_t_s is not None and self.last_t_s >= t_s:
+                m.index = self.n_samples     # already past (late mark): the nearest we know
+                m.done.set()
+            else:
+                self._marks.append(m)
+        return m
+
+    def resolve(self, mark: SampleMark) -> int:
+        """The mark's index; if no sample reached it (the stream ended), every sample so far."""
+        with self._lock:
+            if mark.index is None:
+                mark.index = self.n_samples
+                self._marks = [m for m in self._marks if m is not mark]
+            return mark.index
+
+    # -- the recorder thread ------------------------------------------------------------------
+    def _run(self) -> None:
+        with self._part:
+            while True:
+                self._item.clear()
+                try:
+                    chunk = self._q.get_nowait()
+                except queue.Empty:
+                    if self._stopping:
+                        return
+                    self.clock.wait(self._item, 3600.0)
+                    continue
+                if self.error is None:
+                    try:
+                        self._record(chunk)
+                    except BaseException as e:   # a full disk: the engine stops the run
+                        self.error = e
+
+    def _extend(self, counter: np.ndarray, t_rx_s: float) -> np.ndarray:
+        """The unit's counter continued past its wraps; whole wraps between two reads (a long
+        silence) are resolved by the receive times once the tick is known."""
+        wraps = 0
+        tick, prev = self._pairs.tick_s, self._c_ext
+        if prev is not None and tick and self._t_last_rx is not None:
+            step = (int(counter[0]) - prev) % COUNTER_WRAP
+            wraps = max(0, int(round(((t_rx_s - self._t_last_rx) / tick - step) / COUNTER_WRAP)))
+        return extend_counter(counter, prev, wraps)
+
+    def _record(self, chunk: ImuChunk) -> None:
+        w = self.writer
+        t_rx = chunk.t_s - self.t0_s          # session time
+        w.append_raw(chunk.raw, t_rx)
+        s = chunk.samples
+        k = len(s)
+        if k:
+            c_ext = self._extend(np.asarray(s.counter), t_rx)
+            self._count_timing(c_ext, t_rx)
+            self._c_ext, self._t_last_rx = int(c_ext[-1]), t_rx
+            self._pairs.add(int(c_ext[-1]), t_rx)
+            # Receive time of each sample, back-dated at the nominal interval within one read
+            # (packets that arrive together); the counter-based model replaces it on reading.
+            t_host = t_rx - self.dt_s * np.arange(k - 1, -1, -1)
+            last = self.last_t_s
+            if last is not None and t_host[0] <= last:
+                t_host = last + (t_rx - last) * np.arange(1, k + 1) / k
+            w.append_imu(t_host, s.counter, c_ext, s.rate_dps, s.accel_mps2, s.temp_c)
+            with self._lock:
+                for m in self._marks:
+                    if m.index is None and t_host[-1] >= m.t_s:
+                        m.index = self.n_samples + int(np.searchsorted(t_host, m.t_s))
+                        m.done.set()
+                self._marks = [m for m in self._marks if m.index is None]
+                self.n_samples += k
+                self.last_t_s = float(t_host[-1])
+                self.last_temp_c = float(s.temp_c[-1])
+        if self.stats is not None:
+            st = self.stats()
+            w.set_quality(st.good_packets, st.bad_packets, st.skipped_bytes)
+        w.set_timing(self.timing.to_dict())
+        w.maybe_flush()
+
+    def _count_timing(self, c_ext: np.ndarray, t_rx: float) -> None:
+        q = self.timing
+        prev = self._c_ext
+        d = np.diff(c_ext if prev is None else np.concatenate([[prev], c_ext]))
+        q.samples += len(c_ext)
+        q.duplicates += int(np.count_nonzero(d == 0))
+        tick = self._pairs.tick_s
+        if tick and len(d):
+            # A counter cannot run ahead of the clock: a jump the receive times do not allow is
+            # a counter that went back (a restarted unit) and wrapped round to look ahead.
+            if prev is not None and self._t_last_rx is not None:
+                ahead_s = (c_ext[0] - prev) * tick - (t_rx - self._t_last_rx)
+                if ahead_s > 0.5:
+                    q.backward += 1
+                    d = d[1:]
+            if len(d):
+                q.gaps += int(np.count_nonzero(d * tick > 1.5 * self.dt_s))
+                q.longest_interval_s = max(q.longest_interval_s, float(d.max() * tick))
+
+    def close(self) -> dict | None:
+        """Wait for the queue to drain, stop the thread, return the fitted clock model."""
+        self._stopping = True
+        self._item.set()
+        deadline = time.monotonic() + 30.0
+        while self._thread.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.005)             # the queue drains without clock time passing
+            self._item.set()
+        self._thread.join(timeout=1.0)
+        return self._pairs.fit()
+
+
+class TablePoller:
+    """Reads the table's position, rate and interlocks at `rate_hz` of clock time on its own
+    thread, so a fault is seen within one period whatever step the engine is in."""
+
+    def __init__(self, table, writer, clock, t0_s: float, axes, rate_hz: float, on_event=None):
+        self.table, self.writer, self.clock, self.t0_s = table, writer, clock, t0_s
+        self.axes = list(axes)
+        self.period_s = 1.0 / rate_hz
+        self.rate_hz = rate_hz
+        self.on_event = on_event            # called (from this thread) when fault/error is set
+        self.servoed: set[str] = set()
+        self.fault: str | None = None
+        self.error: Exception | None = None
+        self.latest = None
+        self.n = 0
+        self.history = TelemetryRing()
+        self.slow_since: float | None = None
+        self.slow_warned = False
+        self._stop = wake_event(clock)
+        self._part = clock.participant("table-telemetry")
+        self._thread = threading.Thread(target=self._run, name="table-telemetry", daemon=True)
+
+    def start(self):
+        self._thread.start()
+
+    def stop(self):
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5)
+
+    def _run(self):
+        with self._part:
+            next_t = self.clock.now()
+            failures = 0
+            while not self._stop.is_set():
+                try:
+                    t_before = self.clock.now()
+                    st, interlocks = self.table.read_with_interlocks()
+                    # Stamp at the middle of the round trip: at high clock speed a query spans
+                    # a noticeable amount of simulated time.
+                    t_s = 0.5 * (t_before + self.clock.now()) - self.t0_s
+                    pos = np.array([[st.position_deg[a] for a in self.axes]])
+                    rate = np.array([[st.rate_dps[a] for a in self.axes]])
+                    self.writer.append_telemetry(np.array([t_s]), pos, rate)
+                    self.latest = (t_s, st)
+                    self.history.append(t_s, pos[0], rate[0])
+                    self.n += 1
+                    failures = 0
+                    for a in sorted(self.servoed):
+                        if interlocks.get(a) == "fault":
+                            self.fault = f"table {a} axis interlock fault"
+                            self.servoed.discard(a)
+                            self._notify()
+                    self.writer.maybe_flush()
+                except Exception as e:  # a lost link shows as repeated failures, not one hiccup
+                    failures += 1
+                    if failures >= 3 and self.error is None:
+                        self.error = e
+                        self._notify()
+                next_t += self.period_s
+                delay = next_t - self.clock.now()
+                if delay < -1.0:      # fell far behind (a slow link): resume the cadence from now
+                    next_t = self.clock.now()
+                    self.slow_since = self.slow_since if self.slow_since is not None else next_t
+                elif delay >= 0:
+                    self.slow_since = None
+                    self.clock.wait(self._stop, delay)
+
+    def _notify(self):
+        if self.on_event is not None:
+            self.on_event()
+
+    def rate_achieved_hz(self, window_s: float = 5.0) -> float | None:
+        t, _, _ = self.history.last(int(self.rate_hz * window_s) + 1)
+        if len(t) < 2:
+            return None
+        return (len(t) - 1) / (t[-1] - t[0]) if t[-1] > t[0] else None
+
+    def fit_segment(self, t_start_s: float, t_end_s: float):
+        """Least-squares (position at t_start, rate) per axis over a segment's telemetry.
+
+        Averaging many read-backs removes the timing jitter of a single one.
+        """
+        t, pos, _ = self.history.between(t_start_s, t_end_s)
+        if len(t) < 3:
+            return None
+        t = t - t_start_s
+        pos = np.unwrap(np.deg2rad(pos), axis=0)
+        a = np.stack([np.ones_like(t), t], -1)
+        coef, *_ = np.linalg.lstsq(a, pos, rcond=None)
+        return wrap_deg(np.rad2deg(coef[0])), np.rad2deg(coef[1])
+
+
+class TelemetryRing:
+    """The latest telemetry rows in fixed memory (about 80 min at 12.5 Hz), for fits and checks."""
+
+    def __init__(self, capacity: int = 60_000):
+        self.t = np.full(capacity, np.nan)
+        self.pos = np.zeros((capacity, 3))
+        self.rate = np.zeros((capacity, 3))
+        self.n = 0
+        self.lock = threading.Lock()
+
+    def append(self, t_s, pos, rate):
+        with self.lock:
+            i = self.n % len(self.t)
+            self.t[i], self.pos[i], self.rate[i] = t_s, pos, rate
+            self.n += 1
+
+    def _ordered(self):
+        k, cap = self.n, len(self.t)
+        idx = np.arange(k) if k <= cap else (np.arange(k - cap, k) % cap)
+        return self.t[idx], self.pos[idx], self.rate[idx]
+
+    def between(self, t0_s, t1_s):
+        with self.lock:
+            t, pos, rate = self._ordered()
+        m = (t >= t0_s) & (t <= t1_s)
+        return t[m], pos[m], rate[m]
+
+    def last(self, n: int):
+        with self.lock:
+            t, pos, rate = self._ordered()
+        return t[-n:], pos[-n:], rate[-n:]

@@ -1,0 +1,494 @@
+"""Sessions, read once: `SessionStore.open(path) -> Session`, a typed view of everything a run
+recorded, read in one open and closed again; and `SessionStore.add_result`, the one way anything
+is written into a session after its run (a calibration result).
+
+A file whose HDF5 consistency flags are set (a run recording it now, or a writer that was killed)
+is opened read-only in SWMR mode, the only open HDF5 allows then; labkit.session.repair clears the
+flags of a dead writer's file. Sample times: format 2 derives them on reading from the unit's
+extended counter and the clock model fitted at the end of the run (receive times if there is no
+usable model); format 1 stored them.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import socket
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+
+import h5py
+import numpy as np
+import pandas as pd
+import yaml
+
+import labkit
+from labkit.core.axes import AXES
+from labkit.core.errors import ConfigError, SessionError
+from labkit.core.jsonconv import to_jsonable
+from labkit.core.site import LABSIM, Site
+from labkit.session import layout as L
+from labkit.session.superblock import clear_flags, read_superblock
+from labkit.session.writer import fixed_str
+
+_XYZ = ("x", "y", "z")
+SIDECAR_DIR = ".labkit"       # next to the sessions: simulator logs, guardian and end records
+
+
+def sidecar_path(session_path, kind: str) -> pathlib.Path:
+    """Where a record about a session that is not inside it lives (`kind`: guardian, end)."""
+    p = pathlib.Path(session_path)
+    return p.parent / SIDECAR_DIR / f"{p.stem}.{kind}.json"
+
+
+@dataclass(frozen=True)
+class ImuRecord:
+    t_s: np.ndarray               # sample times, run clock (see time_basis)
+    t_host_s: np.ndarray          # host receive times (NaN for an imported capture)
+    counter: np.ndarray           # the unit's 16-bit counter
+    counter_ext: np.ndarray | None
+    rate_dps: np.ndarray          # (N, 3) gyro x, y, z
+    accel_mps2: np.ndarray        # (N, 3)
+    temp_c: np.ndarray
+    time_basis: str
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def frame(self) -> pd.DataFrame:
+        df = pd.DataFrame({"t_s": self.t_s, "t_host_s": self.t_host_s})
+        for i, ax in enumerate(_XYZ):
+            df[f"gyro_{ax}_dps"] = self.rate_dps[:, i]
+        for i, ax in enumerate(_XYZ):
+            df[f"accel_{ax}_mps2"] = self.accel_mps2[:, i]
+        df["temp_c"], df["counter"] = self.temp_c, self.counter
+        return df
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    t_s: np.ndarray
+    position_deg: np.ndarray      # (N, 3) outer, middle, inner
+    rate_dps: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def frame(self) -> pd.DataFrame:
+        return _axes_frame({"t_s": self.t_s}, self.position_deg, self.rate_dps)
+
+
+@dataclass(frozen=True)
+class SegmentRecord:
+    label: str
+    kind: str
+    step_index: int
+    t_start_s: float
+    t_end_s: float                # NaN: left open by a crash
+    attitude_deg: tuple           # outer, middle, inner at t_start_s (read back)
+    rate_dps: tuple               # outer, middle, inner commanded rates
+
+
+@dataclass(frozen=True)
+class Event:
+    t_s: float
+    level: str
+    message: str
+
+
+@dataclass(frozen=True)
+class StoredResult:
+    name: str
+    created_utc: str
+    attrs: dict
+    arrays: dict
+
+
+@dataclass(frozen=True)
+class Session:
+    path: pathlib.Path
+    meta: dict
+    status: str
+    reason: str
+    traceback: str | None
+    end: dict
+    identity: dict
+    procedure_text: str
+    station_yaml: str
+    station: object               # labkit.core.station.Station, or None (imported / unreadable)
+    site: Site
+    site_source: str
+    imu: ImuRecord
+    telemetry: Telemetry
+    segments: tuple
+    events: tuple
+    quality: dict
+    timing: dict
+    clock_model: dict
+    results: tuple
+    raw_nbytes: int
+    raw_reads: int
+    sidecars: dict = field(default_factory=dict)   # kind -> JSON doc (guardian, end)
+    flags_set: bool = False
+    open_note: str = ""
+
+    @property
+    def imu_serial(self) -> int | None:
+        return self.meta.get("imu_serial")
+
+    @property
+    def nominal_rate_hz(self) -> float:
+        return float(self.meta["nominal_rate_hz"])
+
+    @property
+    def stream_mode(self) -> str:
+        return self.meta.get("stream_mode") or self.meta["metadata"].get("imu_mode", "none")
+
+    @property
+    def sim_truth(self) -> dict | None:
+        return self.meta["metadata"].get("sim_truth")
+
+    @property
+    def native_rate_hz(self) -> float:
+        if self.station is not None:
+            return float(self.station.imu.native_rate_hz)
+        return 133.0                  # an imported capture: the unit's documented rate
+
+    def segments_frame(self) -> pd.DataFrame:
+        s = self.segments
+        head = {"label": [x.label for x in s], "kind": [x.kind for x in s],
+                "step_index": [x.step_index for x in s],
+                "t_start_s": [x.t_start_s for x in s], "t_end_s": [x.t_end_s for x in s]}
+        return _axes_frame(head, np.array([x.attitude_deg for x in s]).reshape(-1, 3),
+                           np.array([x.rate_dps for x in s]).reshape(-1, 3))
+
+    def events_frame(self) -> pd.DataFrame:
+        return pd.DataFrame({"t_s": [e.t_s for e in self.events],
+                             "level": [e.level for e in self.events],
+                             "message": [e.message for e in self.events]})
+
+    def result(self, prefix: str) -> StoredResult | None:
+        """The newest stored result whose name starts with `prefix`."""
+        found = sorted((r for r in self.results if r.name.startswith(prefix)), key=lambda r: r.name)
+        return found[-1] if found else None
+
+
+class _Reader:
+    """One open of one file; everything is read through `get`, which names the dataset of any
+    damage it meets."""
+
+    def __init__(self, path: pathlib.Path, stale_after_s: float | None):
+        self.path = path
+        sb = read_superblock(path)
+        for _ in range(10):                     # a live writer extends the file right after
+            if path.stat().st_size >= sb.eof or not sb.flags:   # writing the header
+                break
+            time.sleep(0.1)
+            sb = read_superblock(path)
+        size = path.stat().st_size
+        if size < sb.eof:
+            hint = ("; its writer never closed it (a full disk?): `labkit repair` recovers what "
+                    "was flushed") if sb.flags else ""
+            raise SessionError(f"{path}: truncated: {size} bytes, the HDF5 header says "
+                               f"{sb.eof}{hint}")
+        self.flags_set = sb.flags != 0
+        try:
+            self.f = h5py.File(path, "r", swmr=self.flags_set)
+        except OSError as e:
+            raise SessionError(f"{path}: corrupt HDF5 file: {e}") from e
+        self.stale_after_s = stale_after_s
+
+    def get(self, fn, what: str = ""):
+        try:
+            return fn()
+        except (OSError, KeyError, RuntimeError, ValueError) as e:
+            raise SessionError(f"{self.path}: corrupt session{' at ' + what if what else ''}: {e}") from e
+
+    def json(self, path: str) -> dict:
+        ds = self.f[path]
+        return self.get(lambda: json.loads(_text(ds[()]) or "{}"), what=path)
+
+    def columns(self, table: L.Table, names=None) -> dict:
+        """Columns of a table cut to the rows every column has (a live writer flushes them one
+        after the other)."""
+        cols = [c for c in table.columns if names is None or c.name in names]
+        ds = {c.name: self.f[f"{table.group}/{c.name}"] for c in cols if
+              f"{table.group}/{c.name}" in self.f}
+        if self.flags_set:
+            for d in ds.values():
+                self.get(d.refresh, what=d.name)
+        n = min((d.shape[0] for d in ds.values()), default=0)
+        return {k: self.get(lambda d=d: d[:n], what=d.name) for k, d in ds.items()}
+
+    def close(self):
+        self.f.close()
+
+
+def _validate(r: _Reader) -> str:
+    a = r.f.attrs
+    if _attr(a.get("format", "")) != L.FORMAT_NAME:
+        raise SessionError(f"{r.path}: not a labkit session (HDF5 without format="
+                           f"'{L.FORMAT_NAME}' attribute)")
+    version = str(_attr(a.get("format_version", "")))
+    major = version.split(".")[0]
+    if major not in L.READABLE_MAJORS:
+        raise SessionError(f"{r.path}: session format {version}; this labkit "
+                           f"({labkit.__version__}) reads {', '.join(L.READABLE_MAJORS)}.x")
+    imu_cols = ["imu/t_s", "imu/t_host_s", "imu/rate_dps", "imu/accel_mps2", "imu/temp_c",
+                "imu/counter"] if major == "1" else [f"imu/{c.name}" for c in L.IMU.columns]
+    names = [f"{t.group}/{c.name}" for t in L.TABLES if t is not L.IMU for c in t.columns]
+    names += imu_cols + [L.PROCEDURE_TEXT, L.STATION_YAML, L.STATUS, L.END, L.IDENTITY,
+                         L.HEARTBEAT, L.QUALITY, L.CLOCK_MODEL]
+    missing = [n for n in names if n not in r.f]
+    if missing or any(k not in a for k in L.ROOT_ATTRS):
+        raise SessionError(f"{r.path}: damaged labkit session: missing {missing or 'attributes'}")
+    for n in names:       # touch first and last element: a lost chunk shows here, not later
+        ds = r.f[n]
+        r.get(lambda: (ds[()] if ds.shape == () or ds.shape[0] == 0
+                       else (ds[0], ds[ds.shape[0] - 1])), what=n)
+    return major
+
+
+def _imu(r: _Reader, major: str, clock_model: dict) -> ImuRecord:
+    if major == "1":
+        c = r.get(lambda: {k: r.f[f"imu/{k}"][()] for k in
+                           ("t_s", "t_host_s", "rate_dps", "accel_mps2", "temp_c", "counter")},
+                  what="imu")
+        n = min(len(v) for v in c.values())
+        c = {k: v[:n] for k, v in c.items()}
+        basis = ("counter clock model" if clock_model.get("applied_to_t_s")
+                 else "host receive time")
+        return ImuRecord(c["t_s"], c["t_host_s"], c["counter"], None, c["rate_dps"],
+                         c["accel_mps2"], c["temp_c"], basis)
+    c = r.columns(L.IMU)
+    t = c["t_host_s"]
+    basis = "host receive time"
+    if clock_model.get("applied_to_t_s") and len(t):
+        t = clock_model["offset_s"] + clock_model["tick_s"] * c["counter_ext"].astype(float)
+        basis = "counter clock model"
+    return ImuRecord(t, c["t_host_s"], c["counter"], c["counter_ext"], c["rate_dps"],
+                     c["accel_mps2"], c["temp_c"], basis)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:                                  # a killed child not yet reaped is a zombie: dead
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def _status(r: _Reader, flush_interval_s: float) -> tuple[str, str, float, int]:
+    s = r.get(lambda: _text(r.f[L.STATUS][()]))
+    t_hb, n_hb = r.get(lambda: r.f[L.HEARTBEAT][()])
+    if s != L.RUNNING:
+        return s, "", float(t_hb), int(n_hb)
+    a = r.f.attrs
+    alive = read_superblock(r.path).flags != 0
+    if alive and _attr(a["host"]) == socket.gethostname() and not _pid_alive(int(a["pid"])):
+        alive = False
+    stale = r.stale_after_s if r.stale_after_s is not None else max(5.0, 10 * flush_interval_s)
+    if alive and time.time() - float(t_hb) > stale:
+        alive = False
+    if alive:
+        return L.RUNNING, "", float(t_hb), int(n_hb)
+    last = datetime.fromtimestamp(float(t_hb), timezone.utc).isoformat() if n_hb else "never"
+    return (L.UNCLOSED, f"never closed: its writer stopped (last flush {last}); the record up "
+                        f"to that flush is kept", float(t_hb), int(n_hb))
+
+
+def _station(station_yaml: str, path) -> tuple[object, Site, str]:
+    from labkit.core.station import load_station_text
+
+    try:
+        st = load_station_text(station_yaml, f"{path}:{L.STATION_YAML}")
+        return st, st.site, "station"
+    except ConfigError:
+        pass
+    try:
+        doc = yaml.safe_load(station_yaml) if station_yaml.strip() else None
+    except yaml.YAMLError as e:
+        raise SessionError(f"{path}: {L.STATION_YAML}: station snapshot is not YAML: {e}") from e
+    s = doc.get("site") if isinstance(doc, dict) else None
+    if not isinstance(s, dict):
+        return None, LABSIM, "default (the station snapshot has no site)"
+    try:
+        return None, Site(name=str(s.get("name", "site")), latitude_deg=float(s["latitude_deg"]),
+                          longitude_deg=float(s["longitude_deg"]),
+                          height_m=float(s["height_m"])), "station"
+    except (KeyError, TypeError, ValueError) as e:
+        raise SessionError(f"{path}: {L.STATION_YAML}: site.{e.args[0] if e.args else ''}: "
+                           f"needs latitude_deg, longitude_deg, height_m as numbers") from e
+
+
+def _results(r: _Reader) -> tuple:
+    g = r.f.get(L.CALIBRATION_GROUP)
+    out = []
+    for name in (g if g is not None else []):
+        item = g[name]
+        arrays = r.get(lambda: {k: item[k][()] for k in item if isinstance(item[k], h5py.Dataset)},
+                       what=f"{L.CALIBRATION_GROUP}/{name}")
+        try:
+            attrs = json.loads(_attr(item.attrs.get("config_json", "{}")))
+        except (ValueError, OSError) as e:
+            raise SessionError(f"{r.path}: corrupt session at {L.CALIBRATION_GROUP}/{name} "
+                               f"attributes: {e}") from e
+        out.append(StoredResult(name, str(_attr(item.attrs.get("created_utc", ""))), attrs, arrays))
+    return tuple(out)
+
+
+def _sidecars(path: pathlib.Path) -> dict:
+    out = {}
+    for kind in ("guardian", "end"):
+        p = sidecar_path(path, kind)
+        if p.is_file():
+            try:
+                out[kind] = json.loads(p.read_text(encoding="utf-8"))
+            except (OSError, ValueError) as e:
+                out[kind] = {"unreadable": f"{p}: {e}"}
+    return out
+
+
+class SessionStore:
+    """Opening sessions and the one write after a run (results)."""
+
+    @staticmethod
+    def open(path, *, stale_after_s: float | None = None, results: bool = True) -> Session:
+        path = pathlib.Path(path)
+        r = _Reader(path, stale_after_s)
+        try:
+            major = _validate(r)
+            a = r.f.attrs
+            meta = {k: _attr(a[k]) for k in L.ROOT_ATTRS if k in a and k != "metadata_json"}
+            meta["imu_serial"] = None if meta.get("imu_serial") == L.NO_SERIAL else meta.get("imu_serial")
+            meta["metadata"] = json.loads(_attr(a["metadata_json"]))
+            identity = r.json(L.IDENTITY)
+            meta.update({k: v for k, v in identity.items() if v is not None})
+            end = r.json(L.END)
+            meta["end_utc"] = end.get("end_utc")
+            status, why, _, _ = _status(r, float(a["flush_interval_s"]))
+            clock_model = r.json(L.CLOCK_MODEL)
+            station_yaml = _text(r.f[L.STATION_YAML][()])
+            station, site, site_source = _station(station_yaml, path)
+            seg = r.columns(L.SEGMENTS)
+            segments = tuple(SegmentRecord(_text(lab), _text(kind), int(si), float(t0), float(t1),
+                                           tuple(float(x) for x in att), tuple(float(x) for x in rt))
+                             for lab, kind, si, t0, t1, att, rt in zip(
+                                 seg["label"], seg["kind"], seg["step_index"], seg["t_start_s"],
+                                 seg["t_end_s"], seg["attitude_deg"], seg["rate_dps"]))
+            ev = r.columns(L.EVENTS)
+            events = tuple(Event(float(t), _text(lv), _text(m))
+                           for t, lv, m in zip(ev["t_s"], ev["level"], ev["message"]))
+            tel = r.columns(L.TELEMETRY)
+            q = r.get(lambda: r.f[L.QUALITY][()])
+            return Session(
+                path=path, meta=meta, status=status,
+                reason=why or end.get("reason", ""), traceback=end.get("traceback"), end=end,
+                identity=identity, procedure_text=_text(r.f[L.PROCEDURE_TEXT][()]),
+                station_yaml=station_yaml, station=station, site=site, site_source=site_source,
+                imu=_imu(r, major, clock_model),
+                telemetry=Telemetry(tel["t_s"], tel["position_deg"], tel["rate_dps"]),
+                segments=segments, events=events,
+                quality={k: int(v) for k, v in zip(L.QUALITY_FIELDS, q)},
+                timing=r.json(L.TIMING) if L.TIMING in r.f else {},
+                clock_model=clock_model, results=_results(r) if results else (),
+                raw_nbytes=int(r.f["raw/bytes"].shape[0]),
+                raw_reads=int(r.f["raw/chunk_offset"].shape[0]),
+                sidecars=_sidecars(path), flags_set=r.flags_set,
+                open_note=("consistency flags set: opened read-only in SWMR mode"
+                           if r.flags_set else "flags clear"))
+        except SessionError:
+            raise
+        except (OSError, KeyError, RuntimeError, ValueError) as e:
+            raise SessionError(f"{path}: corrupt session: {e}") from e
+        finally:
+            r.close()
+
+    @staticmethod
+    def iter_raw(path, block_bytes: int = 1 << 20):
+        """The raw IMU byte stream in blocks (it can be large: not part of a Session)."""
+        r = _Reader(pathlib.Path(path), None)
+        try:
+            ds = r.f["raw/bytes"]
+            for i in range(0, len(ds), block_bytes):
+                yield r.get(lambda: ds[i:i + block_bytes].tobytes(), what="raw/bytes")
+        finally:
+            r.close()
+
+    @staticmethod
+    def add_result(path, name: str, arrays: dict, attrs: dict) -> None:
+        """Append calibration/<name>/ (one dataset per array, attrs as JSON) to a finished
+        session. Outside SWMR: the file is reopened read-write. A session whose writer was killed
+        has its consistency flags cleared first; a session still being recorded is refused; an
+        existing name is never overwritten."""
+        path = pathlib.Path(path)
+        if not name or "/" in name or name.startswith("."):
+            raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
+        s = SessionStore.open(path, results=False)
+        if s.status == L.RUNNING:
+            raise SessionError(f"{path}: the run is still being recorded; store results after it closes")
+        if s.flags_set:
+            clear_flags(path)
+        try:
+            with h5py.File(path, "r+") as f:
+                g = f.require_group(L.CALIBRATION_GROUP)
+                if name in g:
+                    raise SessionError(f"{path}: result {name!r} exists; not overwriting")
+                g = g.create_group(name)
+                for k, v in arrays.items():
+                    v = np.asarray(v)
+                    opts = {"compression": "gzip", "shuffle": True} if v.ndim and v.size > 64 else {}
+                    g.create_dataset(k, data=v, **opts)
+                g.attrs["config_json"] = fixed_str(json.dumps(to_jsonable(attrs), sort_keys=True))
+                g.attrs["created_utc"] = fixed_str(datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+                g.attrs["labkit_version"] = fixed_str(labkit.__version__)
+        except OSError as e:
+            raise SessionError(f"{path}: cannot store result {name!r}: {e}") from e
+
+
+def open_session(path, **kw) -> Session:
+    return SessionStore.open(path, **kw)
+
+
+def is_session_file(path) -> bool:
+    """A cheap look (signature and format attribute) for skipping other files in a glob."""
+    p = pathlib.Path(path)
+    if not p.is_file():
+        return False
+    try:
+        with open(p, "rb") as f:
+            if f.read(8) != b"\x89HDF\r\n\x1a\n":
+                return False
+    except OSError:
+        return False
+    return True
+
+
+def _text(v) -> str:
+    if isinstance(v, (bytes, np.bytes_)):
+        return bytes(v).rstrip(b"\0").decode("utf-8", errors="replace")
+    return str(v)
+
+
+def _attr(v):
+    if isinstance(v, (bytes, np.bytes_)):
+        return v.decode("utf-8")
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _axes_frame(head: dict, position_deg: np.ndarray, rate_dps: np.ndarray) -> pd.DataFrame:
+    df = pd.DataFrame(head)
+    for i, ax in enumerate(AXES):
+        df[f"{ax}_deg"] = position_deg[:, i]
+    for i, ax in enumerate(AXES):
+        df[f"{ax}_dps"] = rate_dps[:, i]
+    return df

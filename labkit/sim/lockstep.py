@@ -1,0 +1,226 @@
+"""The simulated world's clock in virtual time: the hub every process's LockstepClock talks to.
+
+Time advances only when every connected process reports all its participants idle and no byte
+is in flight on any simulated serial link (the host has read every byte the simulators wrote,
+the simulators have processed every byte the host wrote, and no simulator holds output it could
+not write yet). It then moves to the earliest deadline any participant waits for, tells every
+process, and once each has acknowledged the new time lets the simulators produce what happened
+up to that instant (`on_advance`): a byte never reaches a process before its time does.
+The data of a run therefore depend on the seed and the plan only, never on machine load.
+"""
+from __future__ import annotations
+
+import os
+import select
+import socket
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+
+from labkit.core.clock import (MSG_ACK, MSG_BUSY, MSG_HELLO, MSG_IDLE, MSG_SIZE, MSG_TIME,
+                               pack, recv_exact, unpack)
+
+# All idle but bytes unaccounted for this long (wall seconds): a bookkeeping fault. Time moves
+# on (a run must not hang on it) and the stall is counted, so tests can insist there were none.
+STALL_WALL_S = 5.0
+
+
+@dataclass
+class _Agent:
+    sock: socket.socket
+    idle: bool = False
+    acked: int = 0                                # the latest tick it has heard of
+    deadline: float = float("inf")
+    links: dict = field(default_factory=dict)     # link -> (tx, rx, closed) as the host counts
+
+
+class HubClock:
+    """What simulator objects see of the hub: the time."""
+
+    virtual = True
+    speed = None
+
+    def __init__(self, hub: "LockstepHub"):
+        self._hub = hub
+
+    def now(self) -> float:
+        return self._hub.t
+
+
+class LockstepHub:
+    def __init__(self, t0_s: float = 0.0):
+        self.t = float(t0_s)
+        self.clock = HubClock(self)
+        self.stalls = 0
+        self.ticks = 0
+        self._dir = tempfile.mkdtemp(prefix="labkit-clock-")
+        self.address = os.path.join(self._dir, "clock.sock")
+        self._srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._srv.bind(self.address)
+        self._srv.listen(8)
+        self._agents: dict[int, _Agent] = {}
+        self._sim: dict[str, list] = {}            # link -> [tx written, rx processed, pending]
+        self._on_advance: list = []
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._r, self._w = os.pipe()               # wakes the loop when a simulator counts bytes
+        self._unbalanced_since: float | None = None
+        self._emit_pending = False
+        self._thread = threading.Thread(target=self._loop, name="lockstep-hub", daemon=True)
+        self._thread.start()
+
+    # -- the simulators' side ----------------------------------------------------------------
+    def on_advance(self, fn) -> None:
+        """fn(t_s): produce everything up to t_s (called in the hub's thread, before any process
+        hears of the new time)."""
+        self._on_advance.append(fn)
+
+    def note_sim_io(self, link: str, tx: int = 0, rx: int = 0, pending: int | None = None) -> None:
+        with self._lock:
+            c = self._sim.setdefault(link, [0, 0, 0])
+            c[0] += tx
+            c[1] += rx
+            if pending is not None:
+                c[2] = pending
+        self._poke()
+
+    def _poke(self) -> None:
+        try:
+            os.write(self._w, b"x")
+        except OSError:
+            pass
+
+    # -- loop ---------------------------------------------------------------------------------
+    def _loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                socks = [self._srv] + [a.sock for a in self._agents.values()]
+                r, _, _ = select.select(socks + [self._r], [], [], 0.5)
+                for s in r:
+                    if s is self._srv:
+                        self._accept()
+                    elif s == self._r:
+                        os.read(self._r, 4096)
+                    else:
+                        self._receive(s)
+                self._maybe_advance()
+        except (OSError, ValueError):
+            if not self._stop.is_set():
+                raise
+
+    def _accept(self) -> None:
+        conn, _ = self._srv.accept()
+        with self._lock:
+            self._agents[conn.fileno()] = _Agent(conn)
+            conn.sendall(pack(MSG_HELLO, self.ticks, self.t))
+
+    def _receive(self, s: socket.socket) -> None:
+        agent = self._agents.get(s.fileno())
+        try:
+            kind, tick, deadline, links = unpack(recv_exact(s, MSG_SIZE))
+        except (OSError, ConnectionError):
+            self._drop(s)
+            return
+        if agent is None:
+            return
+        with self._lock:
+            if kind == MSG_ACK:
+                agent.acked = tick
+            if tick != self.ticks:
+                return                       # written before the agent heard the last advance
+            if kind == MSG_ACK:
+                self._emit_if_acked()
+            elif kind == MSG_IDLE:
+                agent.idle, agent.deadline, agent.links = True, deadline, links
+            elif kind == MSG_BUSY:
+                agent.idle = False
+
+    def _drop(self, s: socket.socket) -> None:
+        with self._lock:
+            self._agents.pop(s.fileno(), None)
+            self._emit_if_acked()
+        try:
+            s.close()
+        except OSError:
+            pass
+
+    def _balanced(self) -> bool:
+        host: dict[str, list] = {}
+        for a in self._agents.values():
+            for link, (tx, rx, closed) in a.links.items():
+                h = host.setdefault(link, [0, 0, False])
+                h[0], h[1], h[2] = h[0] + tx, h[1] + rx, h[2] or closed
+        for link in set(host) | set(self._sim):
+            h_tx, h_rx, closed = host.get(link, (0, 0, False))
+            s_tx, s_rx, pending = self._sim.get(link, (0, 0, 0))
+            if h_tx != s_rx:
+                return False                 # a command the simulator has not acted on yet
+            if not closed and (h_rx != s_tx or pending):
+                return False                 # bytes the host has not read yet
+        return True
+
+    def _emit_if_acked(self) -> None:
+        if self._emit_pending and all(a.acked == self.ticks for a in self._agents.values()):
+            self._emit_pending = False
+            t = self.t
+            self._lock.release()
+            # Outside the hub's lock: a simulator producing output counts its bytes through
+            # note_sim_io, which takes it. No agent message is handled meanwhile (this thread is
+            # the only one that reads them).
+            try:
+                for fn in self._on_advance:
+                    fn(t)
+            finally:
+                self._lock.acquire()
+
+    def _maybe_advance(self) -> None:
+        with self._lock:
+            if self._emit_pending:
+                return
+            agents = list(self._agents.values())
+            if not agents or not all(a.idle for a in agents):
+                self._unbalanced_since = None
+                return
+            if not self._balanced():
+                now = time.monotonic()
+                self._unbalanced_since = self._unbalanced_since or now
+                if now - self._unbalanced_since < STALL_WALL_S:
+                    return
+                self.stalls += 1
+            self._unbalanced_since = None
+            target = min(a.deadline for a in agents)
+            if target == float("inf"):
+                return                       # everyone waits for an event nobody will cause
+            self.t = max(self.t, target)
+            self.ticks += 1
+            self._emit_pending = True
+            for a in agents:
+                a.idle = False
+            msg = pack(MSG_TIME, self.ticks, self.t)
+            for a in agents:
+                try:
+                    a.sock.sendall(msg)
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._poke()
+        self._thread.join(timeout=2.0)
+        for a in list(self._agents.values()):
+            try:
+                a.sock.close()
+            except OSError:
+                pass
+        for fd in (self._r, self._w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._srv.close()
+        try:
+            os.unlink(self.address)
+            os.rmdir(self._dir)
+        except OSError:
+            pass
