@@ -63,7 +63,7 @@ def test_leading_colon_returns_to_the_root():
     (":D:P 3,,1", -102),
     (":D::P 3,1", -102),
     ("*FOO?", -113),
-    (":Limit 1,X,1,1", -104),
+    (":Limit 1,X,1,1", -141),       # not a profiler mode (letter or word)
 ])
 def test_parse_errors(line, code):
     with pytest.raises(AclParseError) as e:
@@ -96,3 +96,74 @@ def test_every_line_the_driver_builds_parses_to_the_intended_commands():
         "Demand:Oscillator", "Mode:Synthesis", *["Mode:Off"] * 3, "Limit",
         *["Mode:Off"] * 3, *["Interlock:Open"] * 3, "Utility:Lockout"]
     assert parse_line(c.commands_move_by({3: 1e-6})[0])[0].args == (3, 1e-6)
+
+
+# --- the forms the real controller takes: the manual's and those public drivers send ----------
+
+@pytest.mark.parametrize("line,key,args", [
+    # combined limits: <axis|ALL>,<mode>,<rate>,<acc>[,<jerk>], mode as a letter or a word
+    (":Limit 1,P,100,200", "Limit", (1, "P", 100.0, 200.0)),
+    (":Limit ALL,rate,100,200,1000", "Limit", ("ALL", "R", 100.0, 200.0, 1000.0)),
+    (":limit 2,pos,1,2", "Limit", (2, "P", 1.0, 2.0)),
+    (":LIMIT 3,Absolute Rate,1,2", "Limit", (3, "A", 1.0, 2.0)),
+    (":lim 1,absolute   r,1,2", "Limit", (1, "A", 1.0, 2.0)),
+    (":lim 1,arate,1,2", "Limit", (1, "A", 1.0, 2.0)),
+    (":lim 1,a,1,2", "Limit", (1, "A", 1.0, 2.0)),            # a letter wins over the prefixes
+    (":lim 1,synth,1,2", "Limit", (1, "S", 1.0, 2.0)),
+    (":lim 1,track,1,2", "Limit", (1, "T", 1.0, 2.0)),
+    (":lim 1,OFF,1,2", "Limit", (1, "O", 1.0, 2.0)),
+    (":limit? 2,position", "Limit?", (2, "P")),
+    (":Limit? 1,o", "Limit?", (1, "O")),
+    # legacy limits: <mode>,<axis>,<value>
+    (":Limit:Rate P,1,100", "Limit:Rate", ("P", 1, 100.0)),
+    (":lim:rate pos,1,100", "Limit:Rate", ("P", 1, 100.0)),
+    (":lim:acc rate,1,20", "Limit:Acceleration", ("R", 1, 20.0)),
+    (":Limit:Acceleration Off,ALL,5", "Limit:Acceleration", ("O", "ALL", 5.0)),
+    (":limit:acc? rate,1", "Limit:Acceleration?", ("R", 1)),
+    (":Limit:Rate? synthesis,3", "Limit:Rate?", ("S", 3)),
+    (":Limit:HighPosition 2,90", "Limit:HighPosition", (2, 90.0)),
+    (":lim:high? 2", "Limit:HighPosition?", (2,)),
+    (":limit:lowposition 2,-90", "Limit:LowPosition", (2, -90.0)),
+    (":lim:low? 2", "Limit:LowPosition?", (2,)),
+    (":lim:vtrip 1,550", "Limit:Vtrip", (1, 550.0)),
+    (":lim:vtrip? 1", "Limit:Vtrip?", (1,)),
+    (":limit:absolute? 1", "Limit:Absolute?", (1,)),
+    (":lim:abs? 1", "Limit:Absolute?", (1,)),
+    # modes: the leaf form and the mode as an argument
+    (":Mode:Off 1", "Mode:Off", (1,)),
+    (":mode:pos 1", "Mode:Position", (1,)),
+    (":mode:rate all", "Mode:Rate", ("ALL",)),
+    (":mode:synth 2", "Mode:Synthesis", (2,)),
+    (":mode:abort 3", "Mode:Abort", (3,)),
+    (":mode 1,rate", "Mode", (1, "rate")),
+    (":mode 1,pos", "Mode", (1, "position")),
+    (":MODE ALL,Off", "Mode", ("ALL", "off")),
+    (":mode 2,SYNTH", "Mode", (2, "synthesis")),
+    (":mode 3,abo", "Mode", (3, "abort")),
+    (":mode 3,abs", "Mode", (3, "arate")),
+    (":mode? 1", "Mode?", (1,)),
+    # the rest of what public drivers send
+    (":dem:delta 1,30", "Demand:DeltaPosition", (1, 30.0)),
+    ("*stb?", "*STB?", ()),
+    (":interlock? 1", "Interlock?", (1,)),
+])
+def test_controller_forms(line, key, args):
+    (u,) = parse_line(line)
+    assert (u.key, u.args) == (key, args)
+
+
+@pytest.mark.parametrize("line,code,text", [
+    (":mode 1,a", -141, "ambiguous: abort, arate, absolute rate"),
+    (":mode 1,ab", -141, "ambiguous: abort, absolute rate"),
+    (":Limit 1,Q,1,2", -141, "not a profiler mode"),
+    (":lim:rate 1,pos,100", -104, "not a valid profiler mode"),     # axis first is the other form
+    (":Limit 1,1,1,2", -104, "not a valid profiler mode"),
+    (":mode 1,tracking", -141, "not a servo mode"),
+    (":mode 1", -109, "needs 2"),
+    (":mode 1,rate,3", -108, "at most 2"),
+    (":Limit? ALL,P", -104, "ALL is accepted by commands"),
+])
+def test_mode_argument_errors(line, code, text):
+    with pytest.raises(AclParseError) as e:
+        parse_line(line)
+    assert e.value.code == code and text in e.value.text

@@ -1,20 +1,21 @@
-"""The ACL3000 driver at the protocol level: lines written and canned replies read, in both
-framings, through a scripted stand-in for the pyvisa resource (the edge labkit does not own)."""
+"""The ACL3000 driver at the protocol level: the literal bytes it writes and the canned replies it
+reads, in both framings, through labkit.testing's scripted pyvisa resource manager (the edge
+labkit does not own). A TCP reply is `tcp_reply(text, code)` (two 32-bit words then the text);
+a GPIB command gets no reply and is followed by the error-queue query."""
 import math
-import struct
 
 import pytest
-from pyvisa.constants import StatusCode
-from pyvisa.errors import VisaIOError
 
-from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, TableFault
 from labkit.core.axes import AxisLimits, full_envelope
+from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, TableFault
 from labkit.instruments.acutrol import Acl3000
+from labkit.instruments.protocols import TableState
+from labkit.testing import ProtocolScript, ScriptedResource, ScriptedResourceManager, tcp_reply
 
 DEFAULT_AXES = full_envelope()
-from labkit.instruments.protocols import TableState
-
-ERR_Q = ":Query:Error?"
+TCP_RES, GPIB_RES = "TCPIP0::127.0.0.1::9878::SOCKET", "GPIB0::1::INSTR"
+ERR_Q = b":Query:Error?\n"
+NO_ERROR = b'0,"No error"\n'
 
 
 class FakeClock:
@@ -31,90 +32,44 @@ class FakeClock:
         self.t += dt
 
 
-class FakeInstrument:
-    """Answers each written line from `replies` (a text, a (code, text) pair, or a list of those
-    consumed in turn); commands default to OK. Frames replies as the controller would."""
-
-    def __init__(self, framing, replies, byteorder="<"):
-        self.framing, self.replies, self.head = framing, dict(replies), struct.Struct(byteorder + "iI")
-        self.written, self.out, self.queue = [], bytearray(), []
-        self.timeout, self.closed, self.dead, self.mute = 2000, False, False, False
-
-    def _answer(self, line):
-        r = self.replies.get(line, "OK" if "?" not in line else None)
-        if isinstance(r, list):
-            r = r.pop(0) if len(r) > 1 else r[0]
-        if r is None:
-            raise AssertionError(f"unscripted query {line!r}")
-        return r if isinstance(r, tuple) else (0, r)
-
-    def write_raw(self, data):
-        if self.dead:
-            raise ConnectionResetError("connection reset by peer")
-        assert data.endswith(b"\n") and data.count(b"\n") == 1
-        line = data[:-1].decode("ascii")
-        self.written.append(line)
-        if self.mute:
-            return
-        if self.framing == "gpib" and line == ERR_Q:
-            code, text = self.queue.pop(0) if self.queue else (0, "No error")
-            self.out += f'{code},"{text}"\n'.encode()
-            return
-        code, text = self._answer(line)
-        if self.framing == "tcp":
-            self.out += self.head.pack(code, len(text)) + text.encode()
-        elif code:
-            self.queue.append((code, text))
-        elif "?" in line:
-            self.out += text.encode() + b"\n"
-
-    def read_bytes(self, n):
-        if len(self.out) < n:
-            raise VisaIOError(StatusCode.error_timeout)
-        data, self.out[:] = bytes(self.out[:n]), self.out[n:]
-        return data
-
-    def read_raw(self):
-        i = self.out.find(b"\n")
-        if i < 0:
-            raise VisaIOError(StatusCode.error_timeout)
-        return self.read_bytes(i + 1)
-
-    def clear(self):
-        self.out.clear()
-
-    def close(self):
-        self.closed = True
+def cmd(framing, line: bytes, code=0, text=""):
+    """A command line and the controller's acknowledgement in this framing."""
+    if framing == "tcp":
+        return [(line, tcp_reply(text or "OK", code))]
+    queued = NO_ERROR if code == 0 else f'{code},"{text}"\n'.encode()
+    return [(line, b""), (ERR_Q, queued)]
 
 
-class FakeRM:
-    def __init__(self, inst=None, fail=False):
-        self.inst, self.fail, self.kwargs = inst, fail, None
-
-    def open_resource(self, resource, **kw):
-        if self.fail:
-            raise Exception("could not connect: error_timeout")
-        self.kwargs = kw
-        return self.inst
+def ask(framing, line: bytes, reply: str):
+    return [(line, tcp_reply(reply) if framing == "tcp" else reply.encode() + b"\n")]
 
 
-def make(framing, replies=(), axes=DEFAULT_AXES, **kw):
-    inst = FakeInstrument(framing, dict(replies), "<" if kw.get("tcp_length_byteorder", "little") == "little" else ">")
-    clock = kw.pop("clock", FakeClock())
-    drv = Acl3000("TCPIP0::127.0.0.1::9878::SOCKET", framing=framing, axes=axes, clock=clock,
-                  resource_manager=FakeRM(inst), **kw)
+def cmds(framing, *lines):
+    return [x for line in lines for x in cmd(framing, line)]
+
+
+def make(framing, pairs=(), axes=DEFAULT_AXES, rm=None, **kw):
+    script = ProtocolScript(list(pairs))
+    drv = Acl3000(TCP_RES if framing == "tcp" else GPIB_RES, framing=framing, axes=axes,
+                  clock=kw.pop("clock", FakeClock()),
+                  resource_manager=rm(script) if rm else script.resource_manager(), **kw)
     drv.open()
-    return drv, inst
+    return drv, script
 
 
-def lines(drv, inst):
-    """What the driver wrote, without the GPIB error checks; checks the two logs agree."""
-    assert drv.sent == inst.written
-    if drv.framing == "gpib":
-        for i, line in enumerate(inst.written):   # every command is followed by an error query
-            if "?" not in line:
-                assert inst.written[i + 1] == ERR_Q
-    return [line for line in inst.written if line != ERR_Q]
+class DeadResource(ScriptedResource):
+    def write_raw(self, data):
+        raise ConnectionResetError("connection reset by peer")
+
+
+class DeadRM(ScriptedResourceManager):
+    def open_resource(self, resource, **kwargs):
+        return DeadResource(self.script, kwargs)
+
+
+class RefusingRM:
+    def open_resource(self, resource, **kwargs):
+        raise Exception("could not connect: error_timeout")
 
 
 FRAMINGS = pytest.mark.parametrize("framing", ["tcp", "gpib"])
@@ -122,50 +77,54 @@ FRAMINGS = pytest.mark.parametrize("framing", ["tcp", "gpib"])
 
 @FRAMINGS
 def test_open_sets_the_terminations_of_the_framing(framing):
-    drv, inst = make(framing)
-    kw = drv._rm.kwargs
+    script = ProtocolScript([])
+    rm = script.resource_manager()
+    drv = Acl3000(TCP_RES, framing=framing, resource_manager=rm)
+    drv.open()
+    (_, kw), = rm.opened
     assert kw["read_termination"] == ("\n" if framing == "gpib" else None)
-    assert kw["timeout"] == 2000
+    assert kw["write_termination"] == "\n" and kw["timeout"] == 2000
+    inst = drv._inst
     drv.close()
     assert inst.closed
 
 
 @FRAMINGS
 @pytest.mark.parametrize("call,expected", [
-    (lambda d: d.lockout(True), [":Util:Lock ON"]),
-    (lambda d: d.lockout(False), [":Util:Lock OFF"]),
-    (lambda d: d.reset_faults(), [":Int:Reset"]),
-    (lambda d: d.servo(["outer", "inner"], True), [":Mode:Off 1;Off 3", ":Int:Close 1;Close 3"]),
-    (lambda d: d.servo(["middle"], False), [":Mode:Off 2", ":Int:Open 2"]),
-    (lambda d: d.move_to({"outer": 10.5, "inner": -3.0}), [":Dem:Pos 1,10.5;Pos 3,-3;:Mode:Pos 1;Pos 3"]),
-    (lambda d: d.move_by({"middle": 5.25}), [":Dem:Delta 2,5.25;:Mode:Pos 2"]),
-    (lambda d: d.set_rate("outer", 6.0), [":Dem:Rate 1,6;:Mode:Rate 1"]),
-    (lambda d: d.set_rate("outer", -0.0001234), [":Dem:Rate 1,-0.000123;:Mode:Rate 1"]),
-    (lambda d: d.sine("inner", 1.0, 0.5, 90.0), [":Dem:Osc 3,1,0.5,90;:Mode:Synth 3"]),
-    (lambda d: d.stop(), [":Mode:Off 1;Off 2;Off 3"]),
-    (lambda d: d.stop(["middle"]), [":Mode:Off 2"]),
-    (lambda d: d.set_limits("outer", "rate", 100.0, 50.0), [":Limit 1,R,100,50"]),
-    (lambda d: d.set_limits("inner", "P", 200.0, 300.0, jerk=1000.0), [":Limit 3,P,200,300,1000"]),
+    (lambda d: d.lockout(True), [b":Util:Lock ON\n"]),
+    (lambda d: d.lockout(False), [b":Util:Lock OFF\n"]),
+    (lambda d: d.reset_faults(), [b":Int:Reset\n"]),
+    (lambda d: d.servo(["outer", "inner"], True), [b":Mode:Off 1;Off 3\n", b":Int:Close 1;Close 3\n"]),
+    (lambda d: d.servo(["middle"], False), [b":Mode:Off 2\n", b":Int:Open 2\n"]),
+    (lambda d: d.move_to({"outer": 10.5, "inner": -3.0}), [b":Dem:Pos 1,10.5;Pos 3,-3;:Mode:Pos 1;Pos 3\n"]),
+    (lambda d: d.move_by({"middle": 5.25}), [b":Dem:Delta 2,5.25;:Mode:Pos 2\n"]),
+    (lambda d: d.set_rate("outer", 6.0), [b":Dem:Rate 1,6;:Mode:Rate 1\n"]),
+    (lambda d: d.set_rate("outer", -0.0001234), [b":Dem:Rate 1,-0.000123;:Mode:Rate 1\n"]),
+    (lambda d: d.sine("inner", 1.0, 0.5, 90.0), [b":Dem:Osc 3,1,0.5,90;:Mode:Synth 3\n"]),
+    (lambda d: d.stop(), [b":Mode:Off 1;Off 2;Off 3\n"]),
+    (lambda d: d.stop(["middle"]), [b":Mode:Off 2\n"]),
+    (lambda d: d.set_limits("outer", "rate", 100.0, 50.0), [b":Limit 1,R,100,50\n"]),
+    (lambda d: d.set_limits("inner", "P", 200.0, 300.0, jerk=1000.0), [b":Limit 3,P,200,300,1000\n"]),
 ])
 def test_commands_write_the_expected_lines(framing, call, expected):
-    drv, inst = make(framing)
+    drv, script = make(framing, cmds(framing, *expected))
     assert call(drv) is None
-    assert lines(drv, inst) == expected
+    script.assert_done()
 
 
 @FRAMINGS
 def test_queries_read_canned_replies(framing):
-    replies = {
-        "*IDN?": "ACUTRONIC,ACL3000,1234,5.6",
-        ":Query:System?": "3,1,2,3",
-        ":Int? 2": "Fault",
-        ":Mode? 1": "P",
-        ":Read:Pos? 1;Pos? 2;Pos? 3": "10.0001;44.1250;0.0001",
-        ":Read:Rate? 1;Rate? 2;Rate? 3": "6.000000;0.000000;-1.500000",
-        ":Read:Acc? 1;Acc? 2;Acc? 3": "0;1.25;-2",
-        ":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3": "1;2;3;4;5;6",
-    }
-    drv, inst = make(framing, replies)
+    a = lambda line, reply: ask(framing, line, reply)   # noqa: E731
+    drv, script = make(framing, [
+        *a(b"*IDN?\n", "ACUTRONIC,ACL3000,1234,5.6"),
+        *a(b":Query:System?\n", "3,1,2,3"),
+        *a(b":Int? 2\n", "Fault"),
+        *a(b":Mode? 1\n", "P"),
+        *a(b":Read:Pos? 1;Pos? 2;Pos? 3\n", "10.0001;44.1250;0.0001"),
+        *a(b":Read:Rate? 1;Rate? 2;Rate? 3\n", "6.000000;0.000000;-1.500000"),
+        *a(b":Read:Acc? 1;Acc? 2;Acc? 3\n", "0;1.25;-2"),
+        *a(b":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3\n", "1;2;3;4;5;6"),   # one round trip
+    ])
     assert drv.identify() == "ACUTRONIC,ACL3000,1234,5.6"
     assert drv.query_axes() == [1, 2, 3]
     assert drv.interlock_state("middle") == "fault"
@@ -177,124 +136,207 @@ def test_queries_read_canned_replies(framing):
     assert isinstance(state, TableState)
     assert state.position_deg == {"outer": 1, "middle": 2, "inner": 3}
     assert state.rate_dps == {"outer": 4, "middle": 5, "inner": 6}
-    assert lines(drv, inst) == list(replies)   # one line per call: read() is one round trip
+    script.assert_done()
 
 
 @FRAMINGS
 def test_start_checks_axes_then_sends_the_start_sequence(framing):
-    drv, inst = make(framing, {":Query:System?": "3,1,2,3"})
+    drv, script = make(framing, ask(framing, b":Query:System?\n", "3,1,2,3") + cmds(
+        framing, b"*CLS\n", b":Util:Lock ON\n", b":Util:Form Float\n", b":Int:Reset\n",
+        b":Mode:Off 1;Off 2;Off 3\n"))
     drv.start()
-    assert lines(drv, inst) == [":Query:System?", "*CLS", ":Util:Lock ON", ":Util:Form Float",
-                                ":Int:Reset", ":Mode:Off 1;Off 2;Off 3"]
-    drv2, inst2 = make(framing, {":Query:System?": "2,1,2"})
+    script.assert_done()
+    drv2, script2 = make(framing, ask(framing, b":Query:System?\n", "2,1,2"))
     with pytest.raises(TableError, match="inner"):
         drv2.start()
-    assert inst2.written == [":Query:System?"]
+    script2.assert_done()                    # and nothing after the axis query
 
 
 @FRAMINGS
 def test_query_limits_parses_absolute_and_per_mode_limits(framing):
-    line = ":Limit:Abs? 1;:Limit? 1,P;Limit? 1,R;Limit? 1,A;Limit? 1,S;Limit? 1,T;Limit? 1,O"
     reply = "500,275,10000,-1.0E+38,1.0E+38,550;" + ";".join(f"{10 * i},{i},0" for i in range(1, 7))
-    drv, inst = make(framing, {line: reply})
+    drv, script = make(framing, ask(
+        framing, b":Limit:Abs? 1;:Limit? 1,P;Limit? 1,R;Limit? 1,A;Limit? 1,S;Limit? 1,T;Limit? 1,O\n", reply))
     lim = drv.query_limits("outer")
-    assert lines(drv, inst) == [line]
+    script.assert_done()
     assert lim["rate_dps"] == 500 and lim["vtrip_dps"] == 550
     assert lim["position_min_deg"] is None and lim["position_max_deg"] is None
     assert lim["modes"]["R"] == {"rate_dps": 20.0, "accel_dps2": 2.0, "jerk_dps3": 0.0}
 
 
-def _poll_line(nums):
-    return (":" + ";".join(f"Int? {n}" for n in nums) + ";:" + ";".join(f"Mode? {n}" for n in nums)
-            + ";:Dem:" + ";".join(f"Pos? {n}" for n in nums)
-            + ";:Read:" + ";".join([f"Pos? {n}" for n in nums] + [f"Rate? {n}" for n in nums])
-            + ";:Stat:" + ";".join(f"CSR? A{n}DYN,8" for n in nums))
+POLL_13 = (b":Int? 1;Int? 3;:Mode? 1;Mode? 3;:Dem:Pos? 1;Pos? 3;:Read:Pos? 1;Pos? 3;Rate? 1;Rate? 3;"
+           b":Stat:CSR? A1DYN,8;CSR? A3DYN,8\n")
+POLL_2 = b":Int? 2;:Mode? 2;:Dem:Pos? 2;:Read:Pos? 2;Rate? 2;:Stat:CSR? A2DYN,8\n"
 
 
 @FRAMINGS
 def test_wait_in_position_polls_one_line_and_sleeps_on_the_clock(framing):
-    poll = _poll_line([1, 3])
-    replies = {poll: ["Close;Close;Position;Position;10;350;9.5;-10.2;3;-4;0;0",
-                      "Close;Close;Position;Position;10;350;10;-10.0004;0;0.002;0;1",    # bit not set on 1
-                      "Close;Close;Position;Position;10;350;10.0002;-9.9996;0.001;-0.002;1;1"]}
-    drv, inst = make(framing, replies, poll_s=0.25)
+    drv, script = make(framing, cmds(framing, b":Dem:Pos 1,10;Pos 3,350;:Mode:Pos 1;Pos 3\n") + [
+        *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;9.5;-10.2;3;-4;0;0"),
+        *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;10;-10.0004;0;0.002;0;1"),  # bit unset on 1
+        # continuous axis: 350 and -10 are the same place
+        *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;10.0002;-9.9996;0.001;-0.002;1;1"),
+    ], poll_s=0.25)
     drv.move_to({"outer": 10.0, "inner": 350.0})
     drv.wait_in_position()
-    assert lines(drv, inst)[1:] == [poll] * 3
+    script.assert_done()
     assert drv.clock.sleeps == [0.25, 0.25]
-    # continuous axis: 350 and -10 are the same place
 
 
 @FRAMINGS
-def test_wait_in_position_times_out_in_clock_seconds_and_reports_faults(framing):
-    poll = _poll_line([2])
-    drv, inst = make(framing, {poll: "Close;Position;5;1;2;0"}, poll_s=0.5)
+def test_wait_in_position_times_out_in_clock_seconds(framing):
+    drv, script = make(framing, cmds(framing, b":Dem:Pos 2,5;:Mode:Pos 2\n")
+                       + ask(framing, POLL_2, "Close;Position;5;1;2;0") * 7, poll_s=0.5)
     drv.move_to({"middle": 5.0})
     with pytest.raises(TableError, match="not in position after 3"):
         drv.wait_in_position(timeout_s=3.0)
+    script.assert_done()                     # polls at 0, 0.5, ..., 3.0 clock seconds
     assert drv.clock.t == pytest.approx(3.0)
-    drv2, _ = make(framing, {poll: "Fault;Abort;5;1;0;1"})
-    drv2.move_to({"middle": 5.0})
+
+
+@FRAMINGS
+def test_wait_in_position_reports_a_fault(framing):
+    drv, script = make(framing, cmds(framing, b":Dem:Pos 2,5;:Mode:Pos 2\n")
+                       + ask(framing, POLL_2, "Fault;Abort;5;1;0;1"))
+    drv.move_to({"middle": 5.0})
     with pytest.raises(TableFault, match="middle"):
-        drv2.wait_in_position()
+        drv.wait_in_position()
+    script.assert_done()
 
 
 @FRAMINGS
 def test_wait_rate_steady_needs_the_rate_held_for_settle_time(framing):
-    rates = [0.5, 5.0, 5.995, 6.004, 6.1, 6.0, 6.0, 6.0, 6.0, 6.0, 6.0]
-    drv, inst = make(framing, {":Int? 1;:Read:Rate? 1": [f"Close;{r}" for r in rates]}, poll_s=0.25)
+    rates = [0.5, 5.0, 5.995, 6.004, 6.1, 6.0, 6.0, 6.0, 6.0, 6.0]
+    # within 0.01 from poll 3, broken at poll 5 (6.1), steady from poll 6 to poll 10 (1 s later)
+    drv, script = make(framing, [x for r in rates for x in ask(framing, b":Int? 1;:Read:Rate? 1\n", f"Close;{r}")],
+                       poll_s=0.25)
     drv.wait_rate_steady("outer", 6.0, settle_s=1.0)
-    # within 0.01 from poll 2, broken at poll 4 (6.1), steady from poll 5 to poll 9 (1 s later)
-    assert len(inst.written) == 10
-    drv2, _ = make(framing, {":Int? 1;:Read:Rate? 1": "Close;3.0"}, poll_s=1.0)
+    script.assert_done()
+    drv2, _ = make(framing, ask(framing, b":Int? 1;:Read:Rate? 1\n", "Close;3.0") * 6, poll_s=1.0)
     with pytest.raises(TableError, match="not steady"):
         drv2.wait_rate_steady("outer", 6.0, timeout_s=5.0)
-    drv3, _ = make(framing, {":Int? 1;:Read:Rate? 1": "Open;3.0"})
+    drv3, _ = make(framing, ask(framing, b":Int? 1;:Read:Rate? 1\n", "Open;3.0"))
     with pytest.raises(TableError, match="open"):
         drv3.wait_rate_steady("outer", 6.0)
 
 
 def test_tcp_error_reply_raises_acl_error_with_the_controller_text():
-    drv, inst = make("tcp", {":Dem:Rate 1,6;:Mode:Rate 1": (-221, "outer axis interlock is open: close it first")})
+    drv, script = make("tcp", [(b":Dem:Rate 1,6;:Mode:Rate 1\n",
+                                b"\x23\xff\xff\xff\x2c\x00\x00\x00outer axis interlock is open: close it first")])
     with pytest.raises(AclError) as e:
         drv.set_rate("outer", 6.0)
-    assert e.value.code == -221 and "interlock is open" in e.value.text
+    assert e.value.code == -221 and e.value.text == "outer axis interlock is open: close it first"
     assert e.value.command == ":Dem:Rate 1,6;:Mode:Rate 1" and e.value.resource == drv.resource
 
 
 def test_tcp_error_without_text_asks_the_controller_for_it():
-    drv, inst = make("tcp", {":Int:Reset": (-300, ""), ":Query:Error? -300": '"Device-specific error"'})
+    drv, script = make("tcp", [(b":Int:Reset\n", tcp_reply("", -300)),
+                               (b":Query:Error? -300\n", tcp_reply('"Device-specific error"'))])
     with pytest.raises(AclError) as e:
         drv.reset_faults()
     assert e.value.text == "Device-specific error"
-    assert inst.written == [":Int:Reset", ":Query:Error? -300"]
+    script.assert_done()
 
 
 def test_gpib_error_comes_from_the_error_queue():
-    drv, inst = make("gpib", {":Int:Close 1": (-300, "outer axis fault latched")})
+    drv, script = make("gpib", [(b":Mode:Off 1\n", b""), (ERR_Q, NO_ERROR),
+                                (b":Int:Close 1\n", b""), (ERR_Q, b'-300,"outer axis fault latched"\n')])
     with pytest.raises(AclError) as e:
         drv.servo(["outer"], True)
     assert e.value.code == -300 and e.value.text == "outer axis fault latched"
-    assert inst.written[-2:] == [":Int:Close 1", ERR_Q]
+    script.assert_done()
 
 
 def test_gpib_refused_query_times_out_and_names_the_queued_error():
-    drv, inst = make("gpib", {":Int? 1": (-224, "axis 1 is not present")})
+    drv, script = make("gpib", [(b":Int? 1\n", b""), (ERR_Q, b'-224,"axis 1 is not present"\n')])
     with pytest.raises(AclError, match="not present"):
         drv.interlock_state("outer")
+    script.assert_done()
 
 
-def test_big_endian_length_words():
-    drv, inst = make("tcp", {"*IDN?": "X,Y,Z,1"}, tcp_length_byteorder="big")
-    assert drv.identify() == "X,Y,Z,1"
-    assert inst.out == b""
-    wrong, _ = make("tcp", {"*IDN?": "X,Y,Z,1"})
-    wrong._head = struct.Struct(">iI")           # a byte-order mismatch is named, not misread
-    with pytest.raises(TableError, match="byteorder"):
-        wrong.identify()
+# --- TCP framing variants: the reader takes any of them without configuration -----------------
+
+SYSTEM = b":Query:System?\n"
 
 
-LIMITED = {"outer": AxisLimits(number=1, max_rate_dps=50.0, max_accel_dps2=100.0), "middle": AxisLimits(number=2, max_rate_dps=60.0, max_accel_dps2=100.0, position_min_deg=-90.0, position_max_deg=90.0),
+@pytest.mark.parametrize("first,second", [
+    # (reply to :Query:System?, reply to *IDN?) as the controller might frame them
+    (b"\x00\x00\x00\x00\x07\x00\x00\x003,1,2,3", b"\x00\x00\x00\x00\x03\x00\x00\x00A,B"),         # bare text
+    (b"\x00\x00\x00\x00\x08\x00\x00\x003,1,2,3\x00", b"\x00\x00\x00\x00\x04\x00\x00\x00A,B\x00"),  # NUL counted
+    (b"\x00\x00\x00\x00\x07\x00\x00\x003,1,2,3\x00", b"\x00\x00\x00\x00\x03\x00\x00\x00A,B\x00"),  # NUL after
+    (b"\x00\x00\x00\x00\x08\x00\x00\x003,1,2,3\r", b"\x00\x00\x00\x00\x04\x00\x00\x00A,B\r"),      # CR
+    (b"\x00\x00\x00\x00\x08\x00\x00\x003,1,2,3\n", b"\x00\x00\x00\x00\x04\x00\x00\x00A,B\n"),      # LF
+    (b"\x00\x00\x00\x00\x09\x00\x00\x003,1,2,3\r\n", b"\x00\x00\x00\x00\x05\x00\x00\x00A,B\r\n"),  # CRLF
+    (b"\x00\x00\x00\x00\x00\x00\x00\x073,1,2,3", b"\x00\x00\x00\x00\x00\x00\x00\x03A,B"),         # big-endian
+    (b"\x00\x00\x00\x00\x00\x00\x00\x083,1,2,3\x00", b"\x00\x00\x00\x00\x00\x00\x00\x04A,B\x00"),  # both
+])
+def test_tcp_reply_framings_are_all_read(first, second):
+    drv, script = make("tcp", [(SYSTEM, first), (b"*IDN?\n", second)])
+    assert drv.query_axes() == [1, 2, 3]
+    assert drv.identify() == "A,B"             # the variant learnt at the first reply holds
+    script.assert_done()
+    assert script.unread == 0                  # an uncounted NUL is consumed every time
+
+
+def test_tcp_error_code_is_read_in_the_byte_order_the_length_shows():
+    drv, script = make("tcp", [(b":D:P 1\n", b"\xff\xff\xff\x93\x00\x00\x00\x04bad\x00")])
+    with pytest.raises(AclError) as e:
+        drv._command([":D:P 1"])
+    assert e.value.code == -109 and e.value.text == "bad"
+    assert drv.framing_seen.byteorder == "big"
+
+
+@pytest.mark.parametrize("reply,why,raw", [
+    (b"3,1,2,3\n", "no plausible", b"3,1,2,3\n"),                      # no header at all
+    (b"\x00\x00\x01\x00\x00\x01\x00\x00OK", "no plausible",            # neither order fits
+     b"\x00\x00\x01\x00\x00\x01\x00\x00"),
+    (b"\x00\x00\x00\x00\x07\x00\x00\x003,1\x002,3", "control",         # a NUL inside the text
+     b"\x00\x00\x00\x00\x07\x00\x00\x003,1\x002,3"),
+    (b"\x00\x00\x00\x00\x09\x00\x00\x003,1,2,3\n\r", "control",       # not one of the endings
+     b"\x00\x00\x00\x00\x09\x00\x00\x003,1,2,3\n\r"),
+])
+def test_tcp_implausible_reply_is_refused_with_its_raw_bytes(reply, why, raw):
+    drv, script = make("tcp", [(SYSTEM, reply)])
+    with pytest.raises(TableError, match=why) as e:
+        drv.query_axes()
+    assert f"raw bytes {raw!r}" in str(e.value)
+    assert drv._stale                           # the next line starts on a fresh connection
+
+
+def test_tcp_garbage_after_the_counted_text_is_refused():
+    drv, script = make("tcp", [(SYSTEM, tcp_reply("3,1,2,3") + b"X")])
+    with pytest.raises(TableError, match=r"after the counted text.*b'X'"):
+        drv.query_axes()
+
+
+def test_tcp_uncounted_nul_missing_later_is_refused():
+    drv, script = make("tcp", [(SYSTEM, tcp_reply("3,1,2,3") + b"\x00"), (b"*IDN?\n", tcp_reply("A,B") + b"Z")])
+    drv.query_axes()
+    with pytest.raises(TableError, match=r"expected b'\\x00'.*A,BZ"):
+        drv.identify()
+
+
+@pytest.mark.parametrize("ending", [b"\n", b"\r\n", b"\x00\n", b"\x00\r\n"])
+def test_gpib_reply_endings_are_all_read(ending):
+    drv, script = make("gpib", [(SYSTEM, b"3,1,2,3" + ending), (b"*IDN?\n", b"A,B" + ending)])
+    assert drv.query_axes() == [1, 2, 3] and drv.identify() == "A,B"
+    script.assert_done()
+
+
+def test_gpib_nul_after_the_lf_is_skipped_at_the_next_reply():
+    drv, script = make("gpib", [(SYSTEM, b"3,1,2,3\n\x00"), (b":Util:Lock ON\n", b""),
+                                (ERR_Q, b'0,"No error"\n\x00'), (b"*IDN?\n", b"A,B\n\x00")])
+    assert drv.query_axes() == [1, 2, 3]
+    drv.lockout(True)
+    assert drv.identify() == "A,B"
+    script.assert_done()
+
+
+# --- envelope -------------------------------------------------------------------------------
+
+LIMITED = {"outer": AxisLimits(number=1, max_rate_dps=50.0, max_accel_dps2=100.0),
+           "middle": AxisLimits(number=2, max_rate_dps=60.0, max_accel_dps2=100.0,
+                                position_min_deg=-90.0, position_max_deg=90.0),
            "inner": AxisLimits(number=3, max_rate_dps=80.0, max_accel_dps2=200.0)}
 
 
@@ -315,82 +357,86 @@ LIMITED = {"outer": AxisLimits(number=1, max_rate_dps=50.0, max_accel_dps2=100.0
     (lambda d: d.set_limits("outer", "R", 0.0, 10.0), "positive"),
 ])
 def test_out_of_envelope_demands_write_nothing(framing, call, match):
-    drv, inst = make(framing, axes=LIMITED)
+    drv, script = make(framing, axes=LIMITED)
     with pytest.raises(EnvelopeError, match=match):
         call(drv)
-    assert inst.written == [] and drv.sent == []
+    assert script.written == b"" and drv.sent == []
 
 
 @FRAMINGS
 def test_move_by_on_a_limited_axis_reads_the_position_first(framing):
-    drv, inst = make(framing, {":Read:Pos? 1;Pos? 2;Pos? 3": "0;80;0"}, axes=LIMITED)
+    read = ask(framing, b":Read:Pos? 1;Pos? 2;Pos? 3\n", "0;80;0")
+    drv, script = make(framing, read + read + cmds(framing, b":Dem:Delta 2,-20;:Mode:Pos 2\n"), axes=LIMITED)
     with pytest.raises(EnvelopeError, match="middle"):
-        drv.move_by({"middle": 20.0})
-    assert inst.written == [":Read:Pos? 1;Pos? 2;Pos? 3"]      # a read, no demand
+        drv.move_by({"middle": 20.0})            # a read, no demand
     drv.move_by({"middle": -20.0})
-    assert lines(drv, inst)[-1] == ":Dem:Delta 2,-20;:Mode:Pos 2"
+    script.assert_done()
+
+
+# --- safe stop and link failures ------------------------------------------------------------
+
+END = [b":Mode:Off 1\n", b":Mode:Off 2\n", b":Mode:Off 3\n", b":Int:Open 1\n", b":Int:Open 2\n",
+       b":Int:Open 3\n", b":Util:Lock OFF\n"]
 
 
 @FRAMINGS
 def test_safe_stop_sends_the_end_sequence(framing):
-    drv, inst = make(framing)
+    drv, script = make(framing, cmds(framing, *END) + cmds(framing, *END))
     report = drv.safe_stop()
-    expected = [":Mode:Off 1", ":Mode:Off 2", ":Mode:Off 3", ":Int:Open 1", ":Int:Open 2", ":Int:Open 3",
-                ":Util:Lock OFF"]
-    assert lines(drv, inst) == expected
-    assert report == [f"ok {line}" for line in expected]
-    assert inst.timeout == 2000             # the short stop timeout is restored
+    assert report == [f"ok {line.decode().strip()}" for line in END]
+    assert drv._inst.timeout == 2000             # the short stop timeout is restored
+    assert drv.safe_stop() == report             # idempotent
+    script.assert_done()
 
 
 @FRAMINGS
 def test_safe_stop_over_a_dead_link_never_raises_and_tries_every_step(framing):
-    drv, inst = make(framing)
-    inst.dead = True
-    drv._rm.fail = True                     # the reconnect fails too
+    drv, script = make(framing, rm=DeadRM)
+    drv._rm = RefusingRM()                       # the reconnect fails too
     report = drv.safe_stop()
-    steps = [":Mode:Off 1", ":Mode:Off 2", ":Mode:Off 3", ":Int:Open 1", ":Int:Open 2", ":Int:Open 3",
-             ":Util:Lock OFF"]
     failed = [r for r in report if r.startswith("failed :")]
-    assert [f.split(":", 1)[1].split(": ")[0] for f in failed] == [s[1:] for s in steps]
+    assert [f.split(": ")[0] for f in failed] == [f"failed {s.decode().strip()}" for s in END]
     assert drv.sent[0] == ":Mode:Off 1"
 
 
-@FRAMINGS
-def test_safe_stop_over_a_silent_link_keeps_going_after_timeouts(framing):
-    drv, inst = make(framing, {":Mode:Off 2": (-224, "axis 2 is not present")})
-    inst.mute = True                        # written, never answered
+def test_safe_stop_over_a_silent_tcp_link_reconnects_once_and_keeps_going():
+    # written, never answered: the first timeout reconnects and retries; later ones fail alone
+    silent = [(END[0], b""), (END[0], b"")] + [(line, b"") for line in END[1:]]
+    drv, script = make("tcp", silent)
     report = drv.safe_stop()
-    assert [line for line in drv.sent if line != ERR_Q][-1] == ":Util:Lock OFF"
-    assert all(r.startswith(("failed", "reopened")) for r in report)
-    assert inst.timeout == 2000
+    script.assert_done()
+    assert report[0].startswith("reopened") and len(report) == 8
+    assert all(r.startswith("failed") and "no reply" in r for r in report[1:])
+    assert drv._inst.timeout == 2000
 
 
 def test_safe_stop_reports_refused_steps_and_continues():
-    drv, inst = make("tcp", {":Mode:Off 2": (-224, "axis 2 is not present")})
+    drv, script = make("tcp", cmd("tcp", END[0]) + cmd("tcp", END[1], -224, "axis 2 is not present")
+                       + cmds("tcp", *END[2:]))
     report = drv.safe_stop()
     assert report[1].startswith("failed :Mode:Off 2") and "not present" in report[1]
     assert report[-1] == "ok :Util:Lock OFF" and len(report) == 7
+    script.assert_done()
 
 
 def test_safe_stop_without_an_open_link_opens_it_and_never_raises():
-    inst = FakeInstrument("tcp", {})
-    drv = Acl3000("TCPIP0::127.0.0.1::1::SOCKET", resource_manager=FakeRM(inst), clock=FakeClock())
+    script = ProtocolScript(cmds("tcp", *END))
+    drv = Acl3000(TCP_RES, resource_manager=script.resource_manager(), clock=FakeClock())
     assert drv.safe_stop()[0].startswith("opened")
-    dead = Acl3000("TCPIP0::127.0.0.1::1::SOCKET", resource_manager=FakeRM(fail=True), clock=FakeClock())
+    script.assert_done()
+    dead = Acl3000(TCP_RES, resource_manager=RefusingRM(), clock=FakeClock())
     report = dead.safe_stop()
     assert report[0].startswith("failed to open") and all("failed" in r for r in report)
 
 
 def test_link_errors_are_labkit_errors_naming_the_resource():
-    drv, inst = make("tcp")
-    inst.dead = True
+    drv, _ = make("tcp", rm=DeadRM)
     with pytest.raises(LinkLost, match="TCPIP0::127.0.0.1::9878::SOCKET"):
         drv.identify()
-    drv2, inst2 = make("tcp")
-    inst2.mute = True
+    drv2, _ = make("tcp", [(b"*IDN?\n", b"")])
     with pytest.raises(TableError, match="no reply"):
         drv2.identify()
     with pytest.raises(TableError, match="cannot open"):
-        Acl3000("TCPIP0::127.0.0.1::1::SOCKET", resource_manager=FakeRM(fail=True)).open()
+        Acl3000(TCP_RES, resource_manager=RefusingRM()).open()
     with pytest.raises(TableError, match="framing"):
-        Acl3000("GPIB0::1::INSTR", framing="serial")
+        Acl3000(GPIB_RES, framing="serial")

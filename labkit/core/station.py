@@ -75,6 +75,45 @@ class Axes(_Model):
         return axis
 
 
+LimitMode = Literal["P", "R", "A", "S", "T", "O"]
+# One ACL line as the station gives it: printable ASCII, no terminator (the driver adds LF).
+AclLine = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[ -~]+$")]
+
+
+class LimitForm(_Model):
+    """How the controller is told (and asked back) its per-mode rate and acceleration limits.
+
+    `combined` is the manual's `:Limit <axis>,<mode>,<rate>,<acc>`; `legacy` is the older pair
+    `:Limit:Rate <mode>,<axis>,<v>` / `:Limit:Acceleration <mode>,<axis>,<v>`. Mode names go out
+    as letters (P, R, ...) or words (position, rate, ...).
+    """
+
+    style: Literal["combined", "legacy"] = "combined"
+    mode_names: Literal["letters", "words"] = "letters"
+    modes: list[LimitMode] = Field(default_factory=lambda: ["P", "R", "A", "S", "T", "O"])
+
+    @field_validator("modes")
+    @classmethod
+    def _needs_position_rate_off(cls, modes: list[str]):
+        if len(set(modes)) != len(modes):
+            raise ValueError(f"each profiler mode once, got {modes}")
+        missing = [m for m in "PRO" if m not in modes]
+        if missing:
+            raise ValueError("the position, rate and off profilers (P, R, O) bound every move "
+                             f"labkit makes and must be programmed; missing {', '.join(missing)}")
+        return modes
+
+
+class WatchdogConfig(_Model):
+    """A host-link watchdog, if the controller has one: the lines that arm, kick and disarm it.
+    No public source documents one on the ACL3000, so the lines are the lab's to give."""
+
+    arm: list[AclLine] = Field(min_length=1)
+    kick: AclLine
+    period_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)]
+    disarm: list[AclLine] = Field(default_factory=list)
+
+
 class TableConfig(_Model):
     resource: Annotated[str, Field(min_length=1)] = SIM   # 'sim' or a VISA resource string
     framing: Literal["tcp", "gpib"] = "tcp"
@@ -83,6 +122,8 @@ class TableConfig(_Model):
     # states its envelope here; labkit says so on every check and run.
     physical_envelope: dict[AxisName, PhysicalAxis] | None = None
     axes: Axes = Field(default_factory=Axes)
+    limit_form: LimitForm = Field(default_factory=LimitForm)
+    watchdog: WatchdogConfig | None = None          # absent: no watchdog is armed
 
     def physical(self) -> dict[AxisName, PhysicalAxis]:
         return {**TABLE_53M2B, **(self.physical_envelope or {})}

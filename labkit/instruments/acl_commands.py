@@ -6,11 +6,20 @@ several axes are chained with `;` so the controller starts them in the same fram
 """
 from __future__ import annotations
 
-from typing import Iterable
+import re
+from dataclasses import dataclass
+from typing import Iterable, Mapping
 
+from labkit.core.axes import AxisLimits
+from labkit.core.station import LimitForm
 
 LIMIT_MODES = {"P": "position", "R": "rate", "A": "absolute rate", "S": "synthesis",
                "T": "tracking", "O": "off"}
+# The word each profiler mode goes out as when the station asks for words (`mode_names: words`);
+# public drivers send `rate` and `pos`, the controller takes any unambiguous prefix.
+MODE_WORDS = {"P": "position", "R": "rate", "A": "arate", "S": "synthesis", "T": "tracking",
+              "O": "off"}
+DEFAULT_LIMIT_FORM = LimitForm()
 MAX_DELTA_DEG = 180.0  # larger relative moves would take the short way round
 
 
@@ -71,3 +80,156 @@ def commands_safe_stop(axis_numbers) -> list[str]:
 def commands_limits(axis_number: int, mode: str, rate_dps: float, accel_dps2: float, jerk=None) -> list[str]:
     args = [str(axis_number), mode, num(rate_dps), num(accel_dps2)] + ([num(jerk)] if jerk is not None else [])
     return [":Limit " + ",".join(args)]
+
+
+# --- station limits: what the controller is told at start, and how it is asked back ----------
+
+def _mode_arg(letter: str, form: LimitForm) -> str:
+    return letter if form.mode_names == "letters" else MODE_WORDS[letter]
+
+
+def limit_program_lines(limits: Mapping[str, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
+    """Every axis's max rate and acceleration for each profiler mode of the form, then High and
+    Low position on limited axes. One unit per line: each is acknowledged (or refused) alone."""
+    out: list[str] = []
+    for a in limits.values():
+        n, rate, acc = a.number, num(a.max_rate_dps), num(a.max_accel_dps2)
+        for letter in form.modes:
+            m = _mode_arg(letter, form)
+            if form.style == "combined":
+                out.append(f":Limit {n},{m},{rate},{acc}")
+            else:
+                out += [f":Limit:Rate {m},{n},{rate}", f":Limit:Acceleration {m},{n},{acc}"]
+        if a.limited:
+            out += [f":Limit:HighPosition {n},{num(a.position_max_deg)}",
+                    f":Limit:LowPosition {n},{num(a.position_min_deg)}"]
+    return out
+
+
+@dataclass(frozen=True)
+class _Ask:
+    """One query unit of a read-back line and what its reply means."""
+
+    unit: str
+    mode: str | None        # profiler mode letter; None for a position limit
+    what: str               # 'mode' (rate,acc[,jerk]), 'rate', 'accel', 'high', 'low'
+
+
+def _readback_plan(limits: Mapping[str, AxisLimits], form: LimitForm) -> list[tuple[str, str, list[_Ask]]]:
+    """(axis name, line, units) per axis: one round trip per axis, units chained in the line."""
+    plan = []
+    for name, a in limits.items():
+        n, asks = a.number, []
+        for letter in form.modes:
+            m = _mode_arg(letter, form)
+            if form.style == "combined":
+                asks.append(_Ask(f"Limit? {n},{m}", letter, "mode"))
+            else:
+                asks += [_Ask(f"Rate? {m},{n}", letter, "rate"), _Ask(f"Acceleration? {m},{n}", letter, "accel")]
+        pos = [_Ask(f"HighPosition? {n}", None, "high"), _Ask(f"LowPosition? {n}", None, "low")] if a.limited else []
+        if form.style == "combined":
+            line = ":" + ";".join(x.unit for x in asks) + (";:Limit:" + ";".join(x.unit for x in pos) if pos else "")
+        else:
+            line = ":Limit:" + ";".join(x.unit for x in asks + pos)
+        plan.append((name, line, asks + pos))
+    return plan
+
+
+def limit_readback_queries(limits: Mapping[str, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
+    """The query lines that read back what `limit_program_lines` set, one line per axis."""
+    return [line for _, line, _ in _readback_plan(limits, form)]
+
+
+@dataclass(frozen=True)
+class ModeLimits:
+    rate_dps: float
+    accel_dps2: float
+
+
+@dataclass(frozen=True)
+class AxisLimitReadback:
+    """What the controller holds for one axis."""
+
+    number: int
+    modes: dict[str, ModeLimits]              # profiler mode letter -> limits
+    position_min_deg: float | None = None     # None: not asked (continuous axis) or no limit
+    position_max_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class LimitReadback:
+    """The controller's limits as read back, and every way they differ from the station's."""
+
+    axes: dict[str, AxisLimitReadback]
+    mismatches: tuple[str, ...] = ()
+    sent: tuple[str, ...] = ()                # the programming lines, when limits were sent
+    queries: tuple[str, ...] = ()
+
+    @property
+    def matches(self) -> bool:
+        return not self.mismatches
+
+
+_NO_LIMIT = 1e37         # the controller prints 1.0E+38 for "no position limit"
+_TOKEN = re.compile(r"[+-]?(\d+)?(?:\.(\d*))?(?:[eE]([+-]?\d+))?$")
+
+
+def _printed(token: str, where: str) -> tuple[float, float]:
+    """(value, one unit in the last printed digit) of a number as the controller printed it."""
+    t = token.strip()
+    m = _TOKEN.match(t)
+    if not t or not m or not (m.group(1) or m.group(2)):
+        raise ValueError(f"{where}: {token!r} is not a number")
+    decimals, exp = len(m.group(2) or ""), int(m.group(3) or 0)
+    return float(t), 10.0 ** (exp - decimals)
+
+
+def _differs(sent: float, read: float, step: float) -> bool:
+    # Sent as num() text (rounded to 1e-6, error <= 5e-7), printed back rounded to `step` (error
+    # <= step/2): equal values differ by at most their sum; 1e-9 relative covers binary round-off.
+    return abs(sent - read) > step / 2 + 5e-7 + 1e-9 * abs(sent)
+
+
+def parse_limit_readback(limits: Mapping[str, AxisLimits], replies: Iterable[str],
+                         form: LimitForm = DEFAULT_LIMIT_FORM, sent: Iterable[str] = ()) -> LimitReadback:
+    """Read-back replies (one per `limit_readback_queries` line) against the station's limits.
+    ValueError when a reply does not have the shape its query asks for."""
+    plan, replies = _readback_plan(limits, form), list(replies)
+    if len(replies) != len(plan):
+        raise ValueError(f"{len(plan)} limit read-back replies expected, got {len(replies)}")
+    axes, bad = {}, []
+    for (name, line, asks), reply in zip(plan, replies):
+        a = limits[name]
+        parts = reply.split(";")
+        if len(parts) != len(asks):
+            raise ValueError(f"reply to {line!r} has {len(parts)} part(s) for {len(asks)} queries: {reply!r}")
+        rates, accels, pos = {}, {}, {}
+        for ask, part in zip(asks, parts):
+            where = f"reply {part!r} to {ask.unit!r}"
+            vals = [_printed(v, where) for v in part.split(",")]
+            if len(vals) not in ((2, 3) if ask.what == "mode" else (1,)):
+                shape = "rate,acceleration[,jerk]" if ask.what == "mode" else "one number"
+                raise ValueError(f"{where}: expected {shape}")
+            if ask.what in ("mode", "rate"):
+                rates[ask.mode] = vals[0]
+            if ask.what == "mode":
+                accels[ask.mode] = vals[1]
+            elif ask.what == "accel":
+                accels[ask.mode] = vals[0]
+            elif ask.what in ("high", "low"):
+                pos[ask.what] = vals[0]
+        label = f"{name} axis ({a.number})"
+        for letter in form.modes:
+            for what, want, (got, step), unit in (("rate", a.max_rate_dps, rates[letter], "deg/s"),
+                                                  ("acceleration", a.max_accel_dps2, accels[letter], "deg/s^2")):
+                if _differs(want, got, step):
+                    bad.append(f"{label} mode {letter} {what}: sent {num(want)} {unit}, controller holds {got:g} {unit}")
+        for what, want in (("high", a.position_max_deg), ("low", a.position_min_deg)):
+            if what in pos and _differs(want, *pos[what]):
+                bad.append(f"{label} {what} position limit: sent {num(want)} deg, controller holds "
+                           f"{pos[what][0]:g} deg")
+        held = {k: (v[0] if abs(v[0]) < _NO_LIMIT else None) for k, v in pos.items()}
+        axes[name] = AxisLimitReadback(
+            a.number, {m: ModeLimits(rates[m][0], accels[m][0]) for m in form.modes},
+            position_min_deg=held.get("low"), position_max_deg=held.get("high"))
+    return LimitReadback(axes, tuple(bad), tuple(sent), tuple(line for _, line, _ in plan))

@@ -4,24 +4,29 @@ Two framings over a VISA resource:
   'gpib'  plain LF-terminated replies, to queries only (GPIB0::1::INSTR in the lab);
   'tcp'   every line answered by two 32-bit words (error code, text length) then the text
           (TCPIP0::host::port::SOCKET; the simulator listens on 127.0.0.1).
+No public source confirms the TCP header's byte order or how a reply's text ends, so the reader
+takes either byte order and a text ending in NUL (counted or not), CR, LF, CRLF or nothing.
 Every demand is checked against the station envelope before a byte is written. Axis numbers and
 limits are station configuration (`AxisLimits`), never code.
 """
 from __future__ import annotations
 
+import logging
 import math
 import struct
 import threading
-from typing import Sequence
+from dataclasses import dataclass
+from typing import Mapping, Sequence
 
 from labkit.core.angles import wrap_deg
 from labkit.core.axes import AxisLimits, check_envelope, full_envelope
 from labkit.core.clock import RealClock
 from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, TableFault
+from labkit.core.station import LimitForm, WatchdogConfig
 from labkit.instruments.acl_commands import (
-    LIMIT_MODES, MAX_DELTA_DEG, commands_limits, commands_move_by, commands_move_to,
+    LIMIT_MODES, MAX_DELTA_DEG, LimitReadback, commands_limits, commands_move_by, commands_move_to,
     commands_rate, commands_safe_stop, commands_servo, commands_sine, commands_start,
-    commands_stop)
+    commands_stop, limit_program_lines, limit_readback_queries, parse_limit_readback)
 from labkit.instruments.protocols import TableState
 
 _MODES = {"O": "off", "OFF": "off", "P": "position", "POSITION": "position", "R": "rate",
@@ -31,8 +36,26 @@ _INTERLOCK = {"C": "close", "CLOSE": "close", "CLOSED": "close", "O": "open", "O
               "F": "fault", "FAULT": "fault"}
 _MODE_WORDS = {"position": "P", "rate": "R", "arate": "A", "synthesis": "S", "tracking": "T", "off": "O"}
 POSITION_COMPLETE_BIT, RATE_COMPLETE_BIT = 8, 9   # per-axis dynamic register A<n>DYN
-_MAX_REPLY = 1 << 20
+# A reply is at most 65535 bytes (a three-axis poll is ~200): then a non-zero length read in the
+# wrong byte order is >= 65536, so at most one reading of the header is ever plausible.
+_MAX_REPLY = 0xFFFF
+_MAX_CODE = 0x7FFF          # SCPI and device error codes are small signed numbers
+_COUNTED_ENDS = (b"\r\n", b"\x00", b"\r", b"\n")
+_GPIB_ENDS = (b"\x00\r\n", b"\x00\n", b"\r\n", b"\n", b"\x00")
 _NO_LIMIT = 1e37
+_log = logging.getLogger(__name__)
+
+
+class _NoReply(TableError):
+    """The reply did not come within the timeout."""
+
+
+@dataclass
+class TcpFramingSeen:
+    """What the reader has learned of the controller's TCP framing."""
+
+    byteorder: str | None = None      # of the header words, once a reply told them apart
+    trailer: bytes | None = None      # uncounted bytes after each text; None until the first reply
 
 
 def _finite(v) -> bool:
@@ -49,7 +72,8 @@ class Acl3000:
                  timeout_s: float = 2.0, clock=None, visa_library: str = "@py",
                  tcp_length_byteorder: str = "little", position_tol_deg: float = 0.001,
                  rate_tol_dps: float = 0.01, use_status_bits: bool = True, poll_s: float = 0.05,
-                 safe_timeout_s: float = 0.5, resource_manager=None):
+                 safe_timeout_s: float = 0.5, resource_manager=None,
+                 limit_form: LimitForm | None = None, watchdog: WatchdogConfig | None = None):
         if framing not in ("tcp", "gpib"):
             raise TableError(f"{resource}: framing must be 'tcp' or 'gpib', got {framing!r}")
         if tcp_length_byteorder not in ("little", "big"):
@@ -66,10 +90,15 @@ class Acl3000:
         self.position_tol_deg, self.rate_tol_dps = position_tol_deg, rate_tol_dps
         self.use_status_bits = use_status_bits
         self.sent: list[str] = []
-        self._head = struct.Struct("<iI" if tcp_length_byteorder == "little" else ">iI")
+        # Only a preference now: the reader takes whichever byte order gives a plausible header.
+        self.tcp_length_byteorder = tcp_length_byteorder
         self._rm, self._inst, self._stale = resource_manager, None, False
         self._lock = threading.RLock()
         self._position_axes: set[str] = set()
+        self.limit_form = limit_form if limit_form is not None else LimitForm()
+        self.framing_seen = TcpFramingSeen()
+        self.watchdog, self.watchdog_armed, self.watchdog_error = watchdog, False, None
+        self._kicked_at = -math.inf
 
     # --- link ---------------------------------------------------------------------------------
     def open(self, timeout_s: float | None = None) -> None:
@@ -110,6 +139,9 @@ class Acl3000:
         except Exception as e:
             raise LinkLost(f"{self.resource}: writing {line!r} failed: {e}") from e
 
+    # how long the first TCP reply waits for an uncounted terminator (once per driver)
+    TRAILER_PROBE_S = 0.05
+
     def _read(self, line: str, count: int | None = None) -> bytes:
         import pyvisa
         try:
@@ -118,7 +150,7 @@ class Acl3000:
             if e.error_code == pyvisa.constants.StatusCode.error_timeout:
                 # A late reply must not be taken for the next line's: reconnect before the next one.
                 self._stale = self.framing == "tcp"
-                raise TableError(f"{self.resource}: no reply to {line!r} within {self.timeout_s} s") from e
+                raise _NoReply(f"{self.resource}: no reply to {line!r} within {self.timeout_s} s") from e
             raise LinkLost(f"{self.resource}: reading the reply to {line!r} failed: {e}") from e
         except Exception as e:
             raise LinkLost(f"{self.resource}: reading the reply to {line!r} failed: {e}") from e
@@ -126,29 +158,92 @@ class Acl3000:
             raise LinkLost(f"{self.resource}: short reply to {line!r} ({len(data)} of {count} bytes)")
         return data
 
+    def _garbled(self, line: str, raw: bytes, why: str) -> TableError:
+        self._stale = self.framing == "tcp"   # the stream's alignment is lost: start afresh
+        return TableError(f"{self.resource}: {why} in the reply to {line!r}: raw bytes {raw!r}")
+
+    def _header(self, line: str, head: bytes) -> tuple[int, int]:
+        """(code, length) from whichever byte order gives a plausible header; refuse if none."""
+        readings = {}
+        for order, fmt in (("little", "<iI"), ("big", ">iI")):
+            code, n = struct.unpack(fmt, head)
+            if n <= _MAX_REPLY and abs(code) <= _MAX_CODE:
+                readings[order] = (code, n)
+        if len(set(readings.values())) != 1:
+            raise self._garbled(line, head, "no plausible (error code, length) header in either byte order")
+        if len(readings) == 1:
+            self.framing_seen.byteorder = next(iter(readings))
+        return next(iter(readings.values()))
+
+    def _probe_trailer(self, line: str) -> bytes:
+        """After the first reply: a short read for a terminator the length did not count."""
+        import pyvisa
+        saved, got = self._inst.timeout, b""
+        try:
+            self._inst.timeout = max(1, int(self.TRAILER_PROBE_S * 1000))
+            while got in (b"", b"\r"):
+                try:
+                    got += self._inst.read_bytes(1)
+                except pyvisa.errors.VisaIOError as e:
+                    if e.error_code != pyvisa.constants.StatusCode.error_timeout:
+                        raise LinkLost(f"{self.resource}: reading after the reply to {line!r} failed: {e}") from e
+                    break
+        finally:
+            self._inst.timeout = saved
+        if got not in (b"", b"\x00", b"\r", b"\n", b"\r\n"):
+            raise self._garbled(line, got, "unexpected bytes after the counted text")
+        return got
+
+    def _text(self, line: str, body: bytes, raw: bytes, ends) -> str:
+        for end in ends:
+            if body.endswith(end):
+                body = body[:-len(end)]
+                break
+        if any(b < 0x20 or b > 0x7E for b in body):
+            raise self._garbled(line, raw, "control or non-ASCII bytes")
+        return body.decode("ascii").strip()
+
+    def _read_tcp(self, line: str) -> tuple[int, str]:
+        head = self._read(line, 8)
+        code, n = self._header(line, head)
+        body = self._read(line, n) if n else b""
+        raw, seen = head + body, self.framing_seen
+        if seen.trailer is None:     # once: is there a terminator after the counted text?
+            seen.trailer = self._probe_trailer(line)
+            raw += seen.trailer
+        elif seen.trailer:
+            extra = self._read(line, len(seen.trailer))
+            raw += extra
+            if extra != seen.trailer:
+                raise self._garbled(line, raw, f"expected {seen.trailer!r} after the text")
+        return code, self._text(line, body, raw, _COUNTED_ENDS)
+
+    def _read_gpib(self, line: str) -> str:
+        raw = self._read(line)
+        data = raw.lstrip(b"\x00")           # a NUL the previous reply left after its LF
+        if not data:                           # that NUL came alone (EOI): the reply follows
+            raw += self._read(line)
+            data = raw.lstrip(b"\x00")
+        return self._text(line, data, raw, _GPIB_ENDS)
+
     def _transact(self, line: str, query: bool) -> str:
         """Write one line; the reply text (queries) or '' (commands); AclError on an error reply."""
         with self._lock:
+            self._kick_if_due(line)
             if self._stale and self._inst is not None:
                 self._stale = False
                 self.close()
                 self.open()
             self._write(line)
             if self.framing == "tcp":
-                code, n = self._head.unpack(self._read(line, 8))
-                if n > _MAX_REPLY:
-                    raise TableError(f"{self.resource}: implausible reply length {n} to {line!r}: "
-                                     "check tcp_length_byteorder")
-                text = self._read(line, n).decode("ascii", "replace").strip() if n else ""
+                code, text = self._read_tcp(line)
                 if code != 0:
                     raise AclError(self.resource, line, code, text or self._error_text(code))
                 return text
             if query:
                 try:
-                    return self._read(line).decode("ascii", "replace").strip()
-                except TableError as e:
-                    if isinstance(e, LinkLost):
-                        raise
+                    return self._read_gpib(line)
+                except _NoReply:
                     self._raise_queued(line)  # a refused query gets no reply: say why
                     raise
             self._raise_queued(line)
@@ -336,6 +431,74 @@ class Acl3000:
         out["modes"] = {m: dict(zip(("rate_dps", "accel_dps2", "jerk_dps3"), v[6 + 3 * i:9 + 3 * i]))
                         for i, m in enumerate(LIMIT_MODES)}
         return out
+
+    def program_limits(self, limits: Mapping[str, AxisLimits] | None = None) -> LimitReadback:
+        """Tell the controller the station's limits (every axis, every profiler mode of the
+        station's limit form, High/Low position on limited axes), then read them back.
+        TableError, naming axis, mode, sent and read values, if the controller holds anything
+        else: it would not enforce the station's envelope, so nothing may move."""
+        limits = dict(self.axes if limits is None else limits)
+        lines = limit_program_lines(limits, self.limit_form)
+        self._command(lines)
+        held = self._read_limits(limits, lines)
+        if held.mismatches:
+            raise TableError(f"{self.resource}: the controller does not hold the station's limits, "
+                             "refusing to move: " + "; ".join(held.mismatches))
+        return held
+
+    def read_limits(self) -> LimitReadback:
+        """What the controller holds for the station's axes, in the station's limit form; its
+        `mismatches` say where that differs from the station."""
+        return self._read_limits(self.axes, ())
+
+    def _read_limits(self, limits, sent) -> LimitReadback:
+        replies = [self._query(q) for q in limit_readback_queries(limits, self.limit_form)]
+        try:
+            return parse_limit_readback(limits, replies, self.limit_form, sent)
+        except ValueError as e:
+            raise TableError(f"{self.resource}: limit read-back: {e}") from None
+
+    # --- host-link watchdog (station configuration; none is documented for the ACL3000) --------
+    def arm_watchdog(self) -> bool:
+        """Send the station's arm lines; False (and nothing sent) when none is configured.
+        Once armed, any transaction sends the kick line first when half a period has passed, so
+        the driver's own waits keep it alive and a host that stops talking lets it expire."""
+        if self.watchdog is None:
+            return False
+        self._command(list(self.watchdog.arm))
+        self.watchdog_armed, self.watchdog_error = True, None
+        self._kicked_at = self.clock.now()
+        return True
+
+    def kick_watchdog(self) -> bool:
+        if self.watchdog is None or not self.watchdog_armed:
+            return False
+        with self._lock:
+            self._kicked_at = self.clock.now()
+            try:
+                self._transact(self.watchdog.kick, query=False)
+            except TableError:
+                self.watchdog_armed = False
+                raise
+        return True
+
+    def disarm_watchdog(self) -> bool:
+        if self.watchdog is None:
+            return False
+        self.watchdog_armed = False
+        self._command(list(self.watchdog.disarm))
+        return True
+
+    def _kick_if_due(self, line: str) -> None:
+        wd = self.watchdog
+        if not self.watchdog_armed or line == wd.kick or self.clock.now() - self._kicked_at < wd.period_s / 2:
+            return
+        try:
+            self.kick_watchdog()
+        except TableError as e:
+            # Never in the way of the line itself (it may be a stop): remember why, stop kicking.
+            self.watchdog_error = f"host-link watchdog kick failed: {e}"
+            _log.warning("%s: %s", self.resource, self.watchdog_error)
 
     # --- waits (sleep on the clock: simulated seconds in simulation) ---------------------------
     def _check_interlocks(self, names, states, doing: str) -> None:

@@ -21,6 +21,7 @@ ERRORS = {
     -109: "Missing parameter",
     -110: "Command header error",
     -113: "Undefined header",
+    -141: "Invalid character data",
     -200: "Execution error",
     -221: "Settings conflict",
     -222: "Data out of range",
@@ -58,8 +59,8 @@ class Node:
         return hits[0]
 
 
-# Argument types: axis (1..n), axis* (or ALL), num, int, mode (P/R/A/S/T/O), onoff, fmt, reg;
-# a leading '[' marks an optional trailing argument.
+# Argument types: axis (1..n), axis* (or ALL), num, int, mode (profiler mode: P/R/A/S/T/O or its
+# word), servo (servo mode word), onoff, fmt, reg; a leading '[' marks an optional trailing argument.
 AX = ("axis",)
 TREE = Node("", (
     Node("Demand", (
@@ -74,7 +75,7 @@ TREE = Node("", (
         Node("Rate", command=("axis*",)),
         Node("Synthesis", command=("axis*",)),
         Node("Abort", command=("axis*",)),
-    ), query=AX),
+    ), command=("axis*", "servo"), query=AX),
     Node("Interlock", (
         Node("Close", command=("axis*",)),
         Node("Open", command=("axis*",)),
@@ -129,6 +130,33 @@ _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 _INT = re.compile(r"[+-]?\d+$")
 _WORDS = {"onoff": {"ON": True, "OFF": False, "1": True, "0": False},
           "fmt": {"FLOAT": "Float", "BINARY": "Binary"}}
+# Character data naming a mode: value -> the words that name it; any unambiguous prefix of a
+# word, any case, inner spaces collapsed. Profiler modes also go by their letter.
+_PROFILER_WORDS = {"P": ("POSITION",), "R": ("RATE",), "A": ("ARATE", "ABSOLUTE RATE"),
+                   "S": ("SYNTHESIS",), "T": ("TRACKING",), "O": ("OFF",)}
+_SERVO_WORDS = {"off": ("OFF",), "position": ("POSITION",), "rate": ("RATE",),
+                "synthesis": ("SYNTHESIS",), "abort": ("ABORT",), "arate": ("ARATE", "ABSOLUTE RATE")}
+_CHARACTER = re.compile(r"[A-Z][A-Z ]*$")
+
+
+def _character(raw: str, vocabulary: dict, letters: bool, what: str, header: str):
+    word = " ".join(raw.upper().split())
+    if not _CHARACTER.match(word):
+        raise AclParseError(-104, f"{header}: {raw!r} is not a valid {what} argument")
+    if letters and word in vocabulary:
+        return word
+    hits: dict[str, list[str]] = {}
+    for value, names in vocabulary.items():
+        for name in names:
+            if name.startswith(word):
+                hits.setdefault(value, []).append(name)
+    if not hits:
+        raise AclParseError(-141, f"{header}: {raw!r} is not a {what} "
+                                  f"({', '.join(n.lower() for ns in vocabulary.values() for n in ns)})")
+    if len(hits) > 1:
+        raise AclParseError(-141, f"{header}: {what} {raw!r} is ambiguous: "
+                                  + ", ".join(n.lower() for ns in hits.values() for n in ns))
+    return next(iter(hits))
 
 
 def _convert(kind: str, raw: str, header: str):
@@ -149,9 +177,9 @@ def _convert(kind: str, raw: str, header: str):
             raise bad
         return int(raw)
     if kind == "mode":
-        if raw.upper() not in "PRASTO" or len(raw) != 1:
-            raise bad
-        return raw.upper()
+        return _character(raw, _PROFILER_WORDS, True, "profiler mode", header)
+    if kind == "servo":
+        return _character(raw, _SERVO_WORDS, False, "servo mode", header)
     if kind == "reg":
         if not _MNEMONIC.match(raw):
             raise bad

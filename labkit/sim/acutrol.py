@@ -3,10 +3,12 @@
 `AclController` executes parsed lines against `ProfiledGimbal`s installed into the world, so the
 IMU simulator sees exactly the motion the table driver commanded. `TableSimulator` serves it in
 either framing: 'tcp' (error code + length + text for every line) or 'gpib' (LF-terminated replies
-to queries only, errors left in the queue for `:Query:Error?`).
+to queries only, errors left in the queue for `:Query:Error?`). Neither the TCP header's byte
+order nor the reply terminator is confirmed by a public source, so each variant is an option.
 """
 from __future__ import annotations
 
+import re
 import socket
 import struct
 import threading
@@ -26,6 +28,10 @@ _VTRIP_FACTOR = 1.1         # factory velocity trip, above the factory rate limi
 _JERK_DPS3 = 10000.0
 _ESR_EXEC, _ESR_CMD = 1 << 4, 1 << 5
 _QUICKACK = getattr(socket, "TCP_QUICKACK", None)
+# Reply endings: tcp (inside the counted text, or after it) and gpib (after the text).
+TCP_TERMINATORS = {"none": (b"", b""), "nul_counted": (b"\x00", b""), "nul_uncounted": (b"", b"\x00"),
+                   "cr": (b"\r", b""), "lf": (b"\n", b""), "crlf": (b"\r\n", b"")}
+GPIB_TERMINATORS = {"lf": b"\n", "crlf": b"\r\n", "nul_lf": b"\x00\n", "lf_nul": b"\n\x00"}
 
 
 class ExecError(Exception):
@@ -43,6 +49,31 @@ class TableFaults:
     axis: str = "outer"
 
 
+@dataclass(frozen=True)
+class WatchdogEmulation:
+    """An opt-in host-link watchdog (none is documented for the real controller). The last arm
+    line arms it; unless the kick line comes within period_s of the previous arm or kick, every
+    axis goes to OFF and its interlock opens. A disarm line stops it."""
+
+    arm: tuple[str, ...]
+    kick: str
+    period_s: float
+    disarm: tuple[str, ...] = ()
+
+    @classmethod
+    def of(cls, cfg) -> "WatchdogEmulation":
+        """From a station's `table.watchdog` (labkit.core.station.WatchdogConfig)."""
+        return cls(tuple(cfg.arm), cfg.kick, float(cfg.period_s), tuple(cfg.disarm))
+
+    def __post_init__(self):
+        if not self.arm or not self.period_s > 0:
+            raise ValueError("a watchdog needs at least one arm line and a period > 0")
+
+
+def _normal(line: str) -> str:
+    return " ".join(line.split()).upper()
+
+
 def _f(x: float) -> str:
     return f"{x:.6f}"
 
@@ -51,7 +82,8 @@ class AclController:
     """The controller's state and command semantics; thread-safe, one frame per line."""
 
     def __init__(self, world: World, axes: dict[str, AxisLimits] | None = None, idn: str = DEFAULT_IDN,
-                 faults: TableFaults | None = None):
+                 faults: TableFaults | None = None, *, ignored_commands: tuple[str, ...] = (),
+                 watchdog: WatchdogEmulation | None = None):
         self.world, self.clock, self.idn = world, world.clock, idn
         self.axes = dict(full_envelope() if axes is None else axes)
         self.by_number = {c.number: name for name, c in self.axes.items()}
@@ -72,18 +104,30 @@ class AclController:
             self.gimbals[f.axis].schedule_fault(f.interlock_fault_at_s, "interlock fault")
         if f.velocity_trip_at_s is not None:
             self.gimbals[f.axis].schedule_fault(f.velocity_trip_at_s, "velocity trip")
+        # Test option: command lines acknowledged OK and not executed (a controller that
+        # silently ignores them), as regular expressions matched against the whole line.
+        self.ignored = [re.compile(p, re.IGNORECASE) for p in ignored_commands]
+        self.watchdog = watchdog
+        self.watchdog_deadline_s: float | None = None    # armed until then, unless kicked
+        self.watchdog_expired_at_s: float | None = None
 
     # --- one line -----------------------------------------------------------------------------
     def execute(self, line: str) -> tuple[float, int, str]:
         """(t_s, code, reply text); text is 'OK' for a line with no query."""
         with self._lock:
             t = self.clock.now()
+            for g in self.gimbals.values():
+                g.update(t)
+            if self.watchdog is not None:
+                wd = self._watchdog_line(line, t)
+                if wd is not None:
+                    return (t, 0, "OK") if wd == "OK" else (t, self._error(wd[0], wd[1], _ESR_EXEC), wd[1])
+            if "?" not in line and any(p.fullmatch(line.strip()) for p in self.ignored):
+                return t, 0, "OK"
             try:
                 units = parse_line(line)
             except AclParseError as e:
                 return t, self._error(e.code, e.text, _ESR_CMD), e.text
-            for g in self.gimbals.values():
-                g.update(t)
             replies = []
             for unit in units:
                 try:
@@ -95,6 +139,32 @@ class AclController:
                 if unit.query:
                     replies.append(out)
             return t, 0, ";".join(replies) if replies else "OK"
+
+    def _watchdog_line(self, line: str, t: float):
+        """None for a line that is not the watchdog's; else 'OK' or (code, text)."""
+        wd, key = self.watchdog, _normal(line)
+        if self.watchdog_deadline_s is not None and t >= self.watchdog_deadline_s:
+            self.watchdog_expired_at_s, self.watchdog_deadline_s = self.watchdog_deadline_s, None
+        if key in map(_normal, wd.disarm):
+            self.watchdog_deadline_s = None
+            for g in self.gimbals.values():
+                g.cancel_stops()
+            return "OK"
+        arming = key == _normal(wd.arm[-1])
+        if key == _normal(wd.kick) and not arming:
+            if self.watchdog_deadline_s is None:
+                if self.watchdog_expired_at_s is not None:
+                    return -200, (f"host-link watchdog expired at t={self.watchdog_expired_at_s:.6f} s: "
+                                  "every axis was stopped and its interlock opened; arm it again")
+                return -221, "host-link watchdog is not armed"
+        elif not arming:
+            return "OK" if key in map(_normal, wd.arm) else None
+        self.watchdog_deadline_s = t + wd.period_s
+        self.watchdog_expired_at_s = None
+        for g in self.gimbals.values():
+            g.cancel_stops()
+            g.schedule_stop(self.watchdog_deadline_s, "host-link watchdog expired")
+        return "OK"
 
     def _error(self, code: int, text: str, esr_bit: int) -> int:
         self.esr |= esr_bit
@@ -181,8 +251,11 @@ class AclController:
     def _mode(self, u: Unit, t: float):
         if u.query:
             return _MODE_WORD[self._one(u.args[0]).mode]
+        mode = u.path[1].lower() if len(u.path) > 1 else u.args[1]   # :Mode:Rate 1 = :Mode 1,rate
+        if mode == "arate":
+            raise ExecError(-221, "absolute-rate mode is not simulated")
         for g in self._targets(u.args[0]):
-            g.set_mode(u.path[1].lower(), t)
+            g.set_mode(mode, t)
         return None
 
     def _interlock(self, u: Unit, t: float):
@@ -305,13 +378,24 @@ class TableSimulator:
     def __init__(self, world: World, *, framing: str = "tcp", host: str = "127.0.0.1", port: int = 0,
                  axes: dict[str, AxisLimits] | None = None, idn: str = DEFAULT_IDN,
                  faults: TableFaults = TableFaults(), log_path: str | None = None,
-                 byteorder: str = "little"):
+                 byteorder: str = "little", terminator: str | None = None,
+                 ignored_commands: tuple[str, ...] = (), watchdog: WatchdogEmulation | None = None):
+        """terminator: tcp none (default) | nul_counted | nul_uncounted | cr | lf | crlf;
+        gpib lf (default) | crlf | nul_lf | lf_nul. byteorder: of the tcp header words."""
         if framing not in ("tcp", "gpib"):
             raise ValueError(f"framing must be 'tcp' or 'gpib', got {framing!r}")
+        ends = TCP_TERMINATORS if framing == "tcp" else GPIB_TERMINATORS
+        terminator = ("none" if framing == "tcp" else "lf") if terminator is None else terminator
+        if terminator not in ends:
+            raise ValueError(f"{framing} terminator must be one of {', '.join(ends)}, got {terminator!r}")
+        if byteorder not in ("little", "big"):
+            raise ValueError(f"byteorder must be 'little' or 'big', got {byteorder!r}")
+        self.terminator, self._end = terminator, ends[terminator]
         if host not in ("127.0.0.1", "localhost"):
             raise ValueError(f"the simulator binds the loopback interface only, not {host!r}")
         self.world, self.framing, self.host, self.port = world, framing, "127.0.0.1", port
-        self.controller = AclController(world, axes, idn, faults)
+        self.controller = AclController(world, axes, idn, faults, ignored_commands=ignored_commands,
+                                        watchdog=watchdog)
         self.log_path, self.resource = log_path, ""
         self.command_log: list[tuple[float, str]] = []
         self._head = struct.Struct("<iI" if byteorder == "little" else ">iI")
@@ -415,8 +499,9 @@ class TableSimulator:
                 self._log_file.write(f"{t:.6f}\t{line}\n")
                 self._log_file.flush()
         if self.framing == "tcp":
-            body = text.encode("ascii", "replace")
-            return self._head.pack(code, len(body)) + body
+            counted, after = self._end
+            body = text.encode("ascii", "replace") + counted
+            return self._head.pack(code, len(body)) + body + after
         if code != 0 or text == "OK":   # gpib: only a good line with queries gets an answer
             return b""
-        return text.encode("ascii", "replace") + b"\n"
+        return text.encode("ascii", "replace") + self._end

@@ -130,11 +130,19 @@ def first_trip(seg: _Seg, dur: float, vtrip: float, lo, hi) -> tuple[float, str]
         cands.append((0.0, "velocity trip"))
     elif seg.a0 and (math.copysign(vt, seg.a0) - seg.v0) / seg.a0 > 0:
         cands.append(((math.copysign(vt, seg.a0) - seg.v0) / seg.a0, "velocity trip"))
+    # Beyond a limit (after braking past it), holding or coming back is allowed; going further
+    # out trips at once.
     if lo is not None:
-        dt = 0.0 if seg.p0 < lo - eps else _reach(a, b, seg.p0 - (lo - eps))
+        if seg.p0 < lo - eps:
+            dt = 0.0 if seg.v0 < 0 or (seg.v0 == 0 and seg.a0 < 0) else None
+        else:
+            dt = _reach(a, b, seg.p0 - (lo - eps))
         cands += [(dt, "position limit")] if dt is not None else []
     if hi is not None:
-        dt = 0.0 if seg.p0 > hi + eps else _reach(a, b, seg.p0 - (hi + eps))
+        if seg.p0 > hi + eps:
+            dt = 0.0 if seg.v0 > 0 or (seg.v0 == 0 and seg.a0 > 0) else None
+        else:
+            dt = _reach(a, b, seg.p0 - (hi + eps))
         cands += [(dt, "position limit")] if dt is not None else []
     cands = [c for c in cands if c[0] < dur]
     return min(cands) if cands else None
@@ -160,7 +168,9 @@ class ProfiledGimbal:
         self._arrays = None
         self._t_end = -math.inf   # end of the current profile (start of its final segment)
         self._t_last = -math.inf  # latest instant a command took effect: keeps edits in order
-        self._events: list[tuple[float, str, bool]] = []   # (t_s, fault text, injected?)
+        # (t_s, text, kind): kind 'fault' (injected, kept), 'trip' (the plan's own, replanned
+        # with it) or 'stop' (an orderly stop due, e.g. an unkicked host-link watchdog; kept)
+        self._events: list[tuple[float, str, str]] = []
 
     @property
     def continuous(self) -> bool:
@@ -260,8 +270,19 @@ class ProfiledGimbal:
 
     def schedule_fault(self, t_s: float, reason: str):
         with self._lock:
-            self._events.append((float(t_s), reason, True))
+            self._events.append((float(t_s), reason, "fault"))
             self._events.sort()
+
+    def schedule_stop(self, t_s: float, reason: str):
+        """At t_s the axis goes to OFF and its interlock opens (the abort profile brakes it),
+        unless cancel_stops() comes first; applied lazily like a fault, so exact at any t."""
+        with self._lock:
+            self._events.append((float(t_s), reason, "stop"))
+            self._events.sort()
+
+    def cancel_stops(self):
+        with self._lock:
+            self._events = [e for e in self._events if e[2] != "stop"]
 
     def set_mode(self, mode: str, t_s=None):
         if mode not in MODES:
@@ -321,7 +342,7 @@ class ProfiledGimbal:
             if vtrip_dps is not None:
                 self.vtrip_dps = float(vtrip_dps)
             if self.interlock == "close":
-                self._events = [e for e in self._events if e[2]]
+                self._events = [e for e in self._events if e[2] != "trip"]
                 i = max(bisect_right(self._t0s, t) - 1, 0)
                 if self._segs[i].kind == _POLY:
                     p, v, a = self.state_at(t)
@@ -342,7 +363,15 @@ class ProfiledGimbal:
 
     def _apply_events(self, upto: float):
         while self._events and self._events[0][0] <= upto:
-            t_ev, reason, _ = self._events.pop(0)
+            t_ev, reason, kind = self._events.pop(0)
+            if kind == "stop":
+                if self.interlock == "close":
+                    self._t_last = max(self._t_last, t_ev)
+                    # OFF then interlock open in the same frame: what remains is the abort
+                    # profile, as for `:Mode:Off n;:Int:Open n`
+                    self.interlock, self.mode = "open", "abort"
+                    self._replan(t_ev)
+                continue
             if self.interlock == "fault":
                 continue
             self._t_last = max(self._t_last, t_ev)
@@ -355,7 +384,7 @@ class ProfiledGimbal:
         self._segs = self._segs[:keep] + segs
         self._t0s = [s.t0 for s in self._segs]
         self._arrays, self._t_end = None, t_end
-        self._events = [e for e in self._events if e[2]]   # a new plan drops the old plan's trips
+        self._events = [e for e in self._events if e[2] != "trip"]   # a new plan drops the old plan's trips
         if self.interlock == "close":
             self._watch(segs)
 
@@ -365,7 +394,7 @@ class ProfiledGimbal:
             dur = segs[k + 1].t0 - seg.t0 if k + 1 < len(segs) else math.inf
             hit = first_trip(seg, dur, self.vtrip_dps, self.position_min_deg, self.position_max_deg)
             if hit is not None:
-                self._events.append((seg.t0 + hit[0], hit[1], False))
+                self._events.append((seg.t0 + hit[0], hit[1], "trip"))
                 self._events.sort()
                 return
 
