@@ -126,9 +126,11 @@ def _readback_plan(limits: Mapping[str, AxisLimits], form: LimitForm) -> list[tu
                 asks.append(_Ask(f"Limit? {n},{m}", letter, "mode"))
             else:
                 asks += [_Ask(f"Rate? {m},{n}", letter, "rate"), _Ask(f"Acceleration? {m},{n}", letter, "accel")]
-        pos = [_Ask(f"HighPosition? {n}", None, "high"), _Ask(f"LowPosition? {n}", None, "low")] if a.limited else []
+        pos = ([_Ask(f"HighPosition? {n}", None, "high"), _Ask(f"LowPosition? {n}", None, "low")]
+               if a.limited else [])
         if form.style == "combined":
-            line = ":" + ";".join(x.unit for x in asks) + (";:Limit:" + ";".join(x.unit for x in pos) if pos else "")
+            line = ":" + ";".join(x.unit for x in asks)
+            line += ";:Limit:" + ";".join(x.unit for x in pos) if pos else ""
         else:
             line = ":Limit:" + ";".join(x.unit for x in asks + pos)
         plan.append((name, line, asks + pos))
@@ -223,7 +225,8 @@ def parse_limit_readback(limits: Mapping[str, AxisLimits], replies: Iterable[str
             for what, want, (got, step), unit in (("rate", a.max_rate_dps, rates[letter], "deg/s"),
                                                   ("acceleration", a.max_accel_dps2, accels[letter], "deg/s^2")):
                 if _differs(want, got, step):
-                    bad.append(f"{label} mode {letter} {what}: sent {num(want)} {unit}, controller holds {got:g} {unit}")
+                    bad.append(f"{label} mode {letter} {what}: sent {num(want)} {unit}, "
+                               f"controller holds {got:g} {unit}")
         for what, want in (("high", a.position_max_deg), ("low", a.position_min_deg)):
             if what in pos and _differs(want, *pos[what]):
                 bad.append(f"{label} {what} position limit: sent {num(want)} deg, controller holds "
