@@ -207,16 +207,14 @@ class Engine:
         return what
 
     def _check_limits(self) -> None:
-        """What the controller holds must be what the plan told it."""
-        for q, want in self.plan.limit_checks:
-            reply = self.table.query(q)
-            try:
-                got = tuple(float(v) for v in reply.split(",")[:2])
-            except ValueError:
-                raise TableError(f"{self.table.resource}: limit read-back {q!r} gave {reply!r}") from None
-            if len(got) != 2 or not np.allclose(got, want, rtol=1e-6, atol=1e-6):
-                raise TableError(f"{self.table.resource}: the controller holds {reply!r} for {q!r}, "
-                                 f"labkit programmed {want}: refusing to move")
+        """What the controller holds must be what the plan told it: it enforces the envelope
+        whatever is sent later. A mismatch refuses the run before anything moves."""
+        held = self.table.read_limits()
+        if held.mismatches:
+            raise TableError(f"{self.table.resource}: the controller does not hold the station's "
+                             "limits, refusing to move: " + "; ".join(held.mismatches))
+        if self.table.watchdog is not None:
+            self.table.note_watchdog_armed()
 
     def shutdown(self) -> SafeStopReport | None:
         """The table first: nothing else matters as much as stopping what moves."""

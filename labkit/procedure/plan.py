@@ -48,7 +48,6 @@ SEGMENT_TAIL_S = 1.0           # a record waits this long (clock time) for packe
 IMU_SETUP_S = 2.0              # mode commands with their replies
 CHECK_S = 0.5
 STOP_LATENCY_S = 0.5           # from any fault to the safe-stop lines at the controller
-LIMIT_MODES_PROGRAMMED = ("P", "R", "O")   # position moves, rate ramps, braking in OFF
 
 
 @dataclass(frozen=True)
@@ -73,8 +72,7 @@ class Plan:
     imu_mode: str                      # 'continuous' | 'polled' | 'none'
     imu_rate_hz: float                 # the native rate when the procedure never configures it
     start_acl: tuple[str, ...]         # before the first step: control, format, limits
-    limit_checks: tuple[tuple[str, tuple[float, float]], ...]   # (query, (rate, accel)) to
-                                       # read back after the start lines; must match
+    limit_queries: tuple[str, ...]     # read back after the start lines; must match
     safe_stop_acl: tuple[str, ...]     # on every exit, however the run ends
     excursions: tuple[Excursion, ...] = ()
     description: str = ""
@@ -112,32 +110,20 @@ def motion_worst_s(nominal_s: float) -> float:
 
 
 def start_lines(station: Station) -> list[str]:
-    """Exclusive control, ASCII replies, latched faults cleared, every axis in OFF, then the
-    station's envelope into the controller's own limits."""
+    """Exclusive control, ASCII replies, latched faults cleared, every axis in OFF, the station's
+    envelope into the controller's own limits, then the host-link watchdog if the station has
+    one."""
     nums = [station.axis(a).number for a in AXES]
-    return acl.commands_start(nums) + limit_lines(station)
+    wd = station.table.watchdog
+    return (acl.commands_start(nums)
+            + acl.limit_program_lines(station.axis_configs(), station.table.limit_form)
+            + (list(wd.arm) if wd is not None else []))
 
 
-def limit_lines(station: Station) -> list[str]:
-    out = []
-    for a in AXES:
-        lim = station.axis(a)
-        for mode in LIMIT_MODES_PROGRAMMED:
-            out += acl.commands_limits(lim.number, mode, lim.max_rate_dps, lim.max_accel_dps2)
-        if lim.limited:
-            out += acl.commands_position_limits(lim.number, lim.position_min_deg,
-                                                lim.position_max_deg)
-    return out
-
-
-def limit_checks(station: Station) -> list[tuple[str, tuple[float, float]]]:
-    """The read-back of the limits the start lines program: query and expected (rate, accel)."""
-    out = []
-    for a in AXES:
-        lim = station.axis(a)
-        out += [(acl.query_limits(lim.number, m), (lim.max_rate_dps, lim.max_accel_dps2))
-                for m in LIMIT_MODES_PROGRAMMED]
-    return out
+def safe_stop_lines(station: Station) -> list[str]:
+    nums = [station.axis(a).number for a in AXES]
+    wd = station.table.watchdog
+    return acl.commands_safe_stop(nums) + (list(wd.disarm) if wd is not None else [])
 
 
 @dataclass
@@ -332,7 +318,8 @@ class _Compiler:
         lines: list[str] = []
         if not math.isclose(accel, ax.r_accel_dps2):
             # the rate-mode profiler limit for this ramp (and until another rate step resets it)
-            lines += acl.commands_limits(lim.number, "R", lim.max_rate_dps, accel)
+            lines += acl.limit_mode_lines(lim.number, "R", lim.max_rate_dps, accel,
+                                          self.station.table.limit_form)
             ax.r_accel_dps2 = accel
         lines += acl.commands_rate(lim.number, p.rate_dps)
         self.elapse(ramp_s + RATE_SETTLE_S, worst, "ramp", skip=ax)
@@ -479,13 +466,13 @@ class _Compiler:
                               "`stop: all` or `servo: off`")
         # Without an imu step nothing is recorded; the nominal rate keeps the recorder well defined.
         mode, rate = self.imu if self.imu else ("none", self.station.imu.native_rate_hz)
-        nums = [self.number(a) for a in AXES]
         return Plan(procedure_path=self.loaded.file, procedure_text=self.loaded.text,
                     name=self.proc.name, description=self.proc.description, station=self.station,
                     steps=tuple(self.steps), imu_mode=mode, imu_rate_hz=rate,
                     start_acl=tuple(start_lines(self.station)),
-                    limit_checks=tuple(limit_checks(self.station)),
-                    safe_stop_acl=tuple(acl.commands_safe_stop(nums)),
+                    limit_queries=tuple(acl.limit_readback_queries(
+                        self.station.axis_configs(), self.station.table.limit_form)),
+                    safe_stop_acl=tuple(safe_stop_lines(self.station)),
                     excursions=tuple(self.excursions.values()))
 
 
@@ -531,7 +518,7 @@ def format_plan(plan: Plan) -> str:
     out.append("before the first step (the controller is told the station's limits and they are "
                "read back):")
     out += [f"{'':>12}ACL {c}" for c in plan.start_acl]
-    out += [f"{'':>12}ACL {q}   (read back: {r:g}, {a:g})" for q, (r, a) in plan.limit_checks]
+    out += [f"{'':>12}ACL {q}   (read back)" for q in plan.limit_queries]
     t = 0.0
     for s in plan.steps:
         out.append(f"{s.index + 1:>3}. line {s.line:<4} t={fmt_duration(t):>14}  {s.kind:<8} "

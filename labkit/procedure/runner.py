@@ -413,7 +413,8 @@ def _open_table(station, resource, clock):
 
     framing = "tcp" if station.is_simulated_table else station.table.framing
     table = Acl3000(resource, framing=framing, axes=station.axis_configs(), clock=clock,
-                    tcp_length_byteorder=station.table.tcp_length_byteorder)
+                    tcp_length_byteorder=station.table.tcp_length_byteorder,
+                    limit_form=station.table.limit_form, watchdog=station.table.watchdog)
     table.open()
     return table
 
