@@ -124,6 +124,9 @@ class SpeedProfile:
         rows.append((t, 1e9, v, v, s))        # after the last phase: keep going (or parked)
         self._r = np.array(rows)
         self.duration_s, self.distance_m, self.final_speed_mps = t, s, v
+        first = rows[0]
+        # seconds parked at the start (0 if the drive starts by moving off)
+        self.parked_at_start_s = first[1] if first[2] == 0 and first[3] == 0 and len(rows) > 1 else 0.0
 
     def __call__(self, t_s):
         """(s_m, v_mps, a_mps2) at t_s; before t = 0 the car waits at the start."""

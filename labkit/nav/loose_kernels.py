@@ -1,0 +1,365 @@
+"""Compiled loop of the loosely coupled IMU/GPS filter (numba), built on labkit.nav.kernels.
+
+State: the 15 of calibration (lat, lon, h, V_NED, roll, pitch, yaw, b_a, b_g) plus u (3), the
+receiver's time-correlated position error per N, E, D as a unit first-order Gauss-Markov
+process: 18 in all, covariance P (18, 18).
+
+Prediction, per IMU interval: the 15 navigation states by kernels.predict (the calibration's
+sigma-point step through the RK4 mechanization, unchanged); u linearly, u <- phi u,
+P_uu <- phi^2 P_uu + (1 - phi^2) I (phi = exp(-dt / tau)); their cross-covariance through the
+sigma points' statistical linearisation of the mechanization, F = 0.5 D L^-1 (D: propagated
+plus-minus point differences, L: the Cholesky factor the points were drawn from), so that
+P_xu <- F P_xu phi. This is the unscented transform with u as a linear substructure: u never
+enters the mechanization, so its sigma points would only carry the centre along.
+
+Update, per GPS epoch (predicted to the epoch's own instant by splitting the IMU interval):
+antenna position z = IMU position + C_b^n r + s u + white, velocity z = v + C_b^n (w_eb^b x r)
++ white, s = uere (HDOP/sqrt2, HDOP/sqrt2, VDOP) of the fix; an extended (linearised) Kalman
+update in NED metres with Joseph's form. Position and velocity rows are used or gated per epoch.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from labkit.nav import kernels
+from labkit.nav.kernels import FM, MP, WS_SIZE, cholesky, predict, process_noise, wrap
+
+A_M, E2, OM = kernels.A_M, kernels.E2, kernels.OM
+N_X, N_U, N_S = 15, 3, 18
+OK, FAIL_PREDICT, FAIL_UPDATE, FAIL_NONFINITE = 0, 1, 2, 3
+CIRC = np.zeros(N_X, np.bool_)
+CIRC[6:9] = True
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _radii(lat):
+    s = math.sin(lat)
+    w2 = 1.0 - E2 * s * s
+    return A_M * (1.0 - E2) / (w2 * math.sqrt(w2)), A_M / math.sqrt(w2)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _cnb(roll, pitch, yaw, c):
+    """C_n^b = R1(roll) R2(pitch) R3(yaw) into c (3, 3)."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    sy, cy = math.sin(yaw), math.cos(yaw)
+    c[0, 0], c[0, 1], c[0, 2] = cp * cy, cp * sy, -sp
+    c[1, 0], c[1, 1], c[1, 2] = sr * sp * cy - cr * sy, sr * sp * sy + cr * cy, sr * cp
+    c[2, 0], c[2, 1], c[2, 2] = cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def lever_terms(x, roll, pitch, yaw, gyro, r, out):
+    """out[:3] = C_b^n r (NED m), out[3:] = C_b^n (w_eb^b x r) (m/s), w_eb = w_ib - C_n^b w_ie."""
+    c = np.empty((3, 3))
+    _cnb(roll, pitch, yaw, c)
+    lat = x[0]
+    wie = (OM * math.cos(lat), 0.0, -OM * math.sin(lat))
+    w = np.empty(3)
+    for i in range(3):
+        w[i] = gyro[i] - x[12 + i] - (c[i, 0] * wie[0] + c[i, 1] * wie[1] + c[i, 2] * wie[2])
+    wx = (w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0])
+    for i in range(3):
+        out[i] = c[0, i] * r[0] + c[1, i] * r[1] + c[2, i] * r[2]
+        out[3 + i] = c[0, i] * wx[0] + c[1, i] * wx[1] + c[2, i] * wx[2]
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def measure(x, u, P, gyro, r, z_pos, z_vel, scale, H, y, resid):
+    """Linearised measurement of one epoch: H (6, 18), innovation y (6), and the residual
+    resid (6) = fix minus the filter's antenna (without the receiver-error estimate s u)."""
+    lat, h = x[0], x[2]
+    rm, rn = _radii(lat)
+    cl = math.cos(lat)
+    lt = np.empty(6)
+    lever_terms(x, x[6], x[7], x[8], gyro, r, lt)
+    for i in range(6):
+        for j in range(N_S):
+            H[i, j] = 0.0
+    # antenna NED metres from the IMU's predicted position; the fix in the same frame
+    resid[0] = (z_pos[0] - x[0]) * (rm + h) - lt[0]
+    resid[1] = wrap(z_pos[1] - x[1]) * (rn + h) * cl - lt[1]
+    resid[2] = -(z_pos[2] - x[2]) - lt[2]
+    for i in range(3):
+        resid[3 + i] = z_vel[i] - x[3 + i] - lt[3 + i]
+        y[i] = resid[i] - scale[i] * u[i]
+        y[3 + i] = resid[3 + i]
+    H[0, 0] = rm + h
+    H[1, 1] = (rn + h) * cl
+    H[2, 2] = -1.0
+    for i in range(3):
+        H[i, 15 + i] = scale[i]
+        H[3 + i, 3 + i] = 1.0
+    # attitude columns by central differences of the lever-arm terms
+    d = 1e-6
+    lp, lm = np.empty(6), np.empty(6)
+    for k in range(3):
+        a = [x[6], x[7], x[8]]
+        a[k] += d
+        lever_terms(x, a[0], a[1], a[2], gyro, r, lp)
+        a[k] -= 2 * d
+        lever_terms(x, a[0], a[1], a[2], gyro, r, lm)
+        for i in range(6):
+            H[i, 6 + k] = (lp[i] - lm[i]) / (2 * d)
+    # gyro-drift columns: d/db_g of C_b^n (w x r) = C_b^n [r x]
+    c = np.empty((3, 3))
+    _cnb(x[6], x[7], x[8], c)
+    rx = ((0.0, -r[2], r[1]), (r[2], 0.0, -r[0]), (-r[1], r[0], 0.0))
+    for i in range(3):
+        for k in range(3):
+            s = 0.0
+            for m in range(3):
+                s += c[m, i] * rx[m][k]
+            H[3 + i, 12 + k] = s
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def kalman_update(x, u, P, H, y, rdiag, rows, nrow, Ls, apply):
+    """Update with the selected rows of (H, y, R); returns (ok, NIS) and the innovation 1-sigma
+    in rdiag's place (S_ii). With apply False only S and NIS are formed (a gated epoch)."""
+    Hs = np.empty((nrow, N_S))
+    ys = np.empty(nrow)
+    for a in range(nrow):
+        ys[a] = y[rows[a]]
+        for j in range(N_S):
+            Hs[a, j] = H[rows[a], j]
+    PHt = np.dot(P, Hs.T)                      # (18, m)
+    S = np.dot(Hs, PHt)
+    for a in range(nrow):
+        S[a, a] += rdiag[rows[a]]
+    sdiag = np.empty(nrow)
+    for a in range(nrow):
+        sdiag[a] = S[a, a]
+    if not cholesky(S, nrow, Ls):
+        return False, 0.0, sdiag
+    # K^T = S^-1 (P H^T)^T by two triangular solves; NIS = |Ls^-1 y|^2
+    KT = PHt.T.copy()
+    v = ys.copy()
+    for i in range(nrow):
+        for k in range(i):
+            v[i] -= Ls[i, k] * v[k]
+            for col in range(N_S):
+                KT[i, col] -= Ls[i, k] * KT[k, col]
+        v[i] /= Ls[i, i]
+        for col in range(N_S):
+            KT[i, col] /= Ls[i, i]
+    nis = 0.0
+    for i in range(nrow):
+        nis += v[i] * v[i]
+    if not apply:
+        return True, nis, sdiag
+    for i in range(nrow - 1, -1, -1):
+        for k in range(i + 1, nrow):
+            for col in range(N_S):
+                KT[i, col] -= Ls[k, i] * KT[k, col]
+        for col in range(N_S):
+            KT[i, col] /= Ls[i, i]
+    for col in range(N_S):
+        dx = 0.0
+        for a in range(nrow):
+            dx += KT[a, col] * ys[a]
+        if col < N_X:
+            x[col] += dx
+        else:
+            u[col - N_X] += dx
+    for i in range(6, 9):
+        x[i] = wrap(x[i])
+    # Joseph form: P = (I - K H) P (I - K H)^T + K R K^T
+    IKH = -np.dot(KT.T, Hs)
+    for i in range(N_S):
+        IKH[i, i] += 1.0
+    Pn = np.dot(np.dot(IKH, P), IKH.T)
+    for i in range(N_S):
+        for j in range(N_S):
+            s = 0.0
+            for a in range(nrow):
+                s += KT[a, i] * rdiag[rows[a]] * KT[a, j]
+            Pn[i, j] += s
+    for i in range(N_S):
+        for j in range(i + 1):
+            P[i, j] = P[j, i] = 0.5 * (Pn[i, j] + Pn[j, i])
+    return True, nis, sdiag
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _predict18(x, u, P, kappa, g0, a0, g1, a1, dt, tau, q, Q, cmask, L, A, WS, dev, devw, wts,
+               P16, mu16, Pxu):
+    process_noise(x, dt, N_X, q[0], q[1], q[2], q[3], Q)
+    for i in range(N_X):
+        for j in range(N_U):
+            Pxu[i, j] = P[i, N_X + j]
+    if not predict(x, P, N_X, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, wts,
+                   P16, mu16):
+        return False
+    # F P_xu with F = 0.5 D L^-1: forward-solve L Y = P_xu, then 0.5 D Y
+    for j in range(N_U):
+        for i in range(N_X):
+            s = Pxu[i, j]
+            for k in range(i):
+                s -= L[i, k] * Pxu[k, j]
+            Pxu[i, j] = s / L[i, i]
+    o = 0 if kappa == 0.0 else 1
+    phi = math.exp(-dt / tau)
+    for i in range(N_X):
+        for j in range(N_U):
+            s = 0.0
+            for k in range(N_X):
+                s += (dev[o + k, i] - dev[o + N_X + k, i]) * Pxu[k, j]
+            P[i, N_X + j] = P[N_X + j, i] = 0.5 * s * phi
+    for i in range(N_U):
+        u[i] *= phi
+        for j in range(N_U):
+            P[N_X + i, N_X + j] *= phi * phi
+        P[N_X + i, N_X + i] += 1.0 - phi * phi
+    return True
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _finite(x, u, P):
+    for i in range(N_X):
+        if not math.isfinite(x[i]):
+            return False
+    for i in range(N_S):
+        if not math.isfinite(P[i, i]) or P[i, i] < 0.0:
+            return False
+    return math.isfinite(u[0] + u[1] + u[2])
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _record(t, x, u, P, row, hist_t, hist_x, hist_sd, hist_ppos):
+    hist_t[row] = t
+    for i in range(N_X):
+        hist_x[row, i] = x[i]
+    for i in range(N_U):
+        hist_x[row, N_X + i] = u[i]
+    for i in range(N_S):
+        hist_sd[row, i] = math.sqrt(max(P[i, i], 0.0))
+    rm, rn = _radii(x[0])
+    c = (rm + x[2], (rn + x[2]) * math.cos(x[0]), -1.0)
+    m = 0
+    for i in range(3):
+        for j in range(i, 3):
+            hist_ppos[row, m] = c[i] * c[j] * P[i, j]
+            m += 1
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use_pos, use_vel, has_fix,
+              x0, u0, P0, kappa, q, tau, lever, every):
+    """The whole drive. t (N,), gyro/accel (N, 3) SI; epochs tg (M,), z_pos (M, 3) lat, lon
+    (rad), h; z_vel (M, 3); scale (M, 3) m per unit of u; rdiag (M, 6) white variances (m^2,
+    (m/s)^2); use_pos/use_vel/has_fix (M,). q = (q_accel, q_gyro, q_accel_bias, q_gyro_bias).
+    Returns (status, index, hist_t, hist_x (rows, 18), hist_sd (rows, 18), hist_ppos (rows, 6:
+    NN NE ND EE ED DD, m^2), innov (M, 6), innov_var (M, 6), resid (M, 6), nis (M,), x, u, P).
+    """
+    N, M = t.shape[0], tg.shape[0]
+    x, u, P = x0.copy(), u0.copy(), P0.copy()
+    cmask = np.zeros(N_X)
+    for i in range(6, 9):
+        cmask[i] = 1.0
+    Q, L, A = np.zeros((15, 15)), np.zeros((15, 15)), np.zeros((15, 15))
+    WS = np.zeros(WS_SIZE)
+    dev, devw = np.zeros((MP, 16)), np.zeros((16, MP))
+    wts, P16, mu16 = np.zeros(MP), np.zeros((16, 16)), np.zeros(16)
+    Pxu = np.zeros((N_X, N_U))
+    H, y, res, Ls = np.zeros((6, N_S)), np.zeros(6), np.zeros(6), np.zeros((6, 6))
+    gi, ai = np.zeros(3), np.zeros(3)
+    gc, ac = np.zeros(3), np.zeros(3)
+    rows = np.zeros(6, np.int64)
+    n_rows = (N - 1) // every + 1 + (1 if (N - 1) % every != 0 else 0)
+    hist_t, hist_x = np.zeros(n_rows), np.zeros((n_rows, N_S))
+    hist_sd, hist_ppos = np.zeros((n_rows, N_S)), np.zeros((n_rows, 6))
+    innov = np.full((M, 6), np.nan)
+    innov_var = np.full((M, 6), np.nan)
+    resid = np.full((M, 6), np.nan)
+    nis = np.full(M, np.nan)
+    j = 0
+    while j < M and tg[j] <= t[0]:
+        j += 1
+    _record(t[0], x, u, P, 0, hist_t, hist_x, hist_sd, hist_ppos)
+    row = 1
+    for k in range(1, N):
+        t_cur = t[k - 1]
+        for i in range(3):
+            gc[i], ac[i] = gyro[k - 1, i], accel[k - 1, i]
+        while j < M and tg[j] <= t[k]:
+            f = (tg[j] - t[k - 1]) / (t[k] - t[k - 1])
+            for i in range(3):
+                gi[i] = gyro[k - 1, i] + f * (gyro[k, i] - gyro[k - 1, i])
+                ai[i] = accel[k - 1, i] + f * (accel[k, i] - accel[k - 1, i])
+            if tg[j] > t_cur:
+                if not _predict18(x, u, P, kappa, gc, ac, gi, ai, tg[j] - t_cur, tau, q, Q,
+                                  cmask, L, A, WS, dev, devw, wts, P16, mu16, Pxu):
+                    return (FAIL_PREDICT, k, hist_t, hist_x, hist_sd, hist_ppos, innov,
+                            innov_var, resid, nis, x, u, P)
+                t_cur = tg[j]
+                for i in range(3):
+                    gc[i], ac[i] = gi[i], ai[i]
+            if has_fix[j]:
+                measure(x, u, P, gi, lever, z_pos[j], z_vel[j], scale[j], H, y, res)
+                for i in range(6):
+                    rows[i] = i
+                ok, v, sd = kalman_update(x, u, P, H, y, rdiag[j], rows, 6, Ls, False)
+                for i in range(6):
+                    innov[j, i], resid[j, i], innov_var[j, i] = y[i], res[i], sd[i]
+                n = 0
+                for i in range(3):
+                    if use_pos[j]:
+                        rows[n] = i
+                        n += 1
+                for i in range(3):
+                    if use_vel[j]:
+                        rows[n] = 3 + i
+                        n += 1
+                if n > 0:
+                    ok, v, sd = kalman_update(x, u, P, H, y, rdiag[j], rows, n, Ls, True)
+                    if not ok:
+                        return (FAIL_UPDATE, k, hist_t, hist_x, hist_sd, hist_ppos, innov,
+                                innov_var, resid, nis, x, u, P)
+                    nis[j] = v
+            j += 1
+        if t[k] > t_cur:
+            if not _predict18(x, u, P, kappa, gc, ac, gyro[k], accel[k], t[k] - t_cur, tau, q,
+                              Q, cmask, L, A, WS, dev, devw, wts, P16, mu16, Pxu):
+                return (FAIL_PREDICT, k, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var,
+                        resid, nis, x, u, P)
+        if not _finite(x, u, P):
+            return (FAIL_NONFINITE, k, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var,
+                    resid, nis, x, u, P)
+        if k % every == 0 or k == N - 1:
+            _record(t[k], x, u, P, row, hist_t, hist_x, hist_sd, hist_ppos)
+            row += 1
+    return (OK, N - 1, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var, resid, nis, x, u,
+            P)
+
+
+# numba invalidates a cached function only when its own file changes, but the functions here
+# carry compiled code of labkit.nav.kernels: drop this module's cache when that file changes.
+def _drop_stale_cache() -> None:
+    src = Path(kernels.__file__).read_bytes() + Path(__file__).read_bytes()
+    digest = hashlib.sha256(src).hexdigest()
+    marker = Path(__file__).with_name("__pycache__") / "loose_kernels.source"
+    try:
+        if marker.read_text() == digest:
+            return
+    except OSError:
+        pass
+    for fn in (_radii, _cnb, lever_terms, measure, kalman_update, _predict18, _finite, _record,
+               run_loose):
+        cache = getattr(fn, "_cache", None)
+        if cache is not None and hasattr(cache, "flush"):
+            cache.flush()
+    try:
+        marker.parent.mkdir(exist_ok=True)
+        marker.write_text(digest)
+    except OSError:
+        pass
+
+
+_drop_stale_cache()
