@@ -101,6 +101,20 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("schema", help="write the procedure JSON Schema (for editors)")
     sc.add_argument("-o", "--out", help="file to write (default: standard output)")
 
+    nv = sub.add_parser("navigate", help="loosely coupled IMU/GPS navigation of a drive")
+    nv.add_argument("--scenario", required=True,
+                    help="built-in scenario (short, thesis-route) or a scenario YAML file; "
+                    "simulated in-process")
+    nv.add_argument("--seed", type=int, help="simulation seed (default: the scenario's)")
+    nv.add_argument("-o", "--out", help="folder for the report (default: none written)")
+    nv.add_argument("--pdop-max", type=_speed, default=5.0,
+                    help="gate fixes' position above this PDOP (inf: use every fix)")
+    nv.add_argument("--gate-velocity", action="store_true", help="gate the velocity too")
+    nv.add_argument("--initial-attitude", type=_floats3, metavar="ROLL,PITCH,YAW",
+                    help="degrees (default: levelling and the GPS course)")
+    nv.add_argument("--calibration", help="calibration JSON (labkit calibrate --json)")
+    nv.add_argument("--json", action="store_true", help="print summary.json")
+
     rep = sub.add_parser("repair", help="make a crashed session file readable by every tool")
     rep.add_argument("session")
     return p
@@ -226,9 +240,27 @@ def cmd_repair(a) -> int:
     return 0
 
 
+def cmd_navigate(a) -> int:
+    from labkit.report.navigation import navigate_scenario
+
+    doc, index = navigate_scenario(a.scenario, seed=a.seed, out_dir=a.out, pdop_max=a.pdop_max,
+                                   gate_velocity=a.gate_velocity,
+                                   initial_attitude_deg=a.initial_attitude,
+                                   calibration=a.calibration)
+    if a.json:
+        print(json.dumps(doc))
+    else:
+        from labkit.report.navigation import format_summary
+        print(format_summary(doc))
+        if index is not None:
+            print(index)
+    return 0
+
+
 COMMANDS = {"run": cmd_run, "check": cmd_check, "sim": cmd_sim, "info": cmd_info,
             "import": cmd_import, "calibrate": cmd_calibrate, "report": cmd_report,
-            "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair}
+            "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair,
+            "navigate": cmd_navigate}
 
 
 _HARD_EXIT = False   # set when HDF5 failed mid-write: its teardown at exit can then crash
