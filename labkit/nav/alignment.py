@@ -99,14 +99,17 @@ def heading_from_gps(data, t1_s, pdop_max, uere_m, straight_tol_deg=5.0, max_bas
     if not far.any():
         return None
     start = int(np.flatnonzero(far)[0])
-    ref = math.atan2(de[start], dn[start])
+    # the straight ends where the GPS course (from Doppler velocity: a fraction of a degree)
+    # leaves the course of the first moving fixes
+    moving = np.flatnonzero(speed > 2.0)
+    if moving.size == 0:
+        return None
+    ref = float(np.median(cog[moving[:5]]))
     last = start
     for i in range(start, after.size):
         if dist[i] > max_baseline_m:
             break
         if speed[i] > 2.0 and abs(wrap_rad(cog[i] - ref)) > math.radians(straight_tol_deg):
-            break
-        if abs(wrap_rad(math.atan2(de[i], dn[i]) - ref)) > math.radians(straight_tol_deg):
             break
         last = i
     base = float(dist[last])
