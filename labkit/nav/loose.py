@@ -120,6 +120,11 @@ def gps_arrays(data: FieldData, options: NavOptions):
     z_vel = np.where(fix[:, None], g.vel_ned_mps, 0.0)
     rdiag = np.column_stack([(options.gps_white_m * dop) ** 2,
                              (options.gps_velocity_uere_mps * dop) ** 2])
+    # the predicted antenna velocity uses one gyro sample: its white noise times the lever
+    # arm (isotropic share, 2/3 |r|^2 per axis) is measurement noise too
+    q, _ = options.noise_psd(data)
+    sigma_gyro2 = q[1] * data.imu.nominal_rate_hz
+    rdiag[:, 3:] += sigma_gyro2 * (2.0 / 3.0) * float(np.dot(data.lever_arm_m, data.lever_arm_m))
     rdiag = np.maximum(rdiag, 1e-8)
     good = fix & (np.nan_to_num(g.pdop, nan=np.inf) <= options.pdop_max)
     use_vel = good if options.gate_velocity else fix

@@ -126,7 +126,8 @@ class SpeedProfile:
         self.duration_s, self.distance_m, self.final_speed_mps = t, s, v
         first = rows[0]
         # seconds parked at the start (0 if the drive starts by moving off)
-        self.parked_at_start_s = first[1] if first[2] == 0 and first[3] == 0 and len(rows) > 1 else 0.0
+        parked = first[2] == 0 and first[3] == 0 and len(rows) > 1
+        self.parked_at_start_s = first[1] if parked else 0.0
 
     def __call__(self, t_s):
         """(s_m, v_mps, a_mps2) at t_s; before t = 0 the car waits at the start."""
