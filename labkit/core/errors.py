@@ -31,6 +31,14 @@ class LinkLost(InstrumentError):
     """The stream from an instrument stopped or its port closed mid-run."""
 
 
+class GpsError(InstrumentError):
+    """A GPS receiver refused a command (NAK) or answered outside its protocol."""
+
+
+class GpsTimeout(GpsError):
+    pass
+
+
 class TableError(InstrumentError):
     pass
 

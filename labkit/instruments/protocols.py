@@ -64,6 +64,58 @@ class Imu(Protocol):
 
 
 @dataclass
+class GpsLine:
+    """A run of bytes from a GPS receiver: a sentence, garbage between sentences, or a cut line.
+    Together the lines of a stream hold every byte received, in order."""
+
+    raw: bytes
+    status: str                  # nmea_codec.LINE_STATUSES: good, bad-checksum, malformed, ...
+    kind: str = ""               # sentence kind of a good line ('POS', 'GGA', 'ACK', ...)
+
+
+@dataclass
+class GpsChunk:
+    """What the GPS reader hands the recorder for one read from the port."""
+
+    raw: bytes                   # unchanged
+    lines: list                  # GpsLine pieces completed by this read (their last byte is here)
+    epochs: list                 # gps_fix.Epoch completed by this read; t_rx_s is time.monotonic()
+    t_mono_s: float              # host time.monotonic() when the chunk was read
+    t_utc_s: float               # host time.time() at the same instant
+
+
+@dataclass
+class GpsStats:
+    good_lines: int = 0
+    bad_lines: int = 0           # failed or missing checksum, unreadable fields, cut short
+    skipped_bytes: int = 0       # garbage between lines
+    fixes: int = 0               # epochs with a position
+    no_fix: int = 0              # epochs without one (empty POS, GGA quality 0)
+
+
+@dataclass
+class GpsIdentity:
+    kind: str                    # 'ashtech' | 'nmea'
+    model: str                   # what the receiver said it is ('' when it cannot say)
+    firmware: str
+    details: dict = field(default_factory=dict)
+
+
+class Gps(Protocol):
+    port: str
+    stats: GpsStats
+    error: Exception | None
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def identify(self) -> GpsIdentity: ...
+    def configure(self, period_s: float, messages: Sequence[str]) -> None: ...
+    def start_stream(self, on_chunk: Callable[[GpsChunk], None],
+                     on_error: Callable[[Exception], None] | None = None) -> None: ...
+    def stop_stream(self) -> None: ...
+
+
+@dataclass
 class TableState:
     position_deg: dict = field(default_factory=dict)   # axis name -> degrees
     rate_dps: dict = field(default_factory=dict)       # axis name -> deg/s

@@ -1,0 +1,276 @@
+"""Any NMEA 0183 GPS receiver (driver kind `nmea`): it talks, labkit listens.
+
+The receiver sends GGA (fix quality, satellites, HDOP, altitude), GSA (mode, PDOP/HDOP/VDOP),
+RMC and/or VTG (course, speed) and optionally ZDA (date) once per epoch; there is no standard
+command to configure it, so `configure()` only states what to expect. One fix is assembled per
+epoch (labkit.instruments.gps_fix). Every line's checksum is verified: a bad line is counted and
+kept raw, never decoded; garbage between lines is kept and skipped.
+
+`port` is a device path or any pyserial URL (serial.serial_for_url), like the IMU driver's.
+Timeouts are wall seconds on the link; host receive times are time.monotonic(), which `clock`
+converts to run time (`clock.from_monotonic`).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable, Sequence
+
+import serial
+
+from labkit.core.clock import RealClock
+from labkit.core.errors import GpsError, GpsTimeout, LinkLost
+from labkit.instruments.gps_fix import Epoch, EpochAssembler
+from labkit.instruments.nmea_codec import FIX_KINDS, VERTICAL_UNITS, LineFramer, parse_line
+from labkit.instruments.protocols import GpsChunk, GpsIdentity, GpsLine, GpsStats
+
+_READ_POLL_S = 0.02              # reader wake-up while waiting for bytes
+
+
+class NmeaGps:
+    kind = "nmea"
+
+    def __init__(self, port: str, *, baudrate: int = 9600, bytesize: int = 8, parity: str = "N",
+                 stopbits: float = 1, timeout_s: float = 1.0, link_timeout_s: float | None = None,
+                 period_s: float = 1.0, messages: Sequence[str] = ("GGA", "GSA", "RMC"),
+                 vertical_velocity_unit: str = "dm/s", listen_s: float = 3.0, clock=None,
+                 serial_factory=None):
+        if vertical_velocity_unit not in VERTICAL_UNITS:
+            raise GpsError(f"{port}: vertical velocity unit must be one of "
+                           f"{sorted(VERTICAL_UNITS)}, got {vertical_velocity_unit!r}")
+        self.port = str(port)
+        self.baudrate, self.bytesize, self.parity, self.stopbits = baudrate, bytesize, parity, stopbits
+        self.timeout_s, self.link_timeout_s, self.listen_s = timeout_s, link_timeout_s, listen_s
+        self.vertical_velocity_unit = vertical_velocity_unit
+        self.clock = clock if clock is not None else RealClock()
+        self.serial_factory = serial_factory or serial.serial_for_url
+        self.period_s = float(period_s)
+        self.messages = self._check_messages(messages)
+        self.stats = GpsStats()
+        self.error: Exception | None = None
+        self._ser = None
+        self._streaming = False
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # ---------------------------------------------------------------- port
+    def open(self) -> None:
+        if self._ser is not None:
+            return
+        try:
+            ser = self.serial_factory(self.port, do_not_open=True, baudrate=self.baudrate,
+                                      bytesize=self.bytesize, parity=self.parity,
+                                      stopbits=self.stopbits, timeout=self.timeout_s,
+                                      write_timeout=self.timeout_s)
+            ser.open()
+        except (serial.SerialException, ValueError, OSError) as e:
+            raise GpsError(f"{self.port}: cannot open serial port ({e})") from e
+        self._ser = ser
+
+    def close(self) -> None:
+        if self._streaming:
+            self.stop_stream()
+        if self._ser is not None:
+            ser, self._ser = self._ser, None
+            try:
+                ser.close()
+            except Exception:
+                pass
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---------------------------------------------------------------- contract
+    def identify(self) -> GpsIdentity:
+        """Listen for up to listen_s: the talker ids and sentence kinds heard are all an NMEA
+        receiver tells without a vendor command."""
+        seen = self._listen(self.listen_s, until=lambda kinds: len(kinds) >= 3)
+        if not seen:
+            raise GpsTimeout(f"{self.port}: no NMEA sentence with a good checksum within "
+                             f"{self.listen_s:g} s (wrong port or line settings?)")
+        talkers = sorted({raw[1:3].decode("ascii", "replace") for raw, k in seen
+                          if not raw.startswith(b"$P")})
+        kinds = sorted({k for _, k in seen})
+        return GpsIdentity(self.kind, model="NMEA 0183 receiver", firmware="",
+                           details={"talkers": talkers, "sentences": kinds})
+
+    def configure(self, period_s: float, messages: Sequence[str]) -> None:
+        """Expect `messages` every `period_s` (set them on the receiver by its own means)."""
+        if not period_s > 0:
+            raise GpsError(f"{self.port}: output period must be > 0 s, got {period_s!r}")
+        self.period_s, self.messages = float(period_s), self._check_messages(messages)
+
+    def start_stream(self, on_chunk: Callable[[GpsChunk], None],
+                     on_error: Callable[[Exception], None] | None = None) -> None:
+        self._idle()
+        self.error = None
+        self._on_chunk, self._on_error = on_chunk, on_error
+        self.stats = GpsStats()
+        self._framer = LineFramer()
+        self._assembler = EpochAssembler(self.messages, self.vertical_velocity_unit)
+        self._n_lines = 0
+        self._stop.clear()
+        self._ser.timeout = _READ_POLL_S
+        self._streaming = True
+        self._thread = threading.Thread(target=self._reader, name=f"{self.kind}-gps-reader",
+                                        daemon=True)
+        self._thread.start()
+
+    def stop_stream(self) -> None:
+        """Stop reading; the line in progress and the open epoch are decided and delivered."""
+        if not self._streaming:
+            return
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._thread = None
+        self._streaming = False
+        try:
+            self._ser.timeout = self.timeout_s
+        except (serial.SerialException, OSError):
+            pass                             # the port is gone; self.error says why
+        t_mono, t_utc = time.monotonic(), time.time()
+        lines, epochs = self._decide(self._framer.flush(), t_mono)
+        epochs += self._count_epochs(self._assembler.flush())
+        if (lines or epochs) and self.error is None:
+            self._deliver(GpsChunk(b"", lines, epochs, t_mono, t_utc))
+
+    @property
+    def effective_link_timeout_s(self) -> float:
+        """No byte for this long while streaming is a lost link: three periods, at least 2 s."""
+        if self.link_timeout_s is not None:
+            return self.link_timeout_s
+        return max(3.0 * self.period_s, 2.0)
+
+    # ---------------------------------------------------------------- decoding
+    def _decide(self, pieces, t_mono: float) -> tuple[list[GpsLine], list[Epoch]]:
+        lines, epochs = [], []
+        for p in pieces:
+            if p.kind == "garbage":
+                self.stats.skipped_bytes += len(p.raw)
+                lines.append(GpsLine(p.raw, "garbage"))
+            elif p.kind == "partial":
+                self.stats.bad_lines += 1
+                lines.append(GpsLine(p.raw, "partial"))
+            else:
+                s = parse_line(p.raw)
+                status = s.status
+                if s.good and s.kind in FIX_KINDS:
+                    try:
+                        epochs += self._assembler.feed(s, t_mono, self._n_lines + len(lines))
+                    except (ValueError, IndexError):
+                        status = "malformed"     # the checksum held but a field does not read
+                if status == "good":
+                    self.stats.good_lines += 1
+                else:
+                    self.stats.bad_lines += 1
+                lines.append(GpsLine(p.raw, status, s.kind if status == "good" else ""))
+        self._n_lines += len(lines)
+        return lines, self._count_epochs(epochs)
+
+    def _count_epochs(self, epochs: list[Epoch]) -> list[Epoch]:
+        for e in epochs:
+            if e.fix.has_fix:
+                self.stats.fixes += 1
+            else:
+                self.stats.no_fix += 1
+        return epochs
+
+    # ---------------------------------------------------------------- threads
+    def _reader(self):
+        ser, last_rx = self._ser, time.monotonic()
+        while not self._stop.is_set():
+            try:
+                data = ser.read(ser.in_waiting or 1)
+                if data:
+                    more = ser.in_waiting
+                    if more:
+                        data += ser.read(more)
+            except Exception as e:           # pyserial raises on a closed or vanished port
+                self._lose(f"port error ({e})")
+                return
+            t_mono, t_utc = time.monotonic(), time.time()
+            if data:
+                last_rx = t_mono
+                lines, epochs = self._decide(self._framer.feed(data), t_mono)
+                if not self._deliver(GpsChunk(data, lines, epochs, t_mono, t_utc)):
+                    return
+            elif t_mono - last_rx > self.effective_link_timeout_s:
+                self._lose(f"no data for {self.effective_link_timeout_s:g} s while streaming")
+                return
+
+    def _deliver(self, chunk: GpsChunk) -> bool:
+        try:
+            self._on_chunk(chunk)
+            return True
+        except Exception as e:               # the consumer failed: stop, and say so once
+            self._fail(e)
+            return False
+
+    def _lose(self, why: str) -> None:
+        self._fail(LinkLost(f"{self.port}: link lost: {why}"))
+
+    def _fail(self, err: Exception) -> None:
+        if self.error is not None:
+            return
+        self.error = err
+        if self._on_error is not None:
+            try:
+                self._on_error(err)
+            except Exception:
+                pass
+
+    # ---------------------------------------------------------------- plumbing
+    def _check_messages(self, messages) -> tuple:
+        msgs = tuple(str(m).upper() for m in messages)
+        unknown = [m for m in msgs if m not in FIX_KINDS]
+        if unknown or not msgs:
+            raise GpsError(f"{self.port}: messages must be some of {list(FIX_KINDS)}, got "
+                           f"{list(messages)!r}")
+        return msgs
+
+    def _idle(self):
+        if self._ser is None:
+            raise GpsError(f"{self.port}: port is not open (call open() first)")
+        if self._streaming:
+            raise GpsError(f"{self.port}: streaming; call stop_stream() first")
+
+    def _write(self, data: bytes) -> None:
+        try:
+            self._ser.write(data)
+        except (serial.SerialException, OSError) as e:
+            raise GpsError(f"{self.port}: cannot send {data!r} ({e})") from e
+
+    def _listen(self, max_s: float, until=None, want=None):
+        """Read good lines for up to max_s wall seconds. Returns [(raw, kind)] of good lines;
+        stops early when want(sentence) is true (returns that one last) or until(kinds)."""
+        self._idle()
+        framer, seen, kinds = LineFramer(), [], set()
+        deadline = time.monotonic() + max_s
+        try:
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return seen
+                self._ser.timeout = min(left, 0.1)
+                data = self._ser.read(self._ser.in_waiting or 1)
+                for p in framer.feed(data) if data else []:
+                    if p.kind != "line":
+                        continue
+                    s = parse_line(p.raw)
+                    if not s.good:
+                        continue
+                    seen.append((p.raw, s.kind))
+                    kinds.add(s.kind)
+                    if want is not None and want(s):
+                        return seen
+                    if until is not None and until(kinds):
+                        return seen
+        except (serial.SerialException, OSError) as e:
+            raise GpsError(f"{self.port}: read failed ({e})") from e
+        finally:
+            if self._ser is not None:
+                self._ser.timeout = self.timeout_s
