@@ -132,3 +132,44 @@ def fit_text(text: str, n_bytes: int) -> bytes:
         return raw
     cut = raw[: n_bytes - 3].decode("utf-8", errors="ignore").encode("utf-8")
     return cut + b"..."
+
+
+# --- GPS receiver (gps/): created only for a run or import that has one (gps=True) ----------
+GPS_GROUP = "gps"
+GPS_LINE_STATUSES = ("good", "bad-checksum", "malformed", "garbage", "partial")
+GPS_QUALITY_FIELDS = ("good_lines", "bad_lines", "skipped_bytes", "fixes", "no_fix")
+
+GPS_RAW_BYTES = Table("gps/raw", 4096, (
+    Column("bytes", "u1", None, "", "receiver serial stream exactly as received, garbage included"),
+), "raw GPS byte stream")
+
+GPS_LINES = Table("gps/raw", 1024, (
+    Column("line_offset", "u8", None, "byte", "offset of the piece in gps/raw/bytes"),
+    Column("line_nbytes", "u4", None, "byte", "length of the piece"),
+    Column("line_t_host_s", "f8", None, "s", "host receive time of its last byte, run clock "
+           "(NaN: not known, an import without host times)"),
+    Column("line_status", "u1", None, "", "index into GPS_LINE_STATUSES (attribute 'statuses')"),
+), "one row per line, garbage run or cut line: together they cover every byte")
+
+GPS_FIXES = Table("gps/fix", 256, (
+    Column("utc_s", "f8", None, "s", "receiver UTC of the fix, POSIX seconds (NaN: no time)"),
+    Column("utc_sod_s", "f8", None, "s", "receiver UTC seconds of the day as sent"),
+    Column("t_rx_s", "f8", None, "s", "receiver time on the session base: utc_s - start_utc"),
+    Column("t_host_s", "f8", None, "s", "host receive time of the epoch's first line, run clock"),
+    Column("lat_deg", "f8", None, "deg", "WGS-84 latitude of the antenna"),
+    Column("lon_deg", "f8", None, "deg", "WGS-84 longitude"),
+    Column("h_m", "f8", None, "m", "ellipsoidal height"),
+    Column("vel_ned_mps", "f8", 3, "m/s", "velocity north, east, down (down NaN: not sent)"),
+    Column("pdop", "f8", None, "", "position dilution of precision"),
+    Column("hdop", "f8", None, "", "horizontal dilution of precision"),
+    Column("vdop", "f8", None, "", "vertical dilution of precision"),
+    Column("n_sats", "i2", None, "", "satellites used (-1: not sent)"),
+    Column("solution_type", "i1", None, "", "0 autonomous, 1 differential, 2 float, 3 fixed, -1"),
+    Column("has_fix", "u1", None, "", "1: a position was computed; 0: an epoch without one"),
+    Column("line_index", "i8", None, "", "row in gps/raw of the epoch's first line (-1: none)"),
+), "decoded receiver epochs, one row each, fixes and no-fix epochs alike")
+
+GPS_TABLES = (GPS_RAW_BYTES, GPS_LINES, GPS_FIXES)
+GPS_ALIGNMENT = "gps/alignment"   # scalar S4096: JSON {method, offset_s, drift, uncertainty_s, ...}
+GPS_QUALITY = "gps/quality"       # int64 (5,): GPS_QUALITY_FIELDS
+GPS_IDENTITY = "gps/identity"     # scalar S4096: JSON {kind, model, firmware, details}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import getpass
 import json
+import math
 import os
 import pathlib
 import re
@@ -152,6 +153,11 @@ class SessionWriter:
         self._f = f
         self._lock = threading.RLock()
         self._cols = {t: _Columns(f, t) for t in L.TABLES}
+        self._gps = L.GPS_GROUP in f
+        if self._gps:
+            self._cols.update({t: _Columns(f, t) for t in L.GPS_TABLES})
+        self._gps_raw_total = 0
+        self._start_posix = None
         self._raw_total = 0
         self._last_t_s = 0.0
         self._dirty: dict[str, bytes | np.ndarray] = {}
@@ -171,7 +177,7 @@ class SessionWriter:
                mounting_id: str, metadata: dict, procedure_text: str, station_yaml: str,
                flush_interval_s: float = 0.5, on_exists: str = "suffix",
                on_flush: Callable[[dict], None] | None = None,
-               background_flush: bool = True) -> "SessionWriter":
+               background_flush: bool = True, gps: bool = False) -> "SessionWriter":
         """Create the file and every object in it, write the run's identity, start SWMR.
 
         metadata needs 'stream_mode' (or 'imu_mode': 'continuous' | 'polled' | 'none') and
@@ -179,6 +185,7 @@ class SessionWriter:
         'simulated', 'labkit_version' are defaulted; the whole dict is kept as JSON.
         on_exists: 'suffix' adds _2, _3, ... to the name; 'error' raises SessionError.
         on_flush(snapshot) is called after every flush with the row counts now on disk.
+        gps=True creates the gps/ group (a run with a GPS receiver: SWMR allows no later creation).
         """
         if start_utc.tzinfo is None:
             raise ValueError("start_utc must be timezone-aware (UTC)")
@@ -203,6 +210,9 @@ class SessionWriter:
             f = h5py.File(path, "w", libver="latest")
             try:
                 _create_objects(f, procedure_text, station_yaml)
+                if gps:
+                    from labkit.session.gps import create_gps_objects
+                    create_gps_objects(f)
                 values = {
                     "format": L.FORMAT_NAME, "format_version": L.FORMAT_VERSION,
                     "run_id": path.stem,
@@ -233,6 +243,7 @@ class SessionWriter:
                 raise SessionError(f"{path}: cannot create session file: {e}") from e
             raise
         w = cls(f, path, flush_interval_s, on_flush, background_flush)
+        w._start_posix = start_utc.timestamp()
         ident = {"imu_serial": imu_serial, "imu_firmware": metadata.get("imu_firmware"),
                  "table_idn": metadata.get("table_idn")}
         w._dirty[L.IDENTITY] = _json_bytes(ident, L.IDENTITY_LEN, L.IDENTITY)
@@ -324,6 +335,88 @@ class SessionWriter:
                 self._f["imu/t_s"][:] = t_model
             self.set_clock_model(model)
             return model
+
+    # --- GPS receiver (gps/; the session must have been created with gps=True) -------------
+    def append_gps_raw(self, data: bytes, t_host_s: float, status: str = "good") -> int:
+        """One received piece (a line, a garbage run, a cut line) with its host receive time
+        (run clock). Returns its row in gps/raw, which a fix's line_index names."""
+        from labkit.session.gps import status_code
+        code = status_code(status)
+        with self._lock:
+            self._check_gps()
+            buf = np.frombuffer(bytes(data), dtype=np.uint8)
+            row = self._cols[L.GPS_LINES].append({
+                "line_offset": [self._gps_raw_total], "line_nbytes": [len(buf)],
+                "line_t_host_s": [t_host_s], "line_status": [code]})
+            if len(buf):
+                self._cols[L.GPS_RAW_BYTES].append({"bytes": buf.copy()})
+            self._gps_raw_total += len(buf)
+            self._maybe_flush_locked()
+            return row
+
+    def append_gps_fix(self, fix, t_host_s: float, line_index: int = -1) -> int:
+        """One receiver epoch (labkit.instruments.gps_fix.GpsFix), fix or no fix, with the host
+        receive time of its first line (run clock). A fix without a date takes the day that puts
+        it nearest the host's own UTC at receipt."""
+        from labkit.session.gps import fix_columns, fix_utc_s
+        with self._lock:
+            self._check_gps()
+            start = self._start_posix_s()
+            near = start + t_host_s if math.isfinite(t_host_s) else start
+            utc = fix_utc_s(fix, start, near)
+            row = self._cols[L.GPS_FIXES].append(
+                fix_columns(fix, utc_s=utc, start_posix_s=start, t_host_s=t_host_s,
+                            line_index=line_index))
+            self._maybe_flush_locked()
+            return row
+
+    def set_gps_alignment(self, alignment) -> None:
+        """A GpsAlignment (or its dict): method, offset_s, drift, uncertainty_s, ..."""
+        from labkit.session.gps import json_bytes
+        doc = alignment if isinstance(alignment, dict) else alignment.to_dict()
+        self._check_gps()
+        self._set_dirty(L.GPS_ALIGNMENT, json_bytes(doc, L.GPS_ALIGNMENT))
+
+    def set_gps_quality(self, good_lines: int, bad_lines: int, skipped_bytes: int, fixes: int,
+                        no_fix: int) -> None:
+        self._check_gps()
+        self._set_dirty(L.GPS_QUALITY, np.array([good_lines, bad_lines, skipped_bytes, fixes,
+                                                 no_fix], dtype="i8"))
+
+    def set_gps_identity(self, identity: dict) -> None:
+        from labkit.session.gps import json_bytes
+        self._check_gps()
+        self._set_dirty(L.GPS_IDENTITY, json_bytes(identity, L.GPS_IDENTITY))
+
+    def fit_gps_alignment(self, line_rate_bps: float | None = None):
+        """Estimate the receiver-to-session alignment from the fixes so far (lower envelope of
+        host receive time minus receiver time), store it and return it. line_rate_bps: the
+        serial line's baud rate, to take each line's transmission time off (not for a pty)."""
+        from labkit.session.gps import alignment_from_columns
+        with self._lock:
+            self._check_gps()
+            self.flush()
+            f = self._f
+            t_rx, t_host = f["gps/fix/t_rx_s"][()], f["gps/fix/t_host_s"][()]
+            idx = f["gps/fix/line_index"][()]
+            sizes = f["gps/raw/line_nbytes"][()]
+            nbytes = np.zeros(len(idx))
+            known = (idx >= 0) & (idx < len(sizes))
+            nbytes[known] = sizes[idx[known]]
+            align = alignment_from_columns(t_rx, t_host, nbytes, line_rate_bps)
+            self.set_gps_alignment(align)
+            return align
+
+    def _check_gps(self) -> None:
+        if not self._gps:
+            raise SessionError(f"{self.path}: this session has no gps/ group "
+                               "(create it with SessionWriter.create(..., gps=True))")
+
+    def _start_posix_s(self) -> float:
+        if self._start_posix is None:
+            from labkit.session.gps import start_posix
+            self._start_posix = start_posix(self._f)
+        return self._start_posix
 
     def last_t_s(self) -> float:
         """The latest run-clock time seen in any record (0 before the first)."""
@@ -440,6 +533,9 @@ class SessionWriter:
                 "raw_chunks": self._cols[L.RAW_CHUNKS].n_file,
                 "imu": self._cols[L.IMU].n_file, "telemetry": self._cols[L.TELEMETRY].n_file,
                 "segments": self._cols[L.SEGMENTS].n_file, "events": self._cols[L.EVENTS].n_file}
+        if self._gps:
+            rows.update({"gps_lines": self._cols[L.GPS_LINES].n_file,
+                         "gps_fixes": self._cols[L.GPS_FIXES].n_file})
         return {"flushes": self._n_flush, **rows}
 
     def _flush_loop(self) -> None:
