@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("procedure")
     c.add_argument("--station")
 
-    s = sub.add_parser("sim", help="start both simulators until Ctrl-C")
+    s = sub.add_parser("sim", help="start the simulators (IMU, table, GPS) until Ctrl-C")
     s.add_argument("--speed", type=_speed, default=1.0)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--framing", choices=["tcp", "gpib"], default="tcp")
@@ -79,6 +79,25 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--serial", type=int)
     im.add_argument("--mounting", default="import")
     im.add_argument("--out", default="sessions")
+    im.add_argument("--no-table", action="store_true",
+                    help="a field capture (IMU in a vehicle): no table, no segment")
+    im.add_argument("--start-utc", metavar="TIME",
+                    help="start of the capture, ISO 8601 (UTC unless it carries an offset, "
+                    "e.g. 2006-11-20T11:31:02-03:00; default: the file's modification time)")
+
+    ig = sub.add_parser("import-gps", help="add a GPS receiver download to a closed session")
+    ig.add_argument("file", help="$PASHR,POS / NMEA sentence log, or CSV of GPS week seconds")
+    ig.add_argument("--into", required=True, metavar="SESSION", help="the session file")
+    ig.add_argument("--format", choices=["auto", "log", "csv"], default="auto")
+    ig.add_argument("--tz", help="zone of the logging PC's clock: IANA name "
+                    "(America/Sao_Paulo) or offset (-03:00); needed for local host stamps")
+    ig.add_argument("--date", help="UTC date (YYYY-MM-DD) of the first fix when the file has "
+                    "none (default: the session's start)")
+    ig.add_argument("--vertical-velocity-unit", choices=["dm/s", "m/s"], default="dm/s",
+                    help="unit of $PASHR,POS field 12 (differs between Ashtech manuals)")
+    ig.add_argument("--baud", type=float, metavar="BPS",
+                    help="serial rate of the logged line, to take each line's transmission "
+                    "time off the host stamps")
 
     k = sub.add_parser("calibrate", help="estimate biases and drifts of sessions")
     k.add_argument("sessions", nargs="+")
@@ -134,11 +153,14 @@ def cmd_check(a) -> int:
 def cmd_sim(a) -> int:
     from labkit.sim.serve import SimConfig, start_in_process
 
-    with start_in_process(SimConfig(speed=a.speed, seed=a.seed, framing=a.framing)) as h:
+    gps = {"messages": ["POS"], "period_s": 0.5, "seed": a.seed}
+    with start_in_process(SimConfig(speed=a.speed, seed=a.seed, framing=a.framing, gps=gps)) as h:
         print(f"IMU simulator (IMU400CD): {h.imu_port}")
         print(f"table simulator (ACL3000, {a.framing} framing): {h.table_resource}")
+        print(f"GPS simulator (Ashtech Z-12, $PASHR,POS every 0.5 s): {h.gps_port}")
         print(f"clock x{a.speed:g}, seed {a.seed}. Try:")
         print(f"  python -m serial.tools.miniterm {h.imu_port} 38400")
+        print(f"  python -m serial.tools.miniterm {h.gps_port} 9600")
         print(f"  pyvisa-shell -b py   then: open {h.table_resource}")
         print("Ctrl-C to stop.", flush=True)
         try:
@@ -159,10 +181,32 @@ def cmd_info(a) -> int:
 def cmd_import(a) -> int:
     from labkit.session.importer import import_raw
 
+    start = None
+    if a.start_utc is not None:
+        from labkit.core.gpstime import parse_utc
+        start = parse_utc(a.start_utc)
     path = import_raw(a.raw, a.out, rate_hz=a.rate_hz, mode=a.mode,
                       table_position_deg=a.table_position, table_rate_dps=a.table_rate,
-                      label=a.label, imu_serial=a.serial, mounting_id=a.mounting)
+                      label=a.label, imu_serial=a.serial, mounting_id=a.mounting,
+                      start_utc=start, table=not a.no_table)
     print(path)
+    return 0
+
+
+def cmd_import_gps(a) -> int:
+    from datetime import date
+
+    from labkit.session.gps_import import import_gps
+
+    day = None
+    if a.date is not None:
+        try:
+            day = date.fromisoformat(a.date)
+        except ValueError:
+            raise LabkitError(f"--date {a.date!r}: expected YYYY-MM-DD") from None
+    res = import_gps(a.file, a.into, fmt=a.format, tz=a.tz, day=day,
+                     vertical_velocity_unit=a.vertical_velocity_unit, line_rate_bps=a.baud)
+    print(res.summary())
     return 0
 
 
@@ -227,7 +271,8 @@ def cmd_repair(a) -> int:
 
 
 COMMANDS = {"run": cmd_run, "check": cmd_check, "sim": cmd_sim, "info": cmd_info,
-            "import": cmd_import, "calibrate": cmd_calibrate, "report": cmd_report,
+            "import": cmd_import, "import-gps": cmd_import_gps, "calibrate": cmd_calibrate,
+            "report": cmd_report,
             "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair}
 
 

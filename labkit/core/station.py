@@ -106,6 +106,61 @@ class TableConfig(_Model):
         return framing
 
 
+GpsMessage = Literal["POS", "GGA", "GSA", "RMC", "VTG", "ZDA"]
+_DEFAULT_MESSAGES = {"ashtech": ["POS"], "nmea": ["GGA", "GSA", "RMC"]}
+
+
+class GpsConfig(_Model):
+    """A GPS receiver on a serial line (the field system: IMU + receiver in a car)."""
+
+    port: Annotated[str, Field(min_length=1)] = SIM   # 'sim', a device path or a pyserial URL
+    kind: Literal["ashtech", "nmea"] = "ashtech"     # Z-12 commands, or a listen-only NMEA receiver
+    baudrate: Literal[1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200] = 9600
+    bytesize: Literal[7, 8] = 8
+    parity: Literal["N", "E", "O"] = "N"
+    stopbits: Literal[1, 2] = 1
+    timeout_s: Annotated[float, Field(gt=0, le=60)] = 1.0
+    receiver_port: Literal["A", "B", "C", "D"] = "A"  # the receiver's port the cable is on
+    period_s: Positive = 0.5                          # output interval (0.5 s = 2 Hz)
+    messages: list[GpsMessage] | None = None          # default: POS (ashtech), GGA GSA RMC (nmea)
+    lever_arm_m: Annotated[list[Finite], Field(min_length=3, max_length=3)] = \
+        Field(default_factory=lambda: [0.0, 0.0, 0.0])   # IMU -> antenna, IMU body x, y, z
+    vertical_velocity_unit: Literal["dm/s", "m/s"] = "dm/s"   # $PASHR,POS f12 (unconfirmed)
+    command_checksum: bool = False                    # append *cc to $PASHS / $PASHQ commands
+    identify_query: bool = True                       # ask $PASHQ,RID in `station check`
+
+    @field_validator("period_s")
+    @classmethod
+    def _period_steps(cls, period_s: float, info: ValidationInfo):
+        if info.data.get("kind") == "ashtech":
+            steps = period_s / 0.5
+            if not 0.5 <= period_s <= 999.5 or abs(steps - round(steps)) > 1e-9:
+                raise ValueError(f"the Z-12 output period is 0.5 to 999.5 s in 0.5 s steps, "
+                                 f"got {period_s:g}")
+        return period_s
+
+    @field_validator("messages")
+    @classmethod
+    def _messages_fit_kind(cls, messages, info: ValidationInfo):
+        if messages is None:
+            return None
+        if not messages:
+            raise ValueError("name at least one message (or leave the key out)")
+        if info.data.get("kind") == "nmea" and "POS" in messages:
+            raise ValueError("POS is the Ashtech $PASHR,POS line; an nmea receiver sends "
+                             "GGA, GSA, RMC, VTG, ZDA")
+        if len(set(messages)) != len(messages):
+            raise ValueError(f"a message is listed twice: {messages}")
+        return messages
+
+    def effective_messages(self) -> list[str]:
+        return list(self.messages or _DEFAULT_MESSAGES[self.kind])
+
+    def serial_settings(self) -> dict:
+        return {"baudrate": self.baudrate, "bytesize": self.bytesize, "parity": self.parity,
+                "stopbits": self.stopbits, "timeout_s": self.timeout_s}
+
+
 Direction = Literal["N", "E", "D", "S", "W", "U"]
 _DIR_VEC = {"N": (1, 0, 0), "E": (0, 1, 0), "D": (0, 0, 1),
             "S": (-1, 0, 0), "W": (0, -1, 0), "U": (0, 0, -1)}
@@ -154,6 +209,7 @@ class Station(_Model):
     imu: ImuConfig = Field(default_factory=ImuConfig)
     table: TableConfig = Field(default_factory=TableConfig)
     mounting: Mounting = Field(default_factory=Mounting)
+    gps: GpsConfig | None = None                      # absent: the station has no receiver
 
     _source_path: str | None = PrivateAttr(default=None)
     _source_text: str = PrivateAttr(default="")
@@ -169,6 +225,14 @@ class Station(_Model):
     @property
     def is_simulated_imu(self) -> bool:
         return self.imu.port == SIM
+
+    @property
+    def has_gps(self) -> bool:
+        return self.gps is not None
+
+    @property
+    def is_simulated_gps(self) -> bool:
+        return self.gps is not None and self.gps.port == SIM
 
     @property
     def is_simulated_table(self) -> bool:
@@ -276,8 +340,16 @@ def station_report(station: Station) -> str:
     z, m = mnt.imu_axes_at_zero, mnt.misalignment_deg
     lines.append(f"mounting: at (0, 0, 0) IMU x={z.x} y={z.y} z={z.z}; misalignment "
                  f"({m.x:g}, {m.y:g}, {m.z:g}) deg; angles {mnt.angle_convention}")
+    g = station.gps
+    if g is not None:
+        lines.append(f"GPS: {g.kind} on port {g.port}{sim if station.is_simulated_gps else ''}, "
+                     f"{g.baudrate} baud {g.bytesize}{g.parity}{g.stopbits}, receiver port "
+                     f"{g.receiver_port}, every {g.period_s:g} s: {' '.join(g.effective_messages())}")
+        lines.append(f"  lever arm IMU -> antenna ({', '.join(f'{v:g}' for v in g.lever_arm_m)}) m "
+                     f"body axes; vertical velocity in {g.vertical_velocity_unit}; command "
+                     f"checksum {'on' if g.command_checksum else 'off'}")
     return "\n".join(lines)
 
 
-__all__ = ["Station", "AxisLimits", "ImuUnit", "load_station", "load_station_text",
+__all__ = ["Station", "GpsConfig", "AxisLimits", "ImuUnit", "load_station", "load_station_text",
            "default_station", "station_report", "SIM"]

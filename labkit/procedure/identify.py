@@ -33,4 +33,22 @@ def identify_station(station) -> list[str]:
                              f"{table.query_axes()}")
         except LabkitError as e:
             lines.append(f"table on {t.resource}: not identified: {e}")
+    if station.has_gps:
+        lines.append(_identify_gps(station))
     return lines
+
+
+def _identify_gps(station) -> str:
+    if station.is_simulated_gps:
+        return "GPS: simulator (nothing to identify)"
+    from labkit.instruments.gps_receivers import receiver_for
+    g = station.gps
+    try:
+        with receiver_for(g) as gps:
+            ident = gps.identify()
+        heard = ident.details.get("sentences")
+        return (f"GPS ({g.kind}) on {g.port}: {ident.model}"
+                + (f", firmware {ident.firmware!r}" if ident.firmware else "")
+                + (f", sentences {' '.join(heard)}" if heard else ""))
+    except LabkitError as e:
+        return f"GPS ({g.kind}) on {g.port}: not identified: {e}"

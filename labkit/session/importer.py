@@ -4,7 +4,8 @@ A capture has no host receive times, so sample times come from the nominal rate:
 packet is at t_s = k / rate_hz (a lost packet shifts later samples by one period; the counter,
 kept unchanged, shows where). t_host_s and the raw chunk times are NaN. The table is taken as held
 at `table_position_deg` turning at `table_rate_dps` for the whole record: one segment covers it
-and no telemetry is written.
+and no telemetry is written. A field capture (table=False: the IMU in a car) has no table and no
+segment; its start time is the operator's (start_utc) or the file's.
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
                table_rate_dps=(0.0, 0.0, 0.0), label: str = "imported", imu_serial: int | None = None,
                mounting_id: str = "import", start_utc: datetime | None = None,
                unit: ImuUnit | None = None, station_yaml: str | None = None,
-               block_bytes: int = _BLOCK_BYTES) -> pathlib.Path:
+               block_bytes: int = _BLOCK_BYTES, table: bool = True) -> pathlib.Path:
     """Decode `raw_path` block by block into a new session under out_dir; returns its path.
 
     start_utc defaults to the capture file's modification time. table angles and rates are in
@@ -44,19 +45,26 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
         raise SessionError(f"{raw_path}: import rate must be a positive number of Hz, got {rate_hz!r}")
     position = _triple(table_position_deg, "table_position_deg")
     rate = _triple(table_rate_dps, "table_rate_dps")
+    if start_utc is not None and start_utc.tzinfo is None:
+        raise SessionError(f"{raw_path}: the start time must carry a time zone (UTC)")
     unit = unit or ImuUnit()
     size = raw_path.stat().st_size
+    start_source = "operator" if start_utc is not None else "file modification time"
     if start_utc is None:
         start_utc = datetime.fromtimestamp(raw_path.stat().st_mtime, timezone.utc)
     params = {"source": str(raw_path.resolve()), "bytes": size, "sha256": _sha256(raw_path),
               "rate_hz": float(rate_hz), "mode": mode, "label": label,
-              "table_position_deg": list(position), "table_rate_dps": list(rate),
+              "table": bool(table), "start_utc_source": start_source,
+              "table_position_deg": list(position) if table else None,
+              "table_rate_dps": list(rate) if table else None,
               "time_basis": "nominal rate: t_s = k / rate_hz; no host times",
               "unit": unit.to_dict()}
     meta = {"stream_mode": mode, "nominal_rate_hz": float(rate_hz), "simulated": False,
             "imported": params}
     w = SessionWriter.create(
-        out_dir, start_utc=start_utc, procedure_name=f"import_{rate_hz:g}hz", imu_serial=imu_serial,
+        out_dir, start_utc=start_utc,
+        procedure_name=f"import_{rate_hz:g}hz" if table else f"import_field_{rate_hz:g}hz",
+        imu_serial=imu_serial,
         mounting_id=mounting_id, metadata=meta,
         procedure_text=yaml.safe_dump({"import": params}, sort_keys=False),
         station_yaml=station_yaml if station_yaml is not None else _NO_STATION,
@@ -66,8 +74,9 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
         if n == 0:
             raise SessionError(f"{raw_path}: no valid IMU400 packets in {size} bytes")
         t_end_s = (n - 1) / rate_hz
-        kind = "static" if not any(rate) else "rate"
-        w.add_segment(label, kind, 0, 0.0, t_end_s, attitude_deg=position, rate_dps=rate)
+        if table:
+            kind = "static" if not any(rate) else "rate"
+            w.add_segment(label, kind, 0, 0.0, t_end_s, attitude_deg=position, rate_dps=rate)
         c = unwrap_counter(np.concatenate(counters))
         if np.ptp(c) > 0:
             model = fit_clock_model(c, np.arange(n) / rate_hz).to_dict()

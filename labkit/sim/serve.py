@@ -35,6 +35,9 @@ class SimConfig:
     imu_faults: dict = field(default_factory=dict)     # keyword arguments of ImuFaults
     table_faults: dict = field(default_factory=dict)   # keyword arguments of TableFaults
     imu_serial: int = 0x00A1B2C3
+    # None: no GPS receiver. A dict: keyword arguments of GpsSimulator (start_utc as ISO 8601
+    # text, faults as GpsFaults keywords), e.g. {"messages": ["POS"], "period_s": 0.5}.
+    gps: dict | None = None
 
 
 @dataclass
@@ -48,6 +51,8 @@ class SimHandle:
     _proc: subprocess.Popen | None = None
     imu_sim: object = None      # the simulator objects, when they run in this process
     table_sim: object = None
+    gps_port: str | None = None  # the GPS simulator's pty (SimConfig.gps set)
+    gps_sim: object = None
 
     def stop(self) -> None:
         if self._stop is not None:
@@ -86,8 +91,11 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
     imu = ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
                        serial_number=cfg.imu_serial)
     port = imu.start()
+    gps = _start_gps(world, cfg.gps) if cfg.gps is not None else None
 
     def stop():
+        if gps is not None:
+            gps.stop()
         imu.stop()
         table.stop()
 
@@ -95,7 +103,22 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
              "mount_misalignment_deg": list(cfg.mount_misalignment_deg),
              "static_zero": _static_zero_offsets(world, imu)}
     return SimHandle(port, resource, clock, truth, cfg.table_log_path, stop,
-                     imu_sim=imu, table_sim=table)
+                     imu_sim=imu, table_sim=table, gps_port=gps.path if gps else None,
+                     gps_sim=gps)
+
+
+def _start_gps(world: World, options: dict):
+    from labkit.core.gpstime import parse_utc
+    from labkit.sim.gps import GpsFaults, GpsSimulator
+
+    kw = dict(options)
+    if isinstance(kw.get("start_utc"), str):
+        kw["start_utc"] = parse_utc(kw["start_utc"])
+    if isinstance(kw.get("faults"), dict):
+        kw["faults"] = GpsFaults(**kw["faults"])
+    sim = GpsSimulator(world, kw.pop("source", None), **kw)
+    sim.start()
+    return sim
 
 
 def _static_zero_offsets(world: World, imu) -> dict:
@@ -128,7 +151,7 @@ def start_subprocess(cfg: SimConfig, timeout_s: float = 60.0) -> SimHandle:
     info = json.loads(line)
     clock = SimClock(speed=info["speed"], t0_mono_s=info["t0_mono_s"])
     return SimHandle(info["imu_port"], info["table_resource"], clock, info["truth"],
-                     info.get("table_log_path"), None, proc)
+                     info.get("table_log_path"), None, proc, gps_port=info.get("gps_port"))
 
 
 def _readline_with_timeout(proc, timeout_s):
@@ -155,7 +178,8 @@ def main(argv=None) -> int:
     handle = start_in_process(cfg)
     print(json.dumps({"imu_port": handle.imu_port, "table_resource": handle.table_resource,
                       "speed": handle.clock.speed, "t0_mono_s": handle.clock.t0_mono_s,
-                      "truth": handle.truth, "table_log_path": cfg.table_log_path}), flush=True)
+                      "truth": handle.truth, "table_log_path": cfg.table_log_path,
+                      "gps_port": handle.gps_port}), flush=True)
     try:
         # stdin closes when the parent exits, however it exits (even kill -9).
         while sys.stdin.read(1):
