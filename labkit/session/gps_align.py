@@ -14,7 +14,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 MIN_DRIFT_SPAN_S = 60.0          # shorter records: the drift is not fitted (held at zero)
 
@@ -82,6 +81,7 @@ def fit_lower_envelope(t_rx_s, t_host_s, transmit_s=0.0, fit_drift: bool | None 
     if fit_drift is None:
         fit_drift = float(np.ptp(x)) >= MIN_DRIFT_SPAN_S
     if fit_drift and n >= 3:
+        from scipy.optimize import linprog
         # max a  s.t.  a + b*xc_i <= d_i  (with sum xc = 0 this is min sum of heights above)
         res = linprog(c=[-1.0, 0.0], A_ub=np.column_stack([np.ones(n), xc]), b_ub=d,
                       bounds=[(None, None), (None, None)], method="highs")

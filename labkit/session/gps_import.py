@@ -109,11 +109,8 @@ def import_gps(path, session, *, fmt: str = "auto", tz: str | None = None,
     align = _store(session, path, fmt, parsed, start, line_rate_bps)
     utc = [e[3] for e in parsed.epochs if math.isfinite(e[3])]
     iso = (lambda t: datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z")
-    notes = []
-    if align.method == "receiver-utc":
-        notes.append(align.note)
     return GpsImportResult(session, path, fmt, parsed.quality, align,
-                           iso(min(utc)) if utc else "", iso(max(utc)) if utc else "", notes)
+                           iso(min(utc)) if utc else "", iso(max(utc)) if utc else "")
 
 
 # ---------------------------------------------------------------- session side
