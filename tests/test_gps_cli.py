@@ -84,3 +84,15 @@ def test_gps_section_errors_name_file_line_field(body, line, where):
     with pytest.raises(ConfigError) as e:
         load_station_text("site:\n  name: car\n" + body, "car.yaml")
     assert e.value.file == "car.yaml" and e.value.line == line + 2 and e.value.field == where
+
+
+def test_simulator_child_process_serves_the_gps_too():
+    from labkit.sim.serve import SimConfig, start_subprocess
+
+    cfg = SimConfig(speed=4.0, gps={"messages": ["POS"], "period_s": 0.5,
+                                    "start_utc": "2006-11-20T14:31:00Z", "clock_offset_s": 0.0})
+    with start_subprocess(cfg) as h:
+        assert h.gps_port and h.gps_port.startswith("/dev/pts/")
+        with serial.Serial(h.gps_port, 9600, timeout=5) as s:
+            line = s.readline()
+    assert line.startswith(b"$PASHR,POS,0,08,1431")      # 14:31:xx on the configured day

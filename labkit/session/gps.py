@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 
 from labkit.core.errors import SessionError
-from labkit.core.gpstime import SECONDS_PER_DAY, resolve_day
+from labkit.core.gpstime import resolve_day
 from labkit.session import layout as L
 from labkit.session.gps_align import GpsAlignment
 
@@ -210,4 +210,4 @@ def alignment_from_columns(t_rx_s, t_host_s, line_nbytes=None, line_rate_bps: fl
 
 
 __all__ = ["GpsRecord", "read_gps", "has_gps", "create_gps_objects", "fix_columns", "fix_utc_s",
-           "alignment_from_columns", "SECONDS_PER_DAY"]
+           "alignment_from_columns"]

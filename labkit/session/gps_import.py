@@ -23,8 +23,7 @@ import h5py
 import numpy as np
 
 from labkit.core.errors import ConfigError, SessionError
-from labkit.core.gpstime import (SECONDS_PER_DAY, TimeError, full_week, local_to_utc, parse_tz,
-                                 resolve_day, utc_from_gps)
+from labkit.core.gpstime import full_week, local_to_utc, parse_tz, resolve_day, utc_from_gps
 from labkit.instruments.gps_fix import EpochAssembler, GpsFix
 from labkit.instruments.nmea_codec import FIX_KINDS, LineFramer, parse_line
 from labkit.session import layout as L
@@ -333,4 +332,4 @@ def _csv_number(file, line: int, column: str, text: str) -> float:
     return x
 
 
-__all__ = ["import_gps", "GpsImportResult", "CSV_COLUMNS", "TimeError", "SECONDS_PER_DAY"]
+__all__ = ["import_gps", "GpsImportResult", "CSV_COLUMNS"]
