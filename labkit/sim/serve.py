@@ -41,6 +41,9 @@ class SimConfig:
     imu_faults: dict = field(default_factory=dict)     # keyword arguments of ImuFaults
     table_faults: dict = field(default_factory=dict)   # keyword arguments of TableFaults
     imu_serial: int = 0x00A1B2C3
+    # None: no GPS receiver. A dict: keyword arguments of GpsSimulator (start_utc as ISO 8601
+    # text, faults as GpsFaults keywords), e.g. {"messages": ["POS"], "period_s": 0.5}.
+    gps: dict | None = None
 
 
 @dataclass
@@ -74,6 +77,9 @@ class SimHandle:
     def stdin_fd(self) -> int | None:
         """The write end of the child's stdin: a guardian holding it keeps the simulators up."""
         return self._proc.stdin.fileno() if self._proc is not None else None
+
+    gps_port: str | None = None  # the GPS simulator's pty (SimConfig.gps set)
+    gps_sim: object = None
 
     def stop(self) -> None:
         if self._stop is not None:
@@ -122,8 +128,11 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
     imu = ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
                        serial_number=cfg.imu_serial, hub=hub)
     port = imu.start()
+    gps = _start_gps(world, cfg.gps) if cfg.gps is not None else None
 
     def stop():
+        if gps is not None:
+            gps.stop()
         imu.stop()
         table.stop()
 
@@ -131,7 +140,22 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
              "mount_misalignment_deg": list(cfg.mount_misalignment_deg),
              "static_zero": _static_zero_offsets(world, imu)}
     return SimHandle(port, resource, clock_info, truth, cfg.table_log_path, stop,
-                     imu_sim=imu, table_sim=table, hub=hub)
+                     imu_sim=imu, table_sim=table, gps_port=gps.path if gps else None,
+                     gps_sim=gps, hub=hub)
+
+
+def _start_gps(world: World, options: dict):
+    from labkit.core.gpstime import parse_utc
+    from labkit.sim.gps import GpsFaults, GpsSimulator
+
+    kw = dict(options)
+    if isinstance(kw.get("start_utc"), str):
+        kw["start_utc"] = parse_utc(kw["start_utc"])
+    if isinstance(kw.get("faults"), dict):
+        kw["faults"] = GpsFaults(**kw["faults"])
+    sim = GpsSimulator(world, kw.pop("source", None), **kw)
+    sim.start()
+    return sim
 
 
 def _static_zero_offsets(world: World, imu) -> dict:
@@ -164,7 +188,7 @@ def start_subprocess(cfg: SimConfig, timeout_s: float = 60.0) -> SimHandle:
         raise RuntimeError("the simulators did not start (no address line from the child process)")
     info = json.loads(line)
     return SimHandle(info["imu_port"], info["table_resource"], info["clock"], info["truth"],
-                     info.get("table_log_path"), None, proc)
+                     info.get("table_log_path"), None, proc, gps_port=info.get("gps_port"))
 
 
 def _readline_with_timeout(proc, timeout_s):
@@ -193,7 +217,7 @@ def main(argv=None) -> int:
     handle = start_in_process(cfg)
     print(json.dumps({"imu_port": handle.imu_port, "table_resource": handle.table_resource,
                       "clock": handle.clock_info, "truth": handle.truth,
-                      "table_log_path": cfg.table_log_path}), flush=True)
+                      "table_log_path": cfg.table_log_path, "gps_port": handle.gps_port}), flush=True)
     try:
         # stdin closes when the parent exits, however it exits (even kill -9).
         while sys.stdin.read(1):
