@@ -19,8 +19,8 @@ import threading
 from dataclasses import dataclass, field
 from typing import Iterable
 
-__all__ = ["Exchange", "ProtocolScript", "ScriptedSerial", "ScriptedResourceManager",
-           "tcp_reply", "ok_reply"]
+__all__ = ["Exchange", "ProtocolScript", "ScriptedSerial", "ScriptedResourceManager", "StepClock",
+           "tcp_reply", "ok_reply", "VirtualLab"]
 
 
 @dataclass(frozen=True)
@@ -227,3 +227,69 @@ class ScriptedResource:
 
 def script(pairs: Iterable) -> ProtocolScript:
     return ProtocolScript(list(pairs))
+
+
+class StepClock:
+    """A clock that moves only when the code under test waits on it: each `sleep`/`wait` adds its
+    timeout to `t` at once (a set wake ends it without time passing). For single-threaded driver
+    tests: the same answers whatever the machine load."""
+
+    virtual = True
+    speed = None
+
+    def __init__(self, t0_s: float = 0.0):
+        self.t = float(t0_s)
+        self.sleeps: list[float] = []
+
+    def now(self) -> float:
+        return self.t
+
+    def participant(self, name: str):
+        from labkit.core.clock import _NoParticipant
+        return _NoParticipant(name)
+
+    def wake(self):
+        return threading.Event()
+
+    def wait(self, wake, timeout_s: float) -> bool:
+        if wake is not None and wake.is_set():
+            return True
+        self.sleeps.append(float(timeout_s))
+        self.t += max(float(timeout_s), 0.0)
+        return bool(wake is not None and wake.is_set())
+
+    def sleep(self, dt_s: float) -> None:
+        self.wait(None, dt_s)
+
+    def waiting(self, deadline_s):
+        import contextlib
+        return contextlib.nullcontext()
+
+    def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
+        pass
+
+
+class VirtualLab:
+    """A simulated world in virtual time for tests: the lockstep hub (labkit.sim.lockstep), the
+    world on its clock, and a LockstepClock for the drivers of this process. Simulators built on
+    `world` with `hub=lab.hub` produce their output as time advances; drivers given `lab.clock`
+    see the same bytes at the same instants on any machine at any load."""
+
+    def __init__(self, **world_kw):
+        from labkit.core.clock import LockstepClock
+        from labkit.sim.lockstep import LockstepHub
+        from labkit.sim.world import World
+
+        self.hub = LockstepHub()
+        self.world = World(clock=self.hub.clock, **world_kw)
+        self.clock = LockstepClock(self.hub.address)
+
+    def close(self) -> None:
+        self.clock.close()
+        self.hub.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

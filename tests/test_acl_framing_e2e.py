@@ -11,20 +11,9 @@ from labkit.sim.acutrol import GPIB_TERMINATORS, TCP_TERMINATORS, TableSimulator
 from labkit.sim.world import World
 
 
-class SteppedClock:
-    """Time moves only when someone sleeps: nothing here depends on machine load."""
+from labkit.testing import StepClock  # noqa: E402
 
-    speed = 1.0
-
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += max(dt, 0.0)
-
+SteppedClock = StepClock
 
 def exercise(drv):
     assert "ACL3000" in drv.identify()

@@ -33,18 +33,9 @@ MIDDLE_R_RATE = {"combined-letters": r":Limit 2,R,.*", "combined-words": r":Limi
                  "legacy-letters": r":Limit:Rate R,2,.*", "legacy-words": r":Limit:Rate rate,2,.*"}
 
 
-class SteppedClock:
-    speed = 1.0
+from labkit.testing import StepClock  # noqa: E402
 
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += max(dt, 0.0)
-
+SteppedClock = StepClock
 
 def rig(form=LimitForm(), **sim_options):
     world = World(clock=SteppedClock())

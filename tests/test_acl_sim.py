@@ -6,18 +6,9 @@ from labkit.sim.acutrol import TableSimulator, WatchdogEmulation
 from labkit.sim.world import World
 
 
-class SteppedClock:
-    speed = 1.0
+from labkit.testing import StepClock  # noqa: E402
 
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += max(dt, 0.0)
-
+SteppedClock = StepClock
 
 def controller(**options):
     world = World(clock=SteppedClock())

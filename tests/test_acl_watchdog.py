@@ -9,25 +9,14 @@ from labkit.core.station import WatchdogConfig
 from labkit.instruments.acutrol import Acl3000
 from labkit.sim.acutrol import TableSimulator, WatchdogEmulation
 from labkit.sim.world import World
-from labkit.testing import ProtocolScript, tcp_reply
+from labkit.testing import StepClock, ProtocolScript, tcp_reply
 
 WD = WatchdogConfig(arm=[":Util:Watchdog:Period 2", ":Util:Watchdog ON"], kick=":Util:Watchdog:Kick",
                     period_s=2.0, disarm=[":Util:Watchdog OFF"])
 OK = tcp_reply("OK")
 
 
-class SteppedClock:
-    speed = 1.0
-
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += max(dt, 0.0)
-
+SteppedClock = StepClock
 
 def make(pairs, watchdog=WD):
     script = ProtocolScript(pairs)

@@ -101,7 +101,7 @@ def test_safe_stop_leaves_every_axis_off_open_and_unlocked(rig):
     started(drv)
     drv.set_rate("inner", 20.0)
     report = drv.safe_stop()
-    assert all(r.startswith("ok") for r in report)
+    assert all(outcome == "ok" for _, outcome in report.lines) and report.confirmed
     logged = [line for _, line in sim.command_log]
     for n in (1, 2, 3):
         assert f":Mode:Off {n}" in logged and f":Int:Open {n}" in logged
@@ -112,7 +112,8 @@ def test_safe_stop_leaves_every_axis_off_open_and_unlocked(rig):
     on_disk = [ln.split("\t", 1) for ln in log.read_text().splitlines()]
     assert [c for _, c in on_disk] == logged
     assert [float(t) for t, _ in on_disk] == pytest.approx([t for t, _ in sim.command_log], abs=1e-6)
-    assert drv.safe_stop() == report   # idempotent
+    again = drv.safe_stop()            # idempotent
+    assert again.confirmed and again.lines == report.lines
 
 
 def test_controller_refusals_raise_acl_error_with_its_text(rig):
@@ -179,7 +180,8 @@ def test_safe_stop_after_the_simulator_died_never_raises(rig):
     started(drv)
     sim.stop()
     report = drv.safe_stop()
-    assert len(report) >= 7 and all(not r.startswith("ok") for r in report)
+    assert not report.confirmed and len(report.lines) >= 7
+    assert all(outcome != "ok" for _, outcome in report.lines)
 
 
 def ask(sim, line):

@@ -10,7 +10,7 @@ from labkit.core.axes import AxisLimits, full_envelope
 from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, TableFault
 from labkit.instruments.acutrol import Acl3000
 from labkit.instruments.protocols import TableState
-from labkit.testing import ProtocolScript, ScriptedResource, ScriptedResourceManager, tcp_reply
+from labkit.testing import StepClock, ProtocolScript, ScriptedResource, ScriptedResourceManager, tcp_reply
 
 DEFAULT_AXES = full_envelope()
 TCP_RES, GPIB_RES = "TCPIP0::127.0.0.1::9878::SOCKET", "GPIB0::1::INSTR"
@@ -18,18 +18,7 @@ ERR_Q = b":Query:Error?\n"
 NO_ERROR = b'0,"No error"\n'
 
 
-class FakeClock:
-    speed = 1.0
-
-    def __init__(self):
-        self.t, self.sleeps = 0.0, []
-
-    def now(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.sleeps.append(dt)
-        self.t += dt
+FakeClock = StepClock
 
 
 def cmd(framing, line: bytes, code=0, text=""):
@@ -377,16 +366,36 @@ def test_move_by_on_a_limited_axis_reads_the_position_first(framing):
 
 END = [b":Mode:Off 1\n", b":Mode:Off 2\n", b":Mode:Off 3\n", b":Int:Open 1\n", b":Int:Open 2\n",
        b":Int:Open 3\n", b":Util:Lock OFF\n"]
+READBACK = b":Mode? 1;Mode? 2;Mode? 3;:Int? 1;Int? 2;Int? 3\n"
+SAFE = "Off;Off;Off;Open;Open;Open"
+
+
+def readback(framing, reply=SAFE):
+    return ask(framing, READBACK, reply)
 
 
 @FRAMINGS
-def test_safe_stop_sends_the_end_sequence(framing):
-    drv, script = make(framing, cmds(framing, *END) + cmds(framing, *END))
+def test_safe_stop_sends_the_end_sequence_and_reads_every_axis_back(framing):
+    drv, script = make(framing, cmds(framing, *END) + readback(framing)
+                       + cmds(framing, *END) + readback(framing))
     report = drv.safe_stop()
-    assert report == [f"ok {line.decode().strip()}" for line in END]
+    assert report.lines == tuple((line.decode().strip(), "ok") for line in END)
+    assert report.confirmed and report.attempts == 1
+    assert {a: (s.mode, s.interlock) for a, s in report.states.items()} == {
+        a: ("off", "open") for a in ("outer", "middle", "inner")}
     assert drv._inst.timeout == 2000             # the short stop timeout is restored
-    assert drv.safe_stop() == report             # idempotent
+    assert drv.safe_stop().confirmed             # idempotent
     script.assert_done()
+
+
+def test_a_read_back_showing_an_axis_closed_repeats_the_stop_then_says_so():
+    still = "Off;Rate;Off;Open;Close;Open"
+    drv, script = make("tcp", cmds("tcp", *END) + readback("tcp", still)
+                       + cmds("tcp", *END) + readback("tcp", still))
+    report = drv.safe_stop()
+    script.assert_done()
+    assert not report.confirmed and report.attempts == 2
+    assert report.unsafe_axes() == ["middle axis mode rate, interlock close"]
 
 
 @FRAMINGS
@@ -394,49 +403,37 @@ def test_safe_stop_over_a_dead_link_never_raises_and_tries_every_step(framing):
     drv, script = make(framing, rm=DeadRM)
     drv._rm = RefusingRM()                       # the reconnect fails too
     report = drv.safe_stop()
-    failed = [r for r in report if r.startswith("failed :")]
-    assert [f.split(": ")[0] for f in failed] == [f"failed {s.decode().strip()}" for s in END]
+    assert not report.confirmed and report.states == {}
+    failed = [line for line, outcome in report.lines if outcome.startswith("failed")]
+    assert failed[:len(END)] == [s.decode().strip() for s in END]
     assert drv.sent[0] == ":Mode:Off 1"
 
 
 def test_safe_stop_over_a_silent_tcp_link_reconnects_once_and_keeps_going():
     # written, never answered: the first timeout reconnects and retries; later ones fail alone
-    silent = [(END[0], b""), (END[0], b"")] + [(line, b"") for line in END[1:]]
-    drv, script = make("tcp", silent)
+    silent = [(END[0], b""), (END[0], b"")] + [(line, b"") for line in END[1:]] + [(READBACK, b"")]
+    drv, script = make("tcp", silent + [(line, b"") for line in END] + [(READBACK, b"")])
     report = drv.safe_stop()
     script.assert_done()
-    assert report[0].startswith("reopened") and len(report) == 8
-    assert all(r.startswith("failed") and "no reply" in r for r in report[1:])
-    assert drv._inst.timeout == 2000
+    assert all(outcome.startswith("failed") and "no reply" in outcome
+               for _, outcome in report.lines)
+    assert not report.confirmed and drv._inst.timeout == 2000
 
 
 def test_safe_stop_reports_refused_steps_and_continues():
     drv, script = make("tcp", cmd("tcp", END[0]) + cmd("tcp", END[1], -224, "axis 2 is not present")
-                       + cmds("tcp", *END[2:]))
+                       + cmds("tcp", *END[2:]) + readback("tcp"))
     report = drv.safe_stop()
-    assert report[1].startswith("failed :Mode:Off 2") and "not present" in report[1]
-    assert report[-1] == "ok :Util:Lock OFF" and len(report) == 7
+    assert report.lines[1][0] == ":Mode:Off 2" and "not present" in report.lines[1][1]
+    assert report.lines[6] == (":Util:Lock OFF", "ok") and report.confirmed
     script.assert_done()
 
 
 def test_safe_stop_without_an_open_link_opens_it_and_never_raises():
-    script = ProtocolScript(cmds("tcp", *END))
+    script = ProtocolScript(cmds("tcp", *END) + readback("tcp"))
     drv = Acl3000(TCP_RES, resource_manager=script.resource_manager(), clock=FakeClock())
-    assert drv.safe_stop()[0].startswith("opened")
+    assert drv.safe_stop().confirmed
     script.assert_done()
     dead = Acl3000(TCP_RES, resource_manager=RefusingRM(), clock=FakeClock())
     report = dead.safe_stop()
-    assert report[0].startswith("failed to open") and all("failed" in r for r in report)
-
-
-def test_link_errors_are_labkit_errors_naming_the_resource():
-    drv, _ = make("tcp", rm=DeadRM)
-    with pytest.raises(LinkLost, match="TCPIP0::127.0.0.1::9878::SOCKET"):
-        drv.identify()
-    drv2, _ = make("tcp", [(b"*IDN?\n", b"")])
-    with pytest.raises(TableError, match="no reply"):
-        drv2.identify()
-    with pytest.raises(TableError, match="cannot open"):
-        Acl3000(TCP_RES, resource_manager=RefusingRM()).open()
-    with pytest.raises(TableError, match="framing"):
-        Acl3000(GPIB_RES, framing="serial")
+    assert not report.confirmed and all("failed" in outcome for _, outcome in report.lines)

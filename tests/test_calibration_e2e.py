@@ -8,7 +8,7 @@ import pytest
 
 from conftest import PROCEDURES, run_labkit
 from labkit.nav import earth
-from labkit.session.reader import SessionReader
+from labkit.session.store import SessionStore
 from labkit.sim.imu_errors import ImuErrorModel, ImuTurnOn, constant_offsets
 
 MODEL = ImuErrorModel()   # the simulator's default error model
@@ -49,11 +49,10 @@ def calibrated(request, tmp_path_factory):
     path = r.stdout.strip().splitlines()[-1]
     c = run_labkit("calibrate", path, "--json")
     assert c.returncode == 0, c.stderr
-    with SessionReader(path) as s:
-        truth = s.meta["metadata"]["sim_truth"]
-        seg = s.segments()
-        site_lat = math.radians(-23.21132308)
-    rec = seg[seg.kind != "warmup"].iloc[-1]
+    s = SessionStore.open(path)
+    truth = s.sim_truth
+    site_lat = math.radians(-23.21132308)
+    rec = [g for g in s.segments if g.kind != "warmup"][-1]
     _RUNS[name] = dict(name=name, result=json.loads(c.stdout), truth=truth,
                        duration_s=rec.t_end_s - rec.t_start_s, lat=site_lat)
     return _RUNS[name]

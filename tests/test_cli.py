@@ -10,7 +10,7 @@ import pytest
 import serial
 
 from conftest import PROCEDURES, ROOT, run_labkit
-from labkit.session.reader import SessionReader
+from labkit.session.store import SessionStore
 
 
 def test_sim_prints_addresses_that_real_clients_open():
@@ -65,16 +65,14 @@ def test_info_summarises_a_session(session):
 
 
 def test_import_of_a_raw_capture_rebuilds_the_samples(session, tmp_path):
-    with SessionReader(session) as s:
-        raw, n = s.raw(), len(s.imu())
+    raw, n = b"".join(SessionStore.iter_raw(session)), len(SessionStore.open(session).imu)
     cap = tmp_path / "capture.bin"
     cap.write_bytes(raw)
     r = run_labkit("import", cap, "--rate-hz", "133", "--table-position", "0,0,0",
                    "--out", tmp_path)
     assert r.returncode == 0, r.stderr
-    with SessionReader(r.stdout.strip().splitlines()[-1]) as s:
-        assert len(s.imu()) == n
-        assert list(s.segments().kind) == ["static"]
+    s = SessionStore.open(r.stdout.strip().splitlines()[-1])
+    assert len(s.imu) == n and [g.kind for g in s.segments] == ["static"]
 
 
 def test_import_rejects_a_bad_triplet(tmp_path):

@@ -13,7 +13,7 @@ import pytest
 from conftest import run_labkit
 from labkit.instruments.nmea_codec import build_pos, sentence
 from labkit.session.gps import read_gps
-from labkit.session.reader import SessionReader
+from labkit.session.store import SessionStore
 
 START = datetime(2006, 11, 20, 14, 31, 0, tzinfo=timezone.utc)
 # Sao Paulo kept summer time (UTC-2) from 2006-11-05: the PC's 12:31:00 is 14:31:00 UTC.
@@ -56,10 +56,10 @@ def pos(sod, has_fix=True):
 
 
 def test_field_import_has_no_table_segment(field_session):
-    with SessionReader(field_session) as r:
-        assert r.meta["start_utc"] == "2006-11-20T14:31:00.000000Z"
-        assert len(r.segments()) == 0 and len(r.imu()) == 2000
-        assert r.meta["metadata"]["imported"]["table"] is False
+    r = SessionStore.open(field_session)
+    assert r.meta["start_utc"] == "2006-11-20T14:31:00.000000Z"
+    assert len(r.segments) == 0 and len(r.imu) == 2000
+    assert r.meta["metadata"]["imported"]["table"] is False
 
 
 def test_stamped_pos_log_is_reduced_and_aligned(tmp_path, field_session):
@@ -90,8 +90,7 @@ def test_stamped_pos_log_is_reduced_and_aligned(tmp_path, field_session):
     assert np.allclose(g.t_s, g.t_rx_s + g.alignment.offset_s, atol=1e-3)
     bad = [i for i, s in enumerate(g.line_status) if s == "bad-checksum"]
     assert len(bad) == 1 and b"*F" in g.line(bad[0])
-    with SessionReader(field_session) as rd:
-        assert "imported GPS from z12.log" in rd.events()["message"].iloc[-1]
+    assert "imported GPS from z12.log" in SessionStore.open(field_session).events[-1].message
 
 
 def test_unstamped_log_uses_receiver_utc(tmp_path, field_session):

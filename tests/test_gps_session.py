@@ -16,7 +16,7 @@ from labkit.instruments.gps_fix import GpsFix
 from labkit.session import layout as L
 from labkit.session.gps import read_gps
 from labkit.session.gps_align import fit_lower_envelope
-from labkit.session.reader import SessionReader
+from labkit.session.store import SessionStore
 from labkit.session.writer import SessionWriter
 from labkit.sim.gps import GpsSimulator
 from labkit.sim.world import World
@@ -65,8 +65,7 @@ def test_round_trip(tmp_path):
     assert math.isnan(g.lat_deg[1]) and g.n_sats[1] == 2 and g.vel_ned_mps.shape == (3, 3)
     assert g.quality == dict(zip(L.GPS_QUALITY_FIELDS, (1, 2, 2, 2, 1)))
     assert g.identity["firmware"] == "ZX02" and g.alignment.offset_s == 0.02
-    with SessionReader(w.path) as r:               # the rest of the session reads as before
-        assert r.status == "completed"
+    assert SessionStore.open(w.path).status == "completed"   # the rest reads as before
 
 
 def test_fix_without_date_across_midnight_takes_the_next_day(tmp_path):

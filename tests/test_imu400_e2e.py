@@ -1,7 +1,6 @@
-"""Driver against the emulator over a real pty, at SimClock(speed=20)."""
+"""Driver against the emulator over a real pty, in virtual time: the emulator produces its
+samples as the lockstep clock advances, so every count below is exact and load-independent."""
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import pytest
@@ -10,10 +9,12 @@ from labkit.core.errors import LinkLost
 from labkit.instruments.imu400 import Imu400
 from labkit.instruments.imu400_codec import PACKET_LEN, decode_buffer, unwrap_counter
 from labkit.nav import earth
-from labkit.core.clock import SimClock
+from labkit.instruments.imu400_codec import ClockModel
+from labkit.procedure.acquisition import ClockPairs
 from labkit.sim.imu400 import ImuFaults, ImuSimulator
 from labkit.sim.imu_errors import ImuErrorModel
-from labkit.sim.world import HeldGimbal, World
+from labkit.sim.world import HeldGimbal
+from labkit.testing import VirtualLab
 
 FS = 133.0
 ARW_DPS_RTS = 4.5 / 60.0          # deg/sqrt(s)
@@ -21,23 +22,17 @@ VRW_MPS2_RTS = 1.0 / 60.0         # m/s/sqrt(s)
 K = 4.0                           # sigmas allowed on every statistical check
 
 
-def make_world(speed=20.0, yaw_rate_dps=6.0):
-    return World(clock=SimClock(speed=speed),
-                 gimbals={"outer": HeldGimbal(rate_dps=yaw_rate_dps), "middle": HeldGimbal(),
-                          "inner": HeldGimbal()})
+def make_lab(yaw_rate_dps=6.0) -> VirtualLab:
+    return VirtualLab(gimbals={"outer": HeldGimbal(rate_dps=yaw_rate_dps), "middle": HeldGimbal(),
+                               "inner": HeldGimbal()})
 
 
-def slack_s(world) -> float:
-    """Simulated seconds of thread-scheduling latency allowed at the two ends of a record:
-    25 ms of wall time at each end (1 s of simulated time at speed 20)."""
-    return 2 * 0.025 * world.clock.speed
-
-
-def wait_for(pred, wall_s=5.0):
-    end = time.monotonic() + wall_s
-    while not pred() and time.monotonic() < end:
-        time.sleep(0.01)
-    return pred()
+def chunk_pairs(chunks):
+    """(unwrapped counter, receive time) of the last sample of each read: what a clock model
+    is fitted to."""
+    counter = unwrap_counter(cat(chunks, "counter"))
+    ends = np.cumsum([len(c.samples) for c in chunks if len(c.samples)]) - 1
+    return counter[ends], np.array([c.t_s for c in chunks if len(c.samples)])
 
 
 def cat(chunks, name):
@@ -48,22 +43,26 @@ def cat(chunks, name):
 @pytest.fixture(scope="module")
 def continuous_run():
     """60 s of simulated time (3 s wall) of continuous output while the table turns at 6 deg/s."""
-    w = make_world()
-    sim = ImuSimulator(w, errors=ImuErrorModel.white_only(), seed=21)
+    lab = make_lab()
+    sim = ImuSimulator(lab.world, errors=ImuErrorModel.white_only(), seed=21, hub=lab.hub)
     path = sim.start()
     chunks = []
-    with Imu400(path, clock=w.clock) as imu:
+    with Imu400(path, clock=lab.clock) as imu:
         ident = imu.identify()
         imu.set_scaled()
-        t0 = w.clock.now()
+        t0 = lab.clock.now()
         imu.start_stream(chunks.append)
-        w.clock.sleep(60.0)
-        t1 = w.clock.now()
+        lab.clock.sleep(60.0)
+        t1 = lab.clock.now()
         imu.stop_stream()
-        model = imu.clock_model()
+        pairs = ClockPairs()                 # what the recorder keeps of the reads
+        for c, t in zip(*chunk_pairs(chunks)):
+            pairs.add(int(c), float(t))
+        model = ClockModel.from_dict(pairs.fit())
         stats, error = imu.stats, imu.error
     sim.stop()
-    return dict(sim=sim, world=w, chunks=chunks, ident=ident, t0=t0, t1=t1, model=model,
+    lab.close()
+    return dict(sim=sim, world=lab.world, chunks=chunks, ident=ident, t0=t0, t1=t1, model=model,
                 stats=stats, error=error)
 
 
@@ -78,8 +77,8 @@ def test_continuous_sample_count_matches_simulated_duration(continuous_run):
     n = r["stats"].good_packets
     assert r["error"] is None and r["stats"].bad_packets == 0 and r["stats"].skipped_bytes == 0
     assert n == sum(len(c.samples) for c in r["chunks"]) == len(r["sim"].truth.packets.arrays()["t_s"])
-    # C is sent just after t0 and G just after t1: allow the scheduling slack at both ends
-    assert abs(n - FS * (r["t1"] - r["t0"])) <= FS * slack_s(r["world"]) + 3
+    # C at t0, G at t1 in virtual time: every internal sample in between, to the sample
+    assert abs(n - FS * (r["t1"] - r["t0"])) <= 1
 
 
 def test_raw_bytes_are_the_stream_and_decode_to_the_samples(continuous_run):
@@ -120,33 +119,35 @@ def test_clock_model_recovers_the_hidden_tick(continuous_run):
     tick = r["sim"].tick_s
     counter = unwrap_counter(cat(r["chunks"], "counter"))
     span = counter[-1] - counter[0]
-    # host receive latencies are correlated (the emulator and the reader run in batches), so
-    # the bound is on what a tick error does: the time it accumulates over the whole record
-    # stays within a few receive-time residuals (it is ~10x smaller on an idle machine)
-    assert abs(m.tick_s - tick) * span < 3 * m.residual_rms_s
-    assert abs(m.tick_s - tick) / tick < 1e-3
-    assert m.residual_rms_s < 0.1                # simulated seconds, ~5 ms wall at speed 20
+    # the earliest-arriving read of each half second ends with a sample that left the unit at
+    # most one internal period before it was read (the emulator produces samples as time
+    # advances): that latency lies in [0, 1/FS), so the fitted line is within 1/FS of the truth
+    # everywhere and its slope error over the span stays below 1/FS
+    assert abs(m.tick_s - tick) * span < 1.0 / FS
+    assert m.residual_rms_s < 1.0 / FS
 
 
 def test_polled_at_20_hz():
-    w = make_world(yaw_rate_dps=0.0)
-    sim = ImuSimulator(w, errors=ImuErrorModel.white_only(), seed=22)
+    lab = make_lab(yaw_rate_dps=0.0)
+    sim = ImuSimulator(lab.world, errors=ImuErrorModel.white_only(), seed=22, hub=lab.hub)
     chunks = []
-    with Imu400(sim.start(), clock=w.clock) as imu:
+    with Imu400(sim.start(), clock=lab.clock) as imu:
+        lab.clock.sleep(0.1)                 # the unit has sampled something to answer with
         one = imu.get_packet()
         assert len(one) == 1 and abs(one.accel_mps2[0, 2] + 9.79) < 1.0
-        t0 = w.clock.now()
+        t0 = lab.clock.now()
         imu.start_stream(chunks.append, mode="polled", rate_hz=20.0)
-        w.clock.sleep(10.0)
-        t1 = w.clock.now()
+        lab.clock.sleep(10.0)
+        t1 = lab.clock.now()
         imu.stop_stream()
         assert imu.stream_mode == "polled" and imu.error is None
     sim.stop()
+    lab.close()
     counter = unwrap_counter(cat(chunks, "counter"))
     n = len(counter)
     assert n == len(sim.truth.packets.arrays()["t_s"]) - 1      # every G answered, once
-    # the poller keeps a cumulative schedule: only the two ends carry scheduling slack
-    assert abs(n - 20.0 * (t1 - t0)) <= 20.0 * slack_s(w) + 3
+    # polls at t0, t0 + 0.05, ... up to t1: exactly
+    assert abs(n - 20.0 * (t1 - t0)) <= 1
     # each poll returns the newest internal sample: steps are 1/20 s to within one 1/133 s,
     # and the poller keeps a cumulative schedule, so the mean step is 1/20 s
     steps_s = np.diff(counter) * sim.tick_s
@@ -156,16 +157,18 @@ def test_polled_at_20_hz():
 
 
 def test_faults_corrupted_and_dropped_bytes_against_truth():
-    w = make_world(yaw_rate_dps=0.0)
+    lab = make_lab(yaw_rate_dps=0.0)
     faults = ImuFaults(corrupt_byte_rate=2e-3, drop_byte_rate=1e-3)
-    sim = ImuSimulator(w, errors=ImuErrorModel.white_only(), seed=23, faults=faults)
+    sim = ImuSimulator(lab.world, errors=ImuErrorModel.white_only(), seed=23, faults=faults,
+                       hub=lab.hub)
     chunks = []
-    with Imu400(sim.start(), clock=w.clock) as imu:
+    with Imu400(sim.start(), clock=lab.clock) as imu:
         imu.start_stream(chunks.append)
-        w.clock.sleep(20.0)
+        lab.clock.sleep(20.0)
         imu.stop_stream()
         stats = imu.stats
     sim.stop()
+    lab.close()
     log = sim.truth.packets.arrays()
     raw = b"".join(c.raw for c in chunks)
     lens = PACKET_LEN - log["dropped_bytes"].astype(int)
@@ -198,20 +201,24 @@ def test_faults_corrupted_and_dropped_bytes_against_truth():
 
 @pytest.mark.parametrize("fault", ["link_loss_at_s", "close_port_at_s"])
 def test_link_loss_sets_error_and_calls_on_error_once(fault):
-    w = make_world(yaw_rate_dps=0.0)
-    sim = ImuSimulator(w, seed=24)
+    lab = make_lab(yaw_rate_dps=0.0)
+    sim = ImuSimulator(lab.world, seed=24, hub=lab.hub)
     errors, chunks = [], []
-    imu = Imu400(sim.start(), clock=w.clock, link_timeout_s=0.3)
+    imu = Imu400(sim.start(), clock=lab.clock, link_timeout_s=0.3)
     try:
         imu.open()
         imu.start_stream(chunks.append, on_error=errors.append)
-        sim.faults = ImuFaults(**{fault: w.clock.now() + 4.0})     # 0.2 s of wall time ahead
-        assert wait_for(lambda: imu.error is not None, 5.0)
-        time.sleep(0.1)
+        t_fault = lab.clock.now() + 4.0
+        sim.faults = ImuFaults(**{fault: t_fault})
+        lab.clock.sleep(3.9)
+        assert imu.error is None
+        lab.clock.sleep(1.0)                 # the reader's deadline passes 0.3 s after the fault
         assert isinstance(imu.error, LinkLost) and imu.port in str(imu.error)
         assert errors == [imu.error]
-        assert sum(len(c.samples) for c in chunks) > 0.5 * FS * 4.0
+        n = sum(len(c.samples) for c in chunks)
+        assert abs(n - FS * 4.0) <= 2        # every sample up to the fault, none after
         imu.stop_stream()
     finally:
         imu.close()
         sim.stop()
+        lab.close()

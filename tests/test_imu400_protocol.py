@@ -308,7 +308,7 @@ def test_continuous_stream_sends_C_then_G_and_hands_raw_bytes_unchanged():
     assert b"".join(c.raw for c in chunks) == bytes(script.sent)
     n = sum(len(c.samples) for c in chunks)
     assert n == len(script.sent) // 18 == imu.stats.good_packets > 0
-    assert all(c.t_mono_s > 0 and c.t_utc_s > 1e9 for c in chunks)
+    assert all(c.t_s >= 0 and c.t_utc_s > 1e9 for c in chunks)
     assert imu.error is None
 
 

@@ -1,7 +1,6 @@
 """Procedure + station -> plan: durations, commands, table state and every semantic error."""
 from __future__ import annotations
 
-import inspect
 import math
 from pathlib import Path
 
@@ -9,8 +8,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from labkit.core.errors import ConfigError
-from labkit.instruments import acl_commands as acl
-from labkit.procedure.plan import compile_plan, compile_plan_text, format_plan, move_time_s, wrap_deg
+from labkit.core.angles import wrap_deg
+from labkit.procedure.plan import compile_plan, compile_plan_text, format_plan, move_time_s
+from labkit.procedure.steps import Reference
 from labkit.core.station import default_station, load_station_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,6 +58,19 @@ def test_wrap():
 
 # ------------------------------------------------------------------------------ shipped
 
+START = ["*CLS", ":Util:Lock ON", ":Util:Form Float", ":Int:Reset", ":Mode:Off 1;Off 2;Off 3",
+         ":Limit 1,P,500,275.02", ":Limit 1,R,500,275.02", ":Limit 1,A,500,275.02",
+         ":Limit 1,S,500,275.02", ":Limit 1,T,500,275.02", ":Limit 1,O,500,275.02",
+         ":Limit 2,P,750,366.693", ":Limit 2,R,750,366.693", ":Limit 2,A,750,366.693",
+         ":Limit 2,S,750,366.693", ":Limit 2,T,750,366.693", ":Limit 2,O,750,366.693",
+         ":Limit 3,P,1000,859.437", ":Limit 3,R,1000,859.437", ":Limit 3,A,1000,859.437",
+         ":Limit 3,S,1000,859.437", ":Limit 3,T,1000,859.437", ":Limit 3,O,1000,859.437"]
+SAFE_STOP = [":Mode:Off 1", ":Mode:Off 2", ":Mode:Off 3", ":Int:Open 1", ":Int:Open 2",
+             ":Int:Open 3", ":Util:Lock OFF"]
+SERVO_ON = (":Mode:Off 1;Off 2;Off 3", ":Int:Close 1;Close 2;Close 3")
+SERVO_OFF = (":Mode:Off 1;Off 2;Off 3", ":Int:Open 1;Open 2;Open 3")
+
+
 @pytest.mark.parametrize("name, imu_mode, rate_hz, record_s", [
     ("static_20hz", "polled", 20.0, 600.0), ("static_133hz", "continuous", 133.0, 600.0)])
 def test_static_procedures(name, imu_mode, rate_hz, record_s):
@@ -70,25 +83,22 @@ def test_static_procedures(name, imu_mode, rate_hz, record_s):
     for s in plan.steps:                             # each step's line is its `- kind:` line
         assert text[s.line - 1].lstrip().startswith(f"- {s.kind}:")
     servo_on, pos, imu, warm, rec, check, servo_off = plan.steps
-    assert servo_on.params == {"axes": ["outer", "middle", "inner"], "on": True}
-    assert pos.params == {"position_deg": {"outer": 0, "middle": 0, "inner": 0}}
-    assert pos.commands == ["ACL " + c for c in acl.commands_move_to({1: 0, 2: 0, 3: 0})]
-    assert servo_on.commands == ["ACL " + c for c in acl.commands_servo([1, 2, 3], True)]
-    assert servo_off.commands == ["ACL " + c for c in acl.commands_servo([1, 2, 3], False)]
-    assert pos.expected_duration_s == pytest.approx(unknown_start_move_s(STATION))
-    assert imu.params == {"mode": imu_mode, "rate_hz": rate_hz}
-    assert ("IMU 'C' (continuous)" if imu_mode == "continuous" else "IMU 'P' (polled)") in imu.commands
-    assert warm.params == {"duration_s": 30} and warm.expected_duration_s == 30
-    assert rec.params == {"duration_s": record_s, "label": "static"}
-    assert rec.reference == {"kind": "static", "attitude_deg": {"outer": 0, "middle": 0, "inner": 0},
-                             "rate_dps": {"outer": 0.0, "middle": 0.0, "inner": 0.0}}
-    n_polls = int(record_s * rate_hz)
-    assert (rec.commands == [] if imu_mode == "continuous"
-            else f"{n_polls} polls" in rec.commands[0] and "every 50.0 ms" in rec.commands[0])
-    assert check.params["packet_loss_max"] == 0.001 and check.params["applies_to"] == "static"
+    assert (servo_on.axes, servo_on.on, servo_on.acl) == (("outer", "middle", "inner"), True, SERVO_ON)
+    assert pos.targets_deg == (("outer", 0), ("middle", 0), ("inner", 0))
+    assert pos.acl == (":Dem:Pos 1,0;Pos 2,0;Pos 3,0;:Mode:Pos 1;Pos 2;Pos 3",)
+    assert servo_off.acl == SERVO_OFF
+    assert pos.expected_s == pytest.approx(unknown_start_move_s(STATION))
+    assert pos.worst_s == pytest.approx(1.5 * pos.expected_s + 5.0)
+    assert (imu.mode, imu.rate_hz) == (imu_mode, rate_hz)
+    assert imu.imu == ("scaled", "continuous" if imu_mode == "continuous" else "polled")
+    assert warm.duration_s == 30 and warm.expected_s == 30 and warm.worst_s == 31
+    assert (rec.duration_s, rec.label) == (record_s, "static")
+    assert rec.reference == Reference("static", (0, 0, 0), (0.0, 0.0, 0.0))
+    assert check.packet_loss_max == 0.001 and check.applies_to == "static"
     assert plan.total_duration_s == pytest.approx(30 + record_s + unknown_start_move_s(STATION))
-    assert plan.start_commands == ["ACL " + c for c in acl.commands_start([1, 2, 3])]
-    assert plan.safe_stop_commands == ["ACL " + c for c in acl.commands_safe_stop([1, 2, 3])]
+    assert list(plan.start_acl) == START and list(plan.safe_stop_acl) == SAFE_STOP
+    # every line a completed run sends, in order: exactly these and nothing else
+    assert plan.command_lines() == START + [*SERVO_ON, pos.acl[0], *SERVO_OFF] + SAFE_STOP
 
 
 def test_yaw_rate_procedure_tracks_the_turning_table():
@@ -99,45 +109,39 @@ def test_yaw_rate_procedure_tracks_the_turning_table():
     by = {s.kind: s for s in plan.steps}
     a = STATION.axis("outer").max_accel_dps2
     rate = by["rate"]
-    assert rate.params == {"axis": "outer", "rate_dps": 6.0, "accel_dps2": None}
-    assert rate.commands == ["ACL " + c for c in acl.commands_rate(1, 6.0)]
-    assert rate.expected_duration_s == pytest.approx(6.0 / a)
-    # Record starts after the ramp (6^2/2a of travel) and 30 s of warm-up at 6 deg/s.
-    yaw0 = wrap_deg(6.0 + 36.0 / (2 * a) + 6.0 * 30.0)
+    assert (rate.axis, rate.rate_dps, rate.accel_dps2) == ("outer", 6.0, a)
+    assert rate.acl == (":Dem:Rate 1,6;:Mode:Rate 1",)       # the station's ramp: no limit line
+    ramp = 6.0 / a
+    assert rate.expected_s == pytest.approx(ramp + rate.settle_s)
+    # Record starts after the ramp (6^2/2a of travel), the 1 s settle at 6 deg/s and 30 s of
+    # warm-up at 6 deg/s.
+    yaw0 = wrap_deg(6.0 + 36.0 / (2 * a) + 6.0 * (1.0 + 30.0))
     rec = by["record"]
-    assert rec.reference["kind"] == "rate"
-    assert rec.reference["rate_dps"] == {"outer": 6.0, "middle": 0.0, "inner": 0.0}
-    assert rec.reference["attitude_deg"]["outer"] == pytest.approx(yaw0)
-    assert (rec.reference["attitude_deg"]["middle"], rec.reference["attitude_deg"]["inner"]) == (0, 0)
-    assert by["warmup"].reference["attitude_deg"]["outer"] == pytest.approx(6.0 + 36.0 / (2 * a))
-    assert by["check"].params["rate_steady"] == {"axis": "outer", "tolerance_dps": 0.01}
-    assert by["check"].reference["rate_dps"]["outer"] == 6.0
-    assert by["stop"].expected_duration_s == pytest.approx(6.0 / a)
-    assert by["stop"].commands == ["ACL " + c for c in acl.commands_stop([1, 2, 3])]
-    expected = unknown_start_move_s(STATION) + 30 + 300 + 2 * 6.0 / a
+    assert rec.reference.kind == "rate" and rec.reference.rate_dps == (6.0, 0.0, 0.0)
+    assert rec.reference.attitude_deg[0] == pytest.approx(yaw0)
+    assert rec.reference.attitude_deg[1:] == (0, 0)
+    assert (by["check"].rate_steady_axis, by["check"].rate_steady_tolerance_dps) == ("outer", 0.01)
+    assert by["check"].reference.rate_of("outer") == 6.0
+    assert by["stop"].expected_s == pytest.approx(6.0 / a)
+    assert by["stop"].acl == (":Mode:Off 1;Off 2;Off 3",)
+    expected = unknown_start_move_s(STATION) + 30 + 300 + 2 * 6.0 / a + rate.settle_s
     assert plan.total_duration_s == pytest.approx(expected)
 
 
 @pytest.mark.parametrize("name", ["static_20hz", "static_133hz", "yaw_rate_6dps"])
-def test_format_plan_shows_every_step(name):
+def test_format_plan_shows_every_line_the_run_sends(name):
     path = PROC / f"{name}.yaml"
     plan = compile_plan(str(path), STATION)
     text = format_plan(plan)
-    assert name in text and str(path) in text
+    assert name in text and str(path) in text and plan.procedure_sha256[:12] in text
+    shown = [line.strip()[len("ACL "):] for line in text.splitlines()
+             if line.strip().startswith("ACL ") and "(read back)" not in line]
+    assert shown == plan.command_lines()
     for s in plan.steps:
         assert f"line {s.line}" in text and s.description in text
-        for c in s.commands:
-            assert c in text
+        assert f"at most {s.worst_s:.2f} s" in text
     assert f"({plan.total_duration_s:.1f} s)" in text
     assert "safe stop" in text
-
-
-@pytest.mark.parametrize("name", ["static_20hz", "static_133hz", "yaw_rate_6dps"])
-def test_step_params_fit_the_engine_handlers(name):
-    from labkit.procedure.engine import Engine
-    plan = compile_plan(str(PROC / f"{name}.yaml"), STATION)
-    for s in plan.steps:
-        inspect.signature(getattr(Engine, f"_step_{s.kind}")).bind(None, s, **s.params)
 
 
 def test_axis_numbers_come_from_the_station():
@@ -147,7 +151,20 @@ def test_axis_numbers_come_from_the_station():
         "    inner: {number: 1, max_rate_dps: 1000, max_accel_dps2: 859}\n")
     plan = compile_plan(str(PROC / "yaw_rate_6dps.yaml"), swapped)
     rate = next(s for s in plan.steps if s.kind == "rate")
-    assert rate.commands == ["ACL " + c for c in acl.commands_rate(3, 6.0)]
+    assert rate.acl == (":Dem:Rate 3,6;:Mode:Rate 3",)
+    assert ":Limit 3,R,500,275" in plan.start_acl and ":Limit 1,R,1000,859" in plan.start_acl
+
+
+def test_the_legacy_limit_form_and_mode_words_are_the_stations_choice():
+    st = load_station_text("table:\n  limit_form: {style: legacy, mode_names: words, "
+                           "modes: [P, R, O]}\n")
+    plan = compile_plan_text(text_of("  - rate: {axis: outer, rate_dps: 6, accel_dps2: 2}",
+                                     "  - stop: all"), st)
+    assert plan.start_acl[5:11] == (":Limit:Rate position,1,500", ":Limit:Acceleration position,1,275.02",
+                                    ":Limit:Rate rate,1,500", ":Limit:Acceleration rate,1,275.02",
+                                    ":Limit:Rate off,1,500", ":Limit:Acceleration off,1,275.02")
+    assert plan.steps[3].acl == (":Limit:Rate rate,1,500", ":Limit:Acceleration rate,1,2",
+                                 ":Dem:Rate 1,6;:Mode:Rate 1")
 
 
 # ------------------------------------------------------------------------------ state tracking
@@ -165,35 +182,39 @@ def test_moves_from_a_known_angle_take_the_short_way():
                                      "  - position: {outer_deg: 10}"), STATION)
     p1, p2 = plan.steps[3], plan.steps[4]
     outer, middle = STATION.axis("outer"), STATION.axis("middle")
-    assert p1.expected_duration_s == pytest.approx(max(
+    assert p1.expected_s == pytest.approx(max(
         triangle_or_trapezoid_s(10, outer.max_rate_dps, outer.max_accel_dps2),
         triangle_or_trapezoid_s(90, middle.max_rate_dps, middle.max_accel_dps2)))
-    assert p2.expected_duration_s == pytest.approx(
+    assert p2.expected_s == pytest.approx(
         triangle_or_trapezoid_s(20, outer.max_rate_dps, outer.max_accel_dps2))
 
 
-def test_rate_then_stop_then_position_from_the_tracked_angle():
+def test_a_rate_step_with_its_own_ramp_sends_the_limit_then_restores_the_station_s():
     a = STATION.axis("outer").max_accel_dps2
     plan = compile_plan_text(text_of("  - rate: {axis: outer, rate_dps: 10, accel_dps2: 5}",
                                      "  - wait: {duration_s: 7}",
                                      "  - stop: {axes: [outer]}",
                                      "  - record: {duration_s: 1, label: after}",
+                                     "  - rate: {axis: outer, rate_dps: 20}",
+                                     "  - stop: all",
                                      "  - servo: off"), STATION)
-    rate, wait, stop, rec = plan.steps[3:7]
-    assert rate.expected_duration_s == pytest.approx(10 / 5)
-    assert rate.commands[0] == "ACL " + acl.commands_limits(1, "R", 500.0, 5)[0]
-    # ramp at 5 deg/s^2 (10 deg), 7 s at 10 deg/s (70 deg), brake at the station limit.
-    travel = 10.0 + 70.0 + 100.0 / (2 * a)
-    assert stop.expected_duration_s == pytest.approx(10 / a)
-    assert rec.reference["kind"] == "static"
-    assert rec.reference["attitude_deg"]["outer"] == pytest.approx(wrap_deg(travel))
+    rate, wait, stop, rec, rate2 = plan.steps[3:8]
+    assert rate.acl == (":Limit 1,R,500,5", ":Dem:Rate 1,10;:Mode:Rate 1")
+    assert rate2.acl == (":Limit 1,R,500,275.02", ":Dem:Rate 1,20;:Mode:Rate 1")
+    assert rate.expected_s == pytest.approx(10 / 5 + 1.0)
+    # ramp at 5 deg/s^2 (10 deg), 1 s settle + 7 s wait at 10 deg/s (80 deg), brake at the
+    # station limit (10^2 / 2a)
+    travel = 10.0 + 80.0 + 100.0 / (2 * a)
+    assert stop.expected_s == pytest.approx(10 / a)
+    assert rec.reference.kind == "static"
+    assert rec.reference.attitude_deg[0] == pytest.approx(wrap_deg(travel))
 
 
 def test_servo_off_brakes_a_turning_axis():
     a = STATION.axis("outer").max_accel_dps2
     plan = compile_plan_text(text_of("  - rate: {axis: outer, rate_dps: 100}",
                                      "  - servo: off"), STATION)
-    assert plan.steps[-1].expected_duration_s == pytest.approx(100 / a)
+    assert plan.steps[-1].expected_s == pytest.approx(100 / a)
 
 
 def test_procedure_without_imu_step():
@@ -208,14 +229,42 @@ LIMITED = load_station_text(
     "             position_min_deg: -90, position_max_deg: 90}\n")
 
 
-def test_limited_axis_may_turn_when_allowed_and_inside_limits():
+def worst_case_reach_deg(rate_dps, steps_worst_s, accel_dps2, latency_s=0.5):
+    """Independent form of the bound: the axis turns at its rate through every step at that
+    step's worst case, then a stop needs latency_s to arrive and brakes at the off limit."""
+    return rate_dps * (sum(steps_worst_s) + latency_s) + rate_dps ** 2 / (2 * accel_dps2)
+
+
+def test_limited_axis_may_turn_when_allowed_and_its_worst_case_stays_inside():
     plan = compile_plan_text(text_of(
-        "  - rate: {axis: middle, rate_dps: 2, allow_limited_axis: true}",
+        "  - rate: {axis: middle, rate_dps: 1, allow_limited_axis: true}",
         "  - record: {duration_s: 40, label: tilt}",
         "  - stop: all"), LIMITED)
-    rec = plan.steps[4]
+    rate, rec, stop = plan.steps[3:6]
     a = LIMITED.axis("middle").max_accel_dps2
-    assert rec.reference["attitude_deg"]["middle"] == pytest.approx(4 / (2 * a))
+    assert rec.reference.attitude_deg[1] == pytest.approx(1 / (2 * a) + 1.0)
+    (exc,) = plan.excursions
+    assert exc.axis == "middle" and (exc.limit_low_deg, exc.limit_high_deg) == (-90, 90)
+    assert exc.high_deg == pytest.approx(worst_case_reach_deg(1.0, [rate.worst_s, rec.worst_s,
+                                                                    stop.worst_s], a))
+    assert exc.high_deg < 90 and "worst-case excursion of the middle axis" in format_plan(plan)
+
+
+def test_a_limited_axis_whose_worst_case_leaves_its_limits_is_refused_with_the_bound():
+    text = text_of("  - rate: {axis: middle, rate_dps: 1.6, allow_limited_axis: true}",
+                   "  - warmup: {duration_s: 20}",
+                   "  - record: {duration_s: 20, label: a}  #<-", "  - stop: all")
+    # nominal: 1.6 deg/s x (1 + 20 + 20) s = 66 deg, inside 90; worst case adds each step's
+    # timeout: (6.0 + 21 + 21 + 0.5) x 1.6 = 77.6 deg by the end of the record, still inside
+    a = LIMITED.axis("middle").max_accel_dps2
+    ok = compile_plan_text(text, LIMITED)
+    far = worst_case_reach_deg(1.6, [s.worst_s for s in ok.steps[3:7]], a)
+    assert far < 90
+    tight = text.replace("duration_s: 20, label: a", "duration_s: 40, label: a")
+    with pytest.raises(ConfigError) as e:
+        compile_plan_text(tight, LIMITED)
+    assert e.value.field == "steps[5]" and "could reach" in e.value.message
+    assert "beyond its limit 90 deg" in e.value.message
 
 
 # ------------------------------------------------------------------------------ errors
@@ -238,7 +287,7 @@ BAD_PLANS = [
     (LIMITED, text_of("  - rate: {axis: middle, rate_dps: 1, allow_limited_axis: true}",
                       "  - warmup: {duration_s: 30}",
                       "  - record: {duration_s: 100, label: a}  #<-", "  - stop: all"),
-     "steps[5]", "reaches its limit 90 deg 60.0 s into this record"),
+     "steps[5]", "beyond its limit 90 deg"),
     (STATION, text_of("  - rate: {axis: outer, rate_dps: 0}  #<-"), "steps[3].rate.rate_dps", "stop"),
     # table state
     ("name: t\nsteps:\n  - position: {outer_deg: 0}  #<-\n", "steps[0].position.outer_deg",

@@ -106,7 +106,7 @@ def test_data_quality_and_simulated_flag(report):
         q = s["quality"]
         assert q["good_packets"] == q["n_samples"] and q["bad_packets"] == 0 and q["ok"]
         assert q["actual_rate_hz"] == pytest.approx(s["nominal_rate_hz"], rel=1e-9)
-        assert q["dt_jitter_ms"] < 1e-6 and q["host_latency_mean_ms"] == pytest.approx(4.5, abs=0.1)
+        assert q["dt_jitter_ms"] < 1e-6 and q["host_latency_mean_ms"] == pytest.approx(0.0, abs=1e-9)
         assert s["simulated"] is True and s["sim_truth"]["accel_bias_mps2"]
     page = report["index"].read_text()
     assert 'id="simulated-banner"' in page and page.count(">SIMULATED<") == 2 * 5
@@ -164,19 +164,25 @@ def test_folder_argument_and_missing_files(report, tmp_path):
         build.resolve_sessions([str(tmp_path)])
 
 
-def test_uncalibrated_sessions_are_calibrated_once(tmp_path, monkeypatch):
+def test_the_report_reads_its_sessions_and_never_writes_them(tmp_path, monkeypatch):
+    import labkit.calib.run as run
+
     calls = []
-    real = build._calibrate
-    monkeypatch.setattr(build, "_calibrate", lambda p, log: calls.append(p) or real(p, log))
+    real = run.calibrate_loaded
+    monkeypatch.setattr(run, "calibrate_loaded",
+                        lambda s, *a, **k: calls.append(str(s.path)) or real(s, *a, **k))
     paths = [write_session(tmp_path / "s", duration_s=8.0, seed=9, mounting="A", simulated=False)]
+    before = pathlib.Path(paths[0]).read_bytes()
     opts = build.ReportOptions(progress=False, workers=1)
     build.build_report(paths, tmp_path / "r1", options=opts)
     doc1 = json.loads((tmp_path / "r1" / "summary.json").read_text())
+    assert calls == paths and pathlib.Path(paths[0]).read_bytes() == before
+    run.calibrate_session(paths[0], store=True)     # `labkit calibrate --store`
+    n = len(calls)
     build.build_report(paths, tmp_path / "r2", options=opts)
     doc2 = json.loads((tmp_path / "r2" / "summary.json").read_text())
-    assert calls == paths                      # the second report read the stored result
+    assert len(calls) == n                     # the second report read the stored result
     assert doc1["sessions"][0]["calibration"] == doc2["sessions"][0]["calibration"]
-    # the table 4.5 cases were kept in the session too, and read back unchanged
     assert doc2["sessions"][0]["integration"] == doc1["sessions"][0]["integration"]
     assert [c["case"] for c in doc1["sessions"][0]["integration"]] == [1, 2, 3, 4]
     page = (tmp_path / "r2" / "index.html").read_text()

@@ -46,11 +46,13 @@ def write_session(out_dir, *, rate_hz=133.0, duration_s=20.0, accel_bias=NOMINAL
     w.add_segment(label, "rate" if yaw_rate_dps else "static", 4, float(t[0] + warmup_s),
                   float(t[-1]), attitude_deg=(attitude[2], 0, 0), rate_dps=(yaw_rate_dps, 0, 0))
     temp = 25 + 6 * (1 - np.exp(-t / 10.0)) + 0.05 * rng.standard_normal(len(t))
-    counter = (np.round(t / 1.3563e-4).astype(np.int64) % 65536).astype(np.uint16)
-    w.append_imu(t, t + 0.004 + 0.001 * rng.random(len(t)), data.rate_dps, data.accel_mps2,
-                 temp, counter)
+    ticks = np.round(t / 1.3563e-4).astype(np.int64)
+    # the samples' own times as receive times (no clock model applies): t_s is t exactly
+    w.append_imu(t, (ticks % 65536).astype(np.uint16), ticks, data.rate_dps, data.accel_mps2,
+                 temp)
     w.set_quality(len(t), bad_packets, 0)
-    w.set_clock_model({"tick_s": 1.3563e-4, "offset_s": 0.0, "residual_rms_s": 3e-4})
+    w.set_clock_model({"tick_s": 1.3563e-4, "offset_s": 0.0, "residual_rms_s": 3e-4,
+                       "applied_to_t_s": False})
     path = w.path
     w.close("completed", "all steps done")
     return str(path)

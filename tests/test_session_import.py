@@ -10,7 +10,8 @@ from pandas.testing import assert_frame_equal
 
 from labkit.core.errors import SessionError
 from labkit.session.importer import import_raw
-from labkit.session.reader import SessionReader
+from labkit.calib.data import calib_input
+from labkit.session.store import SessionStore
 
 RR, GR, G = 200.0, 4.0, 9.80           # the default unit: +-200 deg/s, +-4 g, 1 g = 9.80 m/s^2
 
@@ -52,29 +53,32 @@ def test_import_capture_with_garbage_and_a_bad_packet(tmp_path):
     assert path.name == "20260301T120000Z_import_133hz_SN12345678_M3.h5"
     keep = np.delete(np.arange(n), bad_at)
     rate, acc, temp = expected_si(words[keep])
-    with SessionReader(path) as r:
-        assert r.status == "completed"
-        imu = r.imu()
-        assert len(imu) == n - 1
-        np.testing.assert_allclose(imu[["gyro_x_dps", "gyro_y_dps", "gyro_z_dps"]], rate, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(imu[["accel_x_mps2", "accel_y_mps2", "accel_z_mps2"]], acc, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(imu["temp_c"], temp, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(imu["counter"], words[keep, 7])
-        np.testing.assert_array_equal(imu["t_s"], np.arange(n - 1) / 133.0)   # nominal-rate times
-        assert imu["t_host_s"].isna().all()
-        assert r.raw() == data                               # the capture, byte for byte
-        q = r.quality()
-        assert (q["good_packets"], q["bad_packets"]) == (n - 1, 1)
-        assert q["skipped_bytes"] >= len(garbage) + 18
-        seg = r.segments()
-        assert list(seg["label"]) == ["imported"] and list(seg["kind"]) == ["static"]
-        assert seg["t_end_s"][0] == imu["t_s"].iloc[-1]
-        m = r.meta
-        assert m["stream_mode"] == "continuous" and m["nominal_rate_hz"] == 133.0
-        assert m["metadata"]["imported"]["bytes"] == len(data)
-        ci = r.calib_input()
-        assert [(s.kind, s.t_start_s) for s in ci.segments] == [("static", 0.0)]
-        assert ci.meta["site_source"].startswith("default")
+    r = SessionStore.open(path)
+    assert r.status == "completed"
+    imu = r.imu
+    assert len(imu) == n - 1
+    np.testing.assert_allclose(imu.rate_dps, rate, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(imu.accel_mps2, acc, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(imu.temp_c, temp, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(imu.counter, words[keep, 7])
+    # sample times from the counter (fitted against the nominal rate): the packet lost at
+    # bad_at is a gap of two periods, not a shift of every later sample
+    assert imu.time_basis == "counter clock model"
+    dt = np.diff(imu.t_s) * 133.0
+    np.testing.assert_allclose(np.delete(dt, bad_at - 1), 1.0, atol=1e-3)
+    assert dt[bad_at - 1] == pytest.approx(2.0, abs=1e-3)
+    assert b"".join(SessionStore.iter_raw(path)) == data   # the capture, byte for byte
+    q = r.quality
+    assert (q["good_packets"], q["bad_packets"]) == (n - 1, 1)
+    assert q["skipped_bytes"] >= len(garbage) + 18
+    (seg,) = r.segments
+    assert (seg.label, seg.kind) == ("imported", "static")
+    m = r.meta
+    assert m["stream_mode"] == "continuous" and m["nominal_rate_hz"] == 133.0
+    assert m["metadata"]["imported"]["bytes"] == len(data)
+    ci = calib_input(r)
+    assert [(s.kind, s.t_start_s) for s in ci.segments] == [("static", 0.0)]
+    assert ci.meta["site_source"].startswith("default")
 
 
 def test_import_block_size_does_not_change_the_result(tmp_path):
@@ -83,11 +87,11 @@ def test_import_block_size_does_not_change_the_result(tmp_path):
     raw.write_bytes(b"".join(packets))
     a = import_raw(raw, tmp_path / "a", rate_hz=20.0, mode="polled", block_bytes=37)
     b = import_raw(raw, tmp_path / "b", rate_hz=20.0, mode="polled")
-    with SessionReader(a) as ra, SessionReader(b) as rb:
-        assert_frame_equal(ra.imu(), rb.imu())
-        assert ra.quality() == rb.quality() and len(ra.imu()) == 500
-        # no packet lost: 75 counter ticks per sample at the nominal 20 Hz -> tick = 1 / (20 * 75) s
-        assert ra.clock_model()["tick_s"] == pytest.approx(1 / (20.0 * 75), rel=1e-9)
+    ra, rb = SessionStore.open(a), SessionStore.open(b)
+    assert_frame_equal(ra.imu.frame(), rb.imu.frame())
+    assert ra.quality == rb.quality and len(ra.imu) == 500
+    # no packet lost: 75 counter ticks per sample at the nominal 20 Hz -> tick = 1 / (20 * 75) s
+    assert ra.clock_model["tick_s"] == pytest.approx(1 / (20.0 * 75), rel=1e-9)
 
 
 def test_import_of_a_rate_record(tmp_path):
@@ -97,11 +101,11 @@ def test_import_of_a_rate_record(tmp_path):
     path = import_raw(raw, tmp_path, rate_hz=20.0, mode="polled", table_position_deg=(6.0, 0.0, 0.0),
                       table_rate_dps=(6.0, 0.0, 0.0), label="yaw6",
                       station_yaml="site: {name: X, latitude_deg: 10.5, longitude_deg: 20, height_m: 5}\n")
-    with SessionReader(path) as r:
-        (seg,) = r.calib_input().segments
-        assert (seg.label, seg.kind, seg.yaw_rate_dps, seg.attitude_deg) == ("yaw6", "rate", 6.0, (0.0, 0.0, 6.0))
-        assert seg.t_end_s == pytest.approx(399 / 20.0)
-        assert r.calib_input().site.latitude_deg == 10.5
+    ci = calib_input(SessionStore.open(path))
+    (seg,) = ci.segments
+    assert (seg.label, seg.kind, seg.yaw_rate_dps, seg.attitude_deg) == ("yaw6", "rate", 6.0, (0.0, 0.0, 6.0))
+    assert seg.t_end_s == pytest.approx(399 / 20.0)
+    assert ci.site.latitude_deg == 10.5
 
 
 def test_import_errors_name_the_file(tmp_path):

@@ -16,7 +16,7 @@ import pytest
 from pandas.testing import assert_frame_equal
 
 from labkit.core.errors import SessionError
-from labkit.session.reader import SessionReader
+from labkit.session.store import SessionStore
 from labkit.session.writer import SessionWriter, session_filename
 
 START = datetime(2026, 12, 14, 16, 5, 1, tzinfo=timezone.utc)
@@ -36,9 +36,10 @@ def test_round_trip_from_threads(tmp_path):
     # IMU stream in reads of random length (0..9 packets), as a serial reader delivers them
     sizes = rng.integers(0, 10, 600)
     n = int(sizes.sum())
-    imu = {"t_s": np.arange(n) / 133.0, "t_host_s": np.arange(n) / 133.0 + rng.uniform(0, 1e-3, n),
+    imu = {"t_host_s": np.arange(n) / 133.0 + rng.uniform(0, 1e-3, n),
            "rate": rng.normal(0, 1, (n, 3)), "acc": rng.normal(0, 9.8, (n, 3)),
-           "temp": rng.uniform(20, 40, n), "counter": (np.arange(n) * 37 % 65536).astype(np.uint16)}
+           "temp": rng.uniform(20, 40, n), "counter_ext": np.arange(n) * 37}
+    imu["counter"] = (imu["counter_ext"] % 65536).astype(np.uint16)
     raw = [rng.integers(0, 256, 18 * k + int(rng.integers(0, 3)), dtype=np.uint8).tobytes() for k in sizes]
     tel_t = np.arange(400) / 10.0
     tel_pos, tel_rate = rng.uniform(-180, 180, (400, 3)), rng.normal(0, 6, (400, 3))
@@ -52,8 +53,8 @@ def test_round_trip_from_threads(tmp_path):
         for k, chunk in zip(sizes, raw):
             sl = slice(i, i + k)
             w.append_raw(chunk, float(imu["t_host_s"][i - 1]) if i else 0.0)
-            w.append_imu(imu["t_s"][sl], imu["t_host_s"][sl], imu["rate"][sl], imu["acc"][sl],
-                         imu["temp"][sl], imu["counter"][sl])
+            w.append_imu(imu["t_host_s"][sl], imu["counter"][sl], imu["counter_ext"][sl],
+                         imu["rate"][sl], imu["acc"][sl], imu["temp"][sl])
             i += k
 
     def telemetry_thread():
@@ -75,45 +76,56 @@ def test_round_trip_from_threads(tmp_path):
         t.join()
     w.set_identity(12345678, "IMU400CD v2.1", "CONTRAVES,ACL3000,0,1.0")
     w.set_quality(n, 3, 11)
-    w.set_clock_model({"tick_s": 1e-3, "offset_s": 0.25, "residual_rms_s": 2e-4, "n": n})
-    w.close("completed", "all steps done")
+    model = {"tick_s": 1e-3, "offset_s": 0.25, "residual_rms_s": 2e-4, "n": n,
+             "applied_to_t_s": True}
+    w.set_clock_model(model)
+    w.set_timing({"samples": n, "backward": 0, "duplicates": 1, "gaps": 2, "faults": 3,
+                  "longest_interval_s": 0.03})
+    w.close("completed", "all steps done", extra={"safe_stop": {"confirmed": True}})
     w.close("failed", "a second close changes nothing")
 
-    with SessionReader(w.path) as r:
-        assert r.status == "completed" and r.reason == "all steps done"
-        want = pd.DataFrame({"t_s": imu["t_s"], "t_host_s": imu["t_host_s"],
-                             "gyro_x_dps": imu["rate"][:, 0], "gyro_y_dps": imu["rate"][:, 1],
-                             "gyro_z_dps": imu["rate"][:, 2], "accel_x_mps2": imu["acc"][:, 0],
-                             "accel_y_mps2": imu["acc"][:, 1], "accel_z_mps2": imu["acc"][:, 2],
-                             "temp_c": imu["temp"], "counter": imu["counter"]})
-        assert_frame_equal(r.imu(), want)
-        assert r.raw() == b"".join(raw)
-        idx = r.chunk_index()
-        nonempty = [c for c in raw if c]
-        assert list(idx["nbytes"]) == [len(c) for c in nonempty]
-        assert list(idx["offset"]) == list(np.cumsum([0] + [len(c) for c in nonempty])[:-1])
-        tel = r.telemetry()
-        assert_frame_equal(tel[["t_s"]], pd.DataFrame({"t_s": tel_t}))
-        np.testing.assert_array_equal(tel[["outer_deg", "middle_deg", "inner_deg"]].to_numpy(), tel_pos)
-        np.testing.assert_array_equal(tel[["outer_dps", "middle_dps", "inner_dps"]].to_numpy(), tel_rate)
-        seg = r.segments()
-        assert list(seg["label"]) == [s[0] for s in seg_rows]
-        assert list(seg["kind"]) == [s[1] for s in seg_rows]
-        assert list(seg["step_index"]) == [s[2] for s in seg_rows]
-        np.testing.assert_array_equal(seg[["outer_deg", "middle_deg", "inner_deg"]].to_numpy(),
-                                      [s[5] for s in seg_rows])
-        np.testing.assert_array_equal(seg[["outer_dps", "middle_dps", "inner_dps"]].to_numpy(),
-                                      [s[6] for s in seg_rows])
-        assert_frame_equal(r.events(), pd.DataFrame(ev_rows, columns=["t_s", "level", "message"]))
-        assert r.quality() == {"good_packets": n, "bad_packets": 3, "skipped_bytes": 11}
-        assert r.clock_model() == {"tick_s": 1e-3, "offset_s": 0.25, "residual_rms_s": 2e-4, "n": n}
-        m = r.meta
-        assert (m["imu_serial"], m["imu_firmware"], m["table_idn"]) == (
-            12345678, "IMU400CD v2.1", "CONTRAVES,ACL3000,0,1.0")
-        assert (m["mounting_id"], m["operator"], m["simulated"], m["stream_mode"]) == (
-            "M1", "tester", True, "continuous")
-        assert m["start_utc"] == "2026-12-14T16:05:01.000000Z" and m["end_utc"]
-        assert r.procedure_text == "name: static\n" and r.station_yaml == "site: {}\n"
+    r = SessionStore.open(w.path)
+    assert r.status == "completed" and r.reason == "all steps done"
+    assert r.end["safe_stop"] == {"confirmed": True}
+    want = pd.DataFrame({"t_s": 0.25 + 1e-3 * imu["counter_ext"], "t_host_s": imu["t_host_s"],
+                         "gyro_x_dps": imu["rate"][:, 0], "gyro_y_dps": imu["rate"][:, 1],
+                         "gyro_z_dps": imu["rate"][:, 2], "accel_x_mps2": imu["acc"][:, 0],
+                         "accel_y_mps2": imu["acc"][:, 1], "accel_z_mps2": imu["acc"][:, 2],
+                         "temp_c": imu["temp"], "counter": imu["counter"]})
+    assert_frame_equal(r.imu.frame(), want)       # sample times derived from the clock model
+    assert r.imu.time_basis == "counter clock model"
+    np.testing.assert_array_equal(r.imu.counter_ext, imu["counter_ext"])
+    assert b"".join(SessionStore.iter_raw(w.path)) == b"".join(raw)
+    nonempty = [c for c in raw if c]
+    assert r.raw_reads == len(nonempty) and r.raw_nbytes == sum(len(c) for c in nonempty)
+    np.testing.assert_array_equal(r.telemetry.t_s, tel_t)
+    np.testing.assert_array_equal(r.telemetry.position_deg, tel_pos)
+    np.testing.assert_array_equal(r.telemetry.rate_dps, tel_rate)
+    assert [g.label for g in r.segments] == [s[0] for s in seg_rows]
+    assert [g.kind for g in r.segments] == [s[1] for s in seg_rows]
+    assert [g.step_index for g in r.segments] == [s[2] for s in seg_rows]
+    np.testing.assert_array_equal([g.attitude_deg for g in r.segments], [s[5] for s in seg_rows])
+    np.testing.assert_array_equal([g.rate_dps for g in r.segments], [s[6] for s in seg_rows])
+    assert_frame_equal(r.events_frame(), pd.DataFrame(ev_rows, columns=["t_s", "level", "message"]))
+    assert r.quality == {"good_packets": n, "bad_packets": 3, "skipped_bytes": 11}
+    assert r.clock_model == model and r.timing["gaps"] == 2
+    m = r.meta
+    assert (m["imu_serial"], m["imu_firmware"], m["table_idn"]) == (
+        12345678, "IMU400CD v2.1", "CONTRAVES,ACL3000,0,1.0")
+    assert (m["mounting_id"], m["operator"], m["simulated"], m["stream_mode"]) == (
+        "M1", "tester", True, "continuous")
+    assert m["start_utc"] == "2026-12-14T16:05:01.000000Z" and m["end_utc"]
+    assert r.procedure_text == "name: static\n" and r.station_yaml == "site: {}\n"
+
+
+def test_without_a_clock_model_sample_times_are_the_receive_times(tmp_path):
+    w = new_writer(tmp_path)
+    t = np.arange(5) / 133.0
+    w.append_imu(t, np.arange(5), np.arange(5), np.zeros((5, 3)), np.zeros((5, 3)), np.zeros(5))
+    w.close("interrupted", "Ctrl-C")
+    r = SessionStore.open(w.path)
+    np.testing.assert_array_equal(r.imu.t_s, t)
+    assert r.imu.time_basis == "host receive time" and r.status == "interrupted"
 
 
 def test_file_name_and_never_overwrites(tmp_path):
@@ -136,13 +148,13 @@ def test_end_status_reason_traceback(tmp_path):
     w.close("failed", "LinkLost: port gone", long_tb)
     with pytest.raises(SessionError, match="closed"):
         w.append_telemetry([0.0], [[0, 0, 0]], [[0, 0, 0]])
-    with SessionReader(w.path) as r:
-        assert r.status == "failed" and r.reason == "LinkLost: port gone"
-        assert r.traceback.endswith("LinkLost: port gone\n") and r.traceback.startswith("...")
+    r = SessionStore.open(w.path)
+    assert r.status == "failed" and r.reason == "LinkLost: port gone"
+    assert r.traceback.endswith("LinkLost: port gone\n") and r.traceback.startswith("...")
     w2 = new_writer(tmp_path)
     w2.close("exploded", "bad status word")
-    with SessionReader(w2.path) as r:
-        assert r.status == "failed" and "exploded" in r.reason and "bad status word" in r.reason
+    r = SessionStore.open(w2.path)
+    assert r.status == "failed" and "exploded" in r.reason and "bad status word" in r.reason
 
 
 def test_bad_arguments_raise_before_anything_is_written(tmp_path):
@@ -168,7 +180,7 @@ def test_memory_stays_flat_as_the_record_grows(tmp_path):
     def record(seconds, t0):
         for k in range(seconds):
             t = t0 + 5 * k + np.arange(block) / 133
-            w.append_imu(t, t, rate, acc, temp, ctr)
+            w.append_imu(t, ctr, ctr.astype(np.int64), rate, acc, temp)
             w.append_raw(bytes(18 * block), float(t[-1]))
             w.flush()
 
@@ -179,10 +191,9 @@ def test_memory_stays_flat_as_the_record_grows(tmp_path):
     grown = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(base, "filename"))
     tracemalloc.stop()
     w.close("completed")
-    written = 120 * block * (8 * 10 + 2 + 18)
+    written = 120 * block * (8 * 9 + 2 + 8 + 18)
     assert grown < written / 20, f"memory grew {grown} B while writing {written} B"
-    with SessionReader(w.path) as r:
-        assert len(r.imu()) == 124 * block
+    assert len(SessionStore.open(w.path).imu) == 124 * block
 
 
 CHILD = textwrap.dedent("""
@@ -198,7 +209,8 @@ CHILD = textwrap.dedent("""
     for batch in range(int(sys.argv[2])):
         sys.stdin.readline()                 # the parent says: next batch
         t = batch * 10 + np.arange(10.0)
-        w.append_imu(t, t, np.zeros((10, 3)), np.zeros((10, 3)), np.zeros(10), np.arange(10))
+        w.append_imu(t, np.arange(10), np.arange(10), np.zeros((10, 3)), np.zeros((10, 3)),
+                     np.zeros(10))
         w.add_event(float(t[-1]), "info", f"batch {batch}")
         # no flush call: the writer's own cadence must bring the rows to disk
     sys.stdin.readline()
@@ -217,26 +229,26 @@ def test_reader_sees_a_live_session_grow(tmp_path):
         msg = {}
         while "path" not in msg:
             msg = json.loads(p.stdout.readline())
-        r = SessionReader(msg["path"])
-        assert r.flags_set and r.status == "running" and len(r.imu()) == 0
+        r = SessionStore.open(msg["path"])
+        assert r.flags_set and r.status == "running" and len(r.imu) == 0
         seen = []
         for batch in range(batches):
             p.stdin.write("\n")
             p.stdin.flush()
             while msg.get("imu", 0) < 10 * (batch + 1):   # wait for the flush that carries it
                 msg = json.loads(p.stdout.readline())
-            imu = r.imu()
-            seen.append(len(imu))
-            np.testing.assert_array_equal(imu["t_s"], np.arange(len(imu), dtype=float))
+            r = SessionStore.open(msg["path"] if "path" in msg else r.path)
+            seen.append(len(r.imu))
+            np.testing.assert_array_equal(r.imu.t_s, np.arange(len(r.imu), dtype=float))
             assert r.status == "running"
-            assert list(r.events()["message"])[-1] == f"batch {batch}"
+            assert r.events[-1].message == f"batch {batch}"
         assert seen == [10, 20, 30, 40]
         p.stdin.write("\n")
         p.stdin.flush()
         while not msg.get("closed"):
             msg = json.loads(p.stdout.readline())
+        r = SessionStore.open(r.path)
         assert r.status == "completed" and r.reason == "done"
-        r.close()
     finally:
         p.kill()
         p.wait()

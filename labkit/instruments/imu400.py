@@ -251,14 +251,15 @@ class Imu400:
         last_rx = clock.now()
         drain_start = None
         while not self._stop_read.is_set():
+            # The one instant this wait may last until, compared as computed: in virtual time
+            # the clock stops exactly there.
             if self._draining.is_set():
-                deadline = last_rx + self.quiet_s
+                drain_start = drain_start if drain_start is not None else clock.now()
+                deadline = min(last_rx + self.quiet_s, drain_start + _DRAIN_MAX_S)
             elif self.stream_mode == "continuous":
                 deadline = last_rx + self.link_timeout_s
-            elif self._unanswered_since is not None:
-                deadline = self._unanswered_since + self.link_timeout_s
             else:
-                deadline = None
+                deadline = None              # polled: the poller times each unanswered G
             try:
                 with clock.waiting(deadline):
                     data = self._recv(ser.in_waiting or 1)
@@ -275,36 +276,39 @@ class Imu400:
                 if not self._deliver(ImuChunk(data, samples, now, t_utc)):
                     return
                 continue
-            if self._draining.is_set():
-                drain_start = drain_start if drain_start is not None else now
-                if now - last_rx >= self.quiet_s or now - drain_start > _DRAIN_MAX_S:
-                    return
-            elif self.stream_mode == "continuous" and now - last_rx > self.link_timeout_s:
+            if deadline is None or now < deadline:
+                continue
+            if not self._draining.is_set():
                 self._lose(f"no data for {self.link_timeout_s:g} s while streaming")
-                return
-            elif self._unanswered_since is not None and \
-                    now - self._unanswered_since > self.link_timeout_s:
-                self._lose(f"no reply to 'G' within {self.link_timeout_s:g} s")
-                return
+            return
 
     def _poller(self, part, period_s: float):
+        """G every period; a G that draws not one byte within link_timeout_s is a lost link,
+        noticed at that instant however slowly we poll (a dropped byte still leaves the rest of
+        the reply, which clears it)."""
         clock = self.clock
         with part:
             next_t = clock.now()
             while not self._stop_poll.is_set() and self.error is None:
-                try:
-                    if self._unanswered_since is None:   # before the write: a fast reply clears it
-                        self._unanswered_since = clock.now()
-                    self._send(COMMANDS["get"])
-                except Exception as e:
-                    self._lose(f"write failed ({e})")
+                now = clock.now()
+                since = self._unanswered_since
+                if since is not None and now >= since + self.link_timeout_s:
+                    self._lose(f"no reply to 'G' within {self.link_timeout_s:g} s")
                     return
-                next_t += period_s
-                delay = next_t - clock.now()
-                if delay < -1.0:                 # far behind (machine busy): cadence from now
-                    next_t = clock.now()
-                elif delay > 0:
-                    clock.wait(self._stop_poll, delay)
+                if now >= next_t:
+                    try:
+                        if self._unanswered_since is None:   # before the write: a fast reply
+                            self._unanswered_since = now     # clears it
+                        self._send(COMMANDS["get"])
+                    except Exception as e:
+                        self._lose(f"write failed ({e})")
+                        return
+                    next_t += period_s
+                    if next_t < now - 1.0:       # far behind (machine busy): cadence from now
+                        next_t = now
+                since = self._unanswered_since
+                wake_at = next_t if since is None else min(next_t, since + self.link_timeout_s)
+                clock.wait(self._stop_poll, max(wake_at - clock.now(), 0.0))
 
     def _deliver(self, chunk: ImuChunk) -> bool:
         try:

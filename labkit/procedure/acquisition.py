@@ -55,7 +55,7 @@ class TimingQuality:
 
 
 @dataclass
-class _ClockPairs:
+class ClockPairs:
     """(extended counter, receive time) of the last sample of each read, one pair per bin: the
     read whose receive time lies closest to the emission (least latency) wins its bin."""
 
@@ -112,7 +112,7 @@ class ImuAcquisition:
         self._item = wake_event(clock)
         self._lock = threading.Lock()
         self._marks: list[SampleMark] = []
-        self._pairs = _ClockPairs()
+        self._pairs = ClockPairs()
         self._c_ext: int | None = None      # extended counter of the last sample
         self._t_last_rx: float | None = None
         self._stopping = False

@@ -115,13 +115,13 @@ def import_gps(path, session, *, fmt: str = "auto", tz: str | None = None,
 # ---------------------------------------------------------------- session side
 
 def _check_session(session: pathlib.Path) -> float:
-    from labkit.session.reader import SessionReader, clear_flags
-    with SessionReader(session) as r:
-        if r.status == L.RUNNING:
-            raise SessionError(f"{session}: the run is still being recorded; import GPS after it "
-                               "closes")
-        needs_clear = r.flags_set
-    if needs_clear:
+    from labkit.session.store import SessionStore
+    from labkit.session.superblock import clear_flags
+    r = SessionStore.open(session, results=False)
+    if r.status == L.RUNNING:
+        raise SessionError(f"{session}: the run is still being recorded; import GPS after it "
+                           "closes")
+    if r.flags_set:
         clear_flags(session)
     try:
         with h5py.File(session, "r") as f:

@@ -190,13 +190,21 @@ class ImuSimulator:
             self.error = e
 
     def advance_to(self, t_s: float) -> None:
-        """Everything the unit sends up to t_s (virtual time: called by the hub)."""
+        """Everything the unit sends up to t_s (virtual time: called by the hub). A fault due
+        before t_s takes effect at its own instant: what was sent before it arrives."""
         with self._lock:
             if self._master is None or self.truth is None or t_s < self.truth.t_power_on_s:
                 return
             f = self.faults
-            if f.link_loss_at_s is not None and t_s >= f.link_loss_at_s:
-                self._advance(t_s)
+            ends = [x for x in (f.link_loss_at_s, f.close_port_at_s) if x is not None and x <= t_s]
+            if ends:
+                self._advance(min(ends))
+                self._flush()
+                self._count()
+                if f.close_port_at_s is not None and f.close_port_at_s <= t_s:
+                    self._close_fds()
+                    return
+                self._advance(t_s)           # the unit keeps sampling, the line is silent
                 self._out.clear()
                 self._count()
                 return

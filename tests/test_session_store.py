@@ -1,4 +1,4 @@
-"""SessionReader: a writer killed with SIGKILL, damaged files, calib_input, stored calibrations."""
+"""SessionStore: a writer killed with SIGKILL, damaged files, calibration input, stored results."""
 from __future__ import annotations
 
 import json
@@ -14,11 +14,15 @@ import h5py
 import numpy as np
 import pytest
 
-from labkit.calib.data import CalibInput
+from labkit.calib.data import CalibInput, calib_input
 from labkit.core.errors import SessionError
-from labkit.session.reader import (SessionReader, read_superblock, repair_session, store_calibration,
-                                   summarize)
+from labkit.session.repair import repair_session
+from labkit.session.store import SessionStore
+from labkit.session.summary import summarize
+from labkit.session.superblock import read_superblock
 from labkit.session.writer import SessionWriter
+
+store_calibration = SessionStore.add_result
 
 START = datetime(2026, 12, 14, 16, 5, 1, tzinfo=timezone.utc)
 STATION = textwrap.dedent("""
@@ -46,8 +50,8 @@ def finished_session(out, n=2000, seed=3):
     rate, acc = rng.normal(0, 0.3, (n, 3)), rng.normal(0, 0.05, (n, 3)) + [0, 0, -9.78]
     for i in range(0, n, 50):
         w.append_raw(rng.integers(0, 256, 900, dtype=np.uint8).tobytes(), float(t[i]))
-        w.append_imu(t[i:i + 50], t[i:i + 50], rate[i:i + 50], acc[i:i + 50], np.full(50, 30.0),
-                     np.arange(i, i + 50) % 65536)
+        k = np.arange(i, i + 50)
+        w.append_imu(t[i:i + 50], k % 65536, k, rate[i:i + 50], acc[i:i + 50], np.full(50, 30.0))
     w.append_telemetry(np.arange(100) / 10.0, np.zeros((100, 3)), np.zeros((100, 3)))
     w.add_segment("warmup", "warmup", 0, 0.0, 2.0)
     w.add_segment("level", "static", 1, 2.0, 8.0, attitude_deg=(0, 0, 0))
@@ -78,7 +82,7 @@ CHILD = textwrap.dedent("""
     while True:
         k = np.arange(i, i + 7)
         w.append_raw((k % 251).astype(np.uint8).tobytes() * 18, float(i))
-        w.append_imu(k / 133.0, k / 133.0, sample(k), -sample(k), k * 0.01, k % 65536)
+        w.append_imu(k / 133.0, k % 65536, k, sample(k), -sample(k), k * 0.01)
         if i % 140 == 0:
             w.add_event(i / 133.0, "info", f"sample {i}")
         i += 7
@@ -111,35 +115,32 @@ def test_kill_9_keeps_everything_up_to_the_last_flush(tmp_path):
 
     with pytest.raises(OSError):           # HDF5's consistency flags block a normal open ...
         h5py.File(path, "r")
-    r = SessionReader(path)                # ... the reader opens it anyway (read-only SWMR)
-    assert r.flags_set and r.status == "interrupted" and "never closed" in r.reason
-    imu = r.imu()
+    r = SessionStore.open(path)            # ... the store opens it anyway (read-only SWMR)
+    assert r.flags_set and r.status == "unclosed" and "never closed" in r.reason
+    imu = r.imu
     n = len(imu)
     print(f"kill -9: {n} samples on disk, {last['imu']} reported flushed, {len(reports)} flushes")
     assert n >= last["imu"]
     k = np.arange(n)
-    np.testing.assert_array_equal(imu["t_s"], k / 133.0)
-    np.testing.assert_array_equal(imu[["gyro_x_dps", "gyro_y_dps", "gyro_z_dps"]].to_numpy(),
-                                  np.stack([k, -k, 0.5 * k], -1))
-    np.testing.assert_array_equal(imu["counter"], k % 65536)
-    raw = r.raw()
+    np.testing.assert_array_equal(imu.t_s, k / 133.0)      # no clock model: receive times
+    np.testing.assert_array_equal(imu.rate_dps, np.stack([k, -k, 0.5 * k], -1))
+    np.testing.assert_array_equal(imu.counter, k % 65536)
+    raw = b"".join(SessionStore.iter_raw(path))
     assert len(raw) >= last["raw_bytes"]
     blocks = [((np.arange(i, i + 7) % 251).astype(np.uint8).tobytes() * 18)
               for i in range(0, 7 * (len(raw) // 126 + 1), 7)]
     assert raw == b"".join(blocks)[:len(raw)]
-    ev = r.events()
-    assert len(ev) >= last["events"] and list(ev["message"]) == [f"sample {i}" for i in range(0, 140 * len(ev), 140)]
-    seg = r.segments()
-    assert list(seg["label"]) == ["open"] and np.isnan(seg["t_end_s"][0])
-    ci = r.calib_input()                   # an open segment ends at the last sample
-    assert ci.segments[0].t_end_s == imu["t_s"].iloc[-1]
+    ev = r.events
+    assert len(ev) >= last["events"] and [e.message for e in ev] == [f"sample {i}" for i in range(0, 140 * len(ev), 140)]
+    assert [g.label for g in r.segments] == ["open"] and np.isnan(r.segments[0].t_end_s)
+    ci = calib_input(r)                    # an open segment ends at the last sample
+    assert ci.segments[0].t_end_s == imu.t_s[-1]
     text = summarize(path)
-    assert "interrupted" in text and f"{n} IMU samples" in text
-    r.close()
+    assert "unclosed" in text and f"{n} IMU samples" in text
     cut = tmp_path / "cut.h5"                  # a crashed file that lost its tail too
     cut.write_bytes(open(path, "rb").read()[:-100])
     with pytest.raises(SessionError, match="truncated"):
-        SessionReader(cut)
+        SessionStore.open(cut)
 
     with pytest.raises(SessionError):
         store_calibration(path, "bad/name", {}, {})
@@ -147,23 +148,23 @@ def test_kill_9_keeps_everything_up_to_the_last_flush(tmp_path):
     assert "cleared" in msg and read_superblock(path).flags == 0
     h5py.File(path, "r").close()           # a normal open works now
     assert "nothing to repair" in repair_session(path)
-    with SessionReader(path) as r:
-        assert not r.flags_set and r.status == "interrupted" and len(r.imu()) == n
+    r = SessionStore.open(path)
+    assert not r.flags_set and r.status == "unclosed" and len(r.imu) == n
 
 
 # ------------------------------------------------------------------ damaged files
 def test_missing_garbage_foreign_and_truncated_files(tmp_path):
     with pytest.raises(SessionError, match="no such session file"):
-        SessionReader(tmp_path / "nope.h5")
+        SessionStore.open(tmp_path / "nope.h5")
     junk = tmp_path / "junk.h5"
     junk.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
     with pytest.raises(SessionError, match="not an HDF5 file"):
-        SessionReader(junk)
+        SessionStore.open(junk)
     foreign = tmp_path / "foreign.h5"
     with h5py.File(foreign, "w") as f:
         f["x"] = np.arange(3)
     with pytest.raises(SessionError, match="not a labkit session"):
-        SessionReader(foreign)
+        SessionStore.open(foreign)
 
     path, *_ = finished_session(tmp_path / "s")
     data = path.read_bytes()
@@ -171,49 +172,54 @@ def test_missing_garbage_foreign_and_truncated_files(tmp_path):
         bad = tmp_path / f"cut{cut}.h5"
         bad.write_bytes(data[:cut])
         with pytest.raises(SessionError) as e:
-            SessionReader(bad)
+            SessionStore.open(bad)
         assert str(bad) in str(e.value)
         assert any(w in str(e.value) for w in ("truncated", "not an HDF5", "corrupt")), str(e.value)
     for start in (48, 400, 1500):                    # metadata overwritten, length intact
         bad = tmp_path / f"zero{start}.h5"
         bad.write_bytes(data[:start] + bytes(600) + data[start + 600:])
         with pytest.raises(SessionError, match="corrupt"):
-            SessionReader(bad)
-    with SessionReader(path) as r:                  # the original is untouched and fine
-        assert r.status == "completed"
+            SessionStore.open(bad)
+    assert SessionStore.open(path).status == "completed"   # the original is untouched and fine
 
 
 # ------------------------------------------------------------------ calib_input
 def test_calib_input_static_and_rate_segments(tmp_path):
     path, t, rate, acc = finished_session(tmp_path)
-    with SessionReader(path) as r:
-        ci = r.calib_input()
-        assert isinstance(ci, CalibInput)
-        # samples from the first segment's start to the last one's end: warm-up left out
-        inside = (t >= 2.0) & (t <= ci.segments[-1].t_end_s)
-        np.testing.assert_array_equal(ci.t_s, t[inside])
-        np.testing.assert_array_equal(ci.rate_dps, rate[inside])
-        np.testing.assert_array_equal(ci.accel_mps2, acc[inside])
-        assert [s.label for s in ci.segments] == ["level", "spin"]
-        level, spin = ci.segments
-        assert (level.kind, level.t_start_s, level.t_end_s, level.yaw_rate_dps) == ("static", 2.0, 8.0, 0.0)
-        # table (outer, middle, inner) = (6, 1, 2) deg -> IMU (roll, pitch, yaw) = (2, 1, 6) deg
-        assert spin.kind == "rate" and spin.attitude_deg == (2.0, 1.0, 6.0) and spin.yaw_rate_dps == 6.0
-        assert (ci.site.latitude_deg, ci.site.longitude_deg, ci.site.height_m) == (-23.21132308, -45.85917610, 641.2032368)
-        assert ci.nominal_rate_hz == 133.0 and ci.meta["site_source"] == "station"
-        only = r.calib_input(["warmup"])
-        assert [(s.label, s.kind) for s in only.segments] == [("warmup", "static")]
-        with pytest.raises(SessionError, match="no segment labelled"):
-            r.calib_input(["nope"])
+    r = SessionStore.open(path)
+    ci = calib_input(r)
+    assert isinstance(ci, CalibInput)
+    # samples from the first segment's start to the last one's end: warm-up left out
+    inside = (t >= 2.0) & (t <= ci.segments[-1].t_end_s)
+    np.testing.assert_array_equal(ci.t_s, t[inside])
+    np.testing.assert_array_equal(ci.rate_dps, rate[inside])
+    np.testing.assert_array_equal(ci.accel_mps2, acc[inside])
+    assert [s.label for s in ci.segments] == ["level", "spin"]
+    level, spin = ci.segments
+    assert (level.kind, level.t_start_s, level.t_end_s, level.yaw_rate_dps) == ("static", 2.0, 8.0, 0.0)
+    # table (outer, middle, inner) = (6, 1, 2) deg -> IMU (roll, pitch, yaw) = (2, 1, 6) deg
+    assert spin.kind == "rate" and spin.attitude_deg == (2.0, 1.0, 6.0) and spin.yaw_rate_dps == 6.0
+    assert (ci.site.latitude_deg, ci.site.longitude_deg, ci.site.height_m) == (-23.21132308, -45.85917610, 641.2032368)
+    assert ci.nominal_rate_hz == 133.0 and ci.meta["site_source"] == "station"
+    only = calib_input(r, ["warmup"])
+    assert [(s.label, s.kind) for s in only.segments] == [("warmup", "static")]
+    with pytest.raises(SessionError, match="no segment labelled"):
+        calib_input(r, ["nope"])
 
     w = new_writer(tmp_path / "tilt", station_yaml="site: {latitude_deg: 10}\n")
     w.add_segment("roll", "rate", 0, 0.0, 1.0, rate_dps=(0.0, 0.0, 5.0))
     w.close("completed")
-    with SessionReader(w.path) as r:
-        with pytest.raises(SessionError, match="middle or inner"):
-            r.calib_input()
-        with pytest.raises(SessionError, match="longitude_deg"):
-            r._site()
+    tilted = SessionStore.open(w.path)      # the snapshot is a station file: defaults fill in
+    assert tilted.site.latitude_deg == 10 and tilted.site_source == "station"
+    w = new_writer(tmp_path / "junk", station_yaml="site: {latitude_deg: north}\n")
+    w.close("completed")
+    with pytest.raises(SessionError, match="latitude_deg"):
+        SessionStore.open(w.path)
+    w = new_writer(tmp_path / "roll")
+    w.add_segment("roll", "rate", 0, 0.0, 1.0, rate_dps=(0.0, 0.0, 5.0))
+    w.close("completed")
+    with pytest.raises(SessionError, match="middle or inner"):
+        calib_input(SessionStore.open(w.path))
 
 
 def test_store_and_list_calibrations(tmp_path):
@@ -222,18 +228,14 @@ def test_store_and_list_calibrations(tmp_path):
     store_calibration(path, "spkf15", est, {"states": 15, "kappa": 0.5, "segments": ["level"]})
     with pytest.raises(SessionError, match="exists"):
         store_calibration(path, "spkf15", est, {})
-    with SessionReader(path) as r:
-        cals = r.calibrations()
-        assert [c["name"] for c in cals] == ["spkf15"]
-        assert cals[0]["attrs"] == {"states": 15, "kappa": 0.5, "segments": ["level"]}
-        arrays, attrs = r.calibration("spkf15")
-        for k, v in est.items():
-            np.testing.assert_array_equal(arrays[k], v)
-        assert r.status == "completed" and "spkf15" in summarize(path)
-        with pytest.raises(SessionError, match="close this process's SessionReader"):
-            store_calibration(path, "again", est, {})
-        r.store_calibration("again", {"y": np.ones(2)}, {"note": "from an open reader"})
-        assert [c["name"] for c in r.calibrations()] == ["again", "spkf15"]
+    r = SessionStore.open(path)
+    assert [c.name for c in r.results] == ["spkf15"]
+    assert r.results[0].attrs == {"states": 15, "kappa": 0.5, "segments": ["level"]}
+    for k, v in est.items():
+        np.testing.assert_array_equal(r.result("spkf").arrays[k], v)
+    assert r.status == "completed" and "spkf15" in summarize(path)
+    store_calibration(path, "again", {"y": np.ones(2)}, {"note": "a second result"})
+    assert sorted(c.name for c in SessionStore.open(path).results) == ["again", "spkf15"]
 
     w = new_writer(tmp_path / "live")
     with pytest.raises(SessionError, match="still being recorded"):
@@ -244,7 +246,8 @@ def test_store_and_list_calibrations(tmp_path):
 def test_summary_reports_actual_against_nominal_rate(tmp_path):
     w = new_writer(tmp_path, rate_hz=20.0, metadata={"stream_mode": "polled", "nominal_rate_hz": 20.0})
     t = np.arange(401) / 19.9          # a polled unit running slightly slow
-    w.append_imu(t, t, np.zeros((401, 3)), np.zeros((401, 3)), np.zeros(401), np.arange(401))
+    w.append_imu(t, np.arange(401), np.arange(401), np.zeros((401, 3)), np.zeros((401, 3)),
+                 np.zeros(401))
     for i in range(15):
         w.add_event(float(i), "warning" if i == 14 else "info", f"event number {i}")
     w.set_quality(401, 2, 36)
@@ -252,5 +255,6 @@ def test_summary_reports_actual_against_nominal_rate(tmp_path):
     text = summarize(w.path)
     actual = 400 / t[-1]
     assert f"{actual:.3f} Hz actual vs 20 Hz nominal ({100 * (actual / 20 - 1):+.3f} %)" in text
+    assert "times from the host receive time" in text
     assert "aborted: operator interrupt (Ctrl-C)" in text and "401 good packets, 2 bad, 36 bytes" in text
     assert "event number 14" in text and "event number 4" not in text   # the tail only
