@@ -13,10 +13,13 @@ on the real unit); terms the data sheet does not give are labkit assumptions, ma
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from scipy.signal import lfilter
+
+from labkit.core.errors import LabkitError
 
 DEG_RTHR_TO_DEG_RTS = 1.0 / 60.0   # deg/sqrt(h) -> deg/sqrt(s)
 
@@ -97,6 +100,42 @@ class ImuErrorModel:
                        turn_on_sigma_gyro_dps=base.turn_on_sigma_gyro_dps,
                        arw_deg_rthr=base.arw_deg_rthr, vrw_mps_rthr=base.vrw_mps_rthr, **overrides)
 
+    @classmethod
+    def from_mapping(cls, values: dict, base: "ImuErrorModel | None" = None) -> "ImuErrorModel":
+        """A scenario's error model: the default (or `base`) with the given fields replaced.
+
+        Unknown names, wrong lengths, non-finite numbers and negative noise figures raise
+        LabkitError naming the field."""
+        base = cls() if base is None else base
+        known = {f.name: getattr(base, f.name) for f in fields(cls)}
+        out = {}
+        for name, value in dict(values).items():
+            if name not in known:
+                raise LabkitError(f"ImuErrorModel: unknown field {name!r}")
+            default = known[name]
+            if isinstance(default, tuple):
+                arr = np.asarray(value, float).ravel()
+                if arr.size != len(default):
+                    raise LabkitError(f"ImuErrorModel.{name}: needs {len(default)} numbers, "
+                                      f"got {arr.size}")
+                value = tuple(float(v) for v in arr)
+                nums = value
+            elif value is None:
+                if default is not None and name not in _OPTIONAL:
+                    raise LabkitError(f"ImuErrorModel.{name}: a number is required")
+                nums = ()
+            else:
+                if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+                    raise LabkitError(f"ImuErrorModel.{name}: expected a number, got {value!r}")
+                value = float(value)
+                nums = (value,)
+                if name in _NON_NEGATIVE and value < 0:
+                    raise LabkitError(f"ImuErrorModel.{name}: must be >= 0, got {value!r}")
+            if not all(math.isfinite(v) for v in nums):
+                raise LabkitError(f"ImuErrorModel.{name}: must be finite")
+            out[name] = value
+        return replace(base, **out)
+
     def draw_turn_on(self, rng: np.random.Generator) -> "ImuTurnOn":
         """The realisation of one power-up: what a calibration should find."""
         gm_g = rng.normal(0.0, 1.0, 3) * self.bias_instability_gyro_dps
@@ -115,6 +154,13 @@ class ImuErrorModel:
             gm_accel0_mps2=gm_a, gm_gyro0_dps=gm_g)
 
 
+_OPTIONAL = ("bandwidth_gyro_hz", "bandwidth_accel_hz")
+_NON_NEGATIVE = ("turn_on_sigma_accel_mps2", "turn_on_sigma_gyro_dps", "arw_deg_rthr",
+                 "vrw_mps_rthr", "bias_instability_gyro_dps", "bias_instability_accel_mps2",
+                 "bias_corr_time_s", "resolution_gyro_dps", "resolution_accel_mg",
+                 "warmup_tau_s", "temp_noise_c", "bandwidth_gyro_hz", "bandwidth_accel_hz")
+
+
 @dataclass
 class ImuTurnOn:
     """Realised constants of one power-up (the truth tests compare against)."""
@@ -129,6 +175,10 @@ class ImuTurnOn:
     warmup_bias_gyro_dps: np.ndarray
     gm_accel0_mps2: np.ndarray       # Gauss-Markov state at power-on
     gm_gyro0_dps: np.ndarray
+
+    def to_truth_dict(self) -> dict:
+        """The realised constants as plain lists (matrices as nested lists, applied M @ x)."""
+        return {f.name: np.asarray(getattr(self, f.name), float).tolist() for f in fields(self)}
 
 
 class _Triad:
@@ -195,6 +245,22 @@ class SensorProcess:
                             model.vrw_mps_rthr / 60.0 * np.sqrt(rate_hz),
                             model.bandwidth_accel_hz, model.resolution_accel_mg * 1e-3 * g_mps2,
                             a_range)
+
+    def to_truth_dict(self) -> dict:
+        """Everything a calibration could be scored against: the power-up constants, the
+        quadratic coefficients as applied (y += k2 (M x)^2, per deg/s and per m/s^2), and the
+        noise figures (densities per sqrt(Hz), Gauss-Markov sigma and correlation time)."""
+        m = self.model
+        d = self.turn_on.to_truth_dict()
+        d.update(quadratic_gyro_per_dps=[float(self.gyro.k2)] * 3,
+                 quadratic_accel_per_mps2=[float(self.accel.k2)] * 3,
+                 arw_dps_rthz=m.arw_deg_rthr * DEG_RTHR_TO_DEG_RTS,
+                 vrw_mps_rthz=m.vrw_mps_rthr / 60.0,
+                 bias_instability_gyro_dps=m.bias_instability_gyro_dps,
+                 bias_instability_accel_mps2=m.bias_instability_accel_mps2,
+                 bias_corr_time_s=m.bias_corr_time_s,
+                 rate_range_dps=float(self.gyro.range), accel_range_mps2=float(self.accel.range))
+        return d
 
     def warm_factor(self, t_s) -> np.ndarray:
         """exp(-(t - t_on)/tau): 1 at power-on, 0 once warm."""
