@@ -167,6 +167,13 @@ class Moments:
     def duration_s(self):
         return self.t_end_s - self.t_start_s
 
+    def take(self, i) -> "Moments":
+        """The intervals i (an index, slice or index array) as Moments."""
+        i = np.atleast_1d(np.arange(len(self))[i])
+        return Moments(self.w_mean[i], self.w_outer[i], self.f_mean[i], self.f_outer[i],
+                       self.t_start_s[i], self.t_end_s[i], self.n_samples[i],
+                       [self.labels[j] for j in i] if self.labels else [])
+
 
 def mounting_matrix(mounting=None) -> np.ndarray:
     """P (r = P t) from a station Mounting (or its imu_axes_at_zero); None: x N, y E, z D."""
