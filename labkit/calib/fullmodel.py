@@ -365,15 +365,37 @@ def white_sigmas(mom: Moments, arw_dps_rthz=4.5 / 60.0, vrw_mps_rthz=1.0 / 60.0)
     return dens / np.sqrt(d)
 
 
+def _weighted_design(orientations_deg, rates_dps, groups, dwell_s, site, mounting, arw, vrw):
+    mom = design_moments(orientations_deg, rates_dps, dwell_s, site, mounting)
+    idx = param_index(groups)
+    return idx, jacobian(np.zeros(N_PARAMS), mom, idx) / white_sigmas(mom, arw, vrw).reshape(-1, 1)
+
+
 def design_condition(orientations_deg, rates_dps=None, groups=FULL_GROUPS, dwell_s=30.0,
                      site=None, mounting=None, arw_dps_rthz=4.5 / 60.0,
                      vrw_mps_rthz=1.0 / 60.0) -> float:
     """Condition number of the noise-weighted design of the estimated groups, each column scaled
-    to unit norm (inf when a parameter is not observable). At the nominal (error-free) unit."""
-    mom = design_moments(orientations_deg, rates_dps, dwell_s, site, mounting)
-    idx = param_index(groups)
-    j = jacobian(np.zeros(N_PARAMS), mom, idx) / white_sigmas(mom, arw_dps_rthz,
-                                                               vrw_mps_rthz).reshape(-1, 1)
+    to unit norm (inf when a parameter is not observable), at the nominal (error-free) unit.
+
+    Scale-free: it says how well the parameters are told apart, not how well each is known
+    (a column seen only through the earth rate is as good as any once normalised); design_sigmas
+    gives the latter."""
+    _, j = _weighted_design(orientations_deg, rates_dps, groups, dwell_s, site, mounting,
+                            arw_dps_rthz, vrw_mps_rthz)
     j = j / np.linalg.norm(j, axis=0)
     s = np.linalg.svd(j, compute_uv=False)
     return float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+
+
+def design_sigmas(orientations_deg, rates_dps=None, groups=FULL_GROUPS, dwell_s=30.0,
+                  site=None, mounting=None, arw_dps_rthz=4.5 / 60.0,
+                  vrw_mps_rthz=1.0 / 60.0) -> np.ndarray:
+    """Predicted 1-sigma (SI, all N_PARAMS; 0 where not estimated) from white noise alone: the
+    Cramer-Rao bound of the design at the given densities (bias instability adds to it)."""
+    idx, j = _weighted_design(orientations_deg, rates_dps, groups, dwell_s, site, mounting,
+                              arw_dps_rthz, vrw_mps_rthz)
+    scale = np.linalg.norm(j, axis=0)
+    js = j / scale
+    out = np.zeros(N_PARAMS)
+    out[idx] = np.sqrt(np.diag(np.linalg.pinv(js.T @ js))) / scale
+    return out
