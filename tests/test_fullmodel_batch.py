@@ -73,3 +73,15 @@ def test_json_keeps_the_bias_keys_of_the_single_position_result():
     assert d["gyro_scale_factor"]["unit"] == "ppm" and d["gyro_scale_factor"]["estimated"]
     c = np.array(d["correlation"]["matrix"])
     assert c.shape == (fm.N_PARAMS, fm.N_PARAMS) and np.allclose(np.diag(c), 1.0)
+
+
+def test_gauss_markov_allan_deviation_has_the_bias_instability_shape():
+    # AVAR(T) = (Var m1 + Var m2 - 2 Cov(m1, m2)) / 2 for adjacent means: white-like (1/sqrt(T))
+    # well below tau, a peak of 0.62 sigma near 1.9 tau, falling as 1/sqrt(T) again far above.
+    tau = 100.0
+    adev = lambda T: np.sqrt(np.subtract(*batch.gm_covariance([0, T], [T, 2 * T], 1.0, tau)[0]))  # noqa: E731
+    ts = np.geomspace(1, 5000, 400)
+    a = np.array([adev(t) for t in ts])
+    assert a.max() == pytest.approx(0.617, abs=0.005)
+    assert ts[a.argmax()] / tau == pytest.approx(1.9, abs=0.1)
+    assert adev(40000.0) / adev(10000.0) == pytest.approx(0.5, abs=0.01)

@@ -5,7 +5,7 @@ Noise of a segment mean, per channel (independent between channels):
           length of consecutive block means, after removing the nominal model's prediction);
   bias instability: a first-order Gauss-Markov process (sigma, tau) averaged over each segment,
           correlated between segments: Cov_ij = sigma^2 / (T_i T_j) * int_i int_j exp(-|t-s|/tau).
-          Its Allan deviation flattens at about 0.66 sigma near tau: the bias-instability floor.
+          Its Allan deviation peaks at 0.62 sigma at 1.9 tau: the bias-instability floor.
 The estimate minimises r^T Sigma^-1 r by Gauss-Newton (the model is close to linear); its
 covariance is (J^T Sigma^-1 J)^-1, which for this Gaussian model is also the Cramer-Rao bound on
 segment means.
