@@ -1,4 +1,4 @@
-# Six-position static calibration of the accelerometers (and gyro biases).
+# Six-position static calibration of the accelerometers (and the gyro biases and g-sensitivity).
 # Check it first:   labkit check procedures/six_position.yaml
 # Labels name the IMU-frame direction that points up: up_px = +x up, up_mz = -z up (z down).
 # Before starting: IMU at the centre of the inner axis, x North, y East, z Down at (0, 0, 0).
@@ -6,7 +6,7 @@ name: six_position
 description: >
   Six-position static test (IEEE Std 1293 style): each IMU axis up and then down, using the
   middle and inner axes, 90 s per position at 133 Hz. Gives the accelerometer biases, scale
-  factors, non-orthogonality, the mounting tilt and the quadratic terms, and the gyro biases.
+  factors, non-orthogonality, the mounting tilt and the quadratic terms, and the gyro biases and g-sensitivity.
 steps:
   # Close the interlocks of all three axes: the table now holds where it is.
   - servo: on

@@ -146,7 +146,7 @@ def report(name, idx, rows, duration_s):
            "agree_fraction": float(np.mean(agree < 1))}
     zs_ok = 0.8 <= res["z_std_range"][0] and res["z_std_range"][1] <= 1.25
     print(f"z-score std in [0.8, 1.25] for every parameter: {verdict(zs_ok)} "
-          f"({res['z_std_range'][0]:.2f} .. {res['z_std_range'][1]:.2f})")
+          f"({res['z_std_range'][0]:.3f} .. {res['z_std_range'][1]:.3f})")
     print(f"|z mean| < 0.3 for every parameter: {verdict(res['z_mean_max_abs'] < 0.3)} "
           f"(max {res['z_mean_max_abs']:.2f})")
     print(f"batch sigma <= 1.2 x Cramer-Rao bound: {verdict(res['sigma_over_crb_max'] <= 1.2)} "
