@@ -6,7 +6,8 @@ name: six_position
 description: >
   Six-position static test (IEEE Std 1293 style): each IMU axis up and then down, using the
   middle and inner axes, 90 s per position at 133 Hz. Gives the accelerometer biases, scale
-  factors, non-orthogonality, the mounting tilt and the quadratic terms, and the gyro biases and g-sensitivity.
+  factors, non-orthogonality, the mounting tilt and the quadratic terms, and the gyro biases
+  and g-sensitivity.
 steps:
   # Close the interlocks of all three axes: the table now holds where it is.
   - servo: on
