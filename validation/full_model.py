@@ -12,7 +12,12 @@ std), the batch sigma against the Cramer-Rao bound of the same design (1 s block
 the batch/filter agreement, and the goals of docs/calibration.md with PASS or FAIL and the
 numbers. The last line is JSON.
 
-    python validation/full_model.py [--units 100] [--procedures full_cal,...] [--seed 1]
+    python validation/full_model.py [--units 300] [--filter-units 50] [--crb-units 20]
+                                    [--procedures full_cal,...] [--seed 1]
+
+300 units make the sampling sd of a z mean 0.058 and of a z std 0.041, so the goals' bounds
+(|mean| < 0.3, std in [0.8, 1.25]) sit 5 sd away from a correct estimator; the filter and the
+bound are costlier and are computed on the first units only.
 """
 from __future__ import annotations
 
@@ -96,20 +101,23 @@ def single_position(unit, label="up_mz"):
     return calibrate(one).accel_bias_mps2
 
 
-def run_unit(name, plan, pieces, rng, seed):
+def run_unit(name, plan, pieces, rng, seed, with_filter=True, with_crb=True):
     model, mount = random_unit(rng)
     unit = simulate(pieces, model, seed=seed, mount_misalignment_rad=mount)
     groups = GROUPS[name]
     truth = fm.truth_params(unit.truth, mount)
     b = batch.fit(unit.data, groups, NOISE)
-    f = fullmodel_filter.fit(unit.data, groups, NOISE)
-    psd, cfg = true_noise(unit.truth)
-    crb = np.sqrt(np.diag(batch.cramer_rao(truth, unit.data, groups, psd, cfg)))
     idx = b.estimated
-    out = {"z_batch": (b.params - truth)[idx] / b.sigmas()[idx],
-           "z_filter": (f.params - truth)[idx] / f.sigmas()[idx],
-           "agree": np.abs(b.params - f.params)[idx] / np.hypot(b.sigmas()[idx], f.sigmas()[idx]),
-           "sigma": b.sigmas()[idx], "crb": crb, "cond": b.condition}
+    out = {"z_batch": (b.params - truth)[idx] / b.sigmas()[idx], "sigma": b.sigmas()[idx],
+           "cond": b.condition}
+    if with_filter:
+        f = fullmodel_filter.fit(unit.data, groups, NOISE)
+        out["z_filter"] = (f.params - truth)[idx] / f.sigmas()[idx]
+        out["agree"] = (np.abs(b.params - f.params)[idx]
+                        / np.hypot(b.sigmas()[idx], f.sigmas()[idx]))
+    if with_crb:
+        psd, cfg = true_noise(unit.truth)
+        out["crb"] = np.sqrt(np.diag(batch.cramer_rao(truth, unit.data, groups, psd, cfg)))
     if any(s.label == "up_mz" for s in unit.data.segments):
         out["single_err"] = single_position(unit)[:2] - truth[fm.group_slice("accel_bias")][:2]
         out["full_err"] = (b.params - truth)[fm.group_slice("accel_bias")][:2]
@@ -123,23 +131,24 @@ def verdict(ok):
 
 def report(name, idx, rows, duration_s):
     z = np.array([r["z_batch"] for r in rows])
-    zf = np.array([r["z_filter"] for r in rows])
-    ratio = np.mean([r["sigma"] / r["crb"] for r in rows], axis=0)
-    agree = np.array([r["agree"] for r in rows])
+    zf = np.array([r["z_filter"] for r in rows if "z_filter" in r])
+    ratio = np.mean([r["sigma"] / r["crb"] for r in rows if "crb" in r], axis=0)
+    agree = np.array([r["agree"] for r in rows if "agree" in r])
     sig = np.mean([r["sigma"] for r in rows], axis=0)
     names = [fm.NAMES[i] for i in idx]
-    print(f"\n=== {name}: {len(rows)} units, {duration_s / 60:.1f} min of table time, "
+    print(f"\n=== {name}: {len(rows)} units (filter on {len(zf)}, Cramer-Rao bound on "
+          f"{sum('crb' in r for r in rows)}), {duration_s / 60:.1f} min of table time, "
           f"{len(idx)} parameters, design condition {np.mean([r['cond'] for r in rows]):.1f}")
     print(f"{'parameter':<22}{'z mean':>8}{'z std':>7}{'zf std':>7}{'sigma (user)':>16}"
           f"{'CRB (user)':>14}{'sig/CRB':>8}{'agree<1':>8}")
     from labkit.calib.fullmodel_result import USER_UNITS
     for j, n in enumerate(names):
         k, unit, _ = USER_UNITS[n.split(".")[0]]
-        crb = np.mean([r["crb"][j] for r in rows])
+        crb = np.mean([r["crb"][j] for r in rows if "crb" in r])
         print(f"{n:<22}{z[:, j].mean():>+8.2f}{z[:, j].std():>7.2f}{zf[:, j].std():>7.2f}"
               f"{sig[j] * k:>11.4g} {unit:<5}{crb * k:>9.4g}{'':5}{ratio[j]:>8.3f}"
               f"{np.mean(agree[:, j] < 1):>8.0%}")
-    res = {"units": len(rows), "parameters": len(idx),
+    res = {"units": len(rows), "filter_units": len(zf), "parameters": len(idx),
            "z_std_range": [float(z.std(0).min()), float(z.std(0).max())],
            "z_mean_max_abs": float(np.abs(z.mean(0)).max()),
            "sigma_over_crb_max": float(ratio.max()),
@@ -179,7 +188,10 @@ def report(name, idx, rows, duration_s):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--units", type=int, default=100)
+    ap.add_argument("--units", type=int, default=300, help="units per procedure (batch z-scores)")
+    ap.add_argument("--filter-units", type=int, default=50, help="of which also run the filter")
+    ap.add_argument("--crb-units", type=int, default=20,
+                    help="of which also compute the Cramer-Rao bound")
     ap.add_argument("--procedures", default="full_cal,six_position,multi_position,rate_transfer")
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)
@@ -191,7 +203,8 @@ def main(argv=None):
         rng = np.random.default_rng([a.seed, len(name)])
         rows, idx = [], None
         for u in range(a.units):
-            idx, row = run_unit(name, plan, pieces, rng, seed=[a.seed, u, len(name)])
+            idx, row = run_unit(name, plan, pieces, rng, seed=[a.seed, u, len(name)],
+                                with_filter=u < a.filter_units, with_crb=u < a.crb_units)
             rows.append(row)
         summary[name] = report(name, idx, rows, plan.total_duration_s)
         sys.stdout.flush()
