@@ -20,3 +20,15 @@ def test_filter_agrees_with_batch_within_a_fraction_of_a_sigma():
     assert np.allclose(f.sigmas()[idx] / b.sigmas()[idx], 1.0, atol=0.05)
     truth = fm.truth_params(u.truth, MOUNT_RAD)
     assert np.abs((f.params - truth)[idx] / f.sigmas()[idx]).max() < 4.5
+
+
+def test_without_bias_instability_the_filter_has_no_wander_states_and_still_agrees():
+    u = unit(ImuErrorModel.white_only(), seed=22)
+    noise = batch.NoiseConfig(0.0, 0.0)
+    b = batch.fit(u.data, noise=noise)
+    f = fullmodel_filter.fit(u.data, noise=noise)
+    idx = b.estimated
+    # white noise only: block means and segment means carry the same information, so the two
+    # estimates differ by the prior and linearisation alone
+    assert (np.abs(f.params - b.params)[idx] / b.sigmas()[idx]).max() < 0.1
+    assert np.allclose(f.sigmas()[idx] / b.sigmas()[idx], 1.0, atol=0.02)
