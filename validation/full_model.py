@@ -139,14 +139,14 @@ def report(name, idx, rows, duration_s):
     print(f"\n=== {name}: {len(rows)} units (filter on {len(zf)}, Cramer-Rao bound on "
           f"{sum('crb' in r for r in rows)}), {duration_s / 60:.1f} min of table time, "
           f"{len(idx)} parameters, design condition {np.mean([r['cond'] for r in rows]):.1f}")
-    print(f"{'parameter':<22}{'z mean':>8}{'z std':>7}{'zf std':>7}{'sigma (user)':>16}"
-          f"{'CRB (user)':>14}{'sig/CRB':>8}{'agree<1':>8}")
+    print(f"{'parameter':<22}{'z mean':>8}{'z std':>7}{'zf std':>7}{'sigma':>12}{'CRB':>12}  "
+          f"{'unit':<17}{'sig/CRB':>8}{'agree<1':>8}")
     from labkit.calib.fullmodel_result import USER_UNITS
     for j, n in enumerate(names):
         k, unit, _ = USER_UNITS[n.split(".")[0]]
         crb = np.mean([r["crb"][j] for r in rows if "crb" in r])
         print(f"{n:<22}{z[:, j].mean():>+8.2f}{z[:, j].std():>7.2f}{zf[:, j].std():>7.2f}"
-              f"{sig[j] * k:>11.4g} {unit:<5}{crb * k:>9.4g}{'':5}{ratio[j]:>8.3f}"
+              f"{sig[j] * k:>12.4g}{crb * k:>12.4g}  {unit:<17}{ratio[j]:>8.3f}"
               f"{np.mean(agree[:, j] < 1):>8.0%}")
     res = {"units": len(rows), "filter_units": len(zf), "parameters": len(idx),
            "z_std_range": [float(z.std(0).min()), float(z.std(0).max())],
