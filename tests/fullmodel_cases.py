@@ -3,8 +3,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
-
 from labkit.calib.fullmodel_synth import simulate, static_pieces
 from labkit.sim.imu_errors import ImuErrorModel
 

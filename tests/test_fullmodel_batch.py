@@ -15,7 +15,7 @@ def test_noiseless_record_gives_the_parameters_exactly():
     psd = np.full(6, 1e-6)                     # any positive weights: the data fit exactly
     r = batch.fit(u.data, fm.FULL_GROUPS, batch.NoiseConfig(0.0, 0.0), psd=psd)
     truth = fm.truth_params(u.truth, MOUNT_RAD)
-    assert np.abs(r.params - truth).max() / 1.0 < 1e-10
+    assert np.abs(r.params - truth).max() < 1e-10
     assert np.all(np.abs(r.params - truth) < 1e-8 * fm.TYPICAL)
     assert r.chi2 < 1e-12
 
@@ -39,7 +39,8 @@ def test_noisy_records_over_seeds_are_within_their_sigmas():
 def test_white_noise_is_measured_from_the_data():
     u = unit(ImuErrorModel(), seed=5)
     q = batch.white_psd(u.data)
-    want = np.array([u.truth["vrw_mps_rthz"] ** 2] * 3 + [np.radians(u.truth["arw_dps_rthz"]) ** 2] * 3)
+    want = np.array([u.truth["vrw_mps_rthz"] ** 2] * 3
+                    + [np.radians(u.truth["arw_dps_rthz"]) ** 2] * 3)
     # ~480 block differences per channel: the variance estimate has a relative sd of
     # sqrt(2 / 480) = 6.5 %; the 75/25 Hz output low-pass lowers 1 s block means by < 2 %.
     assert q / want == pytest.approx(np.ones(6), abs=0.2)
@@ -79,7 +80,9 @@ def test_gauss_markov_allan_deviation_has_the_bias_instability_shape():
     # AVAR(T) = (Var m1 + Var m2 - 2 Cov(m1, m2)) / 2 for adjacent means: white-like (1/sqrt(T))
     # well below tau, a peak of 0.62 sigma near 1.9 tau, falling as 1/sqrt(T) again far above.
     tau = 100.0
-    adev = lambda T: np.sqrt(np.subtract(*batch.gm_covariance([0, T], [T, 2 * T], 1.0, tau)[0]))  # noqa: E731
+    def adev(T):
+        return np.sqrt(np.subtract(*batch.gm_covariance([0, T], [T, 2 * T], 1.0, tau)[0]))
+
     ts = np.geomspace(1, 5000, 400)
     a = np.array([adev(t) for t in ts])
     assert a.max() == pytest.approx(0.617, abs=0.005)

@@ -47,4 +47,5 @@ def test_input_beyond_the_quadratic_turning_point_is_refused():
     p = np.zeros(fm.N_PARAMS)
     p[fm.group_slice("accel_quad")] = (-0.01, 0, 0)              # turning point at 25 m/s^2 out
     with pytest.raises(fm.FullModelError, match="turning point"):
-        compensate(SimpleNamespace(accel_mps2=np.array([[30.0, 0, 0]]), rate_dps=np.zeros((1, 3))), p)
+        compensate(SimpleNamespace(accel_mps2=np.array([[30.0, 0, 0]]),
+                                   rate_dps=np.zeros((1, 3))), p)

@@ -70,8 +70,8 @@ def test_quadratic_and_bias_differ_in_up_down_and_horizontal_positions():
 def test_reference_inputs_equal_the_simulated_world():
     t = np.linspace(0.0, 3.0, 50)
     for angles, rate in (((10, 20, 30), 0.0), ((0, 90, 0), 150.0), ((-40, -45, 170), -50.0)):
-        world = World(gimbals={"outer": HeldGimbal(angles[0], rate), "middle": HeldGimbal(angles[1]),
-                               "inner": HeldGimbal(angles[2])})
+        world = World(gimbals={"outer": HeldGimbal(angles[0], rate),
+                               "middle": HeldGimbal(angles[1]), "inner": HeldGimbal(angles[2])})
         w_ref, f_ref = world.imu_inputs(t)
         w, f = fm.reference_inputs(t, angles, rate, 0.0, LABSIM)
         assert np.abs(w - w_ref).max() < 1e-15 and np.abs(f - f_ref).max() < 1e-12
@@ -97,9 +97,9 @@ def test_params_from_matrices_round_trips():
     rng = np.random.default_rng(3)
     p = rng.normal(0, 1, fm.N_PARAMS) * fm.TYPICAL
     p[fm.group_slice("gyro_gsens")] = 0
-    q = fm.params_from_matrices(fm.accel_matrix(p), fm.gyro_matrix(p), p[fm.group_slice("accel_quad")],
-                                p[fm.group_slice("gyro_quad")], p[fm.group_slice("accel_bias")],
-                                p[fm.group_slice("gyro_bias")])
+    g = lambda name: p[fm.group_slice(name)]                      # noqa: E731
+    q = fm.params_from_matrices(fm.accel_matrix(p), fm.gyro_matrix(p), g("accel_quad"),
+                                g("gyro_quad"), g("accel_bias"), g("gyro_bias"))
     assert q == pytest.approx(p, abs=1e-14)
 
 

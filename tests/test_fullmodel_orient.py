@@ -59,7 +59,8 @@ def test_gimbal_lock_takes_outer_zero_and_euler_round_trips():
         assert euler_from_dcm(c).as_tuple() == pytest.approx(ang, abs=1e-9)
     lock = euler_from_dcm(imu_axes_ned((30.0, 90.0, 50.0)))
     assert lock.outer_deg == 0.0 and lock.middle_deg == 90.0
-    assert imu_axes_ned(lock.as_tuple()) == pytest.approx(imu_axes_ned((30.0, 90.0, 50.0)), abs=1e-12)
+    want = imu_axes_ned((30.0, 90.0, 50.0))
+    assert imu_axes_ned(lock.as_tuple()) == pytest.approx(want, abs=1e-12)
 
 
 def test_up_vector_orientations():
@@ -67,7 +68,8 @@ def test_up_vector_orientations():
         a = up_angles(v)
         up_in_imu = -imu_axes_ned(a.as_tuple())[:, 2]
         assert a.outer_deg == 0.0
-        assert up_in_imu == pytest.approx(np.array(v) / np.linalg.norm(v), abs=1e-9)  # 1e-9 deg kept
+        # angles are kept to 1e-9 deg
+        assert up_in_imu == pytest.approx(np.array(v) / np.linalg.norm(v), abs=1e-9)
 
 
 @pytest.mark.parametrize("spec, field", [({"w": "up"}, "w"), ({"x": "sky"}, "x"), ({}, ""),

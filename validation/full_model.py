@@ -85,7 +85,8 @@ def random_unit(rng):
 
 
 def true_noise(truth):
-    psd = np.array([truth["vrw_mps_rthz"] ** 2] * 3 + [math.radians(truth["arw_dps_rthz"]) ** 2] * 3)
+    psd = np.array([truth["vrw_mps_rthz"] ** 2] * 3
+                   + [math.radians(truth["arw_dps_rthz"]) ** 2] * 3)
     cfg = batch.NoiseConfig(truth["bias_instability_accel_mps2"],
                             truth["bias_instability_gyro_dps"], truth["bias_corr_time_s"])
     return psd, cfg

@@ -343,7 +343,8 @@ def design_moments(orientations_deg, rates_dps=None, dwell_s=30.0, site=None, mo
     site = site or LABSIM
     ori = np.atleast_2d(np.asarray(orientations_deg, float))
     n = len(ori)
-    rates = np.zeros(n) if rates_dps is None else np.broadcast_to(np.asarray(rates_dps, float), (n,))
+    rates = np.zeros(n) if rates_dps is None else np.broadcast_to(np.asarray(rates_dps, float),
+                                                                  (n,))
     dwell = np.broadcast_to(np.asarray(dwell_s, float), (n,))
     p = mounting_matrix(mounting)
     rows = []
