@@ -7,7 +7,7 @@ description: >
   Eighteen static orientations: each IMU axis up and down, and the twelve bisectors of two
   axes up (each axis then at 45 deg), 40 s each at 133 Hz. Three gravity levels per axis
   (0, 0.71 g, 1 g, both signs) separate bias, scale factor and the quadratic term;
-  labkit.calib.fullmodel.design_condition prints how well conditioned the design is.
+  labkit.calib.fullmodel.design_condition gives the condition number of the design (2.4).
 steps:
   # Close the interlocks of all three axes: the table now holds where it is.
   - servo: on
