@@ -163,14 +163,12 @@ def plan_records(plan) -> list[PlannedRecord]:
     for s in plan.steps:
         if s.kind == "record":
             ref = s.reference
-            rates = ref["rate_dps"]
-            if rates.get("middle") or rates.get("inner"):
-                raise LabkitError(f"record {s.params['label']!r}: only the outer axis may turn")
-            att = ref["attitude_deg"]
-            out.append(PlannedRecord(s.params["label"], t, s.expected_duration_s,
-                                     (att["outer"], att["middle"], att["inner"]),
-                                     float(rates.get("outer", 0.0))))
-        t += s.expected_duration_s
+            outer, middle, inner = ref.rate_dps
+            if middle or inner:
+                raise LabkitError(f"record {s.label!r}: only the outer axis may turn")
+            out.append(PlannedRecord(s.label, t, s.expected_s, tuple(ref.attitude_deg),
+                                     float(outer)))
+        t += s.expected_s
     return out
 
 
