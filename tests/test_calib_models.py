@@ -10,7 +10,7 @@ from labkit.calib.data import CalibInput, Segment
 from labkit.calib.filter import FilterConfig, calibrate
 from labkit.calib.synth import make_session
 from labkit.core.errors import ConfigError, LabkitError
-from labkit.nav import earth
+from labkit.core import earth
 
 
 def test_appendix_a_values_are_the_stated_sigmas():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from labkit.calib.synth import make_session, random_biases
-from labkit.nav import earth
+from labkit.core import earth
 
 
 def test_static_record_has_the_injected_biases_and_noise_density():

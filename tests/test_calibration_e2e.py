@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import PROCEDURES, run_labkit
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.session.store import SessionStore
 from labkit.sim.imu_errors import ImuErrorModel, ImuTurnOn, constant_offsets
 

@@ -7,7 +7,7 @@ import pytest
 from labkit.calib import fullmodel as fm
 from labkit.core.errors import LabkitError
 from labkit.core.site import LABSIM
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.sim.imu_errors import ImuErrorModel, SensorProcess
 from labkit.sim.world import HeldGimbal, World
 

@@ -8,7 +8,7 @@ import pytest
 from labkit.core.errors import LinkLost
 from labkit.instruments.imu400 import Imu400
 from labkit.instruments.imu400_codec import PACKET_LEN, decode_buffer, unwrap_counter
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.instruments.imu400_codec import ClockModel
 from labkit.procedure.acquisition import ClockPairs
 from labkit.sim.imu400 import ImuFaults, ImuSimulator

@@ -10,7 +10,7 @@ import serial
 
 from labkit.instruments.imu400_codec import (PACKET_LEN, ImuUnit, decode_buffer, fit_clock_model,
                                              unwrap_counter)
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.core.clock import SimClock
 from labkit.sim.imu400 import ImuSimulator
 from labkit.sim.imu_errors import ImuErrorModel, SensorProcess

@@ -5,7 +5,7 @@ import pytest
 
 from labkit.instruments.acutrol import Acl3000
 from labkit.instruments.imu400 import Imu400
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.sim.acutrol import TableSimulator
 from labkit.core.clock import SimClock
 from labkit.sim.imu400 import ImuSimulator

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from labkit.core.errors import LabkitError
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.nav.alignment import bias_priors, heading_from_gps, level
 from labkit.nav.field import field_data_from_scenario
 from labkit.nav.loose import NavOptions, navigate

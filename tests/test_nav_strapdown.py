@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 
 from labkit.core.angles import wrap_rad
 from labkit.nav import kernels
-from labkit.nav import earth, strapdown
+from labkit.core import earth
+from labkit.nav import strapdown
 from labkit.core.site import LABSIM
 from labkit.sim.world import HeldGimbal, World
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from labkit.core.errors import ConfigError
-from labkit.nav import earth, kernels, strapdown
+from labkit.core import earth
+from labkit.nav import kernels, strapdown
 from labkit.sim.imu400 import ImuSimulator
 from labkit.sim.scenario import load_scenario
 from labkit.sim.vehicle import VehicleWorld

@@ -18,7 +18,8 @@ from labkit.calib.models import (CIRCULAR, P0_APPENDIX_A, R_APPENDIX_A, CalibInp
 from labkit.calib.result import NAV_KEYS, CalibResult
 from labkit.core.angles import wrap_rad
 from labkit.core.errors import ConfigError
-from labkit.nav import earth, strapdown
+from labkit.core import earth
+from labkit.nav import strapdown
 
 _FAILURES = {
     kernels.FAIL_PREDICT_CHOL: "covariance is not positive definite (Cholesky of (n+kappa) P"

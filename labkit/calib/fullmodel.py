@@ -24,7 +24,7 @@ import numpy as np
 
 from labkit.calib.data import CalibInput
 from labkit.core.errors import LabkitError
-from labkit.nav import earth
+from labkit.core import earth
 
 GROUPS = {  # name -> (count, SI unit, labels of the components)
     "accel_bias": (3, "m/s^2", ("x", "y", "z")),

@@ -262,14 +262,17 @@ class Imu400:
                 deadline = None              # polled: the poller times each unanswered G
             try:
                 with clock.waiting(deadline):
-                    data = self._recv(ser.in_waiting or 1)
+                    data = ser.read(ser.in_waiting or 1)
                     if data and ser.in_waiting:
-                        data += self._recv(ser.in_waiting)
+                        data += ser.read(ser.in_waiting)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return
+            # Told only now, busy again: in virtual time the clock must not move on between
+            # these bytes arriving and their being stamped and handed on.
             now, t_utc = clock.now(), time.time()
             if data:
+                clock.note_io("imu", rx=len(data))
                 last_rx = now
                 self._unanswered_since = None
                 samples = self._decoder.feed(data)

@@ -21,7 +21,7 @@ import numpy as np
 
 from labkit.core.angles import wrap_rad
 from labkit.core.errors import LabkitError
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.sim.vehicle import lever_arm_offset
 
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import int64, njit
 
-from labkit.nav import earth
+from labkit.core import earth
 
 # Floating-point contraction (a*b + c -> one FMA) only: no reassociation, NaN/inf kept.
 FM = {"contract"}

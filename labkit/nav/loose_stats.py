@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 from labkit.core.jsonconv import to_jsonable
-from labkit.nav import earth, strapdown
+from labkit.core import earth
+from labkit.nav import strapdown
 
 SETTLE_FACTOR = 1.5        # sigma has settled once back within this factor of its pre-gap level
 MIN_GAP_S = 2.0            # shorter runs without a position update are not outages

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from labkit.core.angles import wrap_rad
-from labkit.nav import earth
+from labkit.core import earth
+from labkit.core.earth import euler_rate_matrix, transport_rate_ned_rps  # noqa: F401
 
 LAT, LON, H, VN, VE, VD, ROLL, PITCH, YAW = range(9)
 N_NAV = 9
@@ -23,27 +24,6 @@ STATE_NAMES = ("lat", "lon", "h", "v_n", "v_e", "v_d", "roll", "pitch", "yaw",
                "b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
 
 
-def transport_rate_ned_rps(lat_rad, h_m, v_ned_mps):
-    """w_en^n = [V_E/(R_N+h), -V_N/(R_M+h), -V_E tan(phi)/(R_N+h)]."""
-    r_m, r_n = earth.radii_m(lat_rad)
-    vn, ve = v_ned_mps[..., 0], v_ned_mps[..., 1]
-    return np.stack([ve / (r_n + h_m), -vn / (r_m + h_m),
-                     -ve * np.tan(lat_rad) / (r_n + h_m)], axis=-1)
-
-
-def euler_rate_matrix(roll_rad, pitch_rad):
-    """E with [roll', pitch', yaw'] = E w_nb^b for the 3-2-1 (yaw, pitch, roll) sequence."""
-    sr, cr = np.sin(roll_rad), np.cos(roll_rad)
-    tp, cp = np.tan(pitch_rad), np.cos(pitch_rad)
-    e = np.zeros(np.broadcast(sr, tp).shape + (3, 3))
-    e[..., 0, 0] = 1.0
-    e[..., 0, 1] = sr * tp
-    e[..., 0, 2] = cr * tp
-    e[..., 1, 1] = cr
-    e[..., 1, 2] = -sr
-    e[..., 2, 1] = sr / cp
-    e[..., 2, 2] = cr / cp
-    return e
 
 
 def nav_derivative(x, gyro_rps, accel_mps2):

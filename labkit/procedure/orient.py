@@ -20,7 +20,7 @@ import numpy as np
 
 from labkit.calib.fullmodel import mounting_matrix
 from labkit.core.errors import LabkitError
-from labkit.nav import earth
+from labkit.core import earth
 
 DIRECTIONS = {"north": (1.0, 0.0, 0.0), "east": (0.0, 1.0, 0.0), "down": (0.0, 0.0, 1.0),
               "south": (-1.0, 0.0, 0.0), "west": (0.0, -1.0, 0.0), "up": (0.0, 0.0, -1.0)}

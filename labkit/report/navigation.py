@@ -14,7 +14,7 @@ import jinja2
 import numpy as np
 
 from labkit.core.jsonconv import to_jsonable
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.nav.loose_stats import segment_stats
 from labkit.report.html import TEMPLATES, num, pct
 from labkit.report.plots import _fig, save

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-from labkit.nav import earth
+from labkit.core import earth
 from labkit.sim.gps_truth import GpsFixTruth
 
 GRID_S = 0.1

@@ -9,7 +9,7 @@ the along-track acceleration is continuous too.
 
 The plan (north, east) metres map to geodetic through the start point's radii; the true velocity
 and acceleration are then the exact time derivatives of that geodetic track, and the specific
-force and body rate are the mechanization of labkit.nav.strapdown solved for its inputs. The car
+force and body rate are the NED mechanization (labkit.nav.strapdown) solved for its inputs. The car
 body has no roll; its pitch follows the road grade; the IMU case sits on the body with a fixed
 mount rotation. `VehicleWorld` duck-types labkit.sim.world.World for the IMU simulator
 (`clock`, `site`, `imu_inputs`).
@@ -24,8 +24,8 @@ from scipy.interpolate import BPoly
 
 from labkit.core.clock import Clock, SimClock
 from labkit.core.site import Site
-from labkit.nav import earth
-from labkit.nav.strapdown import euler_rate_matrix, transport_rate_ned_rps
+from labkit.core import earth
+from labkit.core.earth import euler_rate_matrix, transport_rate_ned_rps
 from labkit.sim.scenario import Motion, Road, Scenario
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)

@@ -13,7 +13,7 @@ import numpy as np
 from labkit.core.axes import AXES
 from labkit.core.clock import Clock, SimClock
 from labkit.core.site import LABSIM, Site
-from labkit.nav import earth
+from labkit.core import earth
 
 
 class Gimbal(Protocol):

@@ -1,4 +1,5 @@
-"""WGS-84 Earth model used by both the simulator and the filter.
+"""WGS-84 Earth model: gravity, radii and Earth rate, the one definition the simulators and every
+filter use.
 
 Angles in radians, lengths in metres, everything vectorised over numpy arrays.
 """
@@ -51,3 +52,26 @@ def dcm_ned_to_body(roll_rad, pitch_rad, yaw_rad):
     c[..., 2, 1] = cr * sp * sy - sr * cy
     c[..., 2, 2] = cr * cp
     return c
+
+
+def transport_rate_ned_rps(lat_rad, h_m, v_ned_mps):
+    """w_en^n = [V_E/(R_N+h), -V_N/(R_M+h), -V_E tan(phi)/(R_N+h)]."""
+    r_m, r_n = radii_m(lat_rad)
+    vn, ve = v_ned_mps[..., 0], v_ned_mps[..., 1]
+    return np.stack([ve / (r_n + h_m), -vn / (r_m + h_m),
+                     -ve * np.tan(lat_rad) / (r_n + h_m)], axis=-1)
+
+
+def euler_rate_matrix(roll_rad, pitch_rad):
+    """E with [roll', pitch', yaw'] = E w_nb^b for the 3-2-1 (yaw, pitch, roll) sequence."""
+    sr, cr = np.sin(roll_rad), np.cos(roll_rad)
+    tp, cp = np.tan(pitch_rad), np.cos(pitch_rad)
+    e = np.zeros(np.broadcast(sr, tp).shape + (3, 3))
+    e[..., 0, 0] = 1.0
+    e[..., 0, 1] = sr * tp
+    e[..., 0, 2] = cr * tp
+    e[..., 1, 1] = cr
+    e[..., 1, 2] = -sr
+    e[..., 2, 1] = sr / cp
+    e[..., 2, 2] = cr / cp
+    return e

@@ -1,0 +1,78 @@
+"""The floors stand the right way up: a package imports only from the floors below it.
+
+core -> instruments -> sim -> session -> nav -> calib -> procedure -> report -> registry, with the
+command line and the test doubles on top. sim and instruments meet only through the codecs (the
+pure encoders a simulator needs to speak the protocol); core imports nothing of labkit outside
+itself. Read from the source (ast), so an import hidden in a function counts too.
+"""
+import ast
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "labkit"
+FLOORS = ["core", "instruments", "sim", "session", "nav", "calib", "procedure", "report",
+          "registry"]
+TOP = {"cli", "ui", "testing", "fleet", "__main__"}
+GROUND = "__init__"          # labkit/__init__.py: the version string, importing nothing
+CODECS = {"labkit.instruments.imu400_codec", "labkit.instruments.nmea_codec",
+          "labkit.instruments.gps_fix", "labkit.instruments.protocols"}
+
+
+def _modules():
+    for p in sorted(ROOT.rglob("*.py")):
+        parts = p.relative_to(ROOT.parent).with_suffix("").parts
+        yield ".".join(parts), p
+
+
+def _imports(path: pathlib.Path):
+    """Every labkit module a file imports (a `from labkit.x import y` counts labkit.x.y when y
+    is a module, labkit.x otherwise)."""
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("labkit"):
+                    yield a.name
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("labkit"):
+            for a in node.names:
+                sub = f"{node.module}.{a.name}"
+                yield sub if (ROOT.parent / (sub.replace(".", "/") + ".py")).exists() else node.module
+
+
+def _room(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+EDGES = sorted({(m, t) for m, p in _modules() for t in _imports(p) if _room(m) != _room(t)})
+
+
+def test_every_package_is_on_a_floor():
+    rooms = {_room(m) for m, _ in _modules()}
+    assert rooms <= set(FLOORS) | TOP | {GROUND}, rooms - set(FLOORS) - TOP
+    assert not [d for s, d in EDGES if _room(s) == GROUND]
+
+
+@pytest.mark.parametrize("src, dst", EDGES)
+def test_no_import_goes_up_a_floor(src, dst):
+    a, b = _room(src), _room(dst)
+    if a in TOP or b == GROUND:
+        return
+    assert b not in TOP, f"{src} imports {dst}, which sits above every floor"
+    assert FLOORS.index(b) < FLOORS.index(a), f"{src} ({a}) imports {dst} ({b}) from above"
+    if (a, b) == ("sim", "instruments"):
+        assert dst in CODECS, f"{src}: a simulator may use an instrument's codec, not {dst}"
+
+
+def test_core_imports_nothing_above_itself_and_drivers_never_the_simulators():
+    core_out = [(s, d) for s, d in EDGES if _room(s) == "core"]
+    assert core_out == []
+    assert not [(s, d) for s, d in EDGES if _room(s) == "instruments" and _room(d) == "sim"]
+    assert not [(s, d) for s, d in EDGES if _room(s) == "session" and _room(d) == "calib"]
+
+
+def test_the_graph_is_not_empty():
+    """The test reads what it claims to: the engine's known imports are among the edges."""
+    assert ("labkit.procedure.engine", "labkit.procedure.acquisition") not in EDGES   # same room
+    assert ("labkit.procedure.engine", "labkit.core.clock") in EDGES
+    assert ("labkit.sim.imu400", "labkit.instruments.imu400_codec") in EDGES
