@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Iterable
 
 __all__ = ["Exchange", "ProtocolScript", "ScriptedSerial", "ScriptedResourceManager", "StepClock",
-           "tcp_reply", "ok_reply", "VirtualLab"]
+           "tcp_reply", "ok_reply", "VirtualLab", "SimulatedBench"]
 
 
 @dataclass(frozen=True)
@@ -261,7 +261,7 @@ class StepClock:
     def sleep(self, dt_s: float) -> None:
         self.wait(None, dt_s)
 
-    def waiting(self, deadline_s):
+    def waiting(self, deadline_s, wake=None):
         import contextlib
         return contextlib.nullcontext()
 
@@ -287,6 +287,94 @@ class VirtualLab:
     def close(self) -> None:
         self.clock.close()
         self.hub.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class SimulatedBench:
+    """The whole bench in this process, in virtual time: both simulators on the lab's world and
+    the real drivers connected to them (pty and 127.0.0.1 TCP), ready for an Engine. What the
+    engine's unit tests run against: the real code path, in milliseconds of wall time.
+
+        with SimulatedBench(tmp_path) as bench:
+            end = bench.run(plan)
+    """
+
+    def __init__(self, out_dir, *, seed: int = 1, imu_faults=None, table_faults=None,
+                 station=None, table_options: dict | None = None):
+        from labkit.core.station import default_station
+        from labkit.instruments.acutrol import Acl3000
+        from labkit.instruments.imu400 import Imu400
+        from labkit.sim.acutrol import TableSimulator
+        from labkit.sim.imu400 import ImuFaults, ImuSimulator
+
+        self.out_dir = out_dir
+        self.station = station or default_station()
+        self.lab = VirtualLab()
+        self.imu_sim = ImuSimulator(self.lab.world, seed=seed, hub=self.lab.hub,
+                                    faults=imu_faults or ImuFaults())
+        self.table_sim = TableSimulator(self.lab.world, faults=table_faults,
+                                        **(table_options or {}))
+        resource = self.table_sim.start()
+        port = self.imu_sim.start()
+        clock = self.lab.clock
+        self.imu = Imu400(port, clock=clock, link_timeout_s=0.25)
+        self.imu.open()
+        self.table = Acl3000(resource, clock=clock, axes=self.station.axis_configs(),
+                             limit_form=self.station.table.limit_form)
+        self.table.open()
+        self.writer = None
+        self.engine = None
+
+    @property
+    def clock(self):
+        return self.lab.clock
+
+    def received(self) -> list[str]:
+        """Every line the table simulator received, in order."""
+        return [line for _, line in self.table_sim.command_log]
+
+    def commands(self) -> list[str]:
+        """The command lines it received (queries left out)."""
+        return [line for line in self.received() if "?" not in line]
+
+    def make_engine(self, plan, ui=None):
+        from datetime import datetime, timezone
+
+        from labkit.procedure.engine import Engine
+        from labkit.session.writer import SessionWriter
+
+        self.writer = SessionWriter.create(
+            self.out_dir, start_utc=datetime.now(timezone.utc), procedure_name=plan.name,
+            imu_serial=None, mounting_id="bench",
+            metadata={"imu_mode": plan.imu_mode, "nominal_rate_hz": plan.imu_rate_hz,
+                      "simulated": True},
+            procedure_text=plan.procedure_text, station_yaml=self.station.snapshot_yaml())
+        self.engine = Engine(plan, self.imu, self.table, self.writer, self.clock,
+                             t0_s=self.clock.now(), ui=ui)
+        return self.engine
+
+    def run(self, plan, ui=None):
+        engine = self.make_engine(plan, ui)
+        end = engine.run()
+        self.writer.close(end.status.value, end.reason, end.traceback)
+        return end
+
+    def close(self) -> None:
+        for dev in (self.imu, self.table):
+            try:
+                dev.close()
+            except Exception:
+                pass
+        if self.writer is not None and not self.writer.closed:
+            self.writer.close("failed", "bench closed")
+        self.imu_sim.stop()
+        self.table_sim.stop()
+        self.lab.close()
 
     def __enter__(self):
         return self

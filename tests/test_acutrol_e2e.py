@@ -207,11 +207,10 @@ def test_controller_vocabulary_beyond_the_driver():
     assert ask(sim, ":Limit:Vtrip 2,30")[0] == 0                      # below the present rate
     world.clock.sleep(0.5)
     assert ask(sim, ":Int? 2;*STB?") == (0, "Fault;3")
-    assert ask(sim, ":Limit:High 2,10") == (-221, "middle axis rotates continuously: it has no position limits")
+    assert ask(sim, ":Limit:High 2,10;:Limit:High? 2") == (0, "10.000000")   # a fence on a continuous axis
     code, _ = ask(sim, ":Dem:Rate 9,1")
     assert code == -224
     assert ask(sim, "*ESR?") == (0, str(1 << 4)) and ask(sim, "*ESR?") == (0, "0")
-    assert ask(sim, ":Q:Err?")[1] == '-221,"middle axis rotates continuously: it has no position limits"'
     assert ask(sim, ":Q:Err?")[1].startswith("-224,") and ask(sim, ":Q:Err?") == (0, '0,"No error"')
     assert ask(sim, ":Query:Error? -222") == (0, '"Data out of range"')
     assert ask(sim, ":Limit:Abs? 1")[1] == "500.000000,275.020000,10000.000000,-1.0E+38,1.0E+38,550.000000"

@@ -31,7 +31,7 @@ class Clock(Protocol):
     def participant(self, name: str) -> "Participant": ...
     def wait(self, wake: threading.Event | None, timeout_s: float) -> bool: ...
     def sleep(self, dt_s: float) -> None: ...
-    def waiting(self, deadline_s: float | None): ...
+    def waiting(self, deadline_s: float | None, wake: threading.Event | None = None): ...
     def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None: ...
 
 
@@ -93,7 +93,8 @@ class WallClock:
             time.sleep(dt_s / self.speed)
 
     @contextlib.contextmanager
-    def waiting(self, deadline_s: float | None) -> Iterator[None]:
+    def waiting(self, deadline_s: float | None,
+                wake: threading.Event | None = None) -> Iterator[None]:
         yield
 
     def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
@@ -272,13 +273,18 @@ class LockstepClock:
         self.wait(None, dt_s)
 
     @contextlib.contextmanager
-    def waiting(self, deadline_s: float | None) -> Iterator[None]:
+    def waiting(self, deadline_s: float | None,
+                wake: threading.Event | None = None) -> Iterator[None]:
+        """Blocking I/O inside counts as waiting until deadline_s; setting `wake` (made by
+        wake()) makes the participant busy at once, before it even leaves the blocking call."""
         p = self._current()
         with self._lock:
-            if deadline_s is not None and deadline_s <= self._t:
+            if (deadline_s is not None and deadline_s <= self._t) or (wake is not None
+                                                                      and wake.is_set()):
                 yield
                 return
             p.deadline = float("inf") if deadline_s is None else float(deadline_s)
+            p.wake = wake
             p.state = _WAITING
             self._report()
         try:
@@ -287,7 +293,7 @@ class LockstepClock:
             with self._lock:
                 # Leaving the wait without telling the hub is safe: bytes that arrived hold the
                 # clock through the link counters, and time never passes the deadline given.
-                p.state, p.deadline = _BUSY, float("inf")
+                p.state, p.deadline, p.wake = _BUSY, float("inf"), None
 
     def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
         with self._lock:
@@ -348,7 +354,9 @@ class LockstepClock:
                     # The hub lets the simulators produce what happened up to t only once every
                     # process knows it is t: a byte read now is stamped with the right time.
                     self._sock.sendall(pack(MSG_ACK, tick, t))
-                    self._reported = None          # the hub expects a fresh state after a tick
+                    # The hub counts this process busy from the tick on: report only when idle
+                    # again (even if nothing changed, the hub needs that fresh word).
+                    self._reported = (False, None, None)
                     self._report()
                     self._cv.notify_all()
         except (OSError, ConnectionError) as e:

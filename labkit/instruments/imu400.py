@@ -68,6 +68,10 @@ class Imu400:
         self._stop_read = threading.Event()
         self._draining = threading.Event()
         self._reader_done = wake_event(self.clock)
+        # Set with _draining or _stop_read: the reader, blocked in a read, is busy from that
+        # instant, so virtual time cannot move on before it has seen the change.
+        self._reader_kick = wake_event(self.clock)
+        self._drain_start: float | None = None
 
     # ---------------------------------------------------------------- port
     def open(self) -> None:
@@ -189,7 +193,9 @@ class Imu400:
         self._on_chunk, self._on_error = on_chunk, on_error
         self._decoder = StreamDecoder(self.unit)
         self.stats = self._decoder.stats
-        for ev in (self._stop_poll, self._stop_read, self._draining, self._reader_done):
+        self._drain_start = None
+        for ev in (self._stop_poll, self._stop_read, self._draining, self._reader_done,
+                   self._reader_kick):
             ev.clear()
         self.stream_mode = mode
         # Polled: silence between slow polls is not a lost link, a poll that draws not one byte
@@ -222,11 +228,14 @@ class Imu400:
                 self._send(COMMANDS["get"])
             except Exception as e:
                 self._lose(f"write failed ({e})")
+        self._drain_start = self.clock.now()
         self._draining.set()                 # reader ends after quiet_s of clock time without bytes
         if self.error is not None:
             self._stop_read.set()
+        self._reader_kick.set()
         self.clock.wait(self._reader_done, _DRAIN_MAX_S + 1.0)
         self._stop_read.set()
+        self._reader_kick.set()
         self._threads[0].join(timeout=5)
         self._threads = []
         self._streaming = False
@@ -249,19 +258,21 @@ class Imu400:
 
     def _read_loop(self, ser, clock):
         last_rx = clock.now()
-        drain_start = None
-        while not self._stop_read.is_set():
+        kick = self._reader_kick
+        while True:
+            kick.clear()                     # then look: a change after this sets it again
+            if self._stop_read.is_set():
+                return
             # The one instant this wait may last until, compared as computed: in virtual time
             # the clock stops exactly there.
             if self._draining.is_set():
-                drain_start = drain_start if drain_start is not None else clock.now()
-                deadline = min(last_rx + self.quiet_s, drain_start + _DRAIN_MAX_S)
+                deadline = min(last_rx + self.quiet_s, self._drain_start + _DRAIN_MAX_S)
             elif self.stream_mode == "continuous":
                 deadline = last_rx + self.link_timeout_s
             else:
                 deadline = None              # polled: the poller times each unanswered G
             try:
-                with clock.waiting(deadline):
+                with clock.waiting(deadline, wake=kick):
                     data = ser.read(ser.in_waiting or 1)
                     if data and ser.in_waiting:
                         data += ser.read(ser.in_waiting)

@@ -338,9 +338,10 @@ class AclController:
                     raise ExecError(-222, f"{g.name} axis: velocity trip {v} outside (0, {x.vtrip_dps}]")
                 g.set_soft_limits(vtrip_dps=v, t_s=t)
                 continue
-            if x.position_min_deg is None and x.position_max_deg is None:
-                raise ExecError(-221, f"{g.name} axis rotates continuously: it has no position limits")
-            if not x.position_min_deg <= v <= x.position_max_deg:
+            # A continuous axis takes soft position limits too (a lab may fence an axis whose
+            # cables would wind up); a limited one only inside its factory range.
+            continuous = x.position_min_deg is None and x.position_max_deg is None
+            if not continuous and not x.position_min_deg <= v <= x.position_max_deg:
                 raise ExecError(-222, f"{g.name} axis: {v} deg outside the factory range "
                                       f"[{x.position_min_deg}, {x.position_max_deg}]")
             g.set_soft_limits(t_s=t, **({"high_deg": v} if leaf == "HighPosition" else {"low_deg": v}))

@@ -168,15 +168,13 @@ class ImuSimulator:
                 with self._lock:
                     if self._master is None:
                         return
-                    now = self.world.clock.now()
+                    now = self._now(bool(cmds))
                     f = self.faults
                     if f.close_port_at_s is not None and now >= f.close_port_at_s:
                         self._close_fds()
                         self._count(rx=len(cmds))
                         return
                     if now >= self.truth.t_power_on_s:   # not powered: the line is dead
-                        # (in virtual time the hub usually got here first; a command that
-                        # arrives before it still sees the samples up to now)
                         self._advance(now)
                         if f.link_loss_at_s is not None and now >= f.link_loss_at_s:
                             self._out.clear()          # silent from here on, commands ignored
@@ -188,6 +186,13 @@ class ImuSimulator:
                         self._count(rx=len(cmds))
         except Exception as e:  # kept for tests; the pty stays open so the driver sees silence
             self.error = e
+
+    def _now(self, answering: bool) -> float:
+        """In virtual time a command was sent at the hub's chosen time, so what is due up to it
+        may go out with the answer; anything else waits for the time every process has heard."""
+        if self._hub is None or answering:
+            return self.world.clock.now()
+        return self._hub.t_released
 
     def advance_to(self, t_s: float) -> None:
         """Everything the unit sends up to t_s (virtual time: called by the hub). A fault due

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from scipy.signal import lfilter
+from labkit.sim.recursion import first_order
 
 from labkit.core.errors import LabkitError
 
@@ -202,9 +202,8 @@ class _Triad:
         x = x_true @ self.m.T
         y = (1.0 + self.sf) * x + self.k2 * x ** 2 + self.bias + warm_factor[:, None] * self.warm
         if self.q > 0:
-            zi = (self.phi * self.gm)[None, :]
-            g, zf = lfilter([self.q], [1.0, -self.phi], rng_gm.standard_normal((n, 3)), axis=0, zi=zi)
-            self.gm = zf[0] / self.phi
+            g = first_order(self.q, self.phi, rng_gm.standard_normal((n, 3)), self.gm)
+            self.gm = g[-1].copy()
             y = y + g
         if self.white > 0:
             y = y + self.white * rng_white.standard_normal((n, 3))
@@ -212,7 +211,7 @@ class _Triad:
             a = self.alpha
             if self.lp is None:
                 self.lp = y[0].copy()                     # start settled, not from zero
-            y, zf = lfilter([a], [1.0, a - 1.0], y, axis=0, zi=((1.0 - a) * self.lp)[None, :])
+            y = first_order(a, 1.0 - a, y, self.lp)
             self.lp = y[-1].copy()
         if self.res > 0:
             y = np.rint(y / self.res) * self.res

@@ -51,6 +51,10 @@ class HubClock:
 class LockstepHub:
     def __init__(self, t0_s: float = 0.0):
         self.t = float(t0_s)
+        # The time every process has acknowledged (the last one given to on_advance). `t` is the
+        # time chosen: a command a simulator receives was sent at it, but output nobody asked
+        # for must wait for on_advance, or it could reach a process still at the time before.
+        self.t_released = self.t
         self.clock = HubClock(self)
         self.stalls = 0
         self.ticks = 0
@@ -163,7 +167,7 @@ class LockstepHub:
     def _emit_if_acked(self) -> None:
         if self._emit_pending and all(a.acked == self.ticks for a in self._agents.values()):
             self._emit_pending = False
-            t = self.t
+            t = self.t_released = self.t
             self._lock.release()
             # Outside the hub's lock: a simulator producing output counts its bytes through
             # note_sim_io, which takes it. No agent message is handled meanwhile (this thread is

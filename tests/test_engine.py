@@ -1,0 +1,199 @@
+"""The engine against the whole bench in this process, in virtual time (labkit.testing): steps,
+stop requests, faults and the safe stop, each in milliseconds of wall time and the same on any
+machine."""
+import threading
+
+import numpy as np
+import pytest
+
+from labkit.core.station import default_station, load_station_text
+from labkit.core.status import EndStatus
+from labkit.procedure.plan import compile_plan_text
+from labkit.sim.acutrol import TableFaults
+from labkit.sim.imu400 import ImuFaults
+from labkit.testing import SimulatedBench
+
+STATION = default_station()
+HEAD = ["name: t", "steps:", "  - servo: on", "  - position: {outer_deg: 0, middle_deg: 0, inner_deg: 0}",
+        "  - imu: {mode: continuous}"]
+
+
+def plan_of(*lines, station=STATION):
+    return compile_plan_text("\n".join(HEAD + list(lines)) + "\n", station)
+
+
+def events(bench):
+    from labkit.session.store import SessionStore
+    return SessionStore.open(bench.writer.path).events
+
+
+def assert_safe_at_the_end(bench, plan):
+    """The last command lines are the safe stop, and the table reads back off and open."""
+    cmds = bench.commands()
+    assert cmds[-len(plan.safe_stop_acl):] == list(plan.safe_stop_acl)
+    assert all(bench.table_sim.gimbal(a).interlock in ("open", "fault")
+               for a in ("outer", "middle", "inner"))
+
+
+def test_a_completed_plan_sends_exactly_its_lines(tmp_path):
+    plan = plan_of("  - warmup: {duration_s: 2}", "  - record: {duration_s: 10, label: level}",
+                   "  - check: {packet_loss_max: 0.0, timing_faults_max: 0}", "  - servo: off")
+    with SimulatedBench(tmp_path) as bench:
+        end = bench.run(plan)
+        assert end.status == EndStatus.COMPLETED and end.table_safe
+        assert bench.commands() == plan.command_lines()
+        rec = bench.engine.segments[-1]
+        assert (rec.label, rec.n_samples) == ("level", round(10 * 133))
+        assert bench.engine.recorder.timing.faults == 0
+        assert end.safe_stop.attempts == 1 and end.found_live is None
+
+
+def test_a_stop_request_ends_a_long_wait_within_a_fifth_of_a_second(tmp_path):
+    plan = plan_of("  - wait: {duration_s: 500}", "  - servo: off")
+    with SimulatedBench(tmp_path) as bench:
+        engine = bench.make_engine(plan)
+        asked = {}
+
+        def ask_at_20_s():
+            # a participant that waits with the others: it asks at exactly t = 20 s
+            with bench.clock.participant("operator"):
+                bench.clock.sleep(20.0)
+                asked["t"] = bench.clock.now()
+                engine.request_stop("operator interrupt (Ctrl-C)")
+
+        th = threading.Thread(target=ask_at_20_s)
+        th.start()
+        end = engine.run()
+        th.join(5)
+        assert end.status == EndStatus.INTERRUPTED and "Ctrl-C" in end.reason
+        stops = [t for t, line in bench.table_sim.command_log if line == ":Mode:Off 1"]
+        assert stops and stops[-1] - asked["t"] <= 0.2
+        assert end.table_safe
+        assert_safe_at_the_end(bench, plan)
+
+
+def test_a_record_cut_short_keeps_what_it_has(tmp_path):
+    plan = plan_of("  - record: {duration_s: 100, label: level}", "  - servo: off")
+    with SimulatedBench(tmp_path) as bench:
+        engine = bench.make_engine(plan)
+
+        def ask():
+            with bench.clock.participant("operator"):
+                bench.clock.sleep(30.0)
+                engine.request_stop("SIGTERM: asked to terminate")
+
+        th = threading.Thread(target=ask)
+        th.start()
+        end = engine.run()
+        th.join(5)
+        bench.writer.close(end.status.value, end.reason)
+        assert end.status == EndStatus.INTERRUPTED
+        (seg,) = bench.engine.segments
+        assert seg.label == "level" and 30.0 - 1e-9 <= seg.t_end_s - seg.t_start_s <= 30.2
+        assert abs(seg.n_samples - 133 * (seg.t_end_s - seg.t_start_s)) <= 2
+
+
+@pytest.mark.parametrize("fault", ["interlock_fault_at_s", "velocity_trip_at_s"])
+def test_a_table_fault_aborts_and_leaves_the_table_safe(tmp_path, fault):
+    plan = plan_of("  - record: {duration_s: 60, label: level}", "  - servo: off")
+    with SimulatedBench(tmp_path, table_faults=TableFaults(**{fault: 25.0, "axis": "middle"})) as bench:
+        end = bench.run(plan)
+        assert end.status == EndStatus.ABORTED and "middle axis" in end.reason
+        assert end.table_safe
+        assert_safe_at_the_end(bench, plan)
+
+
+def test_a_silent_imu_aborts_within_its_link_timeout(tmp_path):
+    plan = plan_of("  - record: {duration_s: 60, label: level}", "  - servo: off")
+    with SimulatedBench(tmp_path, imu_faults=ImuFaults(link_loss_at_s=20.0)) as bench:
+        end = bench.run(plan)
+        assert end.status == EndStatus.ABORTED and "IMU link lost" in end.reason
+        stop_t = [t for t, line in bench.table_sim.command_log if line == ":Mode:Off 1"][-1]
+        assert stop_t - 20.0 <= 0.25 + 0.1 + 1e-9     # link timeout + one telemetry period
+        assert end.table_safe
+
+
+def test_a_refused_stop_is_retried_then_reported_unsafe(tmp_path):
+    plan = plan_of("  - record: {duration_s: 5, label: level}", "  - servo: off")
+    with SimulatedBench(tmp_path, table_faults=TableFaults(refuse_stop="interlock",
+                                                           axis="inner")) as bench:
+        end = bench.run(plan)
+        assert not end.table_safe and end.safe_stop.attempts == 2
+        assert end.safe_stop.unsafe_axes() == ["inner axis mode off, interlock close"]
+        assert any("TABLE NOT CONFIRMED SAFE" in e.message for e in events(bench))
+
+
+def test_a_table_found_live_is_made_safe_before_anything_else(tmp_path):
+    plan = plan_of("  - record: {duration_s: 2, label: level}", "  - servo: off")
+    with SimulatedBench(tmp_path) as bench:
+        # someone left the outer axis turning at 6 deg/s
+        for line in (":Int:Close 1", ":Dem:Rate 1,6;:Mode:Rate 1"):
+            assert bench.table_sim.controller.execute(line)[1] == 0
+        bench.table_sim.command_log.clear()
+        end = bench.run(plan)
+        assert end.status == EndStatus.COMPLETED and "outer axis interlock close" in end.found_live
+        cmds = bench.commands()
+        assert cmds[:len(plan.safe_stop_acl)] == list(plan.safe_stop_acl)   # first thing
+        assert cmds[len(plan.safe_stop_acl):] == plan.command_lines()
+        assert any("found the table live" in e.message for e in events(bench))
+
+
+def test_a_controller_that_does_not_hold_the_limits_is_refused_before_any_motion(tmp_path):
+    # the lab narrows the middle axis; the controller silently ignores that one limit line, so
+    # it would still let the axis ramp at its factory 366 deg/s^2
+    station = load_station_text("table:\n  axes:\n    middle: {number: 2, max_rate_dps: 100, "
+                                "max_accel_dps2: 50}\n")
+    plan = plan_of("  - record: {duration_s: 2, label: level}", "  - servo: off", station=station)
+    with SimulatedBench(tmp_path, station=station,
+                        table_options={"ignored_commands": (r":Limit 2,R,.*",)}) as bench:
+        end = bench.run(plan)
+        assert end.status == EndStatus.ABORTED and "refusing to move" in end.reason
+        assert "middle" in end.reason
+        moved = [c for c in bench.commands() if ":Int:Close" in c or ":Mode:Pos" in c]
+        assert moved == [] and end.table_safe
+
+
+def test_a_failed_check_aborts_with_its_message(tmp_path):
+    plan = plan_of("  - record: {duration_s: 5, label: level}",
+                   "  - check: {temperature_max_c: 0}", "  - servo: off")
+    with SimulatedBench(tmp_path) as bench:
+        end = bench.run(plan)
+        assert end.status == EndStatus.ABORTED and "check failed" in end.reason
+        assert "temperature" in end.reason and end.table_safe
+
+
+def test_a_failing_session_write_stops_the_run(tmp_path):
+    plan = plan_of("  - record: {duration_s: 60, label: level}", "  - servo: off")
+    with SimulatedBench(tmp_path) as bench:
+        engine = bench.make_engine(plan)
+        real = bench.writer.append_imu
+        calls = []
+
+        def full_disk(*a, **k):
+            calls.append(1)
+            if len(calls) > 50:
+                raise OSError(28, "No space left on device")
+            return real(*a, **k)
+
+        bench.writer.append_imu = full_disk
+        end = engine.run()
+        assert end.status == EndStatus.ABORTED and "No space left" in end.reason
+        assert end.table_safe
+
+
+def test_a_limited_axis_turns_inside_its_limits(tmp_path):
+    station = load_station_text("table:\n  axes:\n    middle: {number: 2, max_rate_dps: 750, "
+                                "max_accel_dps2: 366.693, position_min_deg: -90, "
+                                "position_max_deg: 90}\n")
+    plan = plan_of("  - rate: {axis: middle, rate_dps: 1, allow_limited_axis: true}",
+                   "  - record: {duration_s: 40, label: tilt}", "  - stop: all",
+                   "  - servo: off", station=station)
+    (exc,) = plan.excursions
+    with SimulatedBench(tmp_path, station=station) as bench:
+        end = bench.run(plan)
+        assert end.status == EndStatus.COMPLETED
+        assert bench.commands() == plan.command_lines()
+        assert ":Limit:HighPosition 2,90" in plan.start_acl
+        t = np.linspace(0.0, bench.clock.now(), 4000)
+        pos, _, _ = bench.table_sim.gimbal("middle").state(t)
+        assert pos.max() <= exc.high_deg and pos.min() >= exc.low_deg
