@@ -28,7 +28,52 @@ def _speed(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
+def _serial(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a unit serial number, got {text!r}")
+    return v
+
+
+def _date(text: str) -> str:
+    from datetime import datetime
+
+    try:
+        datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a date such as 2026-03-01 (or an ISO time), "
+                                         f"got {text!r}") from None
+    return text
+
+
+def _limit(text: str) -> tuple:
+    name, _, value = text.partition("=")
+    try:
+        v = float(value)
+    except ValueError:
+        v = float("nan")
+    if not name or not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected NAME=LIMIT with LIMIT > 0 (e.g. "
+                                         f"accel_bias=0.06), got {text!r}")
+    return name, v
+
+
+def _registry_options() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--registry", metavar="URL", help="registry URL (sqlite:///FILE, "
+                   "postgresql://USER@HOST/DB); default: the station's, else "
+                   "$LABKIT_HOME/registry.sqlite")
+    p.add_argument("--station", help="station file whose 'registry:' key names the registry")
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from labkit import fleet
+
+    reg = _registry_options()
     p = argparse.ArgumentParser(prog="labkit", description=(
         "IMU calibration on a three-axis rate table: run procedures, record sessions, "
         "calibrate, report."))
@@ -80,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--mounting", default="import")
     im.add_argument("--out", default="sessions")
 
-    k = sub.add_parser("calibrate", help="estimate biases and drifts of sessions")
+    k = sub.add_parser("calibrate", help="estimate biases and drifts of sessions", parents=[reg])
     k.add_argument("sessions", nargs="+")
     k.add_argument("--json", action="store_true", help="one JSON document per session")
     k.add_argument("--compare-integration", action="store_true",
@@ -88,10 +133,45 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-store", action="store_true", help="do not write results into the file")
     k.add_argument("--recompute", action="store_true",
                    help="run the filter even if the file holds a result of the same configuration")
+    k.add_argument("--store", action="store_true", help="record the results in the registry")
+    fleet.add_arguments(k)
 
-    rp = sub.add_parser("report", help="report across sessions and mountings")
-    rp.add_argument("sessions", nargs="+")
+    rp = sub.add_parser("report", help="report across sessions and mountings", parents=[reg])
+    rp.add_argument("sessions", nargs="*", help="session files or folders (or use --serial)")
     rp.add_argument("-o", "--out", required=True)
+    rp.add_argument("--serial", type=_serial, help="take the sessions of this unit's current "
+                    "results from the registry")
+    rp.add_argument("--since", type=_date, help="with --serial: calibrations from this date on")
+    rp.add_argument("--store", action="store_true",
+                    help="record the report and its calibrations in the registry")
+    fleet.add_arguments(rp)
+
+    h = sub.add_parser("history", help="one unit's calibrations over time, from the registry",
+                       parents=[reg])
+    h.add_argument("serial", type=_serial)
+    h.add_argument("-o", "--out", help="write index.html, history.csv/json and plots here")
+    h.add_argument("--limit", type=_limit, action="append", default=[], metavar="NAME=LIMIT",
+                   help="absolute pass limit on |value| of an estimate (accel_bias_x) or a "
+                   "quantity (accel_bias), repeatable; default: the repeatability limits")
+    h.add_argument("--store", action="store_true", help="record the history report built")
+
+    g = sub.add_parser("registry", help="calibration registry tools")
+    g_sub = g.add_subparsers(dest="registry_command", required=True, metavar="SUBCOMMAND")
+    g_sub.add_parser("init", parents=[reg], help="create the registry (or check it is current)")
+    g_sub.add_parser("upgrade", parents=[reg], help="bring the registry's schema up to date")
+    gl = g_sub.add_parser("list", parents=[reg], help="list current calibrations")
+    gl.add_argument("--serial", type=_serial)
+    gl.add_argument("--since", type=_date)
+    gl.add_argument("--history", action="store_true", help="superseded results too")
+    gl.add_argument("--json", action="store_true")
+    gs = g_sub.add_parser("show", parents=[reg], help="one calibration in full")
+    gs.add_argument("id", type=int)
+    gs.add_argument("--json", action="store_true")
+    gx = g_sub.add_parser("supersede", parents=[reg], help="replace one result by another")
+    gx.add_argument("id", type=int)
+    gx.add_argument("--by", type=int, required=True, metavar="ID")
+    gx.add_argument("--reason", required=True)
+    gx.add_argument("--operator", help="who decided it (default: login name)")
 
     st = sub.add_parser("station", help="station file tools")
     st_sub = st.add_subparsers(dest="station_command", required=True, metavar="SUBCOMMAND")
@@ -166,31 +246,148 @@ def cmd_import(a) -> int:
     return 0
 
 
-def cmd_calibrate(a) -> int:
-    from labkit.calib.run import calibrate_session, compare_integration_session
+def _registry_url(a) -> str:
+    from labkit import registry
 
-    for path in a.sessions:
-        if a.compare_integration:
+    url = registry.resolve_url(a.registry, a.station)
+    registry.engine(url)            # open (and migrate) now: a bad URL fails before any work
+    return url
+
+
+def _print_failure(command: str, o) -> None:
+    print(f"labkit {command}: error: {o.error}", file=sys.stderr)
+    if o.detail:
+        print(o.detail.rstrip(), file=sys.stderr)
+
+
+def _failure_status(outcomes) -> int:
+    bad = [o for o in outcomes if not o.ok]
+    return 0 if not bad else 1 if any(o.unexpected for o in bad) else 2
+
+
+def cmd_calibrate(a) -> int:
+    from labkit import fleet
+    from labkit.calib.run import compare_integration_session
+
+    if a.compare_integration:
+        for path in a.sessions:
             rows = compare_integration_session(path)
             if a.json:
                 print(json.dumps({"session": path, "cases": rows}))
             else:
                 from labkit.calib.run import format_comparison
                 print(format_comparison(path, rows))
-            continue
-        res = calibrate_session(path, store=not a.no_store, reuse=not a.recompute)
+        return 0
+    options = fleet.options_from_args(a)
+    url = _registry_url(a) if a.store else None
+    jobs = [fleet.CalibrateJob(p, where=os.path.abspath(p) if options.distributed else None,
+                               store_in_file=not a.no_store, reuse=not a.recompute,
+                               facts=url is not None) for p in a.sessions]
+
+    def show(o) -> None:
+        if not o.ok:
+            _print_failure("calibrate", o)
+            return
+        result = o.value["result"]
         if a.json:
-            print(json.dumps(res.to_json_dict(session_path=path)))
+            print(json.dumps(result), flush=True)
         else:
-            print(path)
-            print(res.summary_table())
-    return 0
+            from labkit.calib.result import CalibResult
+            print(o.item.path)
+            print(CalibResult.from_json_dict(result).summary_table(), flush=True)
+        if url is not None:
+            from labkit import registry
+            rec = registry.record_calibration(url, registry.SessionFacts.from_dict(o.value["facts"]),
+                                              result)
+            note = (f"registered as calibration {rec.id}" if rec.new
+                    else f"already registered as calibration {rec.id}")
+            if rec.superseded:
+                note += " (supersedes " + ", ".join(map(str, rec.superseded)) + ")"
+            print(f"{o.item.path}: {note}", file=sys.stderr if a.json else sys.stdout)
+
+    return _failure_status(fleet.run(fleet.calibrate_job, jobs, options, on_outcome=show,
+                                     name="calibrate"))
 
 
 def cmd_report(a) -> int:
-    from labkit.report.build import build_report
+    from labkit import fleet
+    from labkit.report.build import ReportOptions, build_report
 
-    print(build_report(a.sessions, a.out))
+    if a.since and a.serial is None:
+        raise LabkitError("--since needs --serial")
+    if a.serial is not None and a.sessions:
+        raise LabkitError("give session files or --serial, not both")
+    if a.serial is None and not a.sessions:
+        raise LabkitError("give session files (or folders), or --serial N to take them from "
+                          "the registry")
+    url = _registry_url(a) if (a.store or a.serial is not None) else None
+    paths = a.sessions
+    if a.serial is not None:
+        from labkit import registry
+        paths = registry.session_paths(url, a.serial, since=a.since)
+    index = build_report(paths, a.out, options=ReportOptions(fleet=fleet.options_from_args(a)))
+    print(index)
+    with open(os.path.join(a.out, "summary.json"), encoding="utf-8") as f:
+        sessions = json.load(f)["sessions"]
+    failed = [s for s in sessions if s.get("calibration_error")]
+    for s in failed:
+        err = s["calibration_error"]
+        print(f"labkit report: error: {err if s['path'] in err else s['path'] + ': ' + err}",
+              file=sys.stderr)
+    if a.store:
+        from labkit import registry
+        rid, n = registry.record_report_folder(url, a.out, index, sessions)
+        print(f"registered as report {rid} ({n} calibration(s) of its sessions registered)")
+    return 2 if failed else 0
+
+
+def cmd_history(a) -> int:
+    from labkit import registry
+    from labkit.registry.history import HistoryOptions, build_history, format_history, history_doc
+
+    url = _registry_url(a)
+    opts = HistoryOptions(absolute_limits=dict(a.limit))
+    if a.out:
+        doc = build_history(url, a.serial, a.out, opts)
+    else:
+        if a.store:
+            raise LabkitError("--store records a history report: give -o DIR")
+        doc = history_doc(registry.calibrations(url, a.serial), a.serial, opts)
+    print(format_history(doc))
+    if a.out:
+        print(doc["index"])
+        if a.store:
+            rid = registry.record_report(url, a.out, doc["index"], [
+                {"session_path": c["session_path"], "session_sha256": c["session_sha256"],
+                 "calibration_id": c["id"]} for c in doc["calibrations"]], kind="history")
+            print(f"registered as report {rid}")
+    return 0
+
+
+def cmd_registry(a) -> int:
+    from labkit import registry
+    from labkit.registry.text import format_entry, format_list
+
+    url = registry.resolve_url(a.registry, a.station)
+    c = a.registry_command
+    if c in ("init", "upgrade"):
+        before, head = registry.migrate(url)
+        state = ("created" if before is None else
+                 f"upgraded from {before}" if before != head else "already current")
+        print(f"registry {registry.shown(url)}: schema {head} ({state})")
+        return 0
+    if c == "list":
+        entries = registry.calibrations(url, a.serial, history=a.history, since=a.since)
+        print(json.dumps([e.to_dict() for e in entries], indent=1) if a.json
+              else format_list(entries, a.history))
+        return 0
+    if c == "show":
+        e = registry.calibration(url, a.id)
+        print(json.dumps(e.to_dict(), indent=1) if a.json else format_entry(e))
+        return 0
+    import getpass
+    registry.supersede(url, a.id, a.by, a.reason, a.operator or getpass.getuser())
+    print(f"calibration {a.id} superseded by {a.by}: {a.reason}")
     return 0
 
 
@@ -228,7 +425,8 @@ def cmd_repair(a) -> int:
 
 COMMANDS = {"run": cmd_run, "check": cmd_check, "sim": cmd_sim, "info": cmd_info,
             "import": cmd_import, "calibrate": cmd_calibrate, "report": cmd_report,
-            "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair}
+            "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair,
+            "history": cmd_history, "registry": cmd_registry}
 
 
 _HARD_EXIT = False   # set when HDF5 failed mid-write: its teardown at exit can then crash

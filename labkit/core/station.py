@@ -8,6 +8,7 @@ Axis numbering and limits come from here, never from driver code.
 from __future__ import annotations
 
 import math
+import re
 from importlib import resources
 from typing import Annotated, Literal
 
@@ -149,11 +150,30 @@ class Mounting(_Model):
     angle_convention: Literal["yaw_pitch_roll_right_hand"] = "yaw_pitch_roll_right_hand"
 
 
+_REGISTRY_URL = re.compile(r"^(sqlite|postgresql|postgres)(\+[a-z0-9_]+)?://")
+
+
 class Station(_Model):
     site: Site = Field(default_factory=Site)
     imu: ImuConfig = Field(default_factory=ImuConfig)
     table: TableConfig = Field(default_factory=TableConfig)
     mounting: Mounting = Field(default_factory=Mounting)
+    # The calibration registry as an SQLAlchemy URL; None: the lab-folder default (labkit.registry).
+    registry: Annotated[str, Field(min_length=1)] | None = None
+
+    @field_validator("registry")
+    @classmethod
+    def _registry_url(cls, url: str | None):
+        if url is None:
+            return url
+        if not _REGISTRY_URL.match(url):
+            raise ValueError(f"{url!r} is not a registry URL such as 'sqlite:///path/registry.sqlite' "
+                             "or 'postgresql://user@host/dbname'")
+        # The station text is copied into every session file: a password must not be.
+        if re.match(r"^[^:]+://[^/@]*:[^/@]*@", url):
+            raise ValueError("the URL holds a password; keep it in ~/.pgpass or PGPASSWORD instead "
+                             "(the station file is copied into every session)")
+        return url
 
     _source_path: str | None = PrivateAttr(default=None)
     _source_text: str = PrivateAttr(default="")

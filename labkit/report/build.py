@@ -37,6 +37,7 @@ class ReportOptions:
     max_loss_fraction: float = 0.001      # data-quality flags
     max_rate_error_pct: float = 1.0
     workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))  # plot processes
+    fleet: object = None                  # labkit.fleet.FleetOptions: calibrate on a dask cluster
 
 
 # --- calibration access (labkit.calib.run owns storage; imported late) ------------------------
@@ -258,6 +259,8 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
                 s["calibration_error"] = "not calibrated (run labkit calibrate)"
     if not todo:
         return
+    if opts.fleet is not None and opts.fleet.distributed:
+        return _results_on_cluster(todo, opts)
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -273,6 +276,15 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
             except LabkitError as e:
                 s["calibration_error"] = str(e)
             bar.advance(task)
+
+
+def _results_on_cluster(todo: list[dict], opts: ReportOptions) -> None:
+    """The missing calibrations as dask jobs (labkit.fleet): a bad session fails alone."""
+    from labkit import fleet
+
+    for s, o in zip(todo, fleet.run(fleet.calibrate_result_job, [s["path"] for s in todo],
+                                    opts.fleet, name="report-calibrate")):
+        s["_result"], s["calibration_error"] = (o.value, None) if o.ok else (None, o.error)
 
 
 def _estimate(s: dict) -> Estimate | None:

@@ -1,0 +1,195 @@
+"""Many independent jobs (session files, Monte-Carlo runs) on dask.distributed.
+
+`--workers N` starts a LocalCluster of N processes with one thread each, bound to 127.0.0.1,
+dashboard off; `--scheduler tcp://HOST:PORT` uses a running cluster whose workers see the same
+files (pass paths, not data). Neither: the jobs run here, one after another, the same way.
+
+Each job is guarded: a LabkitError (a bad session) becomes that job's error and the others go
+on. A worker process that dies mid-job is restarted by its nanny and the scheduler runs the job
+again (up to `distributed.scheduler.allowed-failures` times, 3 by default).
+
+This module imports only labkit.core at load time, so any floor may hand it work.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import logging
+import os
+import re
+import traceback
+import uuid
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+from labkit.core.errors import LabkitError
+
+_SCHEDULER = re.compile(r"^(tcp|tls)://[^\s:/]+:\d+$")
+
+
+class FleetError(LabkitError):
+    """The cluster could not be started or reached."""
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    workers: int | None = None        # a LocalCluster of this many processes
+    scheduler: str | None = None      # or an existing cluster's scheduler address
+
+    def __post_init__(self):
+        if self.workers is not None and self.scheduler is not None:
+            raise FleetError("give --workers or --scheduler, not both")
+        if self.workers is not None and self.workers < 1:
+            raise FleetError(f"--workers must be at least 1, got {self.workers}")
+        if self.scheduler is not None and not _SCHEDULER.match(self.scheduler):
+            raise FleetError(f"--scheduler {self.scheduler!r}: expected tcp://HOST:PORT")
+
+    @property
+    def distributed(self) -> bool:
+        return self.workers is not None or self.scheduler is not None
+
+
+@dataclass
+class Outcome:
+    """What one job gave: its value, or the error that stopped it (naming its item)."""
+
+    item: object
+    value: object = None
+    error: str | None = None
+    unexpected: bool = False           # not a LabkitError: a bug, with its traceback in detail
+    detail: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def add_arguments(parser) -> None:
+    """--workers / --scheduler on any argparse parser (commands and validation scripts)."""
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="run the jobs on a local dask cluster of N processes")
+    g.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run the jobs on an existing dask cluster (workers must see the files)")
+
+
+def options_from_args(args) -> FleetOptions:
+    return FleetOptions(workers=getattr(args, "workers", None),
+                        scheduler=getattr(args, "scheduler", None))
+
+
+def _guarded(fn: Callable, item) -> Outcome:
+    try:
+        return Outcome(item, value=fn(item))
+    except LabkitError as e:
+        return Outcome(item, error=str(e))
+    except Exception as e:   # noqa: BLE001 - one job's bug must not lose the others' results
+        return Outcome(item, error=f"{item}: unexpected {type(e).__name__}: {e}", unexpected=True,
+                       detail=traceback.format_exc())
+
+
+@contextlib.contextmanager
+def client(options: FleetOptions):
+    """A dask Client for the options (LocalCluster or existing scheduler), closed after."""
+    from distributed import Client, LocalCluster
+
+    if options.scheduler:
+        try:
+            c = Client(options.scheduler, timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise FleetError(f"cannot reach the dask scheduler {options.scheduler}: {e}") from e
+        try:
+            yield c
+        finally:
+            c.close()
+        return
+    cluster = LocalCluster(n_workers=options.workers, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                           worker_dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        with Client(cluster) as c:
+            yield c
+    finally:
+        cluster.close()
+
+
+def run(fn: Callable, items: Iterable, options: FleetOptions | None = None, *,
+        on_outcome: Callable[[Outcome], None] | None = None, name: str = "job",
+        dask_client=None) -> list[Outcome]:
+    """fn(item) for every item; outcomes in the order of items. fn must be importable by the
+    workers (a module-level function). on_outcome sees each outcome as it arrives."""
+    items = list(items)
+    options = options or FleetOptions()
+    if not options.distributed and dask_client is None:
+        out = []
+        for item in items:
+            out.append(_guarded(fn, item))
+            if on_outcome:
+                on_outcome(out[-1])
+        return out
+    if dask_client is not None:
+        return _on_cluster(dask_client, fn, items, on_outcome, name)
+    with client(options) as c:
+        return _on_cluster(c, fn, items, on_outcome, name)
+
+
+def _on_cluster(c, fn, items, on_outcome, name) -> list[Outcome]:
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    job = functools.partial(_guarded, fn)
+    batch = uuid.uuid4().hex[:12]
+    keys = [f"{name}-{batch}-{i}" for i in range(len(items))]
+    futures = c.map(job, items, key=keys, pure=False)
+    index = {f.key: i for i, f in enumerate(futures)}
+    out: list[Outcome | None] = [None] * len(items)
+    for fut in as_completed(futures):
+        i = index[fut.key]
+        try:
+            res = fut.result()
+        except KilledWorker as e:
+            res = Outcome(items[i], error=f"{items[i]}: its worker died every time it ran it "
+                                          f"({e})")
+        except Exception as e:   # noqa: BLE001 - e.g. a result that could not be sent back
+            res = Outcome(items[i], error=f"{items[i]}: {type(e).__name__}: {e}", unexpected=True)
+        out[i] = res
+        fut.release()
+        if on_outcome:
+            on_outcome(res)
+    return out
+
+
+# --- the jobs labkit's commands hand out ----------------------------------------------------
+@dataclass(frozen=True)
+class CalibrateJob:
+    """One session to calibrate: `path` as typed (named in output), `where` as a worker opens it
+    (absolute when the job may run on another host)."""
+
+    path: str
+    where: str | None = None
+    store_in_file: bool = True
+    reuse: bool = True
+    facts: bool = False               # read the registry's session facts too (after storing)
+
+    def __str__(self) -> str:
+        return self.path
+
+
+def calibrate_job(job: CalibrateJob) -> dict:
+    """{"result": the --json document, "facts": SessionFacts dict or None}."""
+    from labkit.calib.run import calibrate_session
+
+    where = job.where or job.path
+    res = calibrate_session(where, store=job.store_in_file, reuse=job.reuse)
+    facts = None
+    if job.facts:
+        from labkit.registry.facts import read_session_facts
+        facts = read_session_facts(where).to_dict()
+    return {"result": res.to_json_dict(session_path=job.path), "facts": facts}
+
+
+def calibrate_result_job(path: str):
+    """The CalibResult itself, history included (what a report draws); stored in the file."""
+    from labkit.calib.run import calibrate_session
+
+    return calibrate_session(os.path.abspath(path), store=True)
