@@ -87,7 +87,11 @@ def engine(url: str) -> Engine:
 
 def migrate(url: str) -> tuple[str | None, str]:
     """Open the registry and bring its schema to head: (revision before, revision now)."""
-    return _cached(url)[1]
+    with _LOCK:
+        if url not in _ENGINES:
+            _ENGINES[url] = _open(url)
+            return _ENGINES[url][1]
+    return upgrade(_ENGINES[url][0])
 
 
 def _cached(url: str):
