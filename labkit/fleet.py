@@ -35,6 +35,7 @@ class FleetError(LabkitError):
 class FleetOptions:
     workers: int | None = None        # a LocalCluster of this many processes
     scheduler: str | None = None      # or an existing cluster's scheduler address
+    connect_timeout_s: float = 10.0   # how long to try reaching that scheduler
 
     def __post_init__(self):
         if self.workers is not None and self.scheduler is not None:
@@ -71,11 +72,25 @@ def add_arguments(parser) -> None:
                    help="run the jobs on a local dask cluster of N processes")
     g.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="run the jobs on an existing dask cluster (workers must see the files)")
+    parser.add_argument("--scheduler-timeout", type=float, default=10.0, metavar="S",
+                        help="seconds to try reaching the scheduler (default 10)")
 
 
 def options_from_args(args) -> FleetOptions:
     return FleetOptions(workers=getattr(args, "workers", None),
-                        scheduler=getattr(args, "scheduler", None))
+                        scheduler=getattr(args, "scheduler", None),
+                        connect_timeout_s=getattr(args, "scheduler_timeout", 10.0))
+
+
+def send_by_value(module_name: str) -> None:
+    """Ship a module's functions to the workers by value: for scripts (validation/*.py) and
+    tests, which the workers cannot import. A script run as __main__ is shipped so already."""
+    import sys
+
+    import cloudpickle
+
+    if module_name != "__main__":
+        cloudpickle.register_pickle_by_value(sys.modules[module_name])
 
 
 def _guarded(fn: Callable, item) -> Outcome:
@@ -95,7 +110,7 @@ def client(options: FleetOptions):
 
     if options.scheduler:
         try:
-            c = Client(options.scheduler, timeout="10s")
+            c = Client(options.scheduler, timeout=f"{options.connect_timeout_s}s")
         except (OSError, TimeoutError) as e:
             raise FleetError(f"cannot reach the dask scheduler {options.scheduler}: {e}") from e
         try:
@@ -103,9 +118,12 @@ def client(options: FleetOptions):
         finally:
             c.close()
         return
+    # The scheduler keeps an HTTP endpoint (health, metrics) whatever the dashboard setting:
+    # on a free loopback port, with the dashboard itself off.
     cluster = LocalCluster(n_workers=options.workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", scheduler_port=0, dashboard_address=None,
-                           worker_dashboard_address=None, silence_logs=logging.ERROR)
+                           host="127.0.0.1", scheduler_port=0, dashboard_address="127.0.0.1:0",
+                           worker_dashboard_address=None, scheduler_kwargs={"dashboard": False},
+                           silence_logs=logging.ERROR)
     try:
         with Client(cluster) as c:
             yield c
@@ -133,14 +151,32 @@ def run(fn: Callable, items: Iterable, options: FleetOptions | None = None, *,
         return _on_cluster(c, fn, items, on_outcome, name)
 
 
+def _loaded_and_guarded(fn_bytes: bytes, item_bytes: bytes, label: str) -> Outcome:
+    """On the worker: unpickle the job here, so that one the worker cannot load (a module it
+    cannot import) fails as that job's error instead of stalling the worker's connection."""
+    import cloudpickle
+
+    try:
+        fn, item = cloudpickle.loads(fn_bytes), cloudpickle.loads(item_bytes)
+    except Exception as e:   # noqa: BLE001
+        return Outcome(label, error=f"{label}: the worker cannot load this job ({type(e).__name__}: "
+                                    f"{e}); is its module importable there? (fleet.send_by_value)",
+                       unexpected=True)
+    out = _guarded(fn, item)
+    out.item = label                     # the caller puts its own item back
+    return out
+
+
 def _on_cluster(c, fn, items, on_outcome, name) -> list[Outcome]:
+    import cloudpickle
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
-    job = functools.partial(_guarded, fn)
+    job = functools.partial(_loaded_and_guarded, cloudpickle.dumps(fn))
     batch = uuid.uuid4().hex[:12]
     keys = [f"{name}-{batch}-{i}" for i in range(len(items))]
-    futures = c.map(job, items, key=keys, pure=False)
+    futures = c.map(job, [cloudpickle.dumps(i) for i in items], [str(i) for i in items],
+                    key=keys, pure=False)
     index = {f.key: i for i, f in enumerate(futures)}
     out: list[Outcome | None] = [None] * len(items)
     for fut in as_completed(futures):
@@ -152,6 +188,7 @@ def _on_cluster(c, fn, items, on_outcome, name) -> list[Outcome]:
                                           f"({e})")
         except Exception as e:   # noqa: BLE001 - e.g. a result that could not be sent back
             res = Outcome(items[i], error=f"{items[i]}: {type(e).__name__}: {e}", unexpected=True)
+        res.item = items[i]
         out[i] = res
         fut.release()
         if on_outcome:

@@ -21,6 +21,10 @@ observability check at the end runs a static record with the attitude measuremen
 while b_az and the horizontal gyro drifts still converge as 1/sqrt(T).
 
     python validation/nees.py [--mountings 200] [--seconds 120] [--rate 20] [--json out.json]
+                              [--workers N | --scheduler tcp://HOST:PORT]
+
+Every mounting's draws come from the campaign's generator in order before any runs, so the
+numbers are the same whether the mountings run here or on a dask cluster (labkit.fleet).
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ import sys
 import numpy as np
 from scipy import stats
 
+from labkit import fleet
 from labkit.calib.filter import FilterConfig, calibrate
 from labkit.calib.synth import make_session, random_biases
 
@@ -41,6 +46,8 @@ VRW_MPS_RTHZ = 1.0 / 60.0
 SIGMA0_ACCEL = 0.06
 SIGMA0_GYRO_DPS = 0.5
 
+fleet.send_by_value(__name__)        # the workers cannot import this script
+
 
 def nees_band(n_runs: int, dof: int = 6, p: float = 0.95):
     """95 % band of the run-averaged NEES for n_runs consistent runs."""
@@ -48,25 +55,56 @@ def nees_band(n_runs: int, dof: int = 6, p: float = 0.95):
     return (stats.chi2.ppf(a, dof * n_runs) / n_runs, stats.chi2.ppf(1 - a, dof * n_runs) / n_runs)
 
 
+@dataclasses.dataclass(frozen=True)
+class Mounting:
+    """One simulated mounting: its turn-on biases, table heading and noise seed."""
+
+    accel_bias_mps2: tuple
+    gyro_drift_dps: tuple
+    yaw0_deg: float
+    seed: int
+    duration_s: float
+    rate_hz: float
+    yaw_rate_dps: float
+    arw: float
+    vrw: float
+
+
+def one_mounting(m: Mounting) -> dict:
+    """Simulate and calibrate one mounting: NEES, errors, sigmas and convergence time."""
+    cfg = FilterConfig(arw_dps_rthz=m.arw, vrw_mps_rthz=m.vrw,
+                       accel_bias_sigma0_mps2=SIGMA0_ACCEL, gyro_drift_sigma0_dps=SIGMA0_GYRO_DPS)
+    ba, bg = np.asarray(m.accel_bias_mps2), np.asarray(m.gyro_drift_dps)
+    data, _ = make_session(m.duration_s, m.rate_hz, ba, bg, m.arw, m.vrw,
+                           yaw_rate_dps=m.yaw_rate_dps, attitude_deg=(0.0, 0.0, m.yaw0_deg),
+                           seed=m.seed)
+    r = calibrate(data, cfg)
+    e = np.r_[r.accel_bias_mps2 - ba, np.deg2rad(r.gyro_drift_dps - bg)]
+    P = r.final_covariance[9:15, 9:15]
+    return {"nees": float(e @ np.linalg.solve(P, e)),
+            "err": np.r_[r.accel_bias_mps2 - ba, r.gyro_drift_dps - bg],
+            "sig": np.r_[r.accel_bias_sigma_mps2, r.gyro_drift_sigma_dps],
+            "conv": r.convergence_time_s if r.convergence_time_s is not None else math.nan}
+
+
 def run_campaign(n_mountings=200, duration_s=120.0, rate_hz=20.0, yaw_rate_dps=0.0, seed=2024,
-                 arw=ARW_DPS_RTHZ, vrw=VRW_MPS_RTHZ):
+                 arw=ARW_DPS_RTHZ, vrw=VRW_MPS_RTHZ, fleet_options=None, dask_client=None):
     """Calibrate n_mountings simulated records; returns a dict of per-run and summary numbers."""
     rng = np.random.default_rng(seed)
-    cfg = FilterConfig(arw_dps_rthz=arw, vrw_mps_rthz=vrw,
-                       accel_bias_sigma0_mps2=SIGMA0_ACCEL, gyro_drift_sigma0_dps=SIGMA0_GYRO_DPS)
-    nees, err, sig, conv = [], [], [], []
-    for k in range(n_mountings):
+    mountings = []
+    for _ in range(n_mountings):
         ba, bg = random_biases(rng, SIGMA0_ACCEL, SIGMA0_GYRO_DPS)
         yaw0 = float(rng.uniform(-180.0, 180.0))
-        data, _ = make_session(duration_s, rate_hz, ba, bg, arw, vrw, yaw_rate_dps=yaw_rate_dps,
-                               attitude_deg=(0.0, 0.0, yaw0), seed=int(rng.integers(2**31)))
-        r = calibrate(data, cfg)
-        e = np.r_[r.accel_bias_mps2 - ba, np.deg2rad(r.gyro_drift_dps - bg)]
-        P = r.final_covariance[9:15, 9:15]
-        nees.append(float(e @ np.linalg.solve(P, e)))
-        err.append(np.r_[r.accel_bias_mps2 - ba, r.gyro_drift_dps - bg])
-        sig.append(np.r_[r.accel_bias_sigma_mps2, r.gyro_drift_sigma_dps])
-        conv.append(r.convergence_time_s if r.convergence_time_s is not None else math.nan)
+        mountings.append(Mounting(tuple(ba), tuple(bg), yaw0, int(rng.integers(2**31)),
+                                  duration_s, rate_hz, yaw_rate_dps, arw, vrw))
+    outcomes = fleet.run(one_mounting, mountings, fleet_options, dask_client=dask_client,
+                         name="nees")
+    failed = [o.error for o in outcomes if not o.ok]
+    if failed:
+        raise RuntimeError(f"{len(failed)} mounting(s) failed: {failed[0]}")
+    runs = [o.value for o in outcomes]
+    nees = [r["nees"] for r in runs]
+    err, sig, conv = [r["err"] for r in runs], [r["sig"] for r in runs], [r["conv"] for r in runs]
     nees, err, sig = np.array(nees), np.array(err), np.array(sig)
     T = duration_s
     floor = np.r_[[vrw / math.sqrt(T)] * 3, [arw / math.sqrt(T)] * 3]
@@ -138,17 +176,28 @@ def _report(c):
     return ok_nees and max(pa, pg) <= 1.2
 
 
+def _campaigns(args, dask_client):
+    return [run_campaign(args.mountings, args.seconds, args.rate, dask_client=dask_client),
+            run_campaign(max(50, args.mountings // 4), args.seconds, 133.0, seed=7,
+                         dask_client=dask_client),
+            run_campaign(max(50, args.mountings // 4), args.seconds, 20.0, yaw_rate_dps=6.0,
+                         seed=11, dask_client=dask_client)]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mountings", type=int, default=200)
     ap.add_argument("--seconds", type=float, default=120.0)
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--json", help="write all numbers to this file")
+    fleet.add_arguments(ap)
     args = ap.parse_args(argv)
-    runs = [run_campaign(args.mountings, args.seconds, args.rate),
-            run_campaign(max(50, args.mountings // 4), args.seconds, 133.0, seed=7),
-            run_campaign(max(50, args.mountings // 4), args.seconds, 20.0, yaw_rate_dps=6.0,
-                         seed=11)]
+    opts = fleet.options_from_args(args)
+    if opts.distributed:
+        with fleet.client(opts) as c:
+            runs = _campaigns(args, c)
+    else:
+        runs = _campaigns(args, None)
     ok = all([_report(c) for c in runs])
     obs = observability_check()
     print("\n== observability, static: final 1-sigma (accel m/s^2 | gyro deg/s) ==")
