@@ -89,8 +89,9 @@ def send_by_value(module_name: str) -> None:
 
     import cloudpickle
 
-    if module_name != "__main__":
-        cloudpickle.register_pickle_by_value(sys.modules[module_name])
+    module = sys.modules.get(module_name)   # absent (loaded from a file spec): by value anyway
+    if module_name != "__main__" and module is not None:
+        cloudpickle.register_pickle_by_value(module)
 
 
 def _guarded(fn: Callable, item) -> Outcome:

@@ -55,29 +55,15 @@ def nees_band(n_runs: int, dof: int = 6, p: float = 0.95):
     return (stats.chi2.ppf(a, dof * n_runs) / n_runs, stats.chi2.ppf(1 - a, dof * n_runs) / n_runs)
 
 
-@dataclasses.dataclass(frozen=True)
-class Mounting:
-    """One simulated mounting: its turn-on biases, table heading and noise seed."""
-
-    accel_bias_mps2: tuple
-    gyro_drift_dps: tuple
-    yaw0_deg: float
-    seed: int
-    duration_s: float
-    rate_hz: float
-    yaw_rate_dps: float
-    arw: float
-    vrw: float
-
-
-def one_mounting(m: Mounting) -> dict:
-    """Simulate and calibrate one mounting: NEES, errors, sigmas and convergence time."""
-    cfg = FilterConfig(arw_dps_rthz=m.arw, vrw_mps_rthz=m.vrw,
+def one_mounting(m: dict) -> dict:
+    """Simulate and calibrate one mounting (its turn-on biases, table heading, noise seed and
+    record): NEES, errors, sigmas and convergence time. Plain dicts travel to any worker."""
+    cfg = FilterConfig(arw_dps_rthz=m["arw"], vrw_mps_rthz=m["vrw"],
                        accel_bias_sigma0_mps2=SIGMA0_ACCEL, gyro_drift_sigma0_dps=SIGMA0_GYRO_DPS)
-    ba, bg = np.asarray(m.accel_bias_mps2), np.asarray(m.gyro_drift_dps)
-    data, _ = make_session(m.duration_s, m.rate_hz, ba, bg, m.arw, m.vrw,
-                           yaw_rate_dps=m.yaw_rate_dps, attitude_deg=(0.0, 0.0, m.yaw0_deg),
-                           seed=m.seed)
+    ba, bg = np.asarray(m["accel_bias_mps2"]), np.asarray(m["gyro_drift_dps"])
+    data, _ = make_session(m["duration_s"], m["rate_hz"], ba, bg, m["arw"], m["vrw"],
+                           yaw_rate_dps=m["yaw_rate_dps"], attitude_deg=(0.0, 0.0, m["yaw0_deg"]),
+                           seed=m["seed"])
     r = calibrate(data, cfg)
     e = np.r_[r.accel_bias_mps2 - ba, np.deg2rad(r.gyro_drift_dps - bg)]
     P = r.final_covariance[9:15, 9:15]
@@ -95,8 +81,10 @@ def run_campaign(n_mountings=200, duration_s=120.0, rate_hz=20.0, yaw_rate_dps=0
     for _ in range(n_mountings):
         ba, bg = random_biases(rng, SIGMA0_ACCEL, SIGMA0_GYRO_DPS)
         yaw0 = float(rng.uniform(-180.0, 180.0))
-        mountings.append(Mounting(tuple(ba), tuple(bg), yaw0, int(rng.integers(2**31)),
-                                  duration_s, rate_hz, yaw_rate_dps, arw, vrw))
+        mountings.append({"accel_bias_mps2": ba.tolist(), "gyro_drift_dps": bg.tolist(),
+                          "yaw0_deg": yaw0, "seed": int(rng.integers(2**31)),
+                          "duration_s": duration_s, "rate_hz": rate_hz,
+                          "yaw_rate_dps": yaw_rate_dps, "arw": arw, "vrw": vrw})
     outcomes = fleet.run(one_mounting, mountings, fleet_options, dask_client=dask_client,
                          name="nees")
     failed = [o.error for o in outcomes if not o.ok]
