@@ -10,7 +10,9 @@ on a 2-core machine), the overheads, the projection to 10,000 sessions, and JSON
     python benchmarks/fleet_speed.py [--sessions 200] [--cache DIR] [--rebuild]
 
 Cluster start and each worker's first calibration (imports, compiled-kernel cache load) are
-timed apart from the batch: they are paid once per cluster, not per session.
+timed apart from the batch: they are paid once per cluster, not per session. The machine is
+shared, so the 1- and 2-worker runs alternate (--repeats rounds) and each keeps its fastest
+batch: interference only ever adds time.
 """
 from __future__ import annotations
 
@@ -113,6 +115,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sessions", type=int, default=200)
     ap.add_argument("--cache", type=pathlib.Path, default=default_cache())
     ap.add_argument("--rebuild", action="store_true", help="make the sessions again")
+    ap.add_argument("--repeats", type=int, default=2, help="alternating rounds of 1 and 2 workers")
     a = ap.parse_args(argv)
     paths, made_s = sessions(a.cache, a.sessions, a.rebuild)
     mb = sum(pathlib.Path(p).stat().st_size for p in paths) / 1e6
@@ -124,9 +127,15 @@ def main(argv=None) -> int:
     serial_s = time.perf_counter() - t
     per = serial_s / len(paths)
     print(f"in this process: {serial_s:.1f} s, {1e3 * per:.0f} ms per session")
-    runs = {w: on_cluster(paths, w) for w in (1, 2)}
+    runs = {}
+    for _ in range(max(1, a.repeats)):
+        for w in (1, 2):
+            r = on_cluster(paths, w)
+            assert np.allclose(r.pop("results"), here, rtol=0, atol=1e-12), "cluster numbers differ"
+            print(f"  round: {w} worker(s) batch {r['batch_s']:.1f} s", flush=True)
+            if w not in runs or r["batch_s"] < runs[w]["batch_s"]:
+                runs[w] = r
     for w, r in runs.items():
-        assert np.allclose(r.pop("results"), here, rtol=0, atol=1e-12), "cluster numbers differ"
         print(f"{w} worker{'s' if w > 1 else ' '}: batch {r['batch_s']:.1f} s "
               f"({1e3 * r['batch_s'] / len(paths):.0f} ms per session); cluster start "
               f"{r['start_s']:.1f} s, worker warm-up {r['warm_s']:.1f} s, stop {r['stop_s']:.1f} s")
@@ -138,10 +147,13 @@ def main(argv=None) -> int:
     print(f"speedup, 2 workers over 1: {speedup:.2f}x on the batch (goal >= {GOAL}x), "
           f"{speedup_total:.2f}x including cluster start and stop")
     print(f"dask cost per session (1-worker batch minus in-process): {1e3 * dask_per:+.1f} ms")
-    print("10,000 sessions: " + ", ".join(f"{w} workers ~{v / 60:.0f} min" for w, v in proj.items())
+    def span(v: float) -> str:
+        return f"~{v / 60:.0f} min" if v >= 120 else f"~{v:.0f} s"
+
+    print("10,000 sessions: " + ", ".join(f"{w} workers {span(v)}" for w, v in proj.items())
           + f" (per-session {1e3 * (per + dask_per):.0f} ms x 10,000 / workers + {over_s:.0f} s "
             "start-up)")
-    print(json.dumps({"sessions": len(paths), "cpu_count": os.cpu_count(),
+    print(json.dumps({"sessions": len(paths), "cpu_count": os.cpu_count(), "repeats": a.repeats,
                       "per_session_s": round(per, 4), "dask_per_session_s": round(dask_per, 4),
                       "batch_1_worker_s": round(runs[1]["batch_s"], 2),
                       "batch_2_workers_s": round(runs[2]["batch_s"], 2),
