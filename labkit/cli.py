@@ -270,6 +270,9 @@ def cmd_calibrate(a) -> int:
     from labkit.calib.run import compare_integration_session
 
     if a.compare_integration:
+        if a.store or a.workers or a.scheduler:
+            raise LabkitError("--compare-integration runs here and registers nothing: drop "
+                              "--store, --workers and --scheduler")
         for path in a.sessions:
             rows = compare_integration_session(path)
             if a.json:
