@@ -2,6 +2,7 @@
 on SQLite and PostgreSQL."""
 import csv
 import json
+import os
 import pathlib
 import shutil
 
@@ -172,3 +173,23 @@ def test_report_arguments_that_cannot_go_together(capsys, tmp_path):
                        (["x.h5", "--since", "2026-01-01", "-o", tmp_path], "--since needs --serial")):
         rc, out, err = run(capsys, "report", *argv)
         assert rc == 2 and what in err, err
+
+
+def test_history_page_renders_in_headless_chromium(sessions, tmp_path, capsys):
+    from labkit.report.html import browser_check, find_chromium, screenshot
+
+    if find_chromium() is None:
+        pytest.skip("chromium is not installed (CI: apt-get update && apt-get install -y chromium)")
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    run(capsys, "calibrate", *sessions, "--store", "--registry", url)
+    assert run(capsys, "history", SERIAL, "-o", tmp_path / "h", "--registry", url)[0] == 0
+    got = browser_check(tmp_path / "h" / "index.html")
+    assert sorted(pathlib.Path(im["src"]).name for im in got["images"]) == [
+        "trend_accel_bias.png", "trend_gyro_drift.png"]
+    assert all(im["complete"] and im["width"] > 0 for im in got["images"]), got["images"]
+    assert got["simulated_banner"] is True
+    shot = screenshot(tmp_path / "h" / "index.html", tmp_path / "history.png", height_px=1600)
+    artifacts = os.environ.get("LABKIT_ARTIFACTS_DIR")      # CI keeps the screenshot
+    if artifacts:
+        pathlib.Path(artifacts).mkdir(parents=True, exist_ok=True)
+        shutil.copy(shot, pathlib.Path(artifacts) / "history-screenshot.png")
