@@ -13,7 +13,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "labkit"
 FLOORS = ["core", "instruments", "sim", "session", "nav", "calib", "procedure", "report",
           "registry"]
-TOP = {"cli", "ui", "testing", "fleet", "__main__"}
+TOP = {"cli", "ui", "testing", "__main__"}
 GROUND = "__init__"          # labkit/__init__.py: the version string, importing nothing
 CODECS = {"labkit.instruments.imu400_codec", "labkit.instruments.nmea_codec",
           "labkit.instruments.gps_fix", "labkit.instruments.protocols"}

@@ -32,7 +32,7 @@ def good(tmp_path_factory):
 
 
 def _commands(path, tmp):
-    return {"info": ["info", path], "calibrate": ["calibrate", "--no-store", path],
+    return {"info": ["info", path], "calibrate": ["calibrate", path],
             "report": ["report", path, "-o", tmp / "report"]}
 
 
@@ -121,7 +121,7 @@ for off, n, fill in cases:
     with open(path, "r+b") as f:
         f.seek(off)
         f.write(bytes([fill]) * n)
-    for argv in (["info", path], ["calibrate", "--no-store", path]):
+    for argv in (["info", path], ["calibrate", path]):
         print(json.dumps({"case": [off, n, fill], "cmd": argv[0], "started": True}), flush=True)
         rc, out, err, raised = fc.cli(argv)
         print(json.dumps({"case": [off, n, fill], "cmd": argv[0], "rc": rc, "err": err,
@@ -179,7 +179,7 @@ def _bad_values(good, tmp_path, value):
 @pytest.mark.parametrize("value", [float("nan"), 1e300])
 def test_calibrate_names_the_file_whose_samples_are_damaged(good, tmp_path, value):
     path = _bad_values(good, tmp_path, value)
-    rc, out, err, raised = fc.cli(["calibrate", "--no-store", path])
+    rc, out, err, raised = fc.cli(["calibrate", path])
     assert rc == 2 and not raised, err
     assert str(path) in err, err
 
@@ -203,6 +203,6 @@ def test_damaged_stored_calibration_is_a_clear_error(good, tmp_path):
             if isinstance(o, h5py.Dataset) and o.chunks else None)
     big = max(chunks, key=lambda c: c.size)
     _zero(big.byte_offset + big.size // 2, 4)(path)
-    rc, out, err, raised = fc.cli(["calibrate", "--no-store", path])
+    rc, out, err, raised = fc.cli(["calibrate", path])
     assert not raised and "Traceback" not in err, err
     assert rc == 2 and str(path) in err, err

@@ -108,6 +108,14 @@ def calibrate_session(path, store: bool = False, config: FilterConfig | None = N
     return res
 
 
+def calibrate_file(path) -> CalibResult:
+    """A fleet job (labkit.core.fleet): the CalibResult, history included, of one session file,
+    which is only read."""
+    import os
+
+    return calibrate_session(os.path.abspath(path))
+
+
 def _is_stored(session, res: CalibResult) -> bool:
     found = stored_result(session, res.n_states)
     return found is not None and _same_config(found.config, res.config) and \
