@@ -43,7 +43,7 @@ def test_a_completed_plan_sends_exactly_its_lines(tmp_path):
         assert end.status == EndStatus.COMPLETED and end.table_safe
         assert bench.commands() == plan.command_lines()
         rec = bench.engine.segments[-1]
-        assert (rec.label, rec.n_samples) == ("level", round(10 * 133))
+        assert rec.label == "level" and abs(rec.n_samples - 10 * 133) <= 1   # edges: +-1
         assert bench.engine.recorder.timing.faults == 0
         assert end.safe_stop.attempts == 1 and end.found_live is None
 

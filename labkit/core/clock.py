@@ -164,6 +164,8 @@ class _Part:
         self.deadline = float("inf")
         self.wake: threading.Event | None = None
         self.closed = False
+        # Its own condition on the clock's lock: a new time wakes only the threads it is due for.
+        self.cv = threading.Condition(clock._lock)
 
     def bind(self) -> None:
         self.clock._local.part = self
@@ -202,6 +204,7 @@ class LockstepClock:
     """
 
     virtual = True
+    lockstep = True          # time passes only while every participant waits (drivers ask)
     speed = None
     # A wait in a signal-handling thread wakes this often (wall seconds) to let handlers run.
     _WALL_TICK_S = 0.05
@@ -263,7 +266,7 @@ class LockstepClock:
                 if wake is not None and wake.is_set():   # a plain Event (not LockstepWake)
                     p.state = _BUSY
                     break
-                self._cv.wait(self._WALL_TICK_S)
+                p.cv.wait(self._WALL_TICK_S)
             p.state, p.wake, p.deadline = _BUSY, None, float("inf")
             if self._dead is not None:
                 raise self._dead
@@ -313,11 +316,12 @@ class LockstepClock:
 
     def _woken(self, wake: threading.Event) -> None:
         with self._cv:
-            for p in self._parts:
-                if p.state == _WAITING and p.wake is wake:
-                    p.state = _BUSY
+            woken = [p for p in self._parts if p.state == _WAITING and p.wake is wake]
+            for p in woken:
+                p.state = _BUSY
             self._report()
-            self._cv.notify_all()
+            for p in woken:
+                p.cv.notify()
 
     def _report(self) -> None:
         """Send IDLE (with the earliest deadline and the link counters) when every participant
@@ -325,6 +329,8 @@ class LockstepClock:
         if self._dead is not None:
             return
         idle = all(p.state == _WAITING for p in self._parts)
+        if not idle and self._reported is not None and self._reported[0] is False:
+            return                           # busy, and already said so
         deadline = min((p.deadline for p in self._parts), default=float("inf"))
         links = {k: (v[0], v[1], v[2]) for k, v in self._io.items()}
         state = (idle, deadline if idle else None, tuple(sorted(links.items())) if idle else None)
@@ -338,7 +344,7 @@ class LockstepClock:
             self._sock.sendall(msg)
         except OSError as e:
             self._dead = ConnectionError(f"lockstep clock {self.address}: {e}")
-            self._cv.notify_all()
+            self._notify_everyone()
 
     def _receive(self) -> None:
         try:
@@ -348,9 +354,9 @@ class LockstepClock:
                     continue
                 with self._cv:
                     self._t, self._tick = t, tick
-                    for p in self._parts:
-                        if p.state == _WAITING and p.deadline <= t:
-                            p.state = _BUSY
+                    due = [p for p in self._parts if p.state == _WAITING and p.deadline <= t]
+                    for p in due:
+                        p.state = _BUSY
                     # The hub lets the simulators produce what happened up to t only once every
                     # process knows it is t: a byte read now is stamped with the right time.
                     self._sock.sendall(pack(MSG_ACK, tick, t))
@@ -358,12 +364,17 @@ class LockstepClock:
                     # again (even if nothing changed, the hub needs that fresh word).
                     self._reported = (False, None, None)
                     self._report()
-                    self._cv.notify_all()
+                    for p in due:
+                        p.cv.notify()
         except (OSError, ConnectionError) as e:
             with self._cv:
                 self._dead = ConnectionError(f"lockstep clock {self.address}: the simulators' "
                                              f"clock went away ({e})")
-                self._cv.notify_all()
+                self._notify_everyone()
+
+    def _notify_everyone(self) -> None:
+        for p in self._parts:
+            p.cv.notify_all()
 
     def close(self) -> None:
         try:

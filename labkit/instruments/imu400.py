@@ -363,6 +363,26 @@ class Imu400:
             self.clock.note_io("imu", rx=len(data))
         return data
 
+    def _recv_by(self, n: int, deadline_s: float) -> bytes:
+        """Up to n bytes, waiting until clock time deadline_s for the first. In virtual time the
+        wait is the clock's (the simulators' pace, not the machine's, decides whether a reply
+        is late); otherwise the port's own timeout, in wall seconds."""
+        clock = self.clock
+        if getattr(clock, "lockstep", False):
+            self._ser.timeout = _READ_POLL_S
+            while clock.now() < deadline_s:
+                with clock.waiting(deadline_s):
+                    data = self._ser.read(n)
+                if data:                     # counted once busy again, as the reader does
+                    clock.note_io("imu", rx=len(data))
+                    return data
+            return b""
+        left = (deadline_s - clock.now()) / (clock.speed or 1.0)
+        if left <= 0:
+            return b""
+        self._ser.timeout = left
+        return self._recv(n)
+
     def _discard_input(self) -> int:
         """Drop what the port holds (counted: in virtual time those bytes were delivered)."""
         n = self._ser.in_waiting
@@ -376,6 +396,8 @@ class Imu400:
 
     def _drain(self, max_s: float = _DRAIN_MAX_S) -> int:
         """Read and discard until the line is quiet for quiet_s; returns the bytes discarded."""
+        if getattr(self.clock, "lockstep", False):
+            return self._drain_virtual(max_s)
         n, quiet_since = 0, time.monotonic()
         end = quiet_since + max_s
         self._ser.timeout = self.quiet_s / 4
@@ -386,6 +408,24 @@ class Imu400:
                     n += len(data)
                     quiet_since = time.monotonic()
                 elif time.monotonic() - quiet_since >= self.quiet_s:
+                    break
+        except (serial.SerialException, OSError) as e:
+            raise ImuError(f"{self.port}: read failed ({e})") from e
+        finally:
+            self._ser.timeout = self.timeout_s
+        return n
+
+    def _drain_virtual(self, max_s: float) -> int:
+        clock, n = self.clock, 0
+        quiet_since = clock.now()
+        end = quiet_since + max_s
+        try:
+            while clock.now() < end:
+                data = self._recv_by(self._ser.in_waiting or 1, min(quiet_since + self.quiet_s, end))
+                if data:
+                    n += len(data)
+                    quiet_since = clock.now()
+                elif clock.now() >= quiet_since + self.quiet_s:
                     break
         except (serial.SerialException, OSError) as e:
             raise ImuError(f"{self.port}: read failed ({e})") from e
@@ -404,17 +444,15 @@ class Imu400:
             self._discard_input()
             self._write(cmd)
             reply = bytearray()
-            deadline = time.monotonic() + self.timeout_s
+            deadline = self.clock.now() + self.timeout_s
             while len(reply) < n_reply:
-                left = deadline - time.monotonic()
-                if left <= 0:
+                more = self._recv_by(n_reply - len(reply), deadline)
+                if not more:
                     break
-                ser.timeout = left
-                reply += self._recv(n_reply - len(reply))
+                reply += more
             if read_until_quiet and reply:
-                ser.timeout = self.quiet_s
                 while True:
-                    more = self._recv(ser.in_waiting or 1)
+                    more = self._recv_by(ser.in_waiting or 1, self.clock.now() + self.quiet_s)
                     if not more:
                         break
                     reply += more

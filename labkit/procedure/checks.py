@@ -32,7 +32,7 @@ def _packet_loss(engine, limit: float) -> tuple[bool, str]:
         return False, "packet loss: nothing recorded yet"
     expected = seg.expected_samples
     bad = engine.imu.stats.bad_packets
-    loss = max(0.0, 1.0 - seg.n_samples / expected) if expected > 0 else 0.0
+    loss = seg.missing_samples / expected if expected > 0 else 0.0
     return loss <= limit, (f"packet loss in {seg.label!r} {loss:.2%} (limit {limit:.2%}; "
                            f"{seg.n_samples} of {expected:.0f} expected, {bad} bad packets so far)")
 

@@ -63,6 +63,12 @@ class Segment:
     n_samples: int
     expected_samples: float
 
+    @property
+    def missing_samples(self) -> float:
+        """Samples lost: a window of D s at f Hz holds D*f samples give or take one at its
+        edges (where the first and last instants fall), so one short is not a loss."""
+        return max(0.0, self.expected_samples - self.n_samples - 1.0)
+
 
 @dataclass
 class _Stop:

@@ -522,12 +522,14 @@ def quality_summary(engine) -> dict:
     imu = engine.imu
     st = imu.stats
     t = engine.recorder.timing
-    recorded = sum(s.n_samples for s in engine.segments if s.kind != "warmup")
-    expected = sum(s.expected_samples for s in engine.segments if s.kind != "warmup")
+    records = [s for s in engine.segments if s.kind != "warmup"]
+    recorded = sum(s.n_samples for s in records)
+    expected = sum(s.expected_samples for s in records)
+    missing = sum(s.missing_samples for s in records)
     return {"good_packets": st.good_packets, "bad_packets": st.bad_packets,
             "skipped_bytes": st.skipped_bytes, "samples": engine.recorder.n_samples,
             "recorded_in_segments": recorded, "expected_in_segments": round(expected),
-            "loss_fraction": (max(0.0, 1.0 - recorded / expected) if expected else None),
+            "loss_fraction": (missing / expected if expected else None),
             **{f"timing_{k}": v for k, v in t.to_dict().items() if k != "samples"},
             "telemetry_rows": engine.poller.n}
 

@@ -206,6 +206,19 @@ class ProfiledGimbal:
             acc[sine] = amp_j * (dds / rmp**2 * sn + 2 * ds / rmp * w * cs - s * w * w * sn)
         return pos.reshape(shape), rate.reshape(shape), acc.reshape(shape)
 
+    def held_over(self, t0_s: float, t1_s: float) -> float | None:
+        """The position if the axis stands still at it for all of [t0_s, t1_s], else None (a
+        shortcut for the sensor model: a parked table feels the same at every instant)."""
+        with self._lock:
+            self._apply_events(min(t1_s, self.clock.now()))
+            i = max(bisect_right(self._t0s, t0_s) - 1, 0)
+            if i + 1 < len(self._t0s) and self._t0s[i + 1] <= t1_s:
+                return None                  # another segment starts within the interval
+            seg = self._segs[i]
+        if seg.kind == _SINE or seg.v0 != 0.0 or seg.a0 != 0.0:
+            return None
+        return seg.p0
+
     def state_at(self, t_s: float) -> tuple[float, float, float]:
         """Scalar state for the controller's read-backs (same segments, no array overhead)."""
         with self._lock:

@@ -20,6 +20,9 @@ class Gimbal(Protocol):
     def state(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position_deg, rate_dps, acceleration_dps2) at simulated times t_s (vectorised)."""
 
+    def held_over(self, t0_s: float, t1_s: float) -> float | None:
+        """The position if the axis stands still for all of [t0_s, t1_s], else None."""
+
 
 class HeldGimbal:
     """A gimbal parked at a fixed angle or turning at a fixed rate; for tests and imports."""
@@ -31,6 +34,9 @@ class HeldGimbal:
         t = np.asarray(t_s, dtype=float)
         pos = self.position_deg + self.rate_dps * (t - self.t0_s)
         return pos, np.full_like(t, self.rate_dps), np.zeros_like(t)
+
+    def held_over(self, t0_s: float, t1_s: float) -> float | None:
+        return self.position_deg if self.rate_dps == 0 else None
 
 
 def small_rotation(angles_rad) -> np.ndarray:
@@ -46,6 +52,7 @@ class World:
     gimbals: dict = field(default_factory=lambda: {a: HeldGimbal() for a in AXES})
     mount_misalignment_rad: tuple = (0.0, 0.0, 0.0)
     lever_arm_m: tuple = (0.0, 0.0, 0.0)
+    _held_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def table_attitude(self, t_s):
         """Gimbal (yaw, pitch, roll) in radians and their first two derivatives."""
@@ -56,6 +63,33 @@ class World:
     def imu_inputs(self, t_s):
         """True (omega_ib_b_rps, f_b_mps2), each shape (N, 3), in the IMU case frame."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        held = self._held(t)
+        if held is not None:
+            w, f = held
+            return np.broadcast_to(w, (len(t), 3)).copy(), np.broadcast_to(f, (len(t), 3)).copy()
+        return self._inputs(t)
+
+    def _held(self, t: np.ndarray):
+        """The inputs of a table parked over all of t, computed once per parking position."""
+        if not len(t):
+            return None
+        pos = []
+        for a in AXES:
+            held_over = getattr(self.gimbals[a], "held_over", None)
+            p = held_over(float(t[0]), float(t[-1])) if held_over is not None else None
+            if p is None:
+                return None
+            pos.append(p)
+        key = tuple(pos)
+        cache = self._held_cache
+        if key not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            w, f = self._inputs(np.array([t[0]]))
+            cache[key] = (w[0], f[0])
+        return cache[key]
+
+    def _inputs(self, t: np.ndarray):
         ang, rate, acc = self.table_attitude(t)
         yaw, pitch, roll = ang[:, 0], ang[:, 1], ang[:, 2]
         dyaw, dpitch, droll = rate[:, 0], rate[:, 1], rate[:, 2]
