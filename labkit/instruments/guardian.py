@@ -63,7 +63,9 @@ def main(argv=None) -> int:
             break
     if said_bye:
         table.close()
-        return 0
+        # Released: no teardown to sit through (the run waits for this process to end).
+        sys.stdout.flush()
+        os._exit(0)
     t_lost = time.time()
     report = table.safe_stop(cfg["safe_stop_lines"])
     doc = {"event": "the labkit run process ended without closing the run; the guardian "

@@ -47,16 +47,19 @@ class DeviceLock:
     address: str
     path: Path
     fd: int
+    ephemeral: bool = False       # a name no later run will use again: removed on release
 
     def release(self) -> None:
         if self.fd >= 0:
             try:
+                if self.ephemeral:
+                    self.path.unlink(missing_ok=True)
                 os.close(self.fd)
             finally:
                 self.fd = -1
 
 
-def acquire(kind: str, address: str, holder: dict) -> DeviceLock:
+def acquire(kind: str, address: str, holder: dict, ephemeral: bool = False) -> DeviceLock:
     """Lock the instrument or raise DeviceBusy naming who holds it."""
     path = lock_dir() / lock_name(kind, address)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
@@ -76,4 +79,4 @@ def acquire(kind: str, address: str, holder: dict) -> DeviceLock:
            "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **holder}
     os.pwrite(fd, json.dumps(doc).encode("utf-8"), 0)
     os.set_inheritable(fd, True)          # the guardian keeps it after a kill -9
-    return DeviceLock(kind, address, path, fd)
+    return DeviceLock(kind, address, path, fd, ephemeral)

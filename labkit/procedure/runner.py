@@ -300,23 +300,34 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
     try:
         guard.check()
         if simulated:
-            from labkit.sim.serve import SimConfig, start_subprocess
+            from labkit.sim.serve import SimConfig, spawn_subprocess
             log_dir = prep.out / ".labkit"
             log_dir.mkdir(exist_ok=True)
-            sims = start_subprocess(SimConfig(
+            booting = spawn_subprocess(SimConfig(
                 speed=prep.speed, seed=seed, site=station.site, framing=station.table.framing,
                 table_log_path=str(log_dir / f"sim-table-{os.getpid()}.log"),
                 mount_misalignment_deg=tuple(getattr(station.mounting.misalignment_deg, k)
                                              for k in "xyz"),
                 imu_faults=opts.sim_imu_faults, table_faults=opts.sim_table_faults))
+            _preload()                            # while the simulators start
+            sims = booting.wait_ready()
         clock = _open_clock(prep, sims)
         port = sims.imu_port if station.is_simulated_imu else station.imu.port
         resource = sims.table_resource if station.is_simulated_table else station.table.resource
         ui.banner(station, prep, sims)
         holder = {"procedure": plan.name, "out": str(prep.out.resolve())}
-        held.append(locks.acquire("table", resource, holder))
-        held.append(locks.acquire("imu", port, holder))
+        # A simulator's pty path is reused by the system once freed: its lock is keyed by the
+        # simulators' process too, or a lingering holder of an old run would block a new one.
+        tag = f" (simulator pid {sims.pid})" if sims is not None else ""
+        for kind, address, sim in (("table", resource, station.is_simulated_table),
+                                   ("imu", port, station.is_simulated_imu)):
+            held.append(locks.acquire(kind, address + (tag if sim else ""), holder,
+                                      ephemeral=sim))
         guard.check()
+        if station.table.guardian != "none":
+            # Its start-up overlaps the instruments' identification; it is waited for below,
+            # before anything is commanded.
+            guardian = Guardian.spawn(station, resource, plan, prep.out, sims, held)
         imu = _open_imu(station, port, clock)
         ident = imu.identify()
         unit_note = _unit_note(station, ident.serial)
@@ -328,8 +339,8 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
         table = _open_table(station, resource, clock)
         table_idn = table.identify()
         guard.check()
-        if station.table.guardian != "none":
-            guardian = Guardian.start(station, resource, plan, prep.out, sims, held)
+        if guardian is not None:
+            guardian.wait_ready()
         writer, t0_s = _create_session(opts, station, prep, ident, table_idn, simulated, sims,
                                        seed, clock, guardian, unit_note)
         if guardian is not None:
@@ -367,7 +378,7 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
         if writer is not None and not writer.closed:
             _quiet(lambda: writer.close("failed", result.error or "labkit stopped before the run ended"))
         if guardian is not None:
-            if result.table_safe:
+            if result.table_safe or engine is None:   # refused before anything was commanded
                 guardian.dismiss()
             else:
                 guardian.release()                # stays, and stops the table once we are gone
@@ -381,6 +392,14 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
             and result.path is not None and not result.error:
         result.calibration, result.calibration_error = _calibrate(result.path, ui)
     return result
+
+
+def _preload() -> None:
+    """Import what the run needs next, so it overlaps the simulators' own start-up."""
+    import labkit.instruments.acutrol  # noqa: F401
+    import labkit.instruments.imu400  # noqa: F401
+    import labkit.procedure.engine  # noqa: F401
+    import labkit.session.writer  # noqa: F401
 
 
 def _quiet(fn):
@@ -427,6 +446,13 @@ class Guardian:
 
     @classmethod
     def start(cls, station, resource, plan, out: Path, sims, held) -> "Guardian":
+        g = cls.spawn(station, resource, plan, out, sims, held)
+        g.wait_ready()
+        return g
+
+    @classmethod
+    def spawn(cls, station, resource, plan, out: Path, sims, held) -> "Guardian":
+        """Start the process; it opens its connection while the run gets on (wait_ready)."""
         framing = "tcp" if station.is_simulated_table else station.table.framing
         cfg = {"resource": resource, "framing": framing,
                "tcp_length_byteorder": station.table.tcp_length_byteorder,
@@ -439,17 +465,21 @@ class Guardian:
         proc = subprocess.Popen([sys.executable, "-m", "labkit.instruments.guardian", "--json",
                                  json.dumps(cfg)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                 text=True, start_new_session=True, pass_fds=fds)
-        line = proc.stdout.readline()
+        g = cls(proc)
+        g.resource = resource
+        return g
+
+    def wait_ready(self) -> None:
+        line = self.proc.stdout.readline()
         try:
             hello = json.loads(line)
         except ValueError:
             hello = {"ready": False, "error": line.strip() or "no answer"}
         if not hello.get("ready"):
-            proc.kill()
-            raise TableError(f"{resource}: the guardian could not open its own connection to the "
-                             f"controller ({hello.get('error')}); not starting (station "
+            self.proc.kill()
+            raise TableError(f"{self.resource}: the guardian could not open its own connection "
+                             f"to the controller ({hello.get('error')}); not starting (station "
                              f"table.guardian: none runs without one)")
-        return cls(proc)
 
     def tell_session(self, path) -> None:
         self._say(f"session {path}")

@@ -441,6 +441,10 @@ class TableSimulator:
     def stop(self) -> None:
         self._stopping.set()
         if self._server is not None:
+            try:
+                self._server.shutdown(socket.SHUT_RDWR)   # wakes the accept at once (Linux)
+            except OSError:
+                pass
             self._server.close()
             self._server = None
         for c in list(self._clients):

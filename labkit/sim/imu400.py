@@ -97,6 +97,8 @@ class ImuSimulator:
         self.scaled = True
         self.continuous = False
         self._master = self._slave = None
+        self._wake_r = self._wake_w = None
+        self._close_due = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         # In virtual time the hub produces the samples (advance_to, before anyone hears of the
@@ -113,6 +115,7 @@ class ImuSimulator:
         tty.setraw(slave)                      # no echo, no line editing: bytes pass unchanged
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
+        self._wake_r, self._wake_w = os.pipe()
         self.path = os.ttyname(slave)
         now = self.world.clock.now()
         t_on = now if self.power_on_at_s is None else float(self.power_on_at_s)
@@ -133,6 +136,11 @@ class ImuSimulator:
 
     def stop(self) -> None:
         self._stop.set()
+        if self._wake_w is not None:
+            try:
+                os.write(self._wake_w, b"x")     # the serving loop leaves its select at once
+            except OSError:
+                pass
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
@@ -146,7 +154,7 @@ class ImuSimulator:
         self.stop()
 
     def _close_fds(self):
-        for name in ("_master", "_slave"):
+        for name in ("_master", "_slave", "_wake_r", "_wake_w"):
             fd = getattr(self, name)
             if fd is not None:
                 setattr(self, name, None)
@@ -163,13 +171,22 @@ class ImuSimulator:
                 # In virtual time the hub produces the samples: this loop only answers commands
                 # and flushes output, so it sleeps until there is one or the other.
                 wait_s = self.loop_period_s if self._hub is None else 0.2
-                r, _, _ = select.select([self._master], wr, [], wait_s)
-                cmds = self._read_commands() if r else b""
+                r, _, _ = select.select([self._master, self._wake_r], wr, [], wait_s)
+                if self._stop.is_set():
+                    return
+                cmds = self._read_commands() if self._master in r else b""
                 with self._lock:
                     if self._master is None:
                         return
                     now = self._now(bool(cmds))
                     f = self.faults
+                    if self._hub is not None and (self._close_due or any(
+                            x is not None and now >= x
+                            for x in (f.link_loss_at_s, f.close_port_at_s))):
+                        # A dead line ignores commands; advance_to ends it at its exact instant.
+                        if cmds:
+                            self._count(rx=len(cmds))
+                        continue
                     if f.close_port_at_s is not None and now >= f.close_port_at_s:
                         self._close_fds()
                         self._count(rx=len(cmds))
@@ -198,6 +215,10 @@ class ImuSimulator:
         """Everything the unit sends up to t_s (virtual time: called by the hub). A fault due
         before t_s takes effect at its own instant: what was sent before it arrives."""
         with self._lock:
+            if self._close_due:
+                self._close_fds()            # after the host has read what came before it
+                self._count()
+                return
             if self._master is None or self.truth is None or t_s < self.truth.t_power_on_s:
                 return
             f = self.faults
@@ -207,7 +228,11 @@ class ImuSimulator:
                 self._flush()
                 self._count()
                 if f.close_port_at_s is not None and f.close_port_at_s <= t_s:
-                    self._close_fds()
+                    # Closed now, the pty would discard what the host has not read yet: the
+                    # bytes sent before the instant arrive, and the port closes at the next
+                    # step of time (the host has read them by then).
+                    self._out.clear()
+                    self._close_due = True
                     return
                 self._advance(t_s)           # the unit keeps sampling, the line is silent
                 self._out.clear()

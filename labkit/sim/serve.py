@@ -81,6 +81,11 @@ class SimHandle:
     gps_port: str | None = None  # the GPS simulator's pty (SimConfig.gps set)
     gps_sim: object = None
 
+    @property
+    def pid(self) -> int:
+        """The simulators' process (this one when they run on threads here)."""
+        return self._proc.pid if self._proc is not None else os.getpid()
+
     def stop(self) -> None:
         if self._stop is not None:
             self._stop()
@@ -179,16 +184,31 @@ def _static_zero_offsets(world: World, imu) -> dict:
 
 def start_subprocess(cfg: SimConfig, timeout_s: float = 60.0) -> SimHandle:
     """Run the simulators in a child process; returns once both are listening."""
+    return spawn_subprocess(cfg).wait_ready(timeout_s)
+
+
+@dataclass
+class BootingSims:
+    """The simulators' child process, started; wait_ready() once its addresses are needed."""
+
+    proc: subprocess.Popen
+
+    def wait_ready(self, timeout_s: float = 60.0) -> SimHandle:
+        proc = self.proc
+        line = _readline_with_timeout(proc, timeout_s)
+        if not line:
+            proc.kill()
+            raise RuntimeError("the simulators did not start (no address line from the child "
+                               "process)")
+        info = json.loads(line)
+        return SimHandle(info["imu_port"], info["table_resource"], info["clock"], info["truth"],
+                         info.get("table_log_path"), None, proc, gps_port=info.get("gps_port"))
+
+
+def spawn_subprocess(cfg: SimConfig) -> BootingSims:
     args = [sys.executable, "-m", "labkit.sim.serve", "--json", json.dumps(to_jsonable(cfg))]
-    proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    line = _readline_with_timeout(proc, timeout_s)
-    if not line:
-        proc.kill()
-        raise RuntimeError("the simulators did not start (no address line from the child process)")
-    info = json.loads(line)
-    return SimHandle(info["imu_port"], info["table_resource"], info["clock"], info["truth"],
-                     info.get("table_log_path"), None, proc, gps_port=info.get("gps_port"))
+    return BootingSims(subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                        text=True, start_new_session=True))
 
 
 def _readline_with_timeout(proc, timeout_s):
@@ -224,7 +244,11 @@ def main(argv=None) -> int:
             pass
     finally:
         handle.stop()
-    return 0
+    # Everything is closed and written: skip the interpreter's teardown, which the run that
+    # waits for this process would otherwise sit through.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == "__main__":
