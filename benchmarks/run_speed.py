@@ -2,7 +2,9 @@
 
 Prints the wall time, the procedure's own time, their ratio, and the resident memory of the
 labkit process sampled through the run (it should stay flat as the record grows). The peer is the
-procedure itself at real time: a ratio of 60 means sixty times faster than the bench.
+procedure itself at real time: a ratio of 60 means sixty times faster than the bench. In the same
+run it times a procedure that only closes and opens the interlocks (start-up, identification,
+guardian, session, end): the difference is the run proper, whose ratio is printed too.
 Usage: python benchmarks/run_speed.py [PROCEDURE] [extra labkit run args...]
 """
 from __future__ import annotations
@@ -25,6 +27,17 @@ def rss_kb(pid: int) -> int:
     except OSError:
         pass
     return 0
+
+
+EMPTY = "name: empty\nsteps:\n  - servo: on\n  - servo: off\n"
+
+
+def _wall(cmd) -> float:
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"labkit run failed ({r.returncode}): {r.stderr[-400:]}")
+    return time.perf_counter() - t0
 
 
 def main(argv):
@@ -50,6 +63,11 @@ def main(argv):
             print(stdout, stderr)
             raise SystemExit(f"labkit run failed ({p.returncode})")
         size = Path(stdout.strip().splitlines()[-1]).stat().st_size
+    with tempfile.TemporaryDirectory() as out:
+        empty = Path(out) / "empty.yaml"
+        empty.write_text(EMPTY)
+        fixed = min(_wall([sys.executable, "-m", "labkit", "run", str(empty), "--out", out,
+                           "--quiet", "--no-calibrate", *extra]) for _ in range(2))
     rss = [kb for _, kb in samples if kb]
     quart = [rss[min(len(rss) - 1, int(f * len(rss)))] for f in (0.25, 0.5, 0.75, 0.99)] if rss else []
     summary = {
@@ -57,12 +75,16 @@ def main(argv):
         "procedure_s": round(plan.total_duration_s, 1),
         "wall_s": round(wall, 2),
         "speedup_vs_real_time": round(plan.total_duration_s / wall, 1),
+        "fixed_s": round(fixed, 2),
+        "run_phase_speedup": round(plan.total_duration_s / max(wall - fixed, 1e-3), 1),
         "rss_mb_at_25_50_75_99pct": [round(k / 1024, 1) for k in quart],
         "session_mb": round(size / 2**20, 2),
     }
     print(f"procedure {summary['procedure']}: {plan.total_duration_s:.1f} s of procedure time")
     print(f"wall time {wall:.2f} s  ->  {summary['speedup_vs_real_time']}x real time "
-          f"(goal: under 60 s)")
+          f"(goal: 150x)")
+    print(f"start-up and end (an empty procedure): {fixed:.2f} s; the run proper "
+          f"{wall - fixed:.2f} s  ->  {summary['run_phase_speedup']}x real time")
     print(f"labkit RSS through the run (MB): {summary['rss_mb_at_25_50_75_99pct']}")
     print(f"session file {summary['session_mb']} MB")
     print(json.dumps(summary))
