@@ -26,14 +26,21 @@ def floors(T, sa0=SA0, sg0=SG0):
 
 
 def check_against_truth(r: CalibResult, ba, bg, T, sigma_band=(0.95, 1.15)):
-    za = (r.accel_bias_mps2 - np.asarray(ba)) / r.accel_bias_sigma_mps2
-    zg = (r.gyro_drift_dps - np.asarray(bg)) / r.gyro_drift_sigma_dps
+    """The mounting is perfect here, so the filter's own (noise) sigma must explain the errors
+    and sit on the floor; the record sigma adds the mounting term on top, never less."""
+    za = (r.accel_bias_mps2 - np.asarray(ba)) / r.accel_bias_noise_sigma_mps2
+    zg = (r.gyro_drift_dps - np.asarray(bg)) / r.gyro_drift_noise_sigma_dps
     assert np.all(np.abs(za) < 3.0), za
     assert np.all(np.abs(zg) < 3.0), zg
     fa, fg = floors(T)
     lo, hi = sigma_band
-    assert np.all(r.accel_bias_sigma_mps2 / fa > lo) and np.all(r.accel_bias_sigma_mps2 / fa < hi)
-    assert np.all(r.gyro_drift_sigma_dps / fg > lo) and np.all(r.gyro_drift_sigma_dps / fg < hi)
+    sa, sg = r.accel_bias_noise_sigma_mps2, r.gyro_drift_noise_sigma_dps
+    assert np.all(sa / fa > lo) and np.all(sa / fa < hi)
+    assert np.all(sg / fg > lo) and np.all(sg / fg < hi)
+    np.testing.assert_allclose(r.accel_bias_sigma_mps2 ** 2,
+                               sa ** 2 + r.accel_bias_mounting_sigma_mps2 ** 2, rtol=1e-9)
+    np.testing.assert_allclose(r.gyro_drift_sigma_dps ** 2,
+                               sg ** 2 + r.gyro_drift_mounting_sigma_dps ** 2, rtol=1e-9)
 
 
 @pytest.mark.parametrize("rate_hz, seed", [(20.0, 11), (133.0, 12)])
@@ -65,8 +72,10 @@ def test_sample_rate_does_not_buy_information_when_noise_is_a_density():
     T = 60.0
     r20 = calibrate(make_session(T, 20.0, BA, BG, ARW, VRW, seed=3)[0], WIDE)
     r133 = calibrate(make_session(T, 133.0, BA, BG, ARW, VRW, seed=3)[0], WIDE)
-    np.testing.assert_allclose(r133.gyro_drift_sigma_dps, r20.gyro_drift_sigma_dps, rtol=0.05)
-    np.testing.assert_allclose(r133.accel_bias_sigma_mps2, r20.accel_bias_sigma_mps2, rtol=0.05)
+    np.testing.assert_allclose(r133.gyro_drift_noise_sigma_dps, r20.gyro_drift_noise_sigma_dps,
+                               rtol=0.05)
+    np.testing.assert_allclose(r133.accel_bias_noise_sigma_mps2, r20.accel_bias_noise_sigma_mps2,
+                               rtol=0.05)
 
 
 def test_appendix_a_prior_shrinks_a_large_drift_as_bayes_says():
@@ -79,12 +88,13 @@ def test_appendix_a_prior_shrinks_a_large_drift_as_bayes_says():
     info = T / ARW**2
     expected = BG[2] * info / (info + 1.0 / s0**2)
     assert abs(r.gyro_drift_dps[2] - expected) < 3 * r.gyro_drift_sigma_dps[2]
-    assert r.gyro_drift_sigma_dps[2] == pytest.approx(1 / math.sqrt(info + 1 / s0**2), rel=0.05)
+    assert r.gyro_drift_noise_sigma_dps[2] == pytest.approx(1 / math.sqrt(info + 1 / s0**2),
+                                                            rel=0.05)
     assert abs(r.gyro_drift_dps[2] - BG[2]) > 10 * r.gyro_drift_sigma_dps[2]
     assert any("gyro drift z" in note and "too tight" in note for note in r.notes)
     assert "note: " in r.summary_table()
-    assert not calibrate(data, WIDE).notes
-    assert not calibrate(data, FilterConfig()).notes   # the default prior is the data sheet's
+    for cfg in (WIDE, FilterConfig()):                  # the default prior is the data sheet's
+        assert not [n for n in calibrate(data, cfg).notes if "too tight" in n]
 
 
 def test_measurement_rate_and_warm_start():

@@ -5,6 +5,9 @@ Each mounting draws new turn-on biases from the filter's prior (data-sheet bound
 accelerometer 0.06 m/s^2, gyro 0.5 deg/s), a new table heading and new sensor noise, simulates
 a record (labkit.calib.synth, data-sheet ARW/VRW) and calibrates it.
 
+The mounting is perfect here (validation/mounting.py adds an unknown one), so the filter's own
+covariance is what is tested: the noise sigma, without the mounting term.
+
 NEES = e^T P^-1 e over the 6 bias states (e = estimate - truth, P = final bias covariance).
 If the filter is consistent each run is chi-square with 6 degrees of freedom and the mean over
 N runs lies in [chi2(0.025, 6N)/N, chi2(0.975, 6N)/N] with 95 % probability.
@@ -69,7 +72,7 @@ def one_mounting(m: dict) -> dict:
     P = r.final_covariance[9:15, 9:15]
     return {"nees": float(e @ np.linalg.solve(P, e)),
             "err": np.r_[r.accel_bias_mps2 - ba, r.gyro_drift_dps - bg],
-            "sig": np.r_[r.accel_bias_sigma_mps2, r.gyro_drift_sigma_dps],
+            "sig": np.r_[r.accel_bias_noise_sigma_mps2, r.gyro_drift_noise_sigma_dps],
             "conv": r.convergence_time_s if r.convergence_time_s is not None else math.nan}
 
 
@@ -135,8 +138,8 @@ def observability_check(durations=(60.0, 240.0), seed=5):
                 r[6:9] = [r_att] * 3
                 cfg = dataclasses.replace(cfg, r_diag=tuple(r))
             res = calibrate(data, cfg)
-            row[label] = {"accel_sigma_mps2": res.accel_bias_sigma_mps2.tolist(),
-                          "gyro_sigma_dps": res.gyro_drift_sigma_dps.tolist()}
+            row[label] = {"accel_sigma_mps2": res.accel_bias_noise_sigma_mps2.tolist(),
+                          "gyro_sigma_dps": res.gyro_drift_noise_sigma_dps.tolist()}
         out[f"{T:g} s"] = row
     return out
 

@@ -1,13 +1,20 @@
 """What calibration needs from a session: samples and the reference motion per segment."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import asdict, dataclass, field
 from typing import Literal
 
 import numpy as np
+import yaml
 
 from labkit.core.errors import SessionError
 from labkit.core.site import LABSIM, Site
+
+# A record holding less than this fraction of what its procedure asked is "incomplete": its
+# estimates come from a shorter record than the procedure was designed for, and the
+# convergence band is that of the planned record (labkit.calib.filter).
+COMPLETE_FRACTION = 0.9
 
 
 @dataclass
@@ -35,6 +42,83 @@ class CalibInput:
     site: Site = LABSIM
     nominal_rate_hz: float = 133.0
     meta: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RecordCompleteness:
+    """How much of what its procedure asked a session's record holds.
+
+    recorded_s: the calibration segments' length (static and rate); planned_s: the sum of the
+    procedure's `record` steps (None when the session has no procedure, e.g. an import).
+    complete: the run completed and recorded at least `min_fraction` of the plan."""
+
+    status: str
+    recorded_s: float
+    planned_s: float | None
+    min_fraction: float
+    complete: bool
+    reason: str
+
+    @property
+    def fraction(self) -> float | None:
+        return self.recorded_s / self.planned_s if self.planned_s else None
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "fraction": self.fraction}
+
+
+def _procedure_doc(session) -> dict:
+    try:
+        doc = yaml.safe_load(session.procedure_text or "")
+    except yaml.YAMLError:
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def planned_record_s(session) -> float | None:
+    """The sum of the procedure's `record` step durations, read from the procedure text the
+    session holds; None without one."""
+    steps = _procedure_doc(session).get("steps")
+    if not isinstance(steps, list):
+        return None
+    total = 0.0
+    for step in steps:
+        rec = step.get("record") if isinstance(step, dict) else None
+        if isinstance(rec, dict) and isinstance(rec.get("duration_s"), (int, float)):
+            total += float(rec["duration_s"])
+    return total or None
+
+
+def procedure_mounting(session) -> dict:
+    """The procedure's `mounting:` override ({tilt_sigma_deg, heading_sigma_deg}, either
+    absent), or {}."""
+    m = _procedure_doc(session).get("mounting")
+    if not isinstance(m, dict):
+        return {}
+    return {k: float(v) for k, v in m.items()
+            if k in ("tilt_sigma_deg", "heading_sigma_deg") and isinstance(v, (int, float))
+            and not isinstance(v, bool) and math.isfinite(v) and v >= 0}
+
+
+def record_completeness(session, min_fraction: float = COMPLETE_FRACTION) -> RecordCompleteness:
+    t = session.imu.t_s
+    t_last = float(t[-1]) if len(t) else math.nan
+    recorded = 0.0
+    for s in session.segments:
+        if s.kind in ("static", "rate"):
+            end = s.t_end_s if np.isfinite(s.t_end_s) else t_last
+            if np.isfinite(end):
+                recorded += max(0.0, float(end) - float(s.t_start_s))
+    planned = planned_record_s(session)
+    status = str(session.status)
+    reasons = []
+    if status != "completed":
+        reasons.append(f"run {status}" + (f" ({session.reason})" if session.reason else ""))
+    if planned and recorded < min_fraction * planned:
+        reasons.append(f"{recorded:.0f} s recorded of the {planned:.0f} s the procedure asked "
+                       f"({100 * recorded / planned:.0f} %, under {100 * min_fraction:.0f} %)")
+    return RecordCompleteness(status, recorded, planned, float(min_fraction), not reasons,
+                              "; ".join(reasons))
 
 
 def calib_input(session, labels: list[str] | None = None, site: Site | None = None) -> CalibInput:
@@ -73,6 +157,7 @@ def calib_input(session, labels: list[str] | None = None, site: Site | None = No
         segments=segments, site=site, nominal_rate_hz=float(session.meta["nominal_rate_hz"]),
         meta={**session.meta, "session_path": str(path), "status": session.status,
               "site_source": source, "samples_recorded": int(len(t)),
+              "record": record_completeness(session).to_dict(),
               "samples_dropped_duplicate": int(np.count_nonzero(~(t > prev_max)))})
 
 

@@ -13,13 +13,17 @@ import numpy as np
 
 from labkit.nav import kernels, spkf
 from labkit.calib.data import CalibInput
+from labkit.calib.mounting import mounting_effect
 from labkit.calib.models import (CIRCULAR, P0_APPENDIX_A, R_APPENDIX_A, CalibInputError,
                                  initial_state, measurement_schedule, reference_track)
 from labkit.calib.result import NAV_KEYS, CalibResult
 from labkit.core.angles import wrap_rad
 from labkit.core.errors import ConfigError
 from labkit.core import earth
+from labkit.core.station import HEADING_SIGMA_DEG, TILT_SIGMA_DEG
 from labkit.nav import strapdown
+
+_RETIRED = {"convergence_fraction"}     # settings older results carry; ignored on loading
 
 _FAILURES = {
     kernels.FAIL_PREDICT_CHOL: "covariance is not positive definite (Cholesky of (n+kappa) P"
@@ -51,6 +55,13 @@ class FilterConfig:
       accel_bias_sigma0_mps2 / gyro_drift_sigma0_dps (default: the data sheet) replace the bias
       block of P0; None keeps appendix A's.
     initial_accel_bias_mps2 / initial_gyro_drift_dps: the 15-state initial estimate.
+    tilt_sigma_deg / heading_sigma_deg: 1-sigma of the IMU case's unknown rotation on the table
+      (about its x, y axes / its z axis), a constant of the mounting. Not a filter input: its
+      effect on the biases is added to their sigma after the run (labkit.calib.mounting).
+      Default: the thesis's appendix-A attitude sigmas (0.05 and 0.2 deg) read as what they can
+      only be, the mounting's; mounting_source says where the values came from.
+    convergence_sigmas / convergence_hold_fraction: the convergence band (x final 1-sigma) and
+      the last fraction of the record the estimates must be seen to stay inside it.
     """
 
     n_states: int = 15
@@ -73,9 +84,12 @@ class FilterConfig:
     # pass None to use it (p0_diag).
     accel_bias_sigma0_mps2: float | None = 0.06
     gyro_drift_sigma0_dps: float | None = 0.5
+    tilt_sigma_deg: float = TILT_SIGMA_DEG
+    heading_sigma_deg: float = HEADING_SIGMA_DEG
+    mounting_source: str = "labkit default (thesis appendix A attitude sigmas)"
     max_history_rows: int = 2000
     convergence_sigmas: float = 3.0
-    convergence_fraction: float = 0.05
+    convergence_hold_fraction: float = 0.2
     engine: str = "numba"
 
     def to_dict(self) -> dict:
@@ -85,15 +99,19 @@ class FilterConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "FilterConfig":
         names = {f.name for f in fields(cls)}
+        d = {k: v for k, v in d.items() if k not in _RETIRED}
         unknown = set(d) - names
         if unknown:
             raise ConfigError("FilterConfig", None, sorted(unknown)[0], "unknown setting")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
     @classmethod
-    def warm_start(cls, previous: CalibResult, sigma_scale: float = 1.0, **overrides):
-        """A 15-state config starting from a previous result's biases and 1-sigma (thesis 4.2)."""
-        base = cls.from_dict(previous.config) if previous.config else cls()
+    def warm_start(cls, previous: CalibResult, sigma_scale: float = 1.0, base=None, **overrides):
+        """A 15-state config starting from a previous result's biases and 1-sigma (thesis 4.2,
+        figures 4.3, 4.5, 4.7): the previous record's sigma (noise + mounting) x sigma_scale
+        becomes the prior. `base` (default: the previous result's configuration) gives the rest."""
+        if base is None:
+            base = cls.from_dict(previous.config) if previous.config else cls()
         d = base.to_dict()
         d.update(n_states=15,
                  initial_accel_bias_mps2=list(map(float, previous.accel_bias_mps2)),
@@ -136,6 +154,14 @@ class FilterConfig:
             v = getattr(self, name)
             if v is not None and not v > 0:
                 bad(name, "must be > 0 or None")
+        for name in ("tilt_sigma_deg", "heading_sigma_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, numbers.Real) and 0 <= v <= 45 and math.isfinite(v)):
+                bad(name, f"must be a number of degrees in [0, 45], got {v!r}")
+        if not self.convergence_sigmas > 0:
+            bad("convergence_sigmas", "must be > 0")
+        if not 0 <= self.convergence_hold_fraction < 1:
+            bad("convergence_hold_fraction", "must be in [0, 1)")
         if self.max_history_rows < 2:
             bad("max_history_rows", "must be >= 2")
         if self.engine not in ("numba", "numpy"):
@@ -192,16 +218,42 @@ def _history_step(n, max_rows):
     return max(1, math.ceil((n - 1) / (max_rows - 1)))
 
 
-def _convergence_time(t, est, sd, n_sig, frac):
-    final = est[-1]
-    band = np.maximum(n_sig * sd[-1], frac * np.abs(final - est[0]))
-    outside = np.any(np.abs(est - final) > band, axis=1)
+def _convergence(t, est, sd, n_sig, hold_fraction, record: dict) -> dict:
+    """When the estimates settle: the first history time after which every estimate stays within
+    n_sig x the final 1-sigma band around its final value.
+
+    A record shorter than its procedure asked is held to the band the planned record would have
+    reached (white noise: sigma x sqrt(recorded / planned)): its own final value is the end of a
+    short record, not the estimate the procedure was designed for. Not reached when no such
+    time exists or when it falls in the last `hold_fraction` of the record, where staying inside
+    has not been seen for long."""
+    t_rel = t - t[0]
+    span = float(t_rel[-1]) if t.size else 0.0
+    recorded, planned = record.get("recorded_s"), record.get("planned_s")
+    scale = 1.0
+    band_of = "the final 1-sigma of this record"
+    if recorded and planned and recorded < planned:
+        scale = math.sqrt(recorded / planned)
+        band_of = (f"the final 1-sigma the planned {planned:.0f} s record would reach (this "
+                   f"record's x {scale:.2f})")
+    out = {"band_sigmas": float(n_sig), "band": band_of, "hold_fraction": float(hold_fraction),
+           "time_s": None, "reached": False, "reason": ""}
+    band = n_sig * sd[-1] * scale
+    outside = np.any(np.abs(est - est[-1]) > band, axis=1)
     if not outside.any():
-        return 0.0
-    last = int(np.flatnonzero(outside)[-1])
-    if last >= t.size - 1:
-        return None
-    return float(t[last + 1] - t[0])
+        t_c = 0.0
+    else:
+        last = int(np.flatnonzero(outside)[-1])
+        if last >= t.size - 1:
+            out["reason"] = f"the estimates are outside {band_of} at the end of the record"
+            return out
+        t_c = float(t_rel[last + 1])
+    if t_c > (1.0 - hold_fraction) * span:
+        out["reason"] = (f"settled only at {t_c:.0f} s of {span:.0f} s: the record ends before "
+                         f"the estimates are seen to stay inside {band_of}")
+        return out
+    out.update(time_s=t_c, reached=True)
+    return out
 
 
 def _nav_units(err9):
@@ -312,28 +364,81 @@ def calibrate(data: CalibInput, config: FilterConfig = FilterConfig()) -> CalibR
         "nav_sigma": nav_sd,
         "nav_error": nav_err,
     }
-    conv = None
+    conv = {}
+    record = dict((data.meta or {}).get("record") or {})
     if n == 15:
         est = np.hstack([history["accel_bias_mps2"], history["gyro_drift_dps"]])
         sd = np.hstack([history["accel_bias_sigma_mps2"], history["gyro_drift_sigma_dps"]])
-        conv = _convergence_time(hist_t, est, sd, config.convergence_sigmas,
-                                 config.convergence_fraction)
+        conv = _convergence(hist_t, est, sd, config.convergence_sigmas,
+                            config.convergence_hold_fraction, record)
     final_err = None
     if covered[-1]:
         e = _nav_units(strapdown.nav_errors(x[:9], ref[-1]))
         final_err = {k: float(v) for k, v in zip(NAV_KEYS, e)}
     final_sd = {k: float(v) for k, v in zip(NAV_KEYS, nav_sd[-1])}
     sd_final = np.sqrt(np.clip(np.diag(P), 0.0, None))
-    notes = _prior_notes(config, x) if n == 15 else []
+    notes = _record_notes(record) + (_prior_notes(config, x) if n == 15 else [])
+    split = _with_mounting(data, config, P) if n == 15 else {}
+    if split:
+        notes += _mounting_notes(split)
+    sigmas = {"accel_bias_sigma_mps2": sd_final[9:12].copy(),
+              "gyro_drift_sigma_dps": np.rad2deg(sd_final[12:15])}
+    sigmas.update(split)
     return CalibResult(
-        accel_bias_mps2=x[9:12].copy(), accel_bias_sigma_mps2=sd_final[9:12].copy(),
-        gyro_drift_dps=np.rad2deg(x[12:15]), gyro_drift_sigma_dps=np.rad2deg(sd_final[12:15]),
-        convergence_time_s=conv, residuals=residuals, history=history,
+        accel_bias_mps2=x[9:12].copy(), gyro_drift_dps=np.rad2deg(x[12:15]),
+        convergence_time_s=conv.get("time_s"), residuals=residuals, history=history,
         final_nav_error=final_err, final_nav_sigma=final_sd, config=config.to_dict(),
         n_samples=int(t.size), duration_s=float(t[-1] - t[0]),
         nominal_rate_hz=float(data.nominal_rate_hz), n_states=n, n_updates=int(n_upd),
         nis_mean=float(nis_sum / n_upd) if n_upd else None,
-        final_state=x.copy(), final_covariance=P.copy(), notes=notes)
+        final_state=x.copy(), final_covariance=P.copy(), notes=notes, convergence=conv,
+        record=record, **sigmas)
+
+
+def _with_mounting(data: CalibInput, config: FilterConfig, P) -> dict:
+    """The CalibResult fields that split the bias sigma into noise and mounting (noise + the
+    mounting's J S J^T; labkit.calib.mounting)."""
+    eff = mounting_effect(data, config.tilt_sigma_deg, config.heading_sigma_deg)
+    noise = np.sqrt(np.clip(np.diag(P)[9:15], 0.0, None))
+    total = P[9:15, 9:15] + eff.covariance_si
+    sd = np.sqrt(np.diag(total))
+    return {"accel_bias_sigma_mps2": sd[0:3], "gyro_drift_sigma_dps": np.rad2deg(sd[3:6]),
+            "accel_bias_noise_sigma_mps2": noise[0:3],
+            "gyro_drift_noise_sigma_dps": np.rad2deg(noise[3:6]),
+            "accel_bias_mounting_sigma_mps2": eff.accel_sigma_mps2,
+            "gyro_drift_mounting_sigma_dps": eff.gyro_sigma_dps,
+            "bias_covariance": total,
+            "mounting": {"tilt_sigma_deg": eff.tilt_sigma_deg,
+                         "heading_sigma_deg": eff.heading_sigma_deg,
+                         "source": config.mounting_source,
+                         "jacobian_si": eff.jacobian_si}}
+
+
+def _mounting_notes(split: dict) -> list[str]:
+    out = []
+    for q, unit, noise_k, mount_k in (("accel bias", "m/s^2", "accel_bias_noise_sigma_mps2",
+                                       "accel_bias_mounting_sigma_mps2"),
+                                      ("gyro drift", "deg/s", "gyro_drift_noise_sigma_dps",
+                                       "gyro_drift_mounting_sigma_dps")):
+        noise, mount = split[noise_k], split[mount_k]
+        axes = [a for a, n_, m_ in zip("xyz", noise, mount) if m_ > n_]
+        if axes:
+            m = split["mounting"]
+            out.append(f"{q} {', '.join(axes)} limited by the mounting, not the noise: "
+                       f"{', '.join(f'{v:.1e}' for v, a in zip(mount, 'xyz') if a in axes)} "
+                       f"{unit} from a {m['tilt_sigma_deg']:g} deg tilt / "
+                       f"{m['heading_sigma_deg']:g} deg heading sigma ({m['source']}) against "
+                       f"{', '.join(f'{v:.1e}' for v, a in zip(noise, 'xyz') if a in axes)} "
+                       "from the noise; a longer record will not improve them")
+    return out
+
+
+def _record_notes(record: dict) -> list[str]:
+    if not record or record.get("complete", True):
+        return []
+    return [f"incomplete record: {record.get('reason')}; these estimates are not those of the "
+            "planned record, and `labkit report` leaves them out of repeatability unless asked "
+            "(--include-incomplete)"]
 
 
 # -- free integration and the thesis's table 4.5 -----------------------------------------------

@@ -19,20 +19,28 @@ G_MG = MG_MPS2
 class CalibResult:
     """Estimated biases with 1-sigma, convergence, residuals, decimated history, final errors.
 
-    convergence_time_s: seconds from the first sample to the settling time of the slowest bias:
-      the first history row after which every bias estimate stays within
-      max(convergence_sigmas * final 1-sigma, convergence_fraction * |final - initial|) of its
-      final value (a 5 % settling band by default, widened to 3 final sigmas so that noise alone
-      cannot hold it open). None if a bias was still outside at the end or no bias was estimated.
+    Three sigmas per bias, named apart:
+      *_noise_sigma_*: the filter's own 1-sigma (white noise over this record, and the prior);
+      *_mounting_sigma_*: what the unknown rotation of the IMU case on the table adds, a constant
+        of the mounting (labkit.calib.mounting: g x tilt, rate x tilt or heading);
+      *_sigma_* (accel_bias_sigma_mps2, gyro_drift_sigma_dps): both together, the 1-sigma of this
+        record's estimate. The scatter to expect between turn-ons also holds the bias's in-run
+        wander; the report predicts it from the Allan deviation (labkit.report.stats).
+    bias_covariance: (6, 6) accel (m/s^2) then gyro (rad/s), noise + mounting.
+    convergence_time_s: seconds from the first sample after which every bias estimate stays
+      within convergence_sigmas x the final 1-sigma band around its final value; None when it
+      is not reached (see `convergence` for the band used and why).
+    record: how much of what the procedure asked the session holds ({} for an in-memory input).
     residuals: per measured state, statistics of the innovations z - H x^- over all updates,
       in north_m/east_m/height_m, m/s and degrees: {"mean", "std", "rms"}.
     history: "t_s" (m,), "accel_bias_mps2", "accel_bias_sigma_mps2", "gyro_drift_dps",
-      "gyro_drift_sigma_dps" (m, 3), "nav_sigma" and "nav_error" (m, 9) in the units of NAV_KEYS
-      (nav_error is NaN where the sample had no reference).
+      "gyro_drift_sigma_dps" (m, 3; the filter's sigma over time), "nav_sigma" and "nav_error"
+      (m, 9) in the units of NAV_KEYS (nav_error is NaN where the sample had no reference).
     final_nav_error / final_nav_sigma: estimate minus reference at the last sample, and the
       filter's 1-sigma there, keyed by NAV_KEYS (the thesis's table 4.2 in kind).
-    final_state (15,) / final_covariance (15, 15): SI, for a warm start or a later look.
-    notes: plain-language warnings (e.g. a prior too tight for the biases found).
+    final_state (15,) / final_covariance (15, 15): SI, the filter's, for a warm start.
+    warm_start: where the initial estimate came from, when not from zero.
+    notes: plain-language warnings (a short record, a prior too tight, mounting-limited axes).
     """
 
     accel_bias_mps2: np.ndarray
@@ -54,15 +62,48 @@ class CalibResult:
     final_state: np.ndarray = field(default_factory=lambda: np.zeros(15))
     final_covariance: np.ndarray = field(default_factory=lambda: np.zeros((15, 15)))
     notes: list = field(default_factory=list)
+    accel_bias_noise_sigma_mps2: np.ndarray | None = None
+    gyro_drift_noise_sigma_dps: np.ndarray | None = None
+    accel_bias_mounting_sigma_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_drift_mounting_sigma_dps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    bias_covariance: np.ndarray | None = None
+    mounting: dict = field(default_factory=dict)
+    convergence: dict = field(default_factory=dict)
+    record: dict = field(default_factory=dict)
+    warm_start: dict | None = None
+
+    def __post_init__(self):
+        # a result without the split (9 states, or stored before it) is all noise
+        if self.accel_bias_noise_sigma_mps2 is None:
+            self.accel_bias_noise_sigma_mps2 = np.asarray(self.accel_bias_sigma_mps2, float)
+        if self.gyro_drift_noise_sigma_dps is None:
+            self.gyro_drift_noise_sigma_dps = np.asarray(self.gyro_drift_sigma_dps, float)
+
+    def limited_by(self, quantity: str) -> list[str]:
+        """Per axis, 'mounting' where the mounting term exceeds the noise, else 'noise'."""
+        if quantity == "accel_bias":
+            noise, mount = self.accel_bias_noise_sigma_mps2, self.accel_bias_mounting_sigma_mps2
+        else:
+            noise, mount = self.gyro_drift_noise_sigma_dps, self.gyro_drift_mounting_sigma_dps
+        return ["mounting" if m > n else "noise" for n, m in zip(noise, mount)]
 
     def to_json_dict(self, session_path=None, include_history: bool = False) -> dict:
         d = {
             "session": None if session_path is None else str(session_path),
             "accel_bias": {"value": self.accel_bias_mps2, "sigma": self.accel_bias_sigma_mps2,
-                           "unit": "m/s^2"},
+                           "sigma_noise": self.accel_bias_noise_sigma_mps2,
+                           "sigma_mounting": self.accel_bias_mounting_sigma_mps2,
+                           "limited_by": self.limited_by("accel_bias"), "unit": "m/s^2"},
             "gyro_drift": {"value": self.gyro_drift_dps, "sigma": self.gyro_drift_sigma_dps,
-                           "unit": "deg/s"},
+                           "sigma_noise": self.gyro_drift_noise_sigma_dps,
+                           "sigma_mounting": self.gyro_drift_mounting_sigma_dps,
+                           "limited_by": self.limited_by("gyro_drift"), "unit": "deg/s"},
+            "bias_covariance": self.bias_covariance,
+            "mounting": self.mounting,
             "convergence_time_s": self.convergence_time_s,
+            "convergence": self.convergence,
+            "record": self.record,
+            "warm_start": self.warm_start,
             "n_states": self.n_states,
             "n_samples": self.n_samples,
             "n_updates": self.n_updates,
@@ -84,11 +125,18 @@ class CalibResult:
     @classmethod
     def from_json_dict(cls, d: dict) -> "CalibResult":
         hist = {k: np.asarray(v, float) for k, v in (d.get("history") or {}).items()}
+        a, g = d["accel_bias"], d["gyro_drift"]
+
+        def arr(block, key):
+            v = block.get(key)
+            return None if v is None else np.asarray(v, float)
+
+        cov = d.get("bias_covariance")
         return cls(
-            accel_bias_mps2=np.asarray(d["accel_bias"]["value"], float),
-            accel_bias_sigma_mps2=np.asarray(d["accel_bias"]["sigma"], float),
-            gyro_drift_dps=np.asarray(d["gyro_drift"]["value"], float),
-            gyro_drift_sigma_dps=np.asarray(d["gyro_drift"]["sigma"], float),
+            accel_bias_mps2=np.asarray(a["value"], float),
+            accel_bias_sigma_mps2=np.asarray(a["sigma"], float),
+            gyro_drift_dps=np.asarray(g["value"], float),
+            gyro_drift_sigma_dps=np.asarray(g["sigma"], float),
             convergence_time_s=d.get("convergence_time_s"),
             residuals=d.get("residuals", {}), history=hist,
             final_nav_error=d.get("final_nav_error"), final_nav_sigma=d.get("final_nav_sigma", {}),
@@ -98,10 +146,20 @@ class CalibResult:
             nis_mean=d.get("nis_mean"),
             final_state=np.asarray(d.get("final_state", np.zeros(15)), float),
             final_covariance=np.asarray(d.get("final_covariance", np.zeros((15, 15))), float),
-            notes=list(d.get("notes", [])))
+            notes=list(d.get("notes", [])),
+            accel_bias_noise_sigma_mps2=arr(a, "sigma_noise"),
+            gyro_drift_noise_sigma_dps=arr(g, "sigma_noise"),
+            accel_bias_mounting_sigma_mps2=(arr(a, "sigma_mounting") if "sigma_mounting" in a
+                                            else np.zeros(3)),
+            gyro_drift_mounting_sigma_dps=(arr(g, "sigma_mounting") if "sigma_mounting" in g
+                                           else np.zeros(3)),
+            bias_covariance=None if cov is None else np.asarray(cov, float),
+            mounting=dict(d.get("mounting") or {}), convergence=dict(d.get("convergence") or {}),
+            record=dict(d.get("record") or {}), warm_start=d.get("warm_start"))
 
     def summary_table(self) -> str:
-        """Plain text: per axis, accel bias (m/s^2, mg), gyro drift (deg/s, deg/h), 1-sigma."""
+        """Plain text: per axis, accel bias (m/s^2, mg), gyro drift (deg/s, deg/h) with the
+        record's 1-sigma (noise + mounting) and its two parts."""
         lines = [f"labkit calibration: {self.n_states} states, {self.n_samples} samples,"
                  f" {self.duration_s:.2f} s at {self.nominal_rate_hz:g} Hz",
                  f"{'axis':<5}{'accel bias m/s^2':>28}{'accel bias mg':>22}"
@@ -111,9 +169,25 @@ class CalibResult:
             g, sg = self.gyro_drift_dps[i], self.gyro_drift_sigma_dps[i]
             lines.append(f"{ax:<5}{a:>+14.6f} +- {sa:<10.6f}{a / G_MG:>+10.4f} +- {sa / G_MG:<8.4f}"
                          f"{g:>+13.6f} +- {sg:<9.6f}{g * 3600:>+11.3f} +- {sg * 3600:<9.3f}")
+        if self.n_states == 15:
+            lines.append("1-sigma of this record = noise (filter) + mounting, in quadrature:")
+            for i, ax in enumerate(AXES):
+                lines.append(
+                    f"  {ax}: accel {self.accel_bias_noise_sigma_mps2[i]:.2e} noise, "
+                    f"{self.accel_bias_mounting_sigma_mps2[i]:.2e} mounting m/s^2; gyro "
+                    f"{self.gyro_drift_noise_sigma_dps[i]:.2e} noise, "
+                    f"{self.gyro_drift_mounting_sigma_dps[i]:.2e} mounting deg/s")
+            m = self.mounting
+            if m:
+                lines.append(f"  mounting: tilt {m.get('tilt_sigma_deg', 0):g} deg, heading "
+                             f"{m.get('heading_sigma_deg', 0):g} deg (1 sigma, "
+                             f"{m.get('source', 'given')})")
         conv = ("not reached" if self.convergence_time_s is None
                 else f"{self.convergence_time_s:.2f} s")
-        lines.append(f"convergence: {conv}   (1-sigma values from the filter covariance)")
+        why = self.convergence.get("reason") if self.convergence else None
+        lines.append(f"convergence: {conv}" + (f" ({why})" if why else ""))
+        if self.warm_start:
+            lines.append(f"warm start from {self.warm_start.get('source')}")
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 

@@ -1,22 +1,27 @@
 """Sessions in, calibration results out. A session is opened once (labkit.session.store); calib
 works on the Session it returns and never opens files itself. `store_result` appends a result
-to the session file (`labkit calibrate --store`, and `labkit run` at the end of its run)."""
+to the session file (`labkit calibrate --store`, and `labkit run` at the end of its run).
+
+Stored results are named `spkf<n>_<UTC stamp>` (from zero) and `spkf<n>w_<UTC stamp>` (warm
+started); the newest of a kind is the session's result of that kind."""
 from __future__ import annotations
 
 import json
 import math
+import pathlib
 from dataclasses import replace
 from datetime import datetime, timezone
 
 import numpy as np
 
-from labkit.calib.data import CalibInput, calib_input
+from labkit.calib.data import CalibInput, calib_input, procedure_mounting
 from labkit.calib.filter import FilterConfig, calibrate, compare_integration
 from labkit.calib.result import CalibResult
 from labkit.core.errors import LabkitError, SessionError
 from labkit.core.jsonconv import to_jsonable
 
 NAME_PREFIX = "spkf"
+WARM_MARK = "w"
 
 
 def session_input(session) -> CalibInput:
@@ -29,14 +34,48 @@ def session_input(session) -> CalibInput:
     return data
 
 
-def config_for_session(session, base: FilterConfig | None = None) -> FilterConfig:
+def mounting_for_session(session, tilt_sigma_deg: float | None = None,
+                         heading_sigma_deg: float | None = None,
+                         base: FilterConfig | None = None) -> tuple[float, float, str]:
+    """(tilt, heading, source) of the mounting uncertainty a session's calibration assumes.
+
+    Each value comes from the first that gives it: the argument (`--tilt-sigma`,
+    `--heading-sigma`), the procedure's `mounting:` block, the station's `mounting.*_sigma_deg`
+    (the session's snapshot), else `base` (labkit's default)."""
+    base = base or FilterConfig()
+    proc = procedure_mounting(session)
+    station = getattr(session.station, "mounting", None)
+    out, sources = [], []
+    for key, given, flag in (("tilt_sigma_deg", tilt_sigma_deg, "--tilt-sigma"),
+                             ("heading_sigma_deg", heading_sigma_deg, "--heading-sigma")):
+        if given is not None:
+            value, where = float(given), flag
+        elif key in proc:
+            value, where = proc[key], "procedure"
+        elif station is not None:
+            value, where = float(getattr(station, key)), "station"
+        else:
+            value, where = float(getattr(base, key)), base.mounting_source
+        out.append(value)
+        sources.append(where)
+    source = sources[0] if sources[0] == sources[1] else \
+        f"tilt from {sources[0]}, heading from {sources[1]}"
+    return out[0], out[1], source
+
+
+def config_for_session(session, base: FilterConfig | None = None,
+                       tilt_sigma_deg: float | None = None,
+                       heading_sigma_deg: float | None = None) -> FilterConfig:
     """The filter configuration that matches how the session's samples were taken.
 
     A polled unit answers each poll with one instantaneous sample of its native-rate stream,
     not an average since the last poll: every sample carries the native stream's noise, so the
     white-noise density the filter must assume grows by sqrt(native rate / poll rate). (This is
-    why 20 Hz polled data calibrates worse than the 133 Hz stream.)"""
+    why 20 Hz polled data calibrates worse than the 133 Hz stream.) The mounting uncertainty
+    comes from mounting_for_session."""
     base = base or FilterConfig()
+    tilt, heading, source = mounting_for_session(session, tilt_sigma_deg, heading_sigma_deg, base)
+    base = replace(base, tilt_sigma_deg=tilt, heading_sigma_deg=heading, mounting_source=source)
     native_hz = session.native_rate_hz
     rate_hz = float(session.meta.get("nominal_rate_hz") or native_hz)
     if session.stream_mode != "polled" or rate_hz >= native_hz:
@@ -45,9 +84,13 @@ def config_for_session(session, base: FilterConfig | None = None) -> FilterConfi
     return replace(base, arw_dps_rthz=base.arw_dps_rthz * k, vrw_mps_rthz=base.vrw_mps_rthz * k)
 
 
+def _prefix(n_states: int, warm: bool) -> str:
+    return f"{NAME_PREFIX}{n_states}{WARM_MARK if warm else ''}_"
+
+
 def _stored_name(res: CalibResult) -> str:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    return f"{NAME_PREFIX}{res.n_states}_{stamp}"
+    return _prefix(res.n_states, bool(res.warm_start)) + stamp
 
 
 def store_result(path, res: CalibResult, name: str | None = None) -> str:
@@ -63,9 +106,10 @@ def store_result(path, res: CalibResult, name: str | None = None) -> str:
     return name
 
 
-def stored_result(session, n_states: int = 15) -> CalibResult | None:
-    """The newest stored result of this filter size, with its history; None if there is none."""
-    found = session.result(f"{NAME_PREFIX}{n_states}_")
+def stored_result(session, n_states: int = 15, warm: bool = False) -> CalibResult | None:
+    """The newest stored result of this filter size (from zero, or warm-started), with its
+    history; None if there is none."""
+    found = session.result(_prefix(n_states, warm))
     if found is None:
         return None
     d = dict(found.attrs["result"])
@@ -75,13 +119,18 @@ def stored_result(session, n_states: int = 15) -> CalibResult | None:
 
 
 def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
-                     reuse: bool = True) -> CalibResult:
+                     reuse: bool = True, warm_from: CalibResult | None = None,
+                     warm_source: str | None = None, warm_sigma_scale: float = 1.0
+                     ) -> CalibResult:
     """Calibrate an opened session; a stored result of the same filter configuration is reused,
-    so calibrating twice gives the same numbers."""
+    so calibrating twice gives the same numbers. With `warm_from`, the filter starts from that
+    result's estimate with its sigma x warm_sigma_scale as the prior (thesis section 4.2)."""
     if config is None:
         config = config_for_session(session)
+    if warm_from is not None:
+        config = FilterConfig.warm_start(warm_from, warm_sigma_scale, base=config)
     if reuse:
-        found = stored_result(session, config.n_states)
+        found = stored_result(session, config.n_states, warm=warm_from is not None)
         if found is not None and _same_config(found.config, config.to_dict()):
             return found
     data = session_input(session)
@@ -89,20 +138,84 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
         progress(f"calibrating {session.path.name}: {len(data.t_s)} samples, "
                  f"{len(data.segments)} segment(s)")
     try:
-        return calibrate(data, config)
+        res = calibrate(data, config)
     except SessionError:
         raise
     except LabkitError as e:   # the filter names the sample; say which file it came from
         raise SessionError(f"{session.path}: {e}") from e
+    if warm_from is not None:
+        res.warm_start = _warm_record(session, warm_from, warm_source, warm_sigma_scale)
+        if res.warm_start["same_record"]:
+            res.notes.append("warm-started from this same record: the prior and the data are "
+                             "the same information counted twice, so this sigma is too small "
+                             "by about sqrt(2); it shows how fast the filter settles from a "
+                             "good start (thesis figures 4.3, 4.5, 4.7), the zero-start result "
+                             "is the calibration")
+    return res
+
+
+def _warm_record(session, previous: CalibResult, source, scale) -> dict:
+    same = False
+    if source:
+        try:
+            same = pathlib.Path(source).resolve() == pathlib.Path(session.path).resolve()
+        except OSError:
+            pass
+    return {"source": str(source or "a previous result"),
+            "sigma_scale": float(scale), "same_record": bool(same),
+            "initial_accel_bias_mps2": [float(v) for v in previous.accel_bias_mps2],
+            "initial_gyro_drift_dps": [float(v) for v in previous.gyro_drift_dps],
+            "prior_accel_sigma_mps2": [float(v) * scale for v in previous.accel_bias_sigma_mps2],
+            "prior_gyro_sigma_dps": [float(v) * scale for v in previous.gyro_drift_sigma_dps]}
+
+
+def load_warm_start(source) -> CalibResult:
+    """The result a warm start begins from: a session file (its stored zero-start result, or a
+    fresh calibration of it) or a JSON file as `labkit calibrate --json` prints it."""
+    from labkit.session.store import SessionStore, is_session_file
+
+    path = pathlib.Path(source)
+    if not path.is_file():
+        raise SessionError(f"{path}: no such session or result file for --warm-start")
+    if is_session_file(path):
+        return calibrate_loaded(SessionStore.open(path))
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise SessionError(f"{path}: --warm-start needs a session (.h5) or a result JSON "
+                           f"(labkit calibrate --json): {e}") from None
+    if not isinstance(doc, dict):
+        raise SessionError(f"{path}: expected one result object (labkit calibrate --json of one "
+                           "session)")
+    try:
+        res = CalibResult.from_json_dict(doc)
+    except (KeyError, TypeError, ValueError) as e:
+        raise SessionError(f"{path}: not a labkit calibration result: missing or bad {e}") \
+            from None
+    if res.n_states != 15:
+        raise SessionError(f"{path}: a warm start needs a 15-state result (biases estimated)")
+    return res
 
 
 def calibrate_session(path, store: bool = False, config: FilterConfig | None = None,
-                      progress=None, reuse: bool = True) -> CalibResult:
-    """Open a session once, calibrate it, optionally append the result to it."""
+                      progress=None, reuse: bool = True, tilt_sigma_deg: float | None = None,
+                      heading_sigma_deg: float | None = None, warm_start=None,
+                      warm_sigma_scale: float = 1.0) -> CalibResult:
+    """Open a session once, calibrate it, optionally append the result to it. warm_start: a
+    session path or result JSON path (load_warm_start), or a CalibResult."""
     from labkit.session.store import SessionStore
 
     session = SessionStore.open(path)
-    res = calibrate_loaded(session, config, progress, reuse)
+    if config is None:
+        config = config_for_session(session, tilt_sigma_deg=tilt_sigma_deg,
+                                    heading_sigma_deg=heading_sigma_deg)
+    warm_from, source = None, None
+    if warm_start is not None:
+        if isinstance(warm_start, CalibResult):
+            warm_from = warm_start
+        else:
+            warm_from, source = load_warm_start(warm_start), str(warm_start)
+    res = calibrate_loaded(session, config, progress, reuse, warm_from, source, warm_sigma_scale)
     if store and not _is_stored(session, res):
         store_result(path, res)
     return res
@@ -117,7 +230,7 @@ def calibrate_file(path) -> CalibResult:
 
 
 def _is_stored(session, res: CalibResult) -> bool:
-    found = stored_result(session, res.n_states)
+    found = stored_result(session, res.n_states, warm=bool(res.warm_start))
     return found is not None and _same_config(found.config, res.config) and \
         np.array_equal(found.accel_bias_mps2, res.accel_bias_mps2)
 

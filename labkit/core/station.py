@@ -45,6 +45,40 @@ UnitKey = Annotated[Annotated[int, Field(ge=0, lt=2**32)] | Literal["default"],
                     BeforeValidator(_unit_key)]
 
 
+# Appendix A of the thesis gives the IMU's attitude to 0.05 deg (roll, pitch) and 0.2 deg (yaw).
+# The table reads its angles far better than that, so these figures can only describe how well
+# the IMU case is aligned with the table: a constant of each mounting, not a per-sample noise.
+TILT_SIGMA_DEG = 0.05
+HEADING_SIGMA_DEG = 0.2
+# Data sheet (thesis table 2.1): accelerometer bias < +-12 mg, gyro bias < +-1.0 deg/s.
+DATASHEET_ACCEL_BIAS_MG = 12.0
+DATASHEET_GYRO_BIAS_DEG_H = 3600.0
+
+
+class PassLimits(_Model):
+    """Absolute pass limits for one unit's calibration, in mg and deg/h.
+
+    accel_bias_mg / gyro_drift_deg_h: the bound every estimate must lie inside (the data sheet's
+    turn-on bias bound by default). *_repeatability_*: the largest accepted deviation of a
+    mounting's estimate from the mean of the mountings; absent, the bias bound (a unit inside
+    its data sheet may turn on anywhere within it, so that is the most the data sheet
+    promises)."""
+
+    accel_bias_mg: Positive = DATASHEET_ACCEL_BIAS_MG
+    gyro_drift_deg_h: Positive = DATASHEET_GYRO_BIAS_DEG_H
+    accel_repeatability_mg: Positive | None = None
+    gyro_repeatability_deg_h: Positive | None = None
+
+    def repeatability(self, quantity: str) -> float:
+        """The deviation limit of 'accel_bias' (mg) or 'gyro_drift' (deg/h)."""
+        if quantity == "accel_bias":
+            return self.accel_repeatability_mg or self.accel_bias_mg
+        return self.gyro_repeatability_deg_h or self.gyro_drift_deg_h
+
+    def bound(self, quantity: str) -> float:
+        return self.accel_bias_mg if quantity == "accel_bias" else self.gyro_drift_deg_h
+
+
 class ImuConfig(_Model):
     port: Annotated[str, Field(min_length=1)] = SIM   # 'sim', a device path or a pyserial URL
     baudrate: Literal[1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200] = 38400
@@ -55,6 +89,8 @@ class ImuConfig(_Model):
     native_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 133.0   # continuous-mode output rate
     expected_serial: Annotated[int, Field(ge=0, lt=2**32)] | None = None
     units: dict[UnitKey, ImuUnit] = Field(default_factory=lambda: {"default": ImuUnit()})
+    # calibration pass limits by serial number or 'default' (data sheet unless given)
+    pass_limits: dict[UnitKey, PassLimits] = Field(default_factory=lambda: {"default": PassLimits()})
 
 
 def _axis_default(number: int, name: AxisName) -> AxisLimits:
@@ -248,6 +284,12 @@ class Mounting(_Model):
     # axis: outer about Down (North turns towards East), middle about the yawed East (nose up),
     # inner about the yawed-and-pitched North (East side down). The only convention supported.
     angle_convention: Literal["yaw_pitch_roll_right_hand"] = "yaw_pitch_roll_right_hand"
+    # How well the IMU case's attitude on the table is known (1 sigma, deg): a constant of each
+    # mounting that no record averages away. Tilt about the level axes, heading about the
+    # vertical. The calibration adds what they do to the biases (g x tilt, rate x tilt) to the
+    # estimates' sigma.
+    tilt_sigma_deg: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = TILT_SIGMA_DEG
+    heading_sigma_deg: Annotated[float, Field(ge=0, le=45, allow_inf_nan=False)] = HEADING_SIGMA_DEG
 
 
 _REGISTRY_URL = re.compile(r"^(sqlite|postgresql|postgres)(\+[a-z0-9_]+)?://")
@@ -311,6 +353,11 @@ class Station(_Model):
         """The ImuUnit for this serial number (falls back to the 'default' entry)."""
         unit = self.imu.units.get(serial) if serial is not None else None
         return unit or self.imu.units.get("default") or ImuUnit()
+
+    def pass_limits(self, serial: int | None = None) -> PassLimits:
+        """The calibration pass limits for this serial number (falls back to 'default')."""
+        found = self.imu.pass_limits.get(serial) if serial is not None else None
+        return found or self.imu.pass_limits.get("default") or PassLimits()
 
     def axis_configs(self) -> dict[AxisName, AxisLimits]:
         """name -> AxisLimits, the envelope the plan checks and the controller is told."""
@@ -406,6 +453,13 @@ def station_report(station: Station) -> str:
     z, m = mnt.imu_axes_at_zero, mnt.misalignment_deg
     lines.append(f"mounting: at (0, 0, 0) IMU x={z.x} y={z.y} z={z.z}; misalignment "
                  f"({m.x:g}, {m.y:g}, {m.z:g}) deg; angles {mnt.angle_convention}")
+    lines.append(f"  mounting uncertainty (1 sigma): tilt {mnt.tilt_sigma_deg:g} deg, heading "
+                 f"{mnt.heading_sigma_deg:g} deg")
+    for key, lim in imu.pass_limits.items():
+        lines.append(f"  pass limits [{key}]: accel bias {lim.accel_bias_mg:g} mg, gyro drift "
+                     f"{lim.gyro_drift_deg_h:g} deg/h; repeatability "
+                     f"{lim.repeatability('accel_bias'):g} mg, "
+                     f"{lim.repeatability('gyro_drift'):g} deg/h")
     g = station.gps
     if g is not None:
         lines.append(f"GPS: {g.kind} on port {g.port}{sim if station.is_simulated_gps else ''}, "
@@ -417,5 +471,6 @@ def station_report(station: Station) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Station", "GpsConfig", "AxisLimits", "ImuUnit", "load_station", "load_station_text",
+__all__ = ["Station", "GpsConfig", "AxisLimits", "ImuUnit", "PassLimits", "load_station",
+           "load_station_text",
            "default_station", "station_report", "SIM"]

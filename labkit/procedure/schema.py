@@ -239,11 +239,22 @@ Step = Annotated[
 ]
 
 
+class MountingUncertainty(_Model):
+    """How well this procedure's fixture holds the IMU case on the table (1 sigma, deg); either
+    key replaces the station's `mounting.tilt_sigma_deg` / `heading_sigma_deg` for its runs."""
+
+    tilt_sigma_deg: Annotated[float, Field(ge=0, le=10, description="deg, about the level "
+                                                                   "axes")] | None = None
+    heading_sigma_deg: Annotated[float, Field(ge=0, le=45, description="deg, about the "
+                                                                      "vertical")] | None = None
+
+
 class Procedure(_Model):
     """A labkit procedure: what the table and the IMU do, step by step."""
 
     name: Name
     description: str = ""
+    mounting: MountingUncertainty | None = None
     steps: Annotated[list[Step], Field(min_length=1, max_length=1000)]
 
 
