@@ -1,10 +1,12 @@
 """Repeatability, outliers, variance components and the rate comparison against injected truth."""
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from labkit.core.errors import ConfigError
+from labkit.core.station import PassLimits
 from labkit.report.stats import (Estimate, RepeatabilityLimits, analyse, rate_comparison,
                                  repeatability, variance_components)
 
@@ -53,38 +55,106 @@ def test_spread_and_max_deviation_match_the_injected_ones(seed):
         assert [m["mounting_id"] for m in rep["mountings"]] == ["M1", "M2", "M3"]
 
 
-def test_pass_fail_and_the_outlier_mounting():
-    rng = np.random.default_rng(7)
-    truth_a = NOMINAL_ACCEL * (1 + np.array([[0.0], [0.02], [-0.02]]))
-    truth_g = NOMINAL_GYRO * (1 + np.array([[0.0], [0.01], [0.01]]))
-    truth_g[2, 2] *= 1.35                 # mounting M3: gyro z 35 % off -> beyond 10 % of the mean
-    ests = mountings(truth_a, truth_g, 1e-5, 1e-4, rng)
-    g = analyse(ests)["groups"][0]
-    ra, rg = g["repeatability"]["accel_bias"], g["repeatability"]["gyro_drift"]
-    assert ra["pass"] is True and ra["axis_pass"] == [True, True, True]
-    assert rg["pass"] is False and rg["axis_pass"] == [True, True, False]
-    flagged = [m["mounting_id"] for m in rg["mountings"] if m["outlier"]]
-    assert flagged == ["M3"]
-    assert "beyond the limit on z" in rg["mountings"][2]["reasons"][0]
-    # every mounting deviates from the mean by > 10 %: the far one drags the mean along
-    assert min(m["deviation_pct"][2] for m in rg["mountings"]) > 10.0
-    # the limits are the user's: a looser gyro limit passes the same data
-    loose = analyse(ests, RepeatabilityLimits(gyro_drift_pct=30.0))["groups"][0]
-    assert loose["repeatability"]["gyro_drift"]["pass"] is True
-    assert loose["repeatability"]["gyro_drift"]["limit_pct"] == 30.0
+def test_a_near_zero_mean_never_fails_on_a_percentage():
+    """The example's accelerometer x: means of ~0.0085 m/s^2 that scatter by 0.002-0.003 across
+    mountings are 25-36 % of their mean; the thesis's 15 % would fail the unit. The mean is
+    within 3 spreads of zero, so the percentage is information; the absolute limit decides."""
+    x = np.array([0.0055, 0.0085, 0.0115])            # spread 0.003, max deviation 35 %
+    ests = [est([x[i], 0.055, -9.8e-3 + 1e-4 * i], NOMINAL_GYRO, sa=5e-4, mounting=f"M{i + 1}",
+                session=f"s{i}") for i in range(3)]
+    rep = repeatability(ests, "accel_bias", RepeatabilityLimits())
+    assert rep["max_deviation_pct"][0] > 25.0
+    assert rep["pct_decides"][0] is False and rep["axis_percent"][0] == "information"
+    # 0.0027 m/s^2 = 0.27 mg deviation, guard band 2 x its sigma, against the data sheet's 12 mg
+    assert rep["limit_user"] == 12.0 and rep["user_unit"] == "mg"
+    assert rep["axis_absolute"][0] == "pass" and rep["axis_verdict"][0] == "pass"
+    assert rep["verdict"] == "pass"
+    # the absolute limit has teeth: the station's own 0.1 mg for this unit fails it
+    tight = [dataclasses.replace(e, pass_limits=PassLimits(accel_repeatability_mg=0.1),
+                                 limits_source="station") for e in ests]
+    rep = repeatability(tight, "accel_bias", RepeatabilityLimits())
+    assert rep["axis_absolute"][0] == "fail" and rep["verdict"] == "fail"
+    assert rep["limits_source"] == "station" and rep["limit_user"] == 0.1
+    # a spread of 0.002 puts the mean 4 spreads out, but the spread to expect is g x 0.05 deg
+    # of tilt per mounting (8.5e-3): the mean is not clear of that, the percentage informs
+    x = np.array([0.0065, 0.0085, 0.0105])
+    tilted = [est([x[i], 0.055, -9.8e-3], NOMINAL_GYRO, sa=8.5e-3, mounting=f"M{i + 1}",
+                  session=f"t{i}", accel_bias_spread=np.array([8.6e-3, 8.6e-3, 1e-3]))
+              for i in range(3)]
+    rep = repeatability(tilted, "accel_bias", RepeatabilityLimits())
+    assert abs(np.mean(x)) > 3 * np.std(x, ddof=1)
+    assert rep["pct_decides"] == [False, True, True] and rep["axis_percent"][0] == "information"
 
 
-def test_statistical_outlier_among_many_mountings():
-    rng = np.random.default_rng(3)
-    truth_a = NOMINAL_ACCEL * (1 + 0.005 * rng.standard_normal((8, 3)))
-    truth_g = NOMINAL_GYRO * (1 + 0.005 * rng.standard_normal((8, 3)))
-    truth_a[5, 0] = NOMINAL_ACCEL[0] * 1.08  # 8 %: inside the 15 % limit, far from the others
-    rep = repeatability(mountings(truth_a, truth_g, 1e-6, 1e-5, rng), "accel_bias",
-                        RepeatabilityLimits())
-    assert rep["pass"] is True
-    flagged = [m["mounting_id"] for m in rep["mountings"] if m["outlier"]]
-    assert flagged == ["M6"]
-    assert "prediction interval" in rep["mountings"][5]["reasons"][0]
+def test_the_percentage_decides_where_the_mean_stands_clear_of_its_spread():
+    """Gyro z at 0.35 deg/s: one mounting 25 % high moves the mean to 0.38 with a spread of
+    0.05, |mean| = 7.6 spreads: the thesis's 10 % decides, and fails, though the deviation is
+    far inside the data sheet's 1 deg/s."""
+    g = np.tile(NOMINAL_GYRO, (3, 1))
+    g[2, 2] *= 1.25
+    ests = [est(NOMINAL_ACCEL, g[i], sg=1e-3, mounting=f"M{i + 1}", session=f"s{i}")
+            for i in range(3)]
+    rep = repeatability(ests, "gyro_drift", RepeatabilityLimits())
+    assert rep["pct_decides"][2] is True and rep["axis_percent"][2] == "fail"
+    assert rep["axis_absolute"][2] == "pass"
+    assert rep["axis_verdict"] == ["pass", "pass", "fail"] and rep["pass"] is False
+    loose = repeatability(ests, "gyro_drift", RepeatabilityLimits(gyro_drift_pct=30.0))
+    assert loose["pass"] is True and loose["limit_pct"] == 30.0
+
+
+def _scattered(values_z, spread):
+    """Mountings whose gyro z sits at the given multiples of `spread` from 0.35 deg/s, each
+    with a predicted spread of `spread` and a record sigma of half of it."""
+    return [est(NOMINAL_ACCEL, [0.17, 0.14, 0.35 + z * spread], sg=spread / 2,
+                mounting=f"M{i + 1}", session=f"s{i}",
+                gyro_drift_spread=np.full(3, spread), accel_bias_spread=np.full(3, 1e-4))
+            for i, z in enumerate(values_z)]
+
+
+def test_one_true_outlier_of_three_is_the_only_one_flagged():
+    """M3 sits 8 predicted spreads from M1 and M2, which agree: its z against the mean of the
+    others is 7.85 / sqrt(1 + 1/2) = 6.4 > 3. M1 and M2 lie 4 spreads from the mean of the far
+    one and each other (z = 3.2): a plain leave-one-out would flag all three."""
+    ests = _scattered([0.0, 0.3, 8.0], 0.01)
+    rep = repeatability(ests, "gyro_drift", RepeatabilityLimits())
+    assert [m["mounting_id"] for m in rep["mountings"] if m["outlier"]] == ["M3"]
+    assert "combined predicted spread on z" in rep["mountings"][2]["reasons"][0]
+    assert rep["outlier_z"][2] == pytest.approx(7.85 / math.sqrt(1.5), rel=1e-9)
+    # one of eight, the others scattered as predicted
+    rng = np.random.default_rng(4)
+    z = list(rng.standard_normal(8))
+    z[5] = 9.0
+    rep = repeatability(_scattered(z, 0.01), "gyro_drift", RepeatabilityLimits())
+    assert [m["mounting_id"] for m in rep["mountings"] if m["outlier"]] == ["M6"]
+
+
+def test_scatter_beyond_the_prediction_is_not_one_mountings_fault():
+    """Three mountings 10 spreads apart from each other: every one is far from the others, so
+    none is the odd one; the spread comparison says the scatter exceeds both sigmas."""
+    rep = repeatability(_scattered([0.0, 10.0, 20.0], 0.01), "gyro_drift", RepeatabilityLimits())
+    assert not any(m["outlier"] for m in rep["mountings"])
+    cmp = rep["spread"][2]
+    assert cmp["observed"] == pytest.approx(0.1)
+    assert cmp["p_record"] < 0.01 and cmp["p_predicted"] < 0.01
+    assert cmp["words"].startswith("larger than both")
+    # same values judged with a predicted spread that covers them: explained by the wander
+    wide = [dataclasses.replace(e, gyro_drift_spread=np.full(3, 0.1)) for e in
+            _scattered([0.0, 10.0, 20.0], 0.01)]
+    cmp = repeatability(wide, "gyro_drift", RepeatabilityLimits())["spread"][2]
+    assert cmp["p_record"] < 0.01 <= cmp["p_predicted"]
+    assert "within the spread predicted with the in-run wander" in cmp["words"]
+    calm = repeatability(_scattered([0.0, 0.5, -0.5], 0.01), "gyro_drift", RepeatabilityLimits())
+    assert calm["spread"][2]["words"] == "within what the record sigma explains"
+
+
+def test_an_estimate_outside_the_data_sheet_bound_fails_the_unit():
+    a = np.tile(NOMINAL_ACCEL, (3, 1))
+    a[:, 1] = 0.125                                    # 12.7 mg on y: beyond +-12 mg
+    ests = [est(a[i], NOMINAL_GYRO, sa=1e-5, mounting=f"M{i + 1}", session=f"s{i}")
+            for i in range(3)]
+    rep = repeatability(ests, "accel_bias", RepeatabilityLimits())
+    assert rep["axis_bound"] == ["pass", "fail", "pass"] and rep["verdict"] == "fail"
+    assert rep["mountings"][0]["within_bound"] == ["pass", "fail", "pass"]
 
 
 def test_repeated_mounting_counts_by_its_mean():
@@ -100,19 +170,20 @@ def test_repeated_mounting_counts_by_its_mean():
     assert np.allclose(rep["mountings"][0]["sigma"], 1e-4 / math.sqrt(2))
 
 
-def test_a_deviation_within_the_noise_is_inconclusive_not_a_failure():
-    rng = np.random.default_rng(5)
-    truth_a = np.tile(NOMINAL_ACCEL, (3, 1))
-    truth_g = np.tile(NOMINAL_GYRO, (3, 1))
-    # estimates as noisy as the biases are large: deviations of tens of % that mean nothing
-    ests = mountings(truth_a, truth_g, 0.01, 0.1, rng)
-    g = analyse(ests)["groups"][0]
-    for q in ("accel_bias", "gyro_drift"):
-        rep = g["repeatability"][q]
-        assert max(rep["max_deviation_pct"]) > rep["limit_pct"]
-        assert "fail" not in rep["axis_verdict"] and "inconclusive" in rep["axis_verdict"]
-        assert rep["verdict"] == "inconclusive" and rep["pass"] is None
-        assert not any(m["outlier"] for m in rep["mountings"])
+def test_a_deviation_within_its_uncertainty_of_the_limit_is_inconclusive():
+    """Limit 1 mg (0.0098 m/s^2), largest deviation 0.0105 m/s^2 with a 1-sigma of 0.0041
+    (record sigma 0.005 each, three mountings): 0.0105 - 2 x 0.0041 < 0.0098 < 0.0105, so the
+    records cannot tell; with sigmas 25 times smaller the same deviation fails."""
+    x = np.array([-0.0105, 0.0, 0.0105]) + 0.055
+    limits = PassLimits(accel_repeatability_mg=1.0)
+    for sa, verdict in ((5e-3, "inconclusive"), (2e-4, "fail")):
+        ests = [est([-0.013, x[i], -0.011], NOMINAL_GYRO, sa=sa, mounting=f"M{i + 1}",
+                    session=f"s{i}", pass_limits=limits) for i in range(3)]
+        rep = repeatability(ests, "accel_bias", RepeatabilityLimits())
+        assert rep["axis_absolute"][1] == verdict, (sa, rep["axis_absolute"])
+        assert rep["verdict"] == verdict
+    assert rep["pass"] is False
+    assert not any(m["outlier"] for m in rep["mountings"])   # a general scatter
 
 
 def test_single_mounting_has_no_verdict():

@@ -169,3 +169,19 @@ TABLE_ROWS = {
               ("acceleration random walk", "acceleration_random_walk_mps2_rts",
                "m/s<sup>2</sup>/&radic;s")),
 }
+
+
+def in_run_wander(coefficients: dict) -> float | None:
+    """The bias wander a record resolves: the non-white part of the Allan variance at its
+    floor, sqrt(sigma_min^2 - N^2 / tau_min) (N the white-noise coefficient read at 1 s).
+    Flicker keeps it flat at longer averaging times, so it is the wander to expect between the
+    means of two records of any length; a wander slower than the record (a bias that walks
+    over hours) does not show in it. None without the coefficients."""
+    b = coefficients.get("bias_instability_dps", coefficients.get("bias_instability_mps2"))
+    n = coefficients.get("angle_random_walk_dps_rtHz",
+                         coefficients.get("velocity_random_walk_mps2_rtHz"))
+    tau = coefficients.get("bias_instability_tau_s")
+    if b is None or n is None or not tau:
+        return None
+    floor = FLICKER_FLOOR * b
+    return math.sqrt(max(floor ** 2 - n ** 2 / tau, 0.0))

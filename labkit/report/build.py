@@ -3,6 +3,9 @@ analyse across mountings, and write index.html, summary.csv, summary.json and th
 
 The numbers of each session's calibration are the CalibResult's own `to_json_dict` (what
 `labkit calibrate --json` prints), copied unchanged into summary.json and shown from there.
+Sessions whose run did not complete, or whose record is shorter than `min_record_fraction` of
+what the procedure asked, are calibrated and shown but kept out of the repeatability analysis
+unless `include_incomplete` (`--include-incomplete`).
 """
 from __future__ import annotations
 
@@ -18,8 +21,10 @@ from datetime import datetime, timezone
 import numpy as np
 
 import labkit
-from labkit.core.errors import LabkitError, SessionError
+from labkit.calib.data import COMPLETE_FRACTION, record_completeness
+from labkit.core.errors import ConfigError, LabkitError, SessionError
 from labkit.core.jsonconv import to_jsonable
+from labkit.core.station import PassLimits
 from labkit.report import allan as allan_mod
 from labkit.report import plots
 from labkit.report.stats import AXES, Estimate, RepeatabilityLimits, analyse
@@ -38,6 +43,16 @@ class ReportOptions:
     max_rate_error_pct: float = 1.0
     workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))  # plot processes
     fleet: object = None                  # labkit.core.fleet.FleetOptions: calibrate on a dask cluster
+    include_incomplete: bool = False      # pool incomplete runs into repeatability too
+    min_record_fraction: float = COMPLETE_FRACTION   # of the procedure's record time
+    tilt_sigma_deg: float | None = None   # override the sessions' mounting uncertainty
+    heading_sigma_deg: float | None = None
+
+    def __post_init__(self):
+        if not (isinstance(self.min_record_fraction, (int, float))
+                and 0 < self.min_record_fraction <= 1):
+            raise ConfigError("report options", None, "min_record_fraction",
+                              f"must be in (0, 1], got {self.min_record_fraction!r}")
 
 
 def _integration_rows(session, result):
@@ -187,6 +202,14 @@ def _load_session(path: str, opts: ReportOptions) -> dict:
             raise SessionError(f"{path}: imu: {name} sample {i} is {x[i].tolist()}: not a value "
                                "the IMU can produce (damaged file?)")
     curves = allan_mod.allan_set(imu.t_s[k], gyro, accel, ci=opts.allan_ci)
+    record = record_completeness(session, opts.min_record_fraction)
+    serial = meta.get("imu_serial")
+    if session.station is not None:
+        limits, limits_source = session.station.pass_limits(serial), "station"
+        if limits == PassLimits():
+            limits_source = "data sheet"
+    else:
+        limits, limits_source = PassLimits(), "data sheet"
     return {
         "path": path, "file": pathlib.Path(path).name, "id": meta.get("run_id") or pathlib.Path(path).stem,
         "imu_serial": meta.get("imu_serial"), "mounting_id": str(meta.get("mounting_id", "")),
@@ -207,6 +230,9 @@ def _load_session(path: str, opts: ReportOptions) -> dict:
                                 session.status, opts),
         "timing": session.timing,
         "sim_truth": sim_truth(meta),
+        "record": record.to_dict(), "complete": record.complete,
+        "pass_limits": limits.model_dump(), "limits_source": limits_source,
+        "_pass_limits": limits,
         "allan_record": rec_note, "_allan": curves, "_session": session,
         "_temperature": (imu.t_s, imu.temp_c),
     }
@@ -220,14 +246,18 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
 
     todo = []
     for s in sessions:
-        s["_result"], s["calibration_error"] = None, None
+        s["_result"], s["_warm"], s["calibration_error"] = None, None, None
         session = s["_session"]
+        cfg = config_for_session(session, tilt_sigma_deg=opts.tilt_sigma_deg,
+                                 heading_sigma_deg=opts.heading_sigma_deg)
+        s["_config"] = cfg
         try:
             found = stored_result(session)
+            s["_warm"] = stored_result(session, warm=True)
         except LabkitError as e:
             s["calibration_error"] = str(e)
             continue
-        if found is not None and _same_config(found.config, config_for_session(session).to_dict()):
+        if found is not None and _same_config(found.config, cfg.to_dict()):
             s["_result"] = found
         if s["_result"] is None:
             if opts.calibrate_missing:
@@ -250,7 +280,7 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
             bar.update(task, description=s["file"])
             try:
                 from labkit.calib.run import calibrate_loaded
-                s["_result"] = calibrate_loaded(s["_session"], reuse=False,
+                s["_result"] = calibrate_loaded(s["_session"], s["_config"], reuse=False,
                                                 progress=bar.console.log if opts.progress else None)
             except LabkitError as e:
                 s["calibration_error"] = str(e)
@@ -271,13 +301,21 @@ def _estimate(s: dict) -> Estimate | None:
     c = s.get("calibration")
     if not c:
         return None
-    bi = {}
+    bi, spread = {}, {}
     for q, sensor, unit in (("accel_bias", "accel", "mps2"), ("gyro_drift", "gyro", "dps")):
         coeffs = [cv.coefficients for cv in s["_allan"][sensor]]
         if all(f"bias_instability_{unit}" in cf for cf in coeffs):
             bi[q] = [cf[f"bias_instability_{unit}"] for cf in coeffs]
             bi[q + "_ci"] = [cf[f"bias_instability_ci_{unit}"] for cf in coeffs]
             bi[q + "_floor"] = all(cf["floor_reached"] for cf in coeffs)
+        wander = [allan_mod.in_run_wander(cf) for cf in coeffs]
+        noise = np.asarray(c[q].get("sigma_noise") or c[q]["sigma"], float)
+        mount = np.asarray(c[q].get("sigma_mounting") or np.zeros(3), float)
+        # the predicted spread: the estimate's noise, the wander and the mounting, in quadrature
+        spread[q] = (None if any(w is None for w in wander)
+                     else np.sqrt(noise ** 2 + np.asarray(wander) ** 2 + mount ** 2))
+        s.setdefault("spread", {})[q] = None if spread[q] is None else {
+            "predicted": spread[q].tolist(), "wander": wander}
     return Estimate(
         session=s["id"], imu_serial=s["imu_serial"], mounting_id=s["mounting_id"],
         test_type=s["test_type"], rate_hz=s["nominal_rate_hz"] or c["nominal_rate_hz"],
@@ -287,7 +325,32 @@ def _estimate(s: dict) -> Estimate | None:
         gyro_drift_sigma=np.asarray(c["gyro_drift"]["sigma"], float),
         convergence_time_s=c.get("convergence_time_s"), final_nav_error=c.get("final_nav_error"),
         final_nav_sigma=c.get("final_nav_sigma"), start_utc=s.get("start_utc") or "",
-        bias_instability=bi)
+        bias_instability=bi,
+        accel_bias_sigma_noise=_arr(c["accel_bias"].get("sigma_noise")),
+        gyro_drift_sigma_noise=_arr(c["gyro_drift"].get("sigma_noise")),
+        accel_bias_sigma_mounting=_arr(c["accel_bias"].get("sigma_mounting")),
+        gyro_drift_sigma_mounting=_arr(c["gyro_drift"].get("sigma_mounting")),
+        accel_bias_spread=spread["accel_bias"], gyro_drift_spread=spread["gyro_drift"],
+        pass_limits=s["_pass_limits"], limits_source=s["limits_source"])
+
+
+def _arr(v):
+    return None if v is None else np.asarray(v, float)
+
+
+def _warm_summary(s: dict) -> dict | None:
+    """The stored warm-start result of a session beside its zero-start one (thesis figures
+    4.3, 4.5, 4.7 in kind)."""
+    warm, cold = s.get("_warm"), s.get("_result")
+    if warm is None or cold is None:
+        return None
+    return {"source": (warm.warm_start or {}).get("source"),
+            "same_record": bool((warm.warm_start or {}).get("same_record")),
+            "convergence_time_s": warm.convergence_time_s,
+            "convergence": warm.convergence,
+            "zero_start_convergence_time_s": cold.convergence_time_s,
+            "accel_bias_mps2": warm.accel_bias_mps2.tolist(),
+            "gyro_drift_dps": warm.gyro_drift_dps.tolist(), "notes": list(warm.notes)}
 
 
 # --- output --------------------------------------------------------------------------------
@@ -307,7 +370,15 @@ def _figures(sessions, analysis, plot_dir: pathlib.Path, workers: int) -> None:
             truth = {"gyro_drift_dps": s["sim_truth"]["gyro_drift_dps"]} if s["sim_truth"] else None
             add(s["plots"], "convergence", "convergence", base + "_convergence",
                 history=res.history, title=f"{s['id']}: bias and drift estimates", truth=truth,
-                convergence_time_s=s["calibration"].get("convergence_time_s"))
+                convergence_time_s=s["calibration"].get("convergence_time_s"),
+                record_sigma={"accel_bias_mps2": res.accel_bias_sigma_mps2.tolist(),
+                              "gyro_drift_dps": res.gyro_drift_sigma_dps.tolist()})
+        warm = s.get("_warm")
+        if res is not None and warm is not None and res.history and warm.history:
+            add(s["plots"], "warm_start", "warm_start", base + "_warm_start",
+                zero=res.history, warm=warm.history,
+                zero_time_s=res.convergence_time_s, warm_time_s=warm.convergence_time_s,
+                title=f"{s['id']}: from zero and warm-started")
         t, temp = s["_temperature"]
         add(s["plots"], "temperature", "temperature", base + "_temperature", t_s=t, temp_c=temp,
             title="IMU temperature",
@@ -328,10 +399,13 @@ def _figures(sessions, analysis, plot_dir: pathlib.Path, workers: int) -> None:
 
 
 def _session_verdicts(sessions, analysis) -> None:
-    """Per session: the group's pass/fail and whether its mounting is flagged."""
+    """Per session: the group's verdict, whether its mounting is flagged, or why it is left
+    out of the analysis."""
     by_id = {s["id"]: s for s in sessions}
     for s in sessions:
         s.update(group=None, outlier_reasons=[], repeatability=None)
+    for x in analysis["excluded"]:
+        by_id[x["session"]]["repeatability"] = "excluded"
     for g in analysis["groups"]:
         for s_id in g["sessions"]:
             s = by_id[s_id]
@@ -349,11 +423,39 @@ def _session_verdicts(sessions, analysis) -> None:
                                   else "inconclusive" if "inconclusive" in verdicts else "pass")
 
 
+def _split(sessions, estimates, opts) -> tuple[list, list]:
+    """(estimates the analysis pools, the sessions left out with their reasons)."""
+    by_id = {s["id"]: s for s in sessions}
+    pooled, excluded = [], []
+    for e in estimates:
+        s = by_id[e.session]
+        if s["complete"] or opts.include_incomplete:
+            pooled.append(e)
+            if not s["complete"]:
+                s["included_although"] = s["record"]["reason"]
+        else:
+            excluded.append({"session": s["id"], "file": s["file"],
+                             "mounting_id": s["mounting_id"], "reason": s["record"]["reason"]})
+    for s in sessions:
+        if s.get("calibration") is None and not s["complete"]:
+            excluded.append({"session": s["id"], "file": s["file"],
+                             "mounting_id": s["mounting_id"],
+                             "reason": s["record"]["reason"] + "; not calibrated"})
+    return pooled, excluded
+
+
 CSV_HEAD = (["session", "file", "imu_serial", "mounting_id", "test_type", "nominal_rate_hz",
              "simulated", "status", "start_utc"]
             + [f"accel_bias_{a}_mps2" for a in AXES] + [f"accel_bias_sigma_{a}_mps2" for a in AXES]
             + [f"gyro_drift_{a}_dps" for a in AXES] + [f"gyro_drift_sigma_{a}_dps" for a in AXES]
-            + ["convergence_time_s", "repeatability", "good_packets", "bad_packets",
+            + [f"accel_bias_sigma_noise_{a}_mps2" for a in AXES]
+            + [f"accel_bias_sigma_mounting_{a}_mps2" for a in AXES]
+            + [f"gyro_drift_sigma_noise_{a}_dps" for a in AXES]
+            + [f"gyro_drift_sigma_mounting_{a}_dps" for a in AXES]
+            + [f"accel_bias_spread_predicted_{a}_mps2" for a in AXES]
+            + [f"gyro_drift_spread_predicted_{a}_dps" for a in AXES]
+            + ["convergence_time_s", "repeatability", "record_complete", "record_s",
+               "planned_record_s", "good_packets", "bad_packets",
                "skipped_bytes", "actual_rate_hz", "dt_jitter_ms", "quality_ok",
                "calibration_error"])
 
@@ -365,11 +467,19 @@ def _csv_row(s: dict) -> list:
     def vals(k, sub):
         return list((c.get(k) or {}).get(sub) or [None] * 3)
 
+    def spread(k):
+        return list(((s.get("spread") or {}).get(k) or {}).get("predicted") or [None] * 3)
+
+    rec = s["record"]
     return ([s["id"], s["file"], s["imu_serial"], s["mounting_id"], s["test_type"],
              s["nominal_rate_hz"], s["simulated"], s["status"], s["start_utc"]]
             + vals("accel_bias", "value") + vals("accel_bias", "sigma")
             + vals("gyro_drift", "value") + vals("gyro_drift", "sigma")
-            + [c.get("convergence_time_s"), s.get("repeatability"), q["good_packets"],
+            + vals("accel_bias", "sigma_noise") + vals("accel_bias", "sigma_mounting")
+            + vals("gyro_drift", "sigma_noise") + vals("gyro_drift", "sigma_mounting")
+            + spread("accel_bias") + spread("gyro_drift")
+            + [c.get("convergence_time_s"), s.get("repeatability"), s["complete"],
+               rec["recorded_s"], rec["planned_s"], q["good_packets"],
                q["bad_packets"], q["skipped_bytes"], q.get("actual_rate_hz"),
                q.get("dt_jitter_ms"), q["ok"], s.get("calibration_error")])
 
@@ -408,8 +518,14 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
                 s["integration"] = _integration_rows(s["_session"], res)
             except LabkitError as e:
                 s["integration_error"] = str(e)
+    for s in sessions:
+        s["warm_start"] = _warm_summary(s)
     estimates = [e for e in (_estimate(s) for s in sessions) if e is not None]
-    analysis = analyse(estimates, opts.limits)
+    pooled, excluded = _split(sessions, estimates, opts)
+    analysis = analyse(pooled, opts.limits)
+    analysis["excluded"] = excluded
+    analysis["include_incomplete"] = opts.include_incomplete
+    analysis["min_record_fraction"] = opts.min_record_fraction
     _session_verdicts(sessions, analysis)
     _figures(sessions, analysis, plot_dir, opts.workers)
     doc = to_jsonable({

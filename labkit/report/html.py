@@ -50,16 +50,21 @@ def pct(v, digits: int = 1) -> str:
     return "—" if not _ok(v) else f"{v:.{digits}f} %"
 
 
+def times(v, k):
+    """v x k, missing values staying missing (a unit change in the template)."""
+    return v * k if _ok(v) and _ok(k) else None
+
+
 def verdict_class(v) -> str:
     return {"pass": "pass", True: "pass", "fail": "fail", False: "fail",
-            "outlier": "fail", "inconclusive": "warn"}.get(v, "neutral")
+            "outlier": "fail", "inconclusive": "warn", "excluded": "warn"}.get(v, "neutral")
 
 
 def render_index(doc: dict, plot_prefix: str = "plots/") -> str:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
                              autoescape=jinja2.select_autoescape(["html", "j2"]),
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
-    env.filters.update(num=num, pm=pm, pct=pct, verdict=verdict_class)
+    env.filters.update(num=num, pm=pm, pct=pct, verdict=verdict_class, times=times)
     return env.get_template("index.html.j2").render(
         doc=doc, plot=plot_prefix, axes=AXES, table42=TABLE_42_KEYS, state_heads=STATE_HEADS,
         allan_rows=TABLE_ROWS)

@@ -63,9 +63,12 @@ def save(fig: Figure, out_dir, name: str) -> dict:
 
 
 def convergence_figure(history: dict, title: str, truth: dict | None = None,
-                       convergence_time_s: float | None = None) -> Figure:
-    """Bias and drift estimates against time with their +-1 sigma envelope (thesis figures
-    4.2 to 4.7): accelerometer biases on top, gyro drifts below, one panel per axis."""
+                       convergence_time_s: float | None = None,
+                       record_sigma: dict | None = None) -> Figure:
+    """Bias and drift estimates against time with the filter's +-1 sigma envelope (thesis
+    figures 4.2 to 4.7): accelerometer biases on top, gyro drifts below, one panel per axis.
+    record_sigma ({"accel_bias_mps2", "gyro_drift_dps"}: (3,)) marks the final estimate's
+    record sigma (noise + mounting) at the end, where the mounting makes it wider."""
     fig, axs = _fig(10.5, 5.2, 2, 3, sharex=True)
     t = np.asarray(history.get("t_s", []), float)
     t = t - t[0] if len(t) else t
@@ -88,6 +91,11 @@ def convergence_figure(history: dict, title: str, truth: dict | None = None,
                     tv = float(truth[k_truth][j])
                     ax.axhline(tv, color="k", linestyle="--", linewidth=0.9, label="simulator truth")
                     lo, hi = min(lo, tv), max(hi, tv)
+                if record_sigma and record_sigma.get(k_truth) is not None:
+                    rs = float(record_sigma[k_truth][j])
+                    ax.errorbar([t[-1]], [est[-1, j]], yerr=[rs], fmt="none", ecolor="k",
+                                elinewidth=1.4, capsize=4, label="record $1\\sigma$")
+                    lo, hi = min(lo, est[-1, j] - 1.2 * rs), max(hi, est[-1, j] + 1.2 * rs)
                 pad = 0.15 * (hi - lo) if hi > lo else 1e-6
                 ax.set_ylim(lo - pad, hi + pad)
             if convergence_time_s is not None:
@@ -157,37 +165,97 @@ def allan_figure(curves: dict, title: str) -> Figure:
 
 
 def repeatability_figure(rep: dict, title: str) -> Figure:
-    """Deviation of each mounting from the group mean in %, per axis, with the 1-sigma of the
-    estimate (also in %) and the pass limit as a band."""
+    """Deviation of each mounting from the group mean per axis, in mg and deg/h, with the
+    estimate's record sigma (dark bar) and the predicted spread (light bar); the absolute pass
+    limit is drawn when it falls inside the view, else named in the title."""
     fig, axs = _fig(10.5, 3.4, 1, 2)
     for c, q in enumerate(("accel_bias", "gyro_drift")):
         ax = axs[0, c]
         r = rep[q]
         mounts = r["mountings"]
-        mean = np.asarray(r["mean"], float)
+        k = float(r["to_user"])
         width = 0.8 / max(1, len(mounts))
         x = np.arange(3)
-        limit = r["limit_pct"]
-        ax.axhspan(-limit, limit, color="#2ca02c", alpha=0.08, linewidth=0)
-        for b in (-limit, limit):
-            ax.axhline(b, color="#2ca02c", linestyle="--", linewidth=0.9)
+        reach = 0.0
         for i, mnt in enumerate(mounts):
-            with np.errstate(divide="ignore", invalid="ignore"):
-                dev = 100 * np.asarray(mnt["deviation"], float) / np.abs(mean)
-                err = 100 * np.asarray(mnt["sigma"], float) / np.abs(mean)
+            dev = k * np.asarray([np.nan if v is None else v for v in mnt["deviation"]], float)
+            sig = k * np.asarray(mnt["sigma"], float)
+            spread = (k * np.asarray(mnt["spread"], float) if mnt.get("spread") is not None
+                      else None)
             pos = x - 0.4 + width * (i + 0.5)
-            ax.bar(pos, np.nan_to_num(dev), width * 0.9, yerr=np.nan_to_num(err),
+            ax.bar(pos, np.nan_to_num(dev), width * 0.9, color=COLORS[i % 3], alpha=0.75,
                    label=mnt["mounting_id"] + (" (outlier)" if mnt["outlier"] else ""),
-                   edgecolor="k" if mnt["outlier"] else "none", linewidth=1.2,
-                   error_kw={"elinewidth": 0.8, "capsize": 2})
+                   edgecolor="k" if mnt["outlier"] else "none", linewidth=1.2)
+            if spread is not None:
+                ax.errorbar(pos, np.nan_to_num(dev), yerr=spread, fmt="none", ecolor="0.65",
+                            elinewidth=4, alpha=0.6)
+            ax.errorbar(pos, np.nan_to_num(dev), yerr=sig, fmt="none", ecolor="k",
+                        elinewidth=0.9, capsize=2)
+            reach = max(reach, float(np.nanmax(np.abs(dev) + np.maximum(
+                sig, spread if spread is not None else 0))))
+        limit = float(r["limit_user"])
+        top = 1.25 * max(reach, 1e-12)
+        if limit <= top:
+            ax.axhspan(-limit, limit, color="#2ca02c", alpha=0.08, linewidth=0)
+            for b in (-limit, limit):
+                ax.axhline(b, color="#2ca02c", linestyle="--", linewidth=0.9)
+            top = max(top, 1.1 * limit)
+            where = ""
+        else:
+            where = " (off scale)"
+        ax.set_ylim(-top, top)
         ax.axhline(0, color="k", linewidth=0.6)
         ax.set_xticks(x, [f"{q.split('_')[0]} {a}" for a in AXES], fontsize=8)
-        ax.set_ylabel("deviation from the mean (%)", fontsize=8)
-        ax.set_title(f"{'accelerometer biases' if c == 0 else 'gyro drifts'}: limit ±{limit:g} %",
-                     fontsize=9)
+        ax.set_ylabel(f"deviation from the mean ({r['user_unit']})", fontsize=8)
+        name = "accelerometer biases" if c == 0 else "gyro drifts"
+        ax.set_title(f"{name}: limit ±{limit:g} {r['user_unit']}{where}", fontsize=9)
         ax.tick_params(labelsize=8)
         ax.grid(axis="y", alpha=0.3)
-        ax.legend(fontsize=7, title="mounting", title_fontsize=7)
+        ax.legend(fontsize=7, title="mounting (bar: record 1σ, grey: predicted spread)",
+                  title_fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def warm_start_figure(zero: dict, warm: dict, title: str, zero_time_s: float | None = None,
+                      warm_time_s: float | None = None) -> Figure:
+    """The same record calibrated from zero and warm-started (thesis figures 4.2/4.3, 4.4/4.5,
+    4.6/4.7): each estimate with its filter 1-sigma envelope, one panel per bias."""
+    fig, axs = _fig(10.5, 5.2, 2, 3, sharex=True)
+    rows = (("accel_bias_mps2", "accel_bias_sigma_mps2", "accel bias", "m/s$^2$"),
+            ("gyro_drift_dps", "gyro_drift_sigma_dps", "gyro drift", "deg/s"))
+    runs = (("from zero", zero, zero_time_s, "-", "#7f7f7f"),
+            ("warm start", warm, warm_time_s, "-", "#d62728"))
+    for r, (k_est, k_sd, name, unit) in enumerate(rows):
+        for j in range(3):
+            ax = axs[r, j]
+            lo, hi = np.inf, -np.inf
+            for label, h, t_c, style, color in runs:
+                t = np.asarray(h.get("t_s", []), float)
+                est = np.asarray(h.get(k_est, np.empty((0, 3))), float)
+                sd = np.asarray(h.get(k_sd, np.empty((0, 3))), float)
+                if not len(t) or est.shape != (len(t), 3):
+                    continue
+                t = t - t[0]
+                ax.fill_between(t, est[:, j] - sd[:, j], est[:, j] + sd[:, j], color=color,
+                                alpha=0.18, linewidth=0)
+                ax.plot(t, est[:, j], style, color=color, linewidth=1.1, label=label)
+                if t_c is not None:
+                    ax.axvline(t_c, color=color, linestyle=":", linewidth=0.9)
+                tail = slice(len(t) // 5, None)
+                lo = min(lo, float(np.min(est[tail, j] - 3 * sd[tail, j])))
+                hi = max(hi, float(np.max(est[tail, j] + 3 * sd[tail, j])))
+            if np.isfinite(lo) and hi > lo:
+                pad = 0.15 * (hi - lo)
+                ax.set_ylim(lo - pad, hi + pad)
+            ax.set_title(f"{name} {AXES[j]}", fontsize=9)
+            ax.tick_params(labelsize=8)
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(unit, fontsize=9)
+            if r == 1:
+                ax.set_xlabel("time since start of record (s)", fontsize=8)
+    axs[0, 0].legend(fontsize=7, loc="best", title="dotted: converged", title_fontsize=7)
     fig.suptitle(title, fontsize=10)
     return fig
 
@@ -222,4 +290,5 @@ def rate_figure(cmp: dict, title: str) -> Figure:
 
 
 FIGURES = {"convergence": convergence_figure, "temperature": temperature_figure,
-           "allan": allan_figure, "repeatability": repeatability_figure, "rates": rate_figure}
+           "allan": allan_figure, "repeatability": repeatability_figure, "rates": rate_figure,
+           "warm_start": warm_start_figure}

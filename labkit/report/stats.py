@@ -3,16 +3,17 @@ and the 20 Hz versus 133 Hz comparison.
 
 Input is one `Estimate` per session (a turn-on of the unit). Sessions are grouped by IMU serial,
 test type and nominal rate; inside a group, sessions sharing a mounting id are turn-ons of one
-mounting. Across mountings the statistic is taken over mounting means, so a mounting measured
-twice does not weigh double:
+mounting, and a mounting counts by its mean (so one measured twice does not weigh double). Two
+numbers go with each estimate and are not to be mixed:
 
-    mean_j = (1/m) sum_i x_ij          std_j = sqrt(sum_i (x_ij - mean_j)^2 / (m - 1))
-    dev_ij = 100 |x_ij - mean_j| / |mean_j|  (%)        pass_j: max_i dev_ij <= limit
-    (a deviation beyond the limit that the estimates' own 1-sigma explains is "inconclusive")
+    sigma (record)      the 1-sigma of this record's estimate: filter noise and the mounting
+                        term; what the estimate of the bias during this record is worth
+    spread (predicted)  the scatter to expect between estimates from separate turn-ons and
+                        mountings: the record's Allan deviation at its floor held to the record
+                        length (noise and in-run wander; flicker keeps it flat beyond the
+                        floor) and the mounting term, in quadrature
 
-(j an axis, i a mounting, m mountings.) An outlier mounting (m >= 3) is one that deviates from
-the median of the mountings by more than the limit, or lies outside the prediction interval of
-the others.
+Verdicts, outliers and the spread comparison are labkit.report.verdicts.
 """
 from __future__ import annotations
 
@@ -23,30 +24,35 @@ import numpy as np
 from scipy import stats as sps
 
 from labkit.core.errors import ConfigError
+from labkit.core.station import PassLimits
+from labkit.core.units import MG_MPS2, S_PER_H
+from labkit.report import verdicts as V
 
 AXES = ("x", "y", "z")
 QUANTITIES = ("accel_bias", "gyro_drift")
 UNITS = {"accel_bias": "m/s^2", "gyro_drift": "deg/s"}
+USER_UNITS = {"accel_bias": ("mg", 1.0 / MG_MPS2), "gyro_drift": ("deg/h", S_PER_H)}
 
 
 @dataclass(frozen=True)
 class RepeatabilityLimits:
-    """Pass limits on the maximum deviation from the mean, % (the thesis saw 15 % and 10 %)."""
+    """How the report judges. The pass limits themselves are absolute and per unit (the station's
+    `imu.pass_limits`, else the data sheet); the thesis's percentages (15 % accelerometer biases,
+    10 % gyro drifts of the mean) decide only where the mean stands clear of its spread."""
 
     accel_bias_pct: float = 15.0
     gyro_drift_pct: float = 10.0
-    outlier_confidence: float = 0.99      # leave-one-out prediction-interval test
+    outlier_k: float = 3.0                # leave-one-out test, labkit.report.verdicts
     ci_level: float = 0.95                # confidence level of the variance components
 
     def __post_init__(self):
-        for name in ("accel_bias_pct", "gyro_drift_pct"):
+        for name in ("accel_bias_pct", "gyro_drift_pct", "outlier_k"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ConfigError("report limits", None, name, f"must be a number > 0, got {v!r}")
-        for name in ("outlier_confidence", "ci_level"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0 < v < 1):
-                raise ConfigError("report limits", None, name, f"must be in (0, 1), got {v!r}")
+        v = self.ci_level
+        if not (isinstance(v, (int, float)) and 0 < v < 1):
+            raise ConfigError("report limits", None, "ci_level", f"must be in (0, 1), got {v!r}")
 
     def pct(self, quantity: str) -> float:
         return self.accel_bias_pct if quantity == "accel_bias" else self.gyro_drift_pct
@@ -54,7 +60,10 @@ class RepeatabilityLimits:
 
 @dataclass
 class Estimate:
-    """The calibration of one session, as the statistics need it."""
+    """The calibration of one session, as the statistics need it. Units m/s^2 and deg/s.
+
+    *_sigma: the record sigma (noise + mounting); *_sigma_noise / *_sigma_mounting its parts;
+    *_spread: the predicted spread between turn-ons (None without an Allan deviation)."""
 
     session: str
     imu_serial: object
@@ -71,6 +80,14 @@ class Estimate:
     start_utc: str = ""
     # in-run bias instability from the Allan deviation: {"accel_bias": (3,), ..._ci: (3, 2)}
     bias_instability: dict = field(default_factory=dict)
+    accel_bias_sigma_noise: np.ndarray | None = None
+    gyro_drift_sigma_noise: np.ndarray | None = None
+    accel_bias_sigma_mounting: np.ndarray | None = None
+    gyro_drift_sigma_mounting: np.ndarray | None = None
+    accel_bias_spread: np.ndarray | None = None
+    gyro_drift_spread: np.ndarray | None = None
+    pass_limits: PassLimits | None = None
+    limits_source: str = "data sheet"
 
     def value(self, q: str) -> np.ndarray:
         return np.asarray(getattr(self, q), float)
@@ -78,9 +95,22 @@ class Estimate:
     def sigma(self, q: str) -> np.ndarray:
         return np.asarray(getattr(self, q + "_sigma"), float)
 
+    def sigma_noise(self, q: str) -> np.ndarray:
+        v = getattr(self, q + "_sigma_noise")
+        return self.sigma(q) if v is None else np.asarray(v, float)
+
+    def sigma_mounting(self, q: str) -> np.ndarray:
+        v = getattr(self, q + "_sigma_mounting")
+        return np.zeros(3) if v is None else np.asarray(v, float)
+
+    def spread(self, q: str) -> np.ndarray | None:
+        v = getattr(self, q + "_spread")
+        return None if v is None else np.asarray(v, float)
+
     @property
     def group_key(self) -> tuple:
-        return (str(self.imu_serial), self.test_type, float(self.rate_hz))
+        return ("unknown" if self.imu_serial is None else str(self.imu_serial), self.test_type,
+                float(self.rate_hz))
 
 
 def group_label(key: tuple) -> str:
@@ -103,95 +133,88 @@ def _by_mounting(ests: list[Estimate]) -> dict[str, list[Estimate]]:
 
 
 # --- repeatability across mountings ----------------------------------------------------------
-def deviation_pct(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(mean (3,), |x - mean| / |mean| in % (m, 3)) of mounting values (m, 3)."""
-    mean = values.mean(axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        dev = 100.0 * np.abs(values - mean) / np.abs(mean)
-    return mean, dev
+def _mounting_numbers(mounts: list[Estimate], q: str):
+    """A mounting's value, record sigma, sigma parts and predicted spread: n turn-ons of one
+    mounting average their noise and wander, not their (shared) mounting term."""
+    n = len(mounts)
+    val = np.mean([e.value(q) for e in mounts], axis=0)
+    noise2 = np.mean([e.sigma_noise(q) ** 2 for e in mounts], axis=0) / n
+    mount2 = np.mean([e.sigma_mounting(q) ** 2 for e in mounts], axis=0)
+    spreads = [e.spread(q) for e in mounts]
+    if all(sp is not None for sp in spreads):
+        own2 = np.mean([sp ** 2 - e.sigma_mounting(q) ** 2 for sp, e in zip(spreads, mounts)],
+                       axis=0)
+        spread = np.sqrt(np.maximum(own2, 0.0) / n + mount2)
+    else:
+        spread = None
+    return val, np.sqrt(noise2 + mount2), np.sqrt(noise2), np.sqrt(mount2), spread
 
 
-def loo_outliers(values: np.ndarray, confidence: float) -> np.ndarray:
-    """(m, 3) bool: mounting i lies outside the prediction interval of the other m-1,
-    |x_i - mean_-i| > t_{1-a/2, m-2} s_-i sqrt(1 + 1/(m-1)), with a = (1 - c) / (3 m) so that
-    `confidence` holds for the whole table (Bonferroni). Needs m >= 3."""
-    m = len(values)
-    out = np.zeros(values.shape, bool)
-    if m < 3:
-        return out
-    alpha = (1 - confidence) / (3 * m)
-    t_crit = sps.t.ppf(1 - alpha / 2, m - 2)
-    for i in range(m):
-        rest = np.delete(values, i, axis=0)
-        s = rest.std(axis=0, ddof=1)
-        half = t_crit * s * math.sqrt(1 + 1 / (m - 1))
-        out[i] = np.abs(values[i] - rest.mean(axis=0)) > half
-    return out
+def group_pass_limits(ests: list[Estimate]) -> tuple[PassLimits, str]:
+    """The limits of the group's unit: the newest session's station says (by serial)."""
+    with_limits = [e for e in ests if e.pass_limits is not None]
+    if not with_limits:
+        return PassLimits(), "data sheet"
+    newest = max(with_limits, key=lambda e: e.start_utc or "")
+    return newest.pass_limits, newest.limits_source
 
 
 def repeatability(ests: list[Estimate], quantity: str, limits: RepeatabilityLimits) -> dict:
-    """Statistics of one quantity (accel_bias or gyro_drift) over the mountings of one group."""
+    """Statistics and verdict of one quantity over the mountings of one group."""
     mounts = _by_mounting(ests)
     ids = list(mounts)
-    vals = np.array([np.mean([e.value(quantity) for e in mounts[k]], axis=0) for k in ids])
-    sig = np.array([np.sqrt(np.mean([e.sigma(quantity) ** 2 for e in mounts[k]], axis=0))
-                    / math.sqrt(len(mounts[k])) for k in ids])
-    limit = limits.pct(quantity)
     m = len(ids)
-    mean, dev = deviation_pct(vals)
-    std = vals.std(axis=0, ddof=1) if m > 1 else np.full(3, np.nan)
-    max_dev = dev.max(axis=0) if m > 1 else np.full(3, np.nan)
-    max_dev_abs = np.abs(vals - mean).max(axis=0) if m > 1 else np.full(3, np.nan)
-    # 1-sigma of x_i - mean from estimation noise alone: var = s_i^2 (1 - 2/m) + sum_k s_k^2 / m^2
-    noise_dev = np.sqrt(sig ** 2 * (1 - 2 / m) + (sig ** 2).sum(axis=0) / m ** 2)
-    verdicts = [_axis_verdict(vals[:, j], mean[j], dev[:, j], noise_dev[:, j], limit)
-                for j in range(3)] if m > 1 else ["single mounting"] * 3
-    # which mounting is the odd one: one far value drags the mean (and so every deviation from
-    # it) along, the median stays with the others; with two mountings there is no telling.
-    # A deviation the estimate's own noise explains flags nothing.
-    median = np.median(vals, axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        dev_median = 100.0 * np.abs(vals - median) / np.abs(median)
-    noise_median = NOISE_SIGMAS * sig * math.sqrt(1 + math.pi / (2 * m))
-    beyond = ((dev_median > limit) & (np.abs(vals - median) > noise_median) if m > 2
-              else np.zeros(vals.shape, bool))
-    stat_out = loo_outliers(vals, limits.outlier_confidence)
+    nums = [_mounting_numbers(mounts[k], quantity) for k in ids]
+    vals = np.array([x[0] for x in nums])
+    sig = np.array([x[1] for x in nums])
+    spreads = [x[4] for x in nums]
+    have_spread = all(sp is not None for sp in spreads)
+    spread = np.array(spreads) if have_spread else sig
+    user_unit, to_user = USER_UNITS[quantity]
+    plim, source = group_pass_limits(ests)
+    limit = plim.repeatability(quantity) / to_user
+    bound = plim.bound(quantity) / to_user
+    axes = [V.axis_verdict(vals[:, j], sig[:, j], limit, bound, limits.pct(quantity),
+                           limits.outlier_k, spread[:, j]) for j in range(3)]
+    rms = lambda a: float(np.sqrt(np.mean(a ** 2)))  # noqa: E731
+    spread_cmp = [V.spread_comparison(a["std"], m, rms(sig[:, j]),
+                                      rms(spread[:, j]) if have_spread else None,
+                                      UNITS[quantity]) if m > 1 else None
+                  for j, a in enumerate(axes)]
     mountings = []
     for i, k in enumerate(ids):
-        reasons = []
-        if beyond[i].any():
-            reasons.append("deviation from the median beyond the limit on " +
-                           ", ".join(a for a, b in zip(AXES, beyond[i]) if b))
-        if stat_out[i].any():
-            reasons.append(f"outside the {100 * limits.outlier_confidence:g} % prediction "
-                           "interval of the others on " +
-                           ", ".join(a for a, b in zip(AXES, stat_out[i]) if b))
-        mountings.append({"mounting_id": k, "sessions": [e.session for e in mounts[k]],
-                          "value": vals[i].tolist(), "sigma": sig[i].tolist(),
-                          "deviation": (vals[i] - mean).tolist(),
-                          "deviation_pct": dev[i].tolist() if m > 1 else [None] * 3,
-                          "outlier": bool(reasons), "reasons": reasons})
-    verdict = ("single mounting" if m < 2 else "fail" if "fail" in verdicts
-               else "inconclusive" if "inconclusive" in verdicts else "pass")
+        flagged_axes = [AXES[j] for j in range(3) if i in axes[j]["flagged"]]
+        reasons = ([f"differs from the mean of the other mountings by more than "
+                    f"{limits.outlier_k:g} x the combined predicted spread on "
+                    + ", ".join(flagged_axes)] if flagged_axes else [])
+        mountings.append({
+            "mounting_id": k, "sessions": [e.session for e in mounts[k]],
+            "value": vals[i].tolist(), "sigma": sig[i].tolist(),
+            "sigma_noise": nums[i][2].tolist(), "sigma_mounting": nums[i][3].tolist(),
+            "spread": None if spreads[i] is None else spreads[i].tolist(),
+            "deviation": [a["deviation"][i] if m > 1 else None for a in axes],
+            "deviation_pct": [a["deviation_pct"][i] if m > 1 else None for a in axes],
+            "within_bound": [a["bound_per_mounting"][i] for a in axes],
+            "outlier": bool(flagged_axes), "reasons": reasons})
+    verdict = ("single mounting" if m < 2 else V.worst(a["verdict"] for a in axes))
     return {"quantity": quantity, "unit": UNITS[quantity], "n_mountings": m,
-            "n_sessions": len(ests), "mean": mean.tolist(), "std": std.tolist(),
-            "max_deviation": max_dev_abs.tolist(), "max_deviation_pct": max_dev.tolist(),
-            "limit_pct": limit, "axis_verdict": verdicts,
-            "axis_pass": [{"pass": True, "fail": False}.get(v) for v in verdicts],
+            "n_sessions": len(ests), "mean": [a["mean"] for a in axes],
+            "std": [a["std"] for a in axes],
+            "max_deviation": [a["max_deviation"] for a in axes],
+            "max_deviation_pct": [a["max_deviation_pct"] for a in axes],
+            "limit": limit, "limit_user": plim.repeatability(quantity), "bound": bound,
+            "bound_user": plim.bound(quantity), "user_unit": user_unit, "to_user": to_user,
+            "limits_source": source, "limit_pct": limits.pct(quantity),
+            "pct_decides": [a["pct_decides"] for a in axes],
+            "axis_absolute": [a["absolute"] for a in axes],
+            "axis_percent": [a["percent"] for a in axes],
+            "axis_bound": [a["bound"] for a in axes],
+            "axis_verdict": [a["verdict"] for a in axes],
+            "axis_pass": [{"pass": True, "fail": False}.get(a["verdict"]) for a in axes],
+            "outlier_z": [a["z_first"] for a in axes],
+            "spread": spread_cmp, "spread_predicted": have_spread,
             "verdict": verdict, "pass": {"pass": True, "fail": False}.get(verdict),
             "mountings": mountings}
-
-
-NOISE_SIGMAS = 3.0       # a deviation below this many of its noise sigmas is not evidence
-
-
-def _axis_verdict(x, mean, dev_pct, noise, limit) -> str:
-    """pass: every mounting within the limit; fail: the farthest is beyond it by more than its
-    estimation noise; inconclusive: beyond it, but the estimates are too noisy to tell."""
-    i = int(np.nanargmax(dev_pct)) if np.isfinite(dev_pct).any() else 0
-    if dev_pct[i] <= limit:
-        return "pass"
-    return "fail" if abs(x[i] - mean) > NOISE_SIGMAS * noise[i] else "inconclusive"
 
 
 # --- variance components ---------------------------------------------------------------------
@@ -215,7 +238,9 @@ def _component(var: float, ci_var: tuple, note: str = "") -> dict:
 def variance_components(ests: list[Estimate], quantity: str, level: float = 0.95) -> dict:
     """Split one quantity's scatter in a group into nested components, per axis.
 
-    estimation   the filter's own 1-sigma (mean variance over the sessions): the floor
+    estimation   the filter's own (noise) 1-sigma (mean variance over the sessions): the floor
+    mounting     the stated mounting term (shared by the turn-ons of one mounting, new with each
+                 mounting: part of the remount component, shown for comparison)
     in-run       bias instability from the Allan deviation floor of each record (RMS over records)
     turn-on      one-way nested ANOVA within mountings:  MS_w = sum (x_ij - xbar_i)^2 / (N - m),
                  sigma_t^2 = MS_w - sigma_est^2; needs a mounting with >= 2 sessions
@@ -228,7 +253,8 @@ def variance_components(ests: list[Estimate], quantity: str, level: float = 0.95
     groups = [np.array([e.value(quantity) for e in v]) for v in mounts.values()]
     n_i = np.array([len(g) for g in groups])
     N, m = int(n_i.sum()), len(groups)
-    sig2 = np.array([e.sigma(quantity) ** 2 for e in ests]).mean(axis=0)
+    sig2 = np.array([e.sigma_noise(quantity) ** 2 for e in ests]).mean(axis=0)
+    mount = np.sqrt(np.array([e.sigma_mounting(quantity) ** 2 for e in ests]).mean(axis=0))
     grand = np.concatenate(groups).mean(axis=0)
     dof_w, dof_b = N - m, m - 1
     ss_w = sum(((g - g.mean(axis=0)) ** 2).sum(axis=0) for g in groups)
@@ -237,6 +263,8 @@ def variance_components(ests: list[Estimate], quantity: str, level: float = 0.95
     axes = []
     for j in range(3):
         est = _component(sig2[j], (sig2[j], sig2[j]), "filter 1-sigma")
+        mnt = {"std": float(mount[j]), "ci": [None, None],
+               "note": "stated tilt and heading sigma x g or rate (part of remount)"}
         bi = [e.bias_instability.get(quantity) for e in ests]
         bi_ci = [e.bias_instability.get(quantity + "_ci") for e in ests]
         if all(b is not None for b in bi):
@@ -276,7 +304,7 @@ def variance_components(ests: list[Estimate], quantity: str, level: float = 0.95
                                      f"{dof_b} degrees of freedom")
         else:
             remount = {"std": None, "ci": [None, None], "note": "needs two or more mountings"}
-        axes.append({"axis": AXES[j], "estimation": est, "in_run": in_run,
+        axes.append({"axis": AXES[j], "estimation": est, "mounting": mnt, "in_run": in_run,
                      "turn_on": turn_on, "remount": remount})
     return {"quantity": quantity, "unit": UNITS[quantity], "n_sessions": N, "n_mountings": m,
             "ci_level": level, "axes": axes,
@@ -293,7 +321,7 @@ def rate_comparison(estimates: list[Estimate]) -> list[dict]:
     convergence time and of the bias 1-sigma."""
     by: dict[tuple, dict[float, list[Estimate]]] = {}
     for e in estimates:
-        by.setdefault((str(e.imu_serial), e.test_type), {}).setdefault(float(e.rate_hz), []).append(e)
+        by.setdefault((e.group_key[0], e.test_type), {}).setdefault(float(e.rate_hz), []).append(e)
     out = []
     for (serial, test), rates in sorted(by.items()):
         if len(rates) < 2:
@@ -336,6 +364,6 @@ def analyse(estimates: list[Estimate], limits: RepeatabilityLimits = Repeatabili
         })
     return {"limits": {"accel_bias_pct": limits.accel_bias_pct,
                        "gyro_drift_pct": limits.gyro_drift_pct,
-                       "outlier_confidence": limits.outlier_confidence,
-                       "ci_level": limits.ci_level},
+                       "outlier_k": limits.outlier_k, "ci_level": limits.ci_level,
+                       "coverage": V.COVERAGE, "meaningful_mean": V.MEANINGFUL_MEAN},
             "groups": groups, "rate_comparison": rate_comparison(estimates)}
