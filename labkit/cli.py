@@ -21,6 +21,28 @@ def _floats3(text: str) -> tuple:
     return vals
 
 
+def _number(text: str, ok, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v == v and abs(v) != float("inf") and ok(v)):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    return _number(text, lambda v: 0 <= v <= 45, "degrees in [0, 45]")
+
+
+def _positive(text: str) -> float:
+    return _number(text, lambda v: v > 0, "a number > 0")
+
+
+def _fraction(text: str) -> float:
+    return _number(text, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
+
+
 def _speed(text: str) -> float:
     try:
         return float(text)
@@ -121,17 +143,24 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("session", help="session file (.h5)")
 
     im = sub.add_parser("import", help="build a session from a raw IMU byte capture")
-    im.add_argument("raw", help="raw IMU400CD byte capture")
-    im.add_argument("--rate-hz", type=float, required=True,
-                    help="the rate the capture was taken at (Hz)")
-    im.add_argument("--mode", choices=["continuous", "polled"], default="continuous")
-    im.add_argument("--table-position", type=_floats3, default=(0.0, 0.0, 0.0),
-                    metavar="OUTER,MIDDLE,INNER", help="table angles in degrees")
-    im.add_argument("--table-rate", type=_floats3, default=(0.0, 0.0, 0.0),
-                    metavar="OUTER,MIDDLE,INNER", help="table rates in deg/s")
-    im.add_argument("--label", default="imported", help="label of the record segment")
-    im.add_argument("--serial", type=int, help="the unit's serial number")
-    im.add_argument("--mounting", default="import", help="mounting id recorded in the session")
+    im.add_argument("raw", help="raw IMU400CD byte capture; settings may also come from a "
+                    "sidecar beside it, <capture>.yaml (keys as the options below)")
+    im.add_argument("--mode", choices=["continuous", "polled"],
+                    help="how the unit was read: its continuous stream, or polled one sample "
+                    "at a time. Required (here or `mode:` in the sidecar): nothing in the bytes "
+                    "tells, and it sets the noise the calibration assumes")
+    im.add_argument("--rate-hz", type=float,
+                    help="the rate the capture was taken at (Hz); required here or in the sidecar")
+    im.add_argument("--station", help="station file: the site, the unit's scaling by serial "
+                    "number and its serial (default: LABSIM with default scaling)")
+    im.add_argument("--serial", type=int,
+                    help="the unit's serial number (default: the station's expected_serial)")
+    im.add_argument("--table-position", type=_floats3, metavar="OUTER,MIDDLE,INNER",
+                    help="table angles in degrees (default 0,0,0)")
+    im.add_argument("--table-rate", type=_floats3, metavar="OUTER,MIDDLE,INNER",
+                    help="table rates in deg/s (default 0,0,0)")
+    im.add_argument("--label", help="label of the record segment (default: imported)")
+    im.add_argument("--mounting", help="mounting id recorded in the session (default: import)")
     im.add_argument("--out", default="sessions", help="folder for the session file")
     im.add_argument("--no-table", action="store_true",
                     help="a field capture (IMU in a vehicle): no table, no segment")
@@ -164,6 +193,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="record the results in the registry and append each to its session file "
                    "(never overwriting one)")
     fleet.add_arguments(k)
+    k.add_argument("--tilt-sigma", type=_nonneg, metavar="DEG",
+                   help="1-sigma of the IMU case's tilt on the table (deg), replacing the "
+                   "procedure's and the station's mounting.tilt_sigma_deg")
+    k.add_argument("--heading-sigma", type=_nonneg, metavar="DEG",
+                   help="1-sigma of its heading on the table (deg), likewise")
+    k.add_argument("--warm-start", metavar="SESSION|RESULT.json",
+                   help="start the filter from a previous estimate: a session file (its stored "
+                   "result) or a result JSON (labkit calibrate --json); the thesis reran each "
+                   "stage from the one before. Stored apart from the zero-start result")
+    k.add_argument("--warm-start-scale", type=_positive, default=1.0, metavar="K",
+                   help="prior 1-sigma = K x the previous result's sigma (default 1)")
 
     rp = sub.add_parser("report", help="report across sessions and mountings", parents=[reg])
     rp.add_argument("sessions", nargs="*", help="session files or folders (or use --serial)")
@@ -174,6 +214,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--store", action="store_true",
                     help="record the report and its calibrations in the registry")
     fleet.add_arguments(rp)
+    rp.add_argument("--include-incomplete", action="store_true",
+                    help="pool runs that did not complete, or recorded less than the procedure "
+                    "asked, into the repeatability analysis (default: listed apart)")
+    rp.add_argument("--min-record-fraction", type=_fraction, default=None, metavar="F",
+                    help="fraction of the procedure's record time a run must hold to count as "
+                    "complete (default 0.9)")
+    rp.add_argument("--tilt-sigma", type=_nonneg, metavar="DEG",
+                    help="mounting tilt 1-sigma (deg) for every session, replacing theirs")
+    rp.add_argument("--heading-sigma", type=_nonneg, metavar="DEG",
+                    help="mounting heading 1-sigma (deg) for every session, likewise")
 
     h = sub.add_parser("history", help="one unit's calibrations over time, from the registry",
                        parents=[reg])
@@ -295,16 +345,24 @@ def cmd_info(a) -> int:
 
 
 def cmd_import(a) -> int:
-    from labkit.session.importer import import_raw
+    from labkit.core.gpstime import parse_utc
+    from labkit.core.station import load_station
+    from labkit.session.importer import capture_settings, import_raw
 
-    start = None
-    if a.start_utc is not None:
-        from labkit.core.gpstime import parse_utc
-        start = parse_utc(a.start_utc)
-    path = import_raw(a.raw, a.out, rate_hz=a.rate_hz, mode=a.mode,
-                      table_position_deg=a.table_position, table_rate_dps=a.table_rate,
-                      label=a.label, imu_serial=a.serial, mounting_id=a.mounting,
-                      start_utc=start, table=not a.no_table)
+    given = {"mode": a.mode, "rate_hz": a.rate_hz, "serial": a.serial, "station": a.station,
+             "table_position_deg": a.table_position, "table_rate_dps": a.table_rate,
+             "label": a.label, "mounting": a.mounting, "start_utc": a.start_utc}
+    got, sources = capture_settings(a.raw, given)
+    if got.get("rate_hz") is None:
+        raise LabkitError(f"{a.raw}: --rate-hz is required (or `rate_hz:` in the sidecar)")
+    station = load_station(got["station"]) if got.get("station") else None
+    start = parse_utc(got["start_utc"]) if got.get("start_utc") else None
+    path = import_raw(a.raw, a.out, rate_hz=got["rate_hz"], mode=got["mode"],
+                      table_position_deg=got.get("table_position_deg", (0.0, 0.0, 0.0)),
+                      table_rate_dps=got.get("table_rate_dps", (0.0, 0.0, 0.0)),
+                      label=got.get("label", "imported"), imu_serial=got.get("serial"),
+                      mounting_id=got.get("mounting", "import"), start_utc=start,
+                      table=not a.no_table, station=station, sources=sources)
     print(path)
     return 0
 
@@ -363,16 +421,26 @@ def cmd_calibrate(a) -> int:
                 print(format_comparison(path, rows))
         return 0
     options = fleet.options_from_args(a)
-    url = _registry_url(a) if a.store else None
+    # a warm-started result is kept in the session beside the zero-start one and never
+    # registered: the calibration of a session is the one from zero
+    url = _registry_url(a) if a.store and not a.warm_start else None
+    warm = (os.path.abspath(a.warm_start) if a.warm_start and options.distributed
+            else a.warm_start)
     jobs = [CalibrateJob(p, where=os.path.abspath(p) if options.distributed else None,
-                               store_in_file=a.store, reuse=not a.recompute,
-                               facts=url is not None) for p in a.sessions]
+                         store_in_file=a.store, reuse=not a.recompute, facts=url is not None,
+                         tilt_sigma_deg=a.tilt_sigma, heading_sigma_deg=a.heading_sigma,
+                         warm_start=warm, warm_sigma_scale=a.warm_start_scale)
+            for p in a.sessions]
 
     def show(o) -> None:
         if not o.ok:
             _print_failure("calibrate", o)
             return
         result = o.value["result"]
+        record = result.get("record") or {}
+        if not record.get("complete", True):
+            print(f"labkit calibrate: warning: {o.item.path}: incomplete record: "
+                  f"{record.get('reason')}", file=sys.stderr)
         if a.json:
             print(json.dumps(result), flush=True)
         else:
@@ -409,7 +477,12 @@ def cmd_report(a) -> int:
     if a.serial is not None:
         from labkit import registry
         paths = registry.session_paths(url, a.serial, since=a.since)
-    index = build_report(paths, a.out, options=ReportOptions(fleet=fleet.options_from_args(a)))
+    kw = {"include_incomplete": a.include_incomplete, "tilt_sigma_deg": a.tilt_sigma,
+          "heading_sigma_deg": a.heading_sigma}
+    if a.min_record_fraction is not None:
+        kw["min_record_fraction"] = a.min_record_fraction
+    index = build_report(paths, a.out,
+                         options=ReportOptions(fleet=fleet.options_from_args(a), **kw))
     print(index)
     with open(os.path.join(a.out, "summary.json"), encoding="utf-8") as f:
         sessions = json.load(f)["sessions"]

@@ -68,8 +68,8 @@ def test_import_of_a_raw_capture_rebuilds_the_samples(session, tmp_path):
     raw, n = b"".join(SessionStore.iter_raw(session)), len(SessionStore.open(session).imu)
     cap = tmp_path / "capture.bin"
     cap.write_bytes(raw)
-    r = run_labkit("import", cap, "--rate-hz", "133", "--table-position", "0,0,0",
-                   "--out", tmp_path)
+    r = run_labkit("import", cap, "--rate-hz", "133", "--mode", "continuous",
+                   "--table-position", "0,0,0", "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     s = SessionStore.open(r.stdout.strip().splitlines()[-1])
     assert len(s.imu) == n and [g.kind for g in s.segments] == ["static"]

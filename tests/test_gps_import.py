@@ -35,7 +35,8 @@ def imported(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("field")
     raw = tmp / "car.bin"
     imu_capture(raw)
-    r = run_labkit("import", raw, "--rate-hz", "133", "--no-table", "--start-utc",
+    r = run_labkit("import", raw, "--rate-hz", "133", "--mode", "continuous", "--no-table",
+                   "--start-utc",
                    "2006-11-20T12:31:00-02:00", "--out", tmp / "sessions")
     assert r.returncode == 0, r.stderr
     return r.stdout.strip().splitlines()[-1]

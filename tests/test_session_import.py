@@ -1,6 +1,7 @@
 """import_raw: a foreign IMU400CD byte capture becomes a session the reader and calibration take."""
 from __future__ import annotations
 
+import math
 import struct
 from datetime import datetime, timezone
 
@@ -121,3 +122,96 @@ def test_import_errors_name_the_file(tmp_path):
         import_raw(raw, tmp_path / "out", rate_hz=133.0, mode="continuous")
     assert str(raw) in str(e.value)
     assert list((tmp_path / "out").iterdir()) == []       # no empty session left behind
+
+
+# --- how the capture was taken: the operator says, or a sidecar does ------------------------
+STATION = """site: {name: LAB2, latitude_deg: -22.5, longitude_deg: -45.0, height_m: 600.0}
+imu:
+  expected_serial: 4242
+  units:
+    4242: {rate_range_dps: 100.0, g_range: 2.0}
+  pass_limits:
+    4242: {accel_bias_mg: 5.0}
+mounting: {tilt_sigma_deg: 0.02, heading_sigma_deg: 0.5}
+"""
+
+
+def _capture_file(tmp_path, n=400, seed=3):
+    words, packets = capture(n, seed=seed)
+    raw = tmp_path / "capture.bin"
+    raw.write_bytes(b"".join(packets))
+    return raw, words
+
+
+def test_the_command_line_refuses_an_import_without_its_mode(tmp_path):
+    from conftest import run_labkit
+
+    raw, _ = _capture_file(tmp_path)
+    r = run_labkit("import", raw, "--rate-hz", "20", "--out", tmp_path / "out")
+    assert r.returncode == 2
+    assert "--mode continuous or --mode polled" in r.stderr and "capture.bin.yaml" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "out").exists()
+
+
+def test_a_sidecar_gives_mode_rate_and_station_and_the_station_gives_the_rest(tmp_path):
+    from conftest import run_labkit
+
+    raw, words = _capture_file(tmp_path)
+    (tmp_path / "lab2.yaml").write_text(STATION)
+    (tmp_path / "capture.bin.yaml").write_text("mode: polled\nrate_hz: 20\nstation: lab2.yaml\n")
+    r = run_labkit("import", raw, "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    s = SessionStore.open(r.stdout.strip().splitlines()[-1])
+    assert s.stream_mode == "polled" and s.nominal_rate_hz == 20.0
+    assert s.imu_serial == 4242                           # the station's expected serial
+    assert s.site.name == "LAB2" and s.site_source == "station"
+    # the station's scaling for that serial: +-100 deg/s, +-2 g
+    np.testing.assert_allclose(s.imu.rate_dps[:, 0], words[:, 0] * 100.0 * 1.5 / 32768, atol=1e-12)
+    np.testing.assert_allclose(s.imu.accel_mps2[:, 0], words[:, 3] * 2.0 * 1.5 / 32768 * G,
+                               atol=1e-12)
+    src = s.meta["metadata"]["imported"]["sources"]
+    assert src["mode"] == "sidecar capture.bin.yaml" and "serial" not in src
+    # what the calibration then assumes: the polled noise and the station's mounting
+    from labkit.calib.run import config_for_session
+    cfg = config_for_session(s)
+    assert cfg.arw_dps_rthz == pytest.approx(4.5 / 60 * math.sqrt(133.0 / 20.0))
+    assert (cfg.tilt_sigma_deg, cfg.heading_sigma_deg, cfg.mounting_source) == \
+        (0.02, 0.5, "station")
+    assert s.station.pass_limits(4242).accel_bias_mg == 5.0
+
+
+def test_sidecar_and_command_line_must_agree(tmp_path):
+    from conftest import run_labkit
+
+    raw, _ = _capture_file(tmp_path)
+    (tmp_path / "capture.bin.yaml").write_text("rate_hz: 20\nmode: polled\n")
+    r = run_labkit("import", raw, "--mode", "continuous", "--out", tmp_path / "out")
+    assert r.returncode == 2
+    assert "capture.bin.yaml:2: mode: the sidecar says 'polled', the command line" in r.stderr
+    (tmp_path / "capture.bin.yaml").write_text("rate_hz: 20\nmode: polled\nmodee: x\n")
+    r = run_labkit("import", raw, "--out", tmp_path / "out")
+    assert r.returncode == 2 and "capture.bin.yaml:3: modee" in r.stderr
+    # agreeing values are fine
+    (tmp_path / "capture.bin.yaml").write_text("rate_hz: 20\nmode: polled\n")
+    r = run_labkit("import", raw, "--mode", "polled", "--serial", "7", "--out", tmp_path / "o")
+    assert r.returncode == 0, r.stderr
+    assert SessionStore.open(r.stdout.strip().splitlines()[-1]).imu_serial == 7
+
+
+def test_a_report_of_an_import_without_serial_or_operator_prints_no_none(tmp_path):
+    from labkit.report.build import ReportOptions, build_report
+
+    rng = np.random.default_rng(1)
+    n = 2000                              # 100 s at 20 Hz, a level unit at rest
+    w = np.zeros((n, 6))
+    w[:, 5] = -9.79 / (4.0 * 1.5 / 32768 * G)
+    w = np.round(w + rng.normal(0, 20, (n, 6))).astype(int)
+    words = np.column_stack([w, np.full(n, 1400), (np.arange(n) * 75) % 65536])
+    raw = tmp_path / "bench.bin"
+    raw.write_bytes(b"".join(packet(x) for x in words))
+    path = import_raw(raw, tmp_path / "s", rate_hz=20.0, mode="polled")
+    index = build_report([str(path)], tmp_path / "r",
+                         options=ReportOptions(progress=False, workers=1, integration=False))
+    page = open(index, encoding="utf-8").read()
+    assert "None" not in page
+    assert "IMU SN unknown" in page

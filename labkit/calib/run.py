@@ -221,12 +221,14 @@ def calibrate_session(path, store: bool = False, config: FilterConfig | None = N
     return res
 
 
-def calibrate_file(path) -> CalibResult:
+def calibrate_file(path, tilt_sigma_deg: float | None = None,
+                   heading_sigma_deg: float | None = None) -> CalibResult:
     """A fleet job (labkit.core.fleet): the CalibResult, history included, of one session file,
-    which is only read."""
+    which is only read (mounting overrides as for calibrate_session)."""
     import os
 
-    return calibrate_session(os.path.abspath(path))
+    return calibrate_session(os.path.abspath(path), tilt_sigma_deg=tilt_sigma_deg,
+                             heading_sigma_deg=heading_sigma_deg)
 
 
 def _is_stored(session, res: CalibResult) -> bool:

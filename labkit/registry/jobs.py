@@ -15,6 +15,10 @@ class CalibrateJob:
     store_in_file: bool = False
     reuse: bool = True
     facts: bool = False               # read the registry's session facts too (after storing)
+    tilt_sigma_deg: float | None = None     # mounting uncertainty overrides (labkit.calib.run)
+    heading_sigma_deg: float | None = None
+    warm_start: str | None = None           # session or result JSON to start from
+    warm_sigma_scale: float = 1.0
 
     def __str__(self) -> str:
         return self.path
@@ -26,6 +30,9 @@ def calibrate_job(job: CalibrateJob) -> dict:
     from labkit.registry.facts import read_session_facts
 
     where = job.where or job.path
-    res = calibrate_session(where, store=job.store_in_file, reuse=job.reuse)
+    res = calibrate_session(where, store=job.store_in_file, reuse=job.reuse,
+                            tilt_sigma_deg=job.tilt_sigma_deg,
+                            heading_sigma_deg=job.heading_sigma_deg,
+                            warm_start=job.warm_start, warm_sigma_scale=job.warm_sigma_scale)
     facts = read_session_facts(where).to_dict() if job.facts else None
     return {"result": res.to_json_dict(session_path=job.path), "facts": facts}

@@ -289,10 +289,14 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
 
 def _results_on_cluster(todo: list[dict], opts: ReportOptions) -> None:
     """The missing calibrations as dask jobs (labkit.core.fleet): a bad session fails alone."""
+    import functools
+
     from labkit.calib.run import calibrate_file
     from labkit.core import fleet
 
-    for s, o in zip(todo, fleet.run(calibrate_file, [s["path"] for s in todo],
+    job = functools.partial(calibrate_file, tilt_sigma_deg=opts.tilt_sigma_deg,
+                            heading_sigma_deg=opts.heading_sigma_deg)
+    for s, o in zip(todo, fleet.run(job, [s["path"] for s in todo],
                                     opts.fleet, name="report-calibrate")):
         s["_result"], s["calibration_error"] = (o.value, None) if o.ok else (None, o.error)
 

@@ -61,9 +61,12 @@ def verdict_class(v) -> str:
 
 
 def render_index(doc: dict, plot_prefix: str = "plots/") -> str:
+    # finalize: a value the session does not have (an import's operator, serial) prints as a
+    # dash, never as "None"
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
                              autoescape=jinja2.select_autoescape(["html", "j2"]),
-                             undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+                             undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
+                             finalize=lambda v: "—" if v is None else v)
     env.filters.update(num=num, pm=pm, pct=pct, verdict=verdict_class, times=times)
     return env.get_template("index.html.j2").render(
         doc=doc, plot=plot_prefix, axes=AXES, table42=TABLE_42_KEYS, state_heads=STATE_HEADS,

@@ -6,6 +6,12 @@ those times gives the sample times (a lost packet then shows as a gap, not a shi
 at `table_position_deg` turning at `table_rate_dps` for the whole record: one segment covers it
 and no telemetry is written. A field capture (table=False: the IMU in a car) has no table and no
 segment; its start time is the operator's (start_utc) or the file's.
+
+Nothing in a capture says whether the unit streamed or was polled, and that decides the noise the
+calibration must assume (a polled sample carries the native stream's noise), so the mode has no
+default: the operator gives it, or a sidecar beside the capture does (`capture_settings`). A
+station (`station=`) gives the site, the unit's scaling by serial number and the serial itself
+when the station names one; without it the capture is taken at LABSIM with default scaling.
 """
 from __future__ import annotations
 
@@ -15,9 +21,13 @@ import pathlib
 import traceback as tb
 from datetime import datetime, timedelta, timezone
 
+from typing import Annotated, Literal
+
 import numpy as np
 import yaml
+from pydantic import BaseModel, ConfigDict, Field
 
+from labkit.core import yamlsrc
 from labkit.core.errors import SessionError
 from labkit.instruments.imu400_codec import (ImuUnit, StreamDecoder, extend_counter,
                                              fit_clock_model)
@@ -31,12 +41,21 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
                table_rate_dps=(0.0, 0.0, 0.0), label: str = "imported", imu_serial: int | None = None,
                mounting_id: str = "import", start_utc: datetime | None = None,
                unit: ImuUnit | None = None, station_yaml: str | None = None,
-               block_bytes: int = _BLOCK_BYTES, table: bool = True) -> pathlib.Path:
+               block_bytes: int = _BLOCK_BYTES, table: bool = True, station=None,
+               sources: dict | None = None) -> pathlib.Path:
     """Decode `raw_path` block by block into a new session under out_dir; returns its path.
 
     start_utc defaults to the capture file's modification time. table angles and rates are in
-    (outer, middle, inner) order."""
+    (outer, middle, inner) order. station (labkit.core.station.Station): its snapshot goes into
+    the session (site, native rate, mounting uncertainty, pass limits), its units entry for the
+    serial scales the counts, and its expected_serial stands in for a missing imu_serial.
+    sources: where each setting came from (recorded in the session)."""
     raw_path = pathlib.Path(raw_path)
+    if station is not None:
+        if imu_serial is None:
+            imu_serial = station.imu.expected_serial
+        unit = unit or station.imu_unit(imu_serial)
+        station_yaml = station_yaml if station_yaml is not None else station.snapshot_yaml()
     if not raw_path.is_file():
         raise SessionError(f"{raw_path}: no such raw capture file")
     if mode not in ("continuous", "polled"):
@@ -58,7 +77,9 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
               "table_position_deg": list(position) if table else None,
               "table_rate_dps": list(rate) if table else None,
               "time_basis": "nominal rate: t_s = k / rate_hz; no host times",
-              "unit": unit.to_dict()}
+              "unit": unit.to_dict(),
+              "station": (station.source_path or "built-in default") if station is not None
+              else None, "sources": dict(sources or {})}
     meta = {"stream_mode": mode, "nominal_rate_hz": float(rate_hz), "simulated": False,
             "imported": params}
     w = SessionWriter.create(
@@ -134,3 +155,73 @@ def _sha256(path: pathlib.Path) -> str:
             h.update(block)
     return h.hexdigest()
 
+
+
+# --- the capture's sidecar ------------------------------------------------------------------
+SIDECAR_SUFFIX = ".yaml"        # capture.bin -> capture.bin.yaml
+
+
+class CaptureSidecar(BaseModel):
+    """What the person who made a capture wrote down about it, beside it as <capture>.yaml."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    mode: Literal["continuous", "polled"] | None = None
+    rate_hz: Annotated[float, Field(gt=0, le=1000)] | None = None
+    serial: Annotated[int, Field(ge=0, lt=2**32)] | None = None
+    station: str | None = None               # path, relative to the sidecar
+    mounting: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$", max_length=64)] | None = None
+    table_position_deg: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
+    table_rate_dps: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
+    start_utc: str | None = None
+
+
+def sidecar_path(raw_path) -> pathlib.Path:
+    p = pathlib.Path(raw_path)
+    return p.with_name(p.name + SIDECAR_SUFFIX)
+
+
+def read_sidecar(raw_path):
+    """(the sidecar's settings, only those it gives; its LoadedYaml), or ({}, None)."""
+    path = sidecar_path(raw_path)
+    if not path.is_file():
+        return {}, None
+    loaded = yamlsrc.load_mapping(yamlsrc.load_yaml(path), "capture sidecar")
+    model = yamlsrc.validate(CaptureSidecar, loaded)
+    values = model.model_dump(exclude_none=True)
+    if "station" in values:
+        values["station"] = str((path.parent / values["station"]).resolve())
+    return values, loaded
+
+
+def capture_settings(raw_path, given: dict) -> tuple[dict, dict]:
+    """Merge the operator's settings (`given`, None for not given) with the sidecar's: each
+    from whichever gives it; both giving different values is an error naming both. Returns
+    (settings, source of each). `mode` must come from one of them."""
+    side, loaded = read_sidecar(raw_path)
+    name = sidecar_path(raw_path).name
+    out, sources = {}, {}
+    for key in sorted(set(given) | set(side)):
+        g, s = given.get(key), side.get(key)
+        if g is not None and s is not None and _differs(g, s):
+            raise loaded.error((key,), f"the sidecar says {s!r}, the command line {g!r}; "
+                                       "give it in one place")
+        if g is not None:
+            out[key], sources[key] = g, "command line"
+        elif s is not None:
+            out[key], sources[key] = s, f"sidecar {name}"
+    if out.get("mode") is None:
+        raise SessionError(
+            f"{raw_path}: say how the capture was taken, --mode continuous or --mode polled (or "
+            f"`mode:` in {sidecar_path(raw_path).name}): nothing in the bytes tells, and a "
+            "polled capture calibrated as continuous gets a sigma 0.4x too small")
+    return out, sources
+
+
+def _differs(a, b) -> bool:
+    if isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):
+        return [float(x) for x in a] != [float(x) for x in b]
+    if isinstance(a, float) or isinstance(b, float):
+        return float(a) != float(b)
+    return a != b
