@@ -187,3 +187,74 @@ def test_the_report_reads_its_sessions_and_never_writes_them(tmp_path, monkeypat
     assert [c["case"] for c in doc1["sessions"][0]["integration"]] == [1, 2, 3, 4]
     page = (tmp_path / "r2" / "index.html").read_text()
     assert 'id="simulated-banner"' not in page and ">hardware<" in page
+
+
+def test_an_aborted_run_is_listed_apart_not_pooled(tmp_path):
+    """Three complete mountings and a Ctrl-C run of M1 (14 s of 60 s) whose biases sit far off:
+    pooled, it would move M1's mean and the verdicts; by default it is calibrated, shown and
+    left out, with its reason; --include-incomplete pools it and says so."""
+    root = tmp_path / "sessions"
+    paths = [write_session(root, mounting=f"M{i + 1}", seed=20 + i, day=i, duration_s=20.0,
+                           planned_s=20.0) for i in range(3)]
+    far = NOMINAL_ACCEL + np.array([0.0, 0.0, 0.02])
+    paths.append(write_session(root, mounting="M1", seed=30, day=5, duration_s=14.0,
+                               planned_s=60.0, status="interrupted", accel_bias=far))
+    opts = dict(progress=False, workers=1, integration=False)
+    build.build_report(paths, tmp_path / "r", options=build.ReportOptions(**opts))
+    doc = json.loads((tmp_path / "r" / "summary.json").read_text())
+    (g,) = doc["groups"]
+    aborted = doc["sessions"][3]
+    assert aborted["id"] not in g["sessions"] and len(g["sessions"]) == 3
+    assert aborted["calibration"] is not None and aborted["repeatability"] == "excluded"
+    (x,) = doc["excluded"]
+    assert x["session"] == aborted["id"]
+    assert x["reason"].startswith("run interrupted (operator stop); 14 s recorded of the 60 s")
+    assert any(n.startswith("incomplete record") for n in aborted["calibration"]["notes"])
+    page = (tmp_path / "r" / "index.html").read_text()
+    assert 'id="excluded-table"' in page and x["reason"] in page
+    m1 = g["repeatability"]["accel_bias"]["mountings"][0]
+    assert m1["sessions"] == [doc["sessions"][0]["id"]]
+    # on request it is pooled into M1, and the page says it was
+    build.build_report(paths, tmp_path / "r2",
+                       options=build.ReportOptions(include_incomplete=True, **opts))
+    doc2 = json.loads((tmp_path / "r2" / "summary.json").read_text())
+    (g2,) = doc2["groups"]
+    assert len(g2["sessions"]) == 4 and doc2["excluded"] == []
+    assert len(g2["repeatability"]["accel_bias"]["mountings"][0]["sessions"]) == 2
+    assert "Pooled although incomplete" in (tmp_path / "r2" / "index.html").read_text()
+    # a lower completeness fraction accepts the 23 % record, not the interruption
+    build.build_report(paths, tmp_path / "r3",
+                       options=build.ReportOptions(min_record_fraction=0.2, **opts))
+    doc3 = json.loads((tmp_path / "r3" / "summary.json").read_text())
+    assert [x["reason"] for x in doc3["excluded"]] == ["run interrupted (operator stop)"]
+
+
+def test_calibrate_warns_on_an_incomplete_record_and_warm_starts(tmp_path):
+    short = write_session(tmp_path / "s", duration_s=10.0, planned_s=60.0, seed=41,
+                          status="interrupted")
+    r = subprocess.run([sys.executable, "-m", "labkit", "calibrate", short], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "warning:" in r.stderr and "incomplete record: run interrupted" in r.stderr
+    assert "note: incomplete record" in r.stdout
+    full = write_session(tmp_path / "s", duration_s=20.0, seed=42, day=1)
+    cold = tmp_path / "cold.json"
+    r = subprocess.run([sys.executable, "-m", "labkit", "calibrate", "--json", full],
+                       capture_output=True, text=True, timeout=120, check=True)
+    cold.write_text(r.stdout.strip())
+    r = subprocess.run([sys.executable, "-m", "labkit", "calibrate", "--warm-start", str(cold),
+                        "--store", full], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"warm start from {cold}" in r.stdout
+    from labkit.calib.run import stored_result
+    from labkit.session.store import SessionStore
+    s = SessionStore.open(full)
+    warm, zero = stored_result(s, warm=True), stored_result(s)
+    assert warm is not None and warm.warm_start["source"] == str(cold)
+    assert zero is None            # the warm start is stored apart; the calibration is not it
+    build.build_report([full], tmp_path / "r", options=build.ReportOptions(
+        progress=False, workers=1, integration=False))
+    doc = json.loads((tmp_path / "r" / "summary.json").read_text())
+    ws = doc["sessions"][0]["warm_start"]
+    assert ws["source"] == str(cold) and ws["convergence_time_s"] == warm.convergence_time_s
+    assert (tmp_path / "r" / "plots" / "01_" f"{pathlib.Path(full).stem}_warm_start.png").exists()

@@ -16,15 +16,18 @@ NOMINAL_GYRO = np.array([0.17, 0.14, 0.35])
 
 def write_session(out_dir, *, rate_hz=133.0, duration_s=20.0, accel_bias=NOMINAL_ACCEL,
                   gyro_drift=NOMINAL_GYRO, mounting="M1", serial=SERIAL, yaw_rate_dps=0.0,
-                  seed=0, day=0, warmup_s=2.0, bad_packets=0, simulated=True):
-    """A completed session: a warm-up segment then one calibration segment (static, or the
-    outer axis at yaw_rate_dps from yaw 6 deg), with the given constant biases and white noise."""
+                  seed=0, day=0, warmup_s=2.0, bad_packets=0, simulated=True,
+                  status="completed", planned_s=None, mount_rad=(0.0, 0.0, 0.0)):
+    """A session: a warm-up segment then one calibration segment (static, or the outer axis at
+    yaw_rate_dps from yaw 6 deg), with the given constant biases and white noise. planned_s:
+    the procedure's record length (default: what was recorded); status: how the run ended."""
     attitude = (0.0, 0.0, 6.0 if yaw_rate_dps else 0.0)
     total = warmup_s + duration_s
     data, _ = make_session(total, rate_hz, accel_bias_mps2=accel_bias, gyro_drift_dps=gyro_drift,
                            yaw_rate_dps=yaw_rate_dps, seed=seed,
                            attitude_deg=(attitude[0], attitude[1],
-                                         attitude[2] - yaw_rate_dps * warmup_s))
+                                         attitude[2] - yaw_rate_dps * warmup_s),
+                           mount_rad=mount_rad)
     t = data.t_s
     rng = np.random.default_rng(seed + 1000)
     start = datetime(2026, 3, 2, 9, 0, tzinfo=timezone.utc) + timedelta(days=day)
@@ -36,7 +39,10 @@ def write_session(out_dir, *, rate_hz=133.0, duration_s=20.0, accel_bias=NOMINAL
                              metadata={"imu_mode": "continuous" if rate_hz == 133.0 else "polled",
                                        "nominal_rate_hz": rate_hz, "simulated": simulated,
                                        "sim_truth": truth},
-                             procedure_text="name: test\n", station_yaml="",
+                             procedure_text=("name: test\nsteps:\n  - warmup: {duration_s: "
+                                             f"{warmup_s}}}\n  - record: {{duration_s: "
+                                             f"{planned_s or duration_s}, label: x}}\n"),
+                             station_yaml="",
                              background_flush=False)
     w.set_identity(serial, "test firmware", "test table")
     w.add_segment("warmup", "warmup", 3, float(t[0]), float(t[0] + warmup_s),
@@ -54,7 +60,7 @@ def write_session(out_dir, *, rate_hz=133.0, duration_s=20.0, accel_bias=NOMINAL
     w.set_clock_model({"tick_s": 1.3563e-4, "offset_s": 0.0, "residual_rms_s": 3e-4,
                        "applied_to_t_s": False})
     path = w.path
-    w.close("completed", "all steps done")
+    w.close(status, "all steps done" if status == "completed" else "operator stop")
     return str(path)
 
 
