@@ -1,4 +1,4 @@
-"""Report speed: `labkit report` of the five fixture sessions once they are calibrated.
+"""Report speed: `labkit report` of the fixture sessions once they are calibrated.
 
 Copies fixtures/sessions/ to a temporary folder (the fixtures stay untouched), builds one report
 so that every session has its stored calibration and free-integration cases, then times further

@@ -78,9 +78,12 @@ def test_a_near_zero_mean_never_fails_on_a_percentage():
     # a spread of 0.002 puts the mean 4 spreads out, but the spread to expect is g x 0.05 deg
     # of tilt per mounting (8.5e-3): the mean is not clear of that, the percentage informs
     x = np.array([0.0065, 0.0085, 0.0105])
-    tilted = [est([x[i], 0.055, -9.8e-3], NOMINAL_GYRO, sa=8.5e-3, mounting=f"M{i + 1}",
-                  session=f"t{i}", accel_bias_spread=np.array([8.6e-3, 8.6e-3, 1e-3]))
-              for i in range(3)]
+    record = np.array([8.6e-3, 8.6e-3, 1e-3])          # noise 1e-3, mounting 8.5e-3 on x, y
+    tilted = [dataclasses.replace(
+        est([x[i], 0.055, -9.8e-3], NOMINAL_GYRO, mounting=f"M{i + 1}", session=f"t{i}"),
+        accel_bias_sigma=record, accel_bias_sigma_noise=np.full(3, 1e-3),
+        accel_bias_sigma_mounting=np.array([8.5e-3, 8.5e-3, 0.0]), accel_bias_spread=record)
+        for i in range(3)]
     rep = repeatability(tilted, "accel_bias", RepeatabilityLimits())
     assert abs(np.mean(x)) > 3 * np.std(x, ddof=1)
     assert rep["pct_decides"] == [False, True, True] and rep["axis_percent"][0] == "information"

@@ -9,9 +9,9 @@ numbers go with each estimate and are not to be mixed:
     sigma (record)      the 1-sigma of this record's estimate: filter noise and the mounting
                         term; what the estimate of the bias during this record is worth
     spread (predicted)  the scatter to expect between estimates from separate turn-ons and
-                        mountings: the record's Allan deviation at its floor held to the record
-                        length (noise and in-run wander; flicker keeps it flat beyond the
-                        floor) and the mounting term, in quadrature
+                        mountings: the record sigma and the in-run wander (the non-white part
+                        of the Allan floor, labkit.report.allan.in_run_wander) in quadrature;
+                        across a group the wander is pooled over its records
 
 Verdicts, outliers and the spread comparison are labkit.report.verdicts.
 """
@@ -133,20 +133,26 @@ def _by_mounting(ests: list[Estimate]) -> dict[str, list[Estimate]]:
 
 
 # --- repeatability across mountings ----------------------------------------------------------
-def _mounting_numbers(mounts: list[Estimate], q: str):
+def pooled_wander2(ests: list[Estimate], q: str) -> np.ndarray | None:
+    """The in-run wander's variance per axis pooled over a group's records: the wander is the
+    unit's, and one record's Allan floor is a noisy reading of it (a few degrees of freedom at
+    its longest averaging times). None unless every record has one."""
+    spreads = [e.spread(q) for e in ests]
+    if not ests or any(sp is None for sp in spreads):
+        return None
+    own = [sp ** 2 - e.sigma_noise(q) ** 2 - e.sigma_mounting(q) ** 2
+           for sp, e in zip(spreads, ests)]
+    return np.maximum(np.mean(own, axis=0), 0.0)
+
+
+def _mounting_numbers(mounts: list[Estimate], q: str, wander2: np.ndarray | None):
     """A mounting's value, record sigma, sigma parts and predicted spread: n turn-ons of one
     mounting average their noise and wander, not their (shared) mounting term."""
     n = len(mounts)
     val = np.mean([e.value(q) for e in mounts], axis=0)
     noise2 = np.mean([e.sigma_noise(q) ** 2 for e in mounts], axis=0) / n
     mount2 = np.mean([e.sigma_mounting(q) ** 2 for e in mounts], axis=0)
-    spreads = [e.spread(q) for e in mounts]
-    if all(sp is not None for sp in spreads):
-        own2 = np.mean([sp ** 2 - e.sigma_mounting(q) ** 2 for sp, e in zip(spreads, mounts)],
-                       axis=0)
-        spread = np.sqrt(np.maximum(own2, 0.0) / n + mount2)
-    else:
-        spread = None
+    spread = None if wander2 is None else np.sqrt(noise2 + wander2 / n + mount2)
     return val, np.sqrt(noise2 + mount2), np.sqrt(noise2), np.sqrt(mount2), spread
 
 
@@ -164,7 +170,8 @@ def repeatability(ests: list[Estimate], quantity: str, limits: RepeatabilityLimi
     mounts = _by_mounting(ests)
     ids = list(mounts)
     m = len(ids)
-    nums = [_mounting_numbers(mounts[k], quantity) for k in ids]
+    wander2 = pooled_wander2(ests, quantity)
+    nums = [_mounting_numbers(mounts[k], quantity, wander2) for k in ids]
     vals = np.array([x[0] for x in nums])
     sig = np.array([x[1] for x in nums])
     spreads = [x[4] for x in nums]
@@ -213,6 +220,7 @@ def repeatability(ests: list[Estimate], quantity: str, limits: RepeatabilityLimi
             "axis_pass": [{"pass": True, "fail": False}.get(a["verdict"]) for a in axes],
             "outlier_z": [a["z_first"] for a in axes],
             "spread": spread_cmp, "spread_predicted": have_spread,
+            "wander": None if wander2 is None else np.sqrt(wander2).tolist(),
             "verdict": verdict, "pass": {"pass": True, "fail": False}.get(verdict),
             "mountings": mountings}
 
@@ -242,6 +250,8 @@ def variance_components(ests: list[Estimate], quantity: str, level: float = 0.95
     mounting     the stated mounting term (shared by the turn-ons of one mounting, new with each
                  mounting: part of the remount component, shown for comparison)
     in-run       bias instability from the Allan deviation floor of each record (RMS over records)
+    wander       the non-white part of that floor, pooled over the records: what the predicted
+                 spread adds to the record sigma
     turn-on      one-way nested ANOVA within mountings:  MS_w = sum (x_ij - xbar_i)^2 / (N - m),
                  sigma_t^2 = MS_w - sigma_est^2; needs a mounting with >= 2 sessions
     remount      MS_b = sum n_i (xbar_i - xbar)^2 / (m - 1), n0 = (N - sum n_i^2 / N) / (m - 1),
@@ -255,6 +265,7 @@ def variance_components(ests: list[Estimate], quantity: str, level: float = 0.95
     N, m = int(n_i.sum()), len(groups)
     sig2 = np.array([e.sigma_noise(quantity) ** 2 for e in ests]).mean(axis=0)
     mount = np.sqrt(np.array([e.sigma_mounting(quantity) ** 2 for e in ests]).mean(axis=0))
+    wander2 = pooled_wander2(ests, quantity)
     grand = np.concatenate(groups).mean(axis=0)
     dof_w, dof_b = N - m, m - 1
     ss_w = sum(((g - g.mean(axis=0)) ** 2).sum(axis=0) for g in groups)
@@ -304,7 +315,12 @@ def variance_components(ests: list[Estimate], quantity: str, level: float = 0.95
                                      f"{dof_b} degrees of freedom")
         else:
             remount = {"std": None, "ci": [None, None], "note": "needs two or more mountings"}
+        wander = ({"std": float(math.sqrt(wander2[j])), "ci": [None, None],
+                   "note": "Allan floor less the white noise there, pooled over the records"}
+                  if wander2 is not None else
+                  {"std": None, "ci": [None, None], "note": "no Allan deviation"})
         axes.append({"axis": AXES[j], "estimation": est, "mounting": mnt, "in_run": in_run,
+                     "wander": wander,
                      "turn_on": turn_on, "remount": remount})
     return {"quantity": quantity, "unit": UNITS[quantity], "n_sessions": N, "n_mountings": m,
             "ci_level": level, "axes": axes,
