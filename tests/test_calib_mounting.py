@@ -114,3 +114,34 @@ def test_with_the_tilt_sigma_stated_the_z_scores_are_honest_and_without_it_they_
     assert np.all(honest > lo) and np.all(honest < hi), honest
     blind = _z_scores(n, 0.05, 0.0, seed=3).std(axis=0)
     assert np.all(blind[[0, 1]] > hi), blind
+
+
+def test_where_the_mounting_uncertainty_comes_from():
+    from types import SimpleNamespace
+
+    from labkit.calib.run import config_for_session, mounting_for_session
+    from labkit.core.errors import ConfigError
+    from labkit.core.station import load_station_text
+    from labkit.procedure.schema import load_procedure_text
+
+    station = load_station_text("mounting: {tilt_sigma_deg: 0.02, heading_sigma_deg: 1.0}\n")
+    proc = "name: p\nmounting: {tilt_sigma_deg: 0.1}\nsteps:\n  - servo: on\n"
+    assert load_procedure_text(proc)[0].mounting.tilt_sigma_deg == 0.1
+
+    def session(text, st):
+        return SimpleNamespace(procedure_text=text, station=st, native_rate_hz=133.0,
+                               stream_mode="continuous", meta={"nominal_rate_hz": 133.0})
+
+    assert mounting_for_session(session("name: p\n", None)) == \
+        (0.05, 0.2, "labkit default (thesis appendix A attitude sigmas)")
+    assert mounting_for_session(session("name: p\n", station)) == (0.02, 1.0, "station")
+    assert mounting_for_session(session(proc, station)) == \
+        (0.1, 1.0, "tilt from procedure, heading from station")
+    assert mounting_for_session(session(proc, station), 0.0, 0.3) == \
+        (0.0, 0.3, "command line")
+    assert mounting_for_session(session(proc, station), None, 0.3) == \
+        (0.1, 0.3, "tilt from procedure, heading from command line")
+    cfg = config_for_session(session(proc, station))
+    assert (cfg.tilt_sigma_deg, cfg.heading_sigma_deg) == (0.1, 1.0)
+    with pytest.raises(ConfigError, match=r"<procedure>:2: mounting.tilt_sigma_deg"):
+        load_procedure_text("name: p\nmounting: {tilt_sigma_deg: -1}\nsteps:\n  - servo: on\n")

@@ -237,6 +237,13 @@ def test_calibrate_warns_on_an_incomplete_record_and_warm_starts(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "warning:" in r.stderr and "incomplete record: run interrupted" in r.stderr
     assert "note: incomplete record" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "labkit", "calibrate", "--json", "--tilt-sigma",
+                        "0", "--heading-sigma", "0", short], capture_output=True, text=True,
+                       timeout=120, check=True)
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["accel_bias"]["sigma_mounting"] == [0.0, 0.0, 0.0]
+    assert doc["mounting"]["source"] == "command line"
+    assert doc["record"]["complete"] is False
     full = write_session(tmp_path / "s", duration_s=20.0, seed=42, day=1)
     cold = tmp_path / "cold.json"
     r = subprocess.run([sys.executable, "-m", "labkit", "calibrate", "--json", full],

@@ -46,10 +46,10 @@ def mounting_for_session(session, tilt_sigma_deg: float | None = None,
     proc = procedure_mounting(session)
     station = getattr(session.station, "mounting", None)
     out, sources = [], []
-    for key, given, flag in (("tilt_sigma_deg", tilt_sigma_deg, "--tilt-sigma"),
-                             ("heading_sigma_deg", heading_sigma_deg, "--heading-sigma")):
+    for key, given in (("tilt_sigma_deg", tilt_sigma_deg),
+                       ("heading_sigma_deg", heading_sigma_deg)):
         if given is not None:
-            value, where = float(given), flag
+            value, where = float(given), "command line"
         elif key in proc:
             value, where = proc[key], "procedure"
         elif station is not None:
