@@ -8,7 +8,7 @@ import pytest
 from labkit.calib.filter import FilterConfig, calibrate
 from labkit.calib.mounting import mounting_effect, skew
 from labkit.calib.synth import make_session
-from labkit.nav import earth
+from labkit.core import earth
 
 ARW, VRW = 4.5 / 60.0, 1.0 / 60.0
 BA, BG = (-0.013, 0.055, -0.011), (0.17, 0.14, 0.35)
