@@ -31,7 +31,7 @@ class OrientError(LabkitError):
     """An orientation request that names no orientation; `field` is the offending key."""
 
     def __init__(self, field: str, message: str):
-        self.field = field
+        self.field, self.detail = field, message
         super().__init__(f"orient.{field}: {message}" if field else f"orient: {message}")
 
 

@@ -265,10 +265,23 @@ class _Compiler:
                 self.advance(ax, dt, motion_worst_s(dt), ax.rate_dps, "stop")
         return dt
 
-    def position(self, p: sch.PositionParams) -> None:
+    def orient(self, p: sch.OrientParams) -> None:
+        from labkit.procedure.orient import OrientError, orient_angles
+
+        spec = p.spec()
+        try:
+            g = orient_angles(spec, self.station.mounting)
+        except OrientError as e:
+            raise self.err(("orient", e.field) if e.field else ("orient",), e.detail) from None
+        named = ", ".join(f"{k} {v}" for k, v in spec.items())
+        self.position(sch.PositionParams(outer_deg=g.outer_deg, middle_deg=g.middle_deg,
+                                         inner_deg=g.inner_deg),
+                      kind="orient", what=f"orient {named}: ")
+
+    def position(self, p: sch.PositionParams, kind: str = "position", what: str = "") -> None:
         targets = p.targets_deg()
         for a, deg in targets.items():
-            path = ("position", f"{a}_deg")
+            path = (kind, f"{a}_deg") if kind == "position" else (kind,)
             self.need_servo(path, [a])
             ax = self.axes[a]
             if ax.rate_mode:
@@ -288,7 +301,7 @@ class _Compiler:
         self.elapse(duration, motion_worst_s(duration), "move")
         for a, deg in targets.items():
             self.axes[a].position_deg = deg if self.axes[a].limited else wrap_deg(deg)
-        desc = "move " + ", ".join(f"{a} to {d:g} deg" for a, d in targets.items())
+        desc = what + "move " + ", ".join(f"{a} to {d:g} deg" for a, d in targets.items())
         if notes:
             desc += f" (start angle of {', '.join(notes)} unknown: timed for the longest path)"
         self.steps.append(MoveStep(
@@ -452,7 +465,8 @@ class _Compiler:
             rate_steady_tolerance_dps=tol, reference=self.reference(need_known=False)))
 
     def run(self) -> Plan:
-        handlers = {"servo": self.servo, "position": self.position, "rate": self.rate,
+        handlers = {"servo": self.servo, "position": self.position, "orient": self.orient,
+                    "rate": self.rate,
                     "stop": self.stop, "wait": self.wait, "warmup": self.warmup,
                     "imu": self.imu_step, "record": self.record, "check": self.check}
         for self.i, step in enumerate(self.proc.steps):

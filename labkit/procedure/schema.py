@@ -57,6 +57,27 @@ class PositionParams(_Model):
                 if (v := getattr(self, f"{a}_deg")) is not None}
 
 
+Direction = Literal["north", "east", "down", "south", "west", "up"]
+
+
+class OrientParams(_Model):
+    """Move the table so that the named IMU axes point the named ways (one or two axes; the
+    angles come from the station's mounting convention, and `labkit check` prints them)."""
+
+    x: Direction | None = Field(None, description="where the IMU's x axis points")
+    y: Direction | None = Field(None, description="where the IMU's y axis points")
+    z: Direction | None = Field(None, description="where the IMU's z axis points")
+
+    @model_validator(mode="after")
+    def _some_axis(self):
+        if self.x is None and self.y is None and self.z is None:
+            raise ValueError("name at least one IMU axis, e.g. {x: up}")
+        return self
+
+    def spec(self) -> dict[str, str]:
+        return {k: v for k in ("x", "y", "z") if (v := getattr(self, k)) is not None}
+
+
 class RateParams(_Model):
     """Turn one axis at a constant rate and wait until the rate is steady."""
 
@@ -155,6 +176,10 @@ class PositionStep(_Model):
     position: PositionParams
 
 
+class OrientStep(_Model):
+    orient: OrientParams
+
+
 class RateStep(_Model):
     rate: RateParams
 
@@ -188,7 +213,8 @@ class CheckStep(_Model):
 
 
 STEP_MODELS: dict[str, type[_Model]] = {
-    "servo": ServoStep, "position": PositionStep, "rate": RateStep, "stop": StopStep,
+    "servo": ServoStep, "position": PositionStep, "orient": OrientStep, "rate": RateStep,
+    "stop": StopStep,
     "wait": WaitStep, "warmup": WarmupStep, "imu": ImuStep, "record": RecordStep,
     "check": CheckStep,
 }
