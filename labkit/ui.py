@@ -127,13 +127,20 @@ class RunUI:
                                   TextColumn("{task.fields[done]}"), TimeRemainingColumn(),
                                   console=self.err, transient=False)
         self._overall = self._progress.add_task("procedure", total=self._total_s, done="")
+        # A terminal that closes (SIGHUP) makes every write fail: the bars just stop, and the
+        # run goes on to its end record (a second `yield` here would fail the run itself).
         try:
-            with self._progress:
-                yield
-        except OSError:
+            self._progress.start()
+        except (OSError, ValueError):
+            pass
+        try:
             yield
         finally:
-            self._progress = None
+            progress, self._progress = self._progress, None
+            try:
+                progress.stop()
+            except (OSError, ValueError):
+                pass
 
 
 def end_lines(result) -> list[tuple[str, str | None]]:
