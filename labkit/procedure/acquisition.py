@@ -98,8 +98,9 @@ class ImuAcquisition:
     """Callable handed to the IMU driver's stream; records on its own thread."""
 
     def __init__(self, writer, clock, t0_s: float, nominal_rate_hz: float, stats=None,
-                 queue_chunks: int = QUEUE_CHUNKS):
+                 queue_chunks: int = QUEUE_CHUNKS, on_error=None):
         self.writer, self.clock, self.t0_s = writer, clock, t0_s
+        self.on_error = on_error            # called (from the recorder thread) on a failure
         self.stats = stats                  # the driver's live counters, so a crash keeps them too
         self.dt_s = 1.0 / nominal_rate_hz
         self.error: BaseException | None = None
@@ -167,6 +168,8 @@ class ImuAcquisition:
                         self._record(chunk)
                     except BaseException as e:   # a full disk: the engine stops the run
                         self.error = e
+                        if self.on_error is not None:
+                            self.on_error()
 
     def _extend(self, counter: np.ndarray, t_rx_s: float) -> np.ndarray:
         """The unit's counter continued past its wraps; whole wraps between two reads (a long
@@ -254,7 +257,8 @@ class TablePoller:
         self.on_event = on_event            # called (from this thread) when fault/error is set
         self.servoed: set[str] = set()
         self.fault: str | None = None
-        self.error: Exception | None = None
+        self.error: Exception | None = None          # the table link (repeated read failures)
+        self.write_error: Exception | None = None    # the session (telemetry not written)
         self.latest = None
         self.n = 0
         self.history = TelemetryRing()
@@ -266,6 +270,11 @@ class TablePoller:
 
     def start(self):
         self._thread.start()
+
+    def halt(self):
+        """No query after the one in flight (if any); returns at once. The safe stop follows
+        with the table link to itself."""
+        self._stop.set()
 
     def stop(self):
         self._stop.set()
@@ -285,7 +294,6 @@ class TablePoller:
                     t_s = 0.5 * (t_before + self.clock.now()) - self.t0_s
                     pos = np.array([[st.position_deg[a] for a in self.axes]])
                     rate = np.array([[st.rate_dps[a] for a in self.axes]])
-                    self.writer.append_telemetry(np.array([t_s]), pos, rate)
                     self.latest = (t_s, st)
                     self.history.append(t_s, pos[0], rate[0])
                     self.n += 1
@@ -295,7 +303,7 @@ class TablePoller:
                             self.fault = f"table {a} axis interlock fault"
                             self.servoed.discard(a)
                             self._notify()
-                    self.writer.maybe_flush()
+                    self._write(t_s, pos, rate)
                 except Exception as e:  # a lost link shows as repeated failures, not one hiccup
                     failures += 1
                     if failures >= 3 and self.error is None:
@@ -309,6 +317,18 @@ class TablePoller:
                 elif delay >= 0:
                     self.slow_since = None
                     self.clock.wait(self._stop, delay)
+
+    def _write(self, t_s, pos, rate) -> None:
+        """Into the session; a failure there is the session's, not the table link's (the
+        table is still watched, for its faults, until the engine stops)."""
+        if self.write_error is not None:
+            return
+        try:
+            self.writer.append_telemetry(np.array([t_s]), pos, rate)
+            self.writer.maybe_flush()
+        except Exception as e:  # noqa: BLE001 - a full disk: the engine stops the run
+            self.write_error = e
+            self._notify()
 
     def _notify(self):
         if self.on_event is not None:

@@ -24,9 +24,22 @@ from labkit.procedure.checks import run_check
 from labkit.procedure.plan import SEGMENT_TAIL_S
 from labkit.procedure.steps import (CheckStep, ImuStep, MoveStep, RateStep, RecordStep, ServoStep,
                                     Step, StopStep, WaitStep, WarmupStep)
+from labkit.session.writer import is_disk_full
 
 TICK_S = 1.0          # progress granularity of long waits (clock seconds)
 LIVE_RATE_DPS = 1e-3  # an axis reading more than this is moving
+
+
+def _strip_path(err: Exception, writer) -> str:
+    """The writer's error without the session path in front (the end lines print the path)."""
+    text = " ".join(str(err).split())
+    head = f"{getattr(writer, 'path', '')}: "
+    text = text[len(head):] if text.startswith(head) else text
+    if "writing the session failed" not in text:
+        text = f"writing the session failed: {text}"
+    if is_disk_full(err) and not text.startswith("disk full"):
+        text = f"disk full: {text}"
+    return text
 
 
 class StopRequested(Exception):
@@ -75,6 +88,8 @@ class _Stop:
     reason: str
     immediate: bool = False
     count: int = 1
+    times_s: list = field(default_factory=list)    # clock time of each request
+    noted: int = 0                                  # requests already written as events
 
 
 class Engine:
@@ -85,9 +100,15 @@ class Engine:
         self.ui = ui
         self.wake = wake_event(clock)
         self.recorder = ImuAcquisition(writer, clock, t0_s, plan.imu_rate_hz,
-                                       stats=lambda: imu.stats)
+                                       stats=lambda: imu.stats, on_error=self.wake.set)
         self.poller = TablePoller(table, writer, clock, t0_s, AXES, rate_hz=telemetry_hz,
                                   on_event=self.wake.set)
+        # The first failed session write, from whichever thread made it, with its clock time:
+        # the run stops on it at once, not at its next append.
+        self.write_error: Exception | None = None
+        self.write_failed_at_s: float | None = None
+        if hasattr(writer, "on_error"):
+            writer.on_error = self._write_failed
         self.stop: _Stop | None = None
         self.segments: list[Segment] = []
         self.streaming = False
@@ -100,12 +121,37 @@ class Engine:
 
     # -- requests from outside (signal handlers, other threads) ------------------------------
     def request_stop(self, reason: str, immediate: bool = False) -> None:
+        """Safe to call from a signal handler: no lock, no I/O; the event is written later."""
+        t = self.clock.now()
         if self.stop is None:
-            self.stop = _Stop(reason, immediate)
+            self.stop = _Stop(reason, immediate, times_s=[t])
         else:
             self.stop.count += 1
-            self.stop.immediate = self.stop.immediate or immediate or self.stop.count > 1
+            self.stop.times_s.append(t)
+            if not self.stop.immediate:       # a second request upgrades the first: say so
+                self.stop.reason = reason
+            self.stop.immediate = True
         self.wake.set()
+
+    def _write_failed(self, err: Exception) -> None:
+        if self.write_error is None:
+            self.write_failed_at_s = self.now_s()
+            self.write_error = err
+        self.wake.set()
+
+    def _note_stops(self) -> None:
+        """Each stop request as an event at the instant it was made."""
+        st = self.stop
+        if st is None:
+            return
+        while st.noted < len(st.times_s):
+            k, t = st.noted, st.times_s[st.noted]
+            st.noted += 1
+            what = "stop requested" if k == 0 else f"stop requested again ({k + 1})"
+            try:
+                self.writer.add_event(t - self.t0_s, "warning", f"{what}: {st.reason}")
+            except Exception:
+                pass
 
     # -- time ---------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -125,13 +171,16 @@ class Engine:
 
     def _watch(self) -> None:
         """Raise if the run must end now; called after every wait and between steps."""
+        self._note_stops()
+        # The session first: a failing write also fails the recorder and the IMU's consumer.
+        err = self.write_error or self.recorder.error or self.poller.write_error
+        if err is not None:
+            raise RecordingFailed(_strip_path(err, self.writer))
         err = self.imu.error
         if err is not None and self.streaming:
             if isinstance(err, LinkLost):
                 raise LinkLost(f"IMU link lost: {err}")
             raise RecordingFailed(f"recording the IMU stream failed: {type(err).__name__}: {err}")
-        if self.recorder.error is not None:
-            raise RecordingFailed(f"writing the session failed: {self.recorder.error}")
         if self.poller.fault:
             raise TableFault(self.poller.fault)
         if self.poller.error is not None:
@@ -161,15 +210,15 @@ class Engine:
                 self._watch()
                 self._run_step(step)
             end = EndState(EndStatus.COMPLETED, "all steps done", found_live=found)
-        except StopRequested as e:
-            end = EndState(EndStatus.INTERRUPTED, str(e), found_live=end.found_live)
+        except StopRequested:
+            end = EndState(EndStatus.INTERRUPTED, self.stop.reason, found_live=end.found_live)
         except Cancelled:
             try:
                 self._watch()
                 end = EndState(EndStatus.FAILED, "a wait was cancelled without a cause",
                                found_live=end.found_live)
-            except StopRequested as e:
-                end = EndState(EndStatus.INTERRUPTED, str(e), found_live=end.found_live)
+            except StopRequested:
+                end = EndState(EndStatus.INTERRUPTED, self.stop.reason, found_live=end.found_live)
             except LabkitError as e:
                 end = EndState(EndStatus.ABORTED, str(e), traceback.format_exc(), found_live=end.found_live)
         except LabkitError as e:
@@ -179,6 +228,9 @@ class Engine:
                            traceback.format_exc(), found_live=end.found_live)
         finally:
             end.safe_stop = self.shutdown()
+        self._note_stops()
+        if end.status == EndStatus.INTERRUPTED:
+            end.reason = self.stop.reason          # a request during the step's end upgrades it
         level = "info" if end.status == EndStatus.COMPLETED else "error"
         self._note(level, f"end: {end.status}: {end.reason}")
         return end
@@ -228,6 +280,7 @@ class Engine:
             return None
         self.shut_down = True
         report = None
+        self.poller.halt()                 # no telemetry query between the safe-stop lines
         if self.started:
             report = self.table.safe_stop(self.plan.safe_stop_acl)
             self._log_stop(report)
