@@ -79,6 +79,8 @@ def main(argv=None) -> int:
            "lines": [list(x) for x in report.lines],
            "states": {k: {"mode": v.mode, "interlock": v.interlock} for k, v in report.states.items()}}
     out = _sidecar(session, cfg.get("sessions_dir", "."))
+    if session:      # the bytes the run set aside for its own end record: it will not write it
+        out.with_name(f"{Path(session).stem}.end.json.reserve").unlink(missing_ok=True)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")

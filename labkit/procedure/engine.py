@@ -364,6 +364,9 @@ class Engine:
     def _segment(self, step, label, kind, duration_s, reference) -> None:
         t_start = self.now_s()
         start_mark = self.recorder.mark(t_start)
+        # Open in the file from its start: a run that dies mid-record (kill -9, a full disk)
+        # leaves a segment reaching its last sample, which the calibration can use.
+        row = self._open_segment(step, label, kind, t_start, reference)
         urgent = False
         try:
             self._sleep(duration_s, step)
@@ -380,18 +383,26 @@ class Engine:
             if self.streaming and self.imu.error is None and not urgent:
                 self.clock.wait(end_mark.done, SEGMENT_TAIL_S)
             n = self.recorder.resolve(end_mark) - self.recorder.resolve(start_mark)
-            self._close_segment(step, label, kind, t_start, t_end, n, reference)
+            self._close_segment(row, label, kind, t_start, t_end, n)
 
-    def _close_segment(self, step, label, kind, t_start, t_end, n, reference) -> None:
+    def _open_segment(self, step, label, kind, t_start, reference) -> int | None:
         attitude = [float(v) if v is not None else 0.0 for v in reference.attitude_deg]
-        fit = self.poller.fit_segment(t_start, t_end)
-        if fit is not None:
-            attitude = [float(x) for x in fit[0]]  # the read-back, not the demand
         try:
-            self.writer.add_segment(label, kind, step.index, t_start, t_end,
-                                    attitude_deg=tuple(attitude), rate_dps=reference.rate_dps)
+            return self.writer.add_segment(label, kind, step.index, t_start, None,
+                                           attitude_deg=tuple(attitude),
+                                           rate_dps=reference.rate_dps)
         except SessionError as e:
             self.recorder.error = self.recorder.error or e
+            return None
+
+    def _close_segment(self, row, label, kind, t_start, t_end, n) -> None:
+        fit = self.poller.fit_segment(t_start, t_end)
+        attitude = [float(x) for x in fit[0]] if fit is not None else None  # the read-back
+        if row is not None:
+            try:
+                self.writer.end_segment(row, t_end, attitude_deg=attitude)
+            except SessionError as e:
+                self.recorder.error = self.recorder.error or e
         self.segments.append(Segment(label, kind, t_start, t_end, n,
                                      (t_end - t_start) * self.plan.imu_rate_hz))
         self.event(f"segment {label!r} ({kind}): {t_end - t_start:.1f} s, {n} samples")

@@ -152,7 +152,8 @@ def check_free_space(out: Path, plan) -> None:
 SIM_FAULT_KEYS = {
     "corrupt_byte_rate": "imu", "drop_byte_rate": "imu", "link_loss_at_s": "imu",
     "close_port_at_s": "imu", "interlock_fault_at_s": "table", "velocity_trip_at_s": "table",
-    "axis": "table", "refuse_stop": "table"}
+    "axis": "table", "refuse_stop": "table", "reject_command": "table"}
+TEXT_FAULT_KEYS = ("axis", "refuse_stop", "reject_command")
 
 
 def parse_sim_faults(pairs) -> tuple[dict, dict]:
@@ -171,7 +172,7 @@ def parse_sim_faults(pairs) -> tuple[dict, dict]:
             raise ConfigError("--sim-fault", None, "",
                               f"expected KEY=VALUE with KEY one of {', '.join(SIM_FAULT_KEYS)}, "
                               f"got {item!r}")
-        if name in ("axis", "refuse_stop"):
+        if name in TEXT_FAULT_KEYS:
             out[owner][name] = value
         else:
             try:
@@ -200,6 +201,11 @@ def check_sim_faults(imu: dict, table: dict) -> None:
             if v not in ("mode", "interlock", "both"):
                 raise ConfigError("--sim-fault", None, name,
                                   f"expected mode, interlock or both, got {v!r}")
+        elif name == "reject_command":
+            if not (isinstance(v, str) and v.strip()[:1] in (":", "*")):
+                raise ConfigError("--sim-fault", None, name,
+                                  f"expected the start of an ACL command line (':Demand:Rate 1'), "
+                                  f"got {v!r}")
         elif not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ConfigError("--sim-fault", None, name, f"expected a finite number >= 0, got {v!r}")
         elif name.endswith("_rate") and not v < 1:
@@ -377,6 +383,8 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
                 _quiet(dev.close)
         if writer is not None and not writer.closed:
             _quiet(lambda: writer.close("failed", result.error or "labkit stopped before the run ended"))
+            if writer.error is None:
+                _drop_reserve(writer.path)
         if guardian is not None:
             if result.table_safe or engine is None:   # refused before anything was commanded
                 guardian.dismiss()
@@ -513,6 +521,7 @@ def _create_session(opts, station, prep, ident, table_idn, simulated, sims, seed
 
     plan = prep.plan
     start = datetime.now(timezone.utc)
+    t0_s = clock.now()
     meta = {
         "labkit_version": __version__,
         "operator": opts.operator or _user(),
@@ -532,13 +541,18 @@ def _create_session(opts, station, prep, ident, table_idn, simulated, sims, seed
         "table_resource": station.table.resource,
         "guardian": guardian is not None,
         "imu_units": unit_note,
+        # Session time 0 on the run's clock (the simulators' command log is stamped with it),
+        # and a wall clock's origin on the host's monotonic clock, to place outside events.
+        "clock_t0_s": t0_s,
+        "clock_t0_mono_s": getattr(clock, "t0_mono_s", None),
     }
     writer = SessionWriter.create(prep.out, start_utc=start, procedure_name=plan.name,
                                   imu_serial=ident.serial, mounting_id=opts.mounting,
                                   metadata=meta, procedure_text=plan.procedure_text,
-                                  station_yaml=station.snapshot_yaml())
+                                  station_yaml=station.snapshot_yaml(), clock=clock)
     writer.set_identity(ident.serial, ident.firmware, table_idn)
-    return writer, clock.now()
+    _reserve_sidecar(writer.path)
+    return writer, t0_s
 
 
 def _user() -> str:
@@ -579,27 +593,91 @@ def _finish(writer, engine, end, simulated, prep, sims) -> RunResult:
                                        for a, s in stop.states.items()}}
                            if stop is not None else None),
              "found_live": end.found_live, "data_quality": q}
+    if engine.write_failed_at_s is not None:
+        extra["write_failed_at_s"] = engine.write_failed_at_s     # session time
+    close_error = None
     try:
         if engine.clock_model is not None:
             writer.set_clock_model(engine.clock_model)
         writer.close(end.status.value, end.reason, end.traceback, extra=extra)
     except Exception as e:  # a full disk surfaces here: keep the end record beside the file
-        why = " ".join(str(e).split())
-        result.error = (f"{writer.path}: writing the session failed ({why}); the run ended "
-                        f"'{end.status.value}'")
-        _write_sidecar(sidecar_path(writer.path, "end"), {"status": end.status.value,
-                                                          "reason": end.reason, "error": why,
-                                                          **extra})
-        result.hdf5_write_failed = True
+        close_error = e
+    failed = engine.write_error or close_error
+    if failed is None:
+        _drop_reserve(writer.path)
+        return result
+    # HDF5's state after a failed write can crash the interpreter's teardown (cli.entry).
+    result.hdf5_write_failed = True
+    why = _strip_session_path(failed, writer.path)
+    on_disk = writer.flushed
+    result.error = (f"{why}; the run ended '{end.status.value}' with the table "
+                    f"{'safe' if result.table_safe else 'NOT confirmed safe'}; the file holds the "
+                    f"{on_disk.get('imu', 0)} IMU samples and {on_disk.get('telemetry', 0)} "
+                    f"telemetry rows written before"
+                    + ("" if close_error is None else
+                       f"; its end record is beside it ({sidecar_path(writer.path, 'end')}); "
+                       f"`labkit repair` makes it readable if the disk cut it short"))
+    if close_error is None:
+        _drop_reserve(writer.path)
+        return result
+    _write_sidecar(sidecar_path(writer.path, "end"), {
+        "summary": f"{end.status.value}: {end.reason}", "status": end.status.value,
+        "reason": end.reason, "error": why, "rows_on_disk": on_disk, **extra})
     return result
 
 
+def _strip_session_path(err: Exception, path) -> str:
+    text = " ".join(str(err).split())
+    head = f"{path}: "
+    return text[len(head):] if text.startswith(head) else text
+
+
+# The end record beside a session is written when the session itself can no longer be: on a
+# full disk. Its bytes are set aside when the session is created, so it needs no new space.
+RESERVE_BYTES = 16384
+
+
+def _reserve_path(session: Path) -> Path:
+    from labkit.session.store import sidecar_path
+
+    p = sidecar_path(session, "end")
+    return p.with_name(p.name + ".reserve")
+
+
+def _reserve_sidecar(session: Path) -> None:
+    p = _reserve_path(session)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with open(p, "wb") as f:
+            f.write(b" " * RESERVE_BYTES)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError:
+        pass                       # without it, the end record beside the file is best effort
+
+
+def _drop_reserve(session: Path) -> None:
+    try:
+        _reserve_path(session).unlink()
+    except OSError:
+        pass
+
+
 def _write_sidecar(path: Path, doc: dict) -> None:
+    """Into the bytes reserved for it (a full disk has no new ones), then under its name."""
     from labkit.core.jsonconv import to_jsonable
 
+    data = (json.dumps(to_jsonable(doc), indent=1) + "\n").encode("utf-8")
+    reserve = path.with_name(path.name + ".reserve")
     try:
+        if reserve.is_file() and len(data) <= reserve.stat().st_size:
+            with open(reserve, "r+b") as f:
+                f.write(data)
+                f.truncate(len(data))
+            os.replace(reserve, path)
+            return
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(to_jsonable(doc), indent=1) + "\n", encoding="utf-8")
+        path.write_bytes(data)
     except OSError:
         pass
 

@@ -24,8 +24,12 @@ def repair_session(path) -> str:
         if padded is not None:
             os.truncate(path, padded)   # leave the file exactly as it was found
         raise
+    note = (f"; padded from {padded} to {read_superblock(path).eof} bytes (the disk filled "
+            "before the writer's last allocation reached it)") if padded is not None else ""
     if not s.flags_set:
-        return f"{path}: consistency flags clear; nothing to repair"
+        what = "consistency flags clear" + (note if note else "; nothing to repair")
+        return (f"{path}: {what}; {len(s.imu)} IMU samples and {len(s.segments)} segments "
+                f"readable; status '{s.status}'")
     if s.status == L.RUNNING:
         raise SessionError(f"{path}: the run is still being recorded (writer alive); not touching it")
     old = clear_flags(path)
@@ -33,20 +37,19 @@ def repair_session(path) -> str:
         h5py.File(path, "r").close()
     except OSError as e:
         raise SessionError(f"{path}: flags cleared but the file still does not open: {e}") from e
-    note = (f"; padded from {padded} to {read_superblock(path).eof} bytes (the disk filled "
-            "before the writer's last allocation reached it)") if padded is not None else ""
     return (f"{path}: cleared HDF5 consistency flags 0x{old:02x} left by a writer that never closed"
             f"{note}; {len(s.imu)} IMU samples and {len(s.segments)} segments readable; status "
-            f"stays '{L.UNCLOSED}'")
+            f"stays '{s.status}'")
 
 
 def _pad_cut_short(path: pathlib.Path) -> int | None:
-    """A writer that died on a full disk leaves the file shorter than the end its header claims;
-    what it flushed is all before that point. Pad with zeros to the claimed end; returns the
-    original size, or None when nothing was done. Only for files a writer never closed."""
+    """A writer on a full disk leaves the file shorter than the end its header claims (whether
+    or not its last close went through); what it flushed is all before that point. Pad with
+    zeros to the claimed end; returns the original size, or None when nothing was done (the
+    caller cuts the padding off again if the file still does not open)."""
     sb = read_superblock(path)
     size = path.stat().st_size
-    if size >= sb.eof or not sb.flags:
+    if size >= sb.eof:
         return None
     os.truncate(path, sb.eof)
     return size

@@ -2,11 +2,15 @@
 
 Appends are buffered in memory and written on a flush; a background thread flushes every
 `flush_interval_s` (<= 1 s), so a killed process loses at most that much and the buffers never
-grow with the record. All methods take one lock: the IMU reader thread, the telemetry thread and
+grow with the record. Given a virtual clock, appends also flush every VIRTUAL_FLUSH_S of that
+clock, so that what is on disk at a simulated instant does not hang on how fast the host ran
+(a simulated minute can pass in a wall second).
+A flush that fails (a full disk) leaves the file claiming only the rows it holds. All methods take one lock: the IMU reader thread, the telemetry thread and
 the engine may all write.
 """
 from __future__ import annotations
 
+import errno
 import getpass
 import json
 import math
@@ -28,7 +32,33 @@ from labkit.core.jsonconv import to_jsonable
 from labkit.session import layout as L
 
 _NAME_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+# A flush costs a few milliseconds: every 2 s of simulated time adds about 15 % to a virtual run
+# (every 0.5 s would add 60 %), and a record cut short loses at most that much.
+VIRTUAL_FLUSH_S = 2.0
 _MAX_SUFFIX = 99
+# A file system that cannot take more bytes: full, over quota, or a file-size limit (RLIMIT_FSIZE).
+_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def disk_full_reason(exc: BaseException) -> str | None:
+    """The system's words ("No space left on device", ...) if an error, or one it was raised
+    from, says the disk took no more bytes; else None. h5py reports the C library's errno only
+    inside its message, so the message is read too."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if getattr(exc, "errno", None) in _FULL_ERRNOS:
+            return os.strerror(exc.errno)
+        text = str(exc)
+        for n in _FULL_ERRNOS:
+            if os.strerror(n) in text or f"errno = {n}," in text:
+                return os.strerror(n)
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    return disk_full_reason(exc) is not None
 
 
 def fixed_str(v):
@@ -110,15 +140,27 @@ class _Columns:
         raise IndexError(row)
 
     def write(self) -> None:
+        """The pending rows into the file; they stay pending until commit() (the file flushed):
+        a flush that fails can be retried, or given up, without losing track of the rows."""
         if not self.n_pending:
             return
         end = self.n_file + self.n_pending
         for name, blocks in self.pending.items():
+            if len(blocks) > 1:
+                blocks[:] = [np.concatenate(blocks)]
             ds = self.ds[name]
             ds.resize(end, axis=0)
-            ds[self.n_file:end] = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
+            ds[self.n_file:end] = blocks[0]
+
+    def commit(self) -> None:
+        for blocks in self.pending.values():
             blocks.clear()
-        self.n_file, self.n_pending = end, 0
+        self.n_file, self.n_pending = self.n_file + self.n_pending, 0
+
+    def drop_pending(self) -> None:
+        for blocks in self.pending.values():
+            blocks.clear()
+        self.n_pending = 0
 
 
 def _create_objects(f: h5py.File, procedure_text: str, station_yaml: str) -> None:
@@ -150,8 +192,10 @@ class SessionWriter:
     """Use `SessionWriter.create(...)`; close() with an end status on every exit."""
 
     def __init__(self, f: h5py.File, path: pathlib.Path, flush_interval_s: float,
-                 on_flush: Callable[[dict], None] | None, background_flush: bool):
+                 on_flush: Callable[[dict], None] | None, background_flush: bool, clock=None):
         self.path, self.flush_interval_s, self.on_flush = path, flush_interval_s, on_flush
+        self._clock = clock if getattr(clock, "virtual", False) else None
+        self._last_flush_clock = self._clock.now() if self._clock is not None else 0.0
         self._f = f
         self._lock = threading.RLock()
         self._cols = {t: _Columns(f, t) for t in L.TABLES}
@@ -167,6 +211,10 @@ class SessionWriter:
         self._n_flush = 0
         self._closed = False
         self._bg_error: BaseException | None = None
+        self.error: SessionError | None = None    # the first failed write, kept
+        # Called (from whichever thread wrote) with the first failed write, at once: a run must
+        # not wait for its next append to learn that the disk is full.
+        self.on_error: Callable[[SessionError], None] | None = None
         self._stop = threading.Event()
         self._thread = None
         self.flushed: dict = self._snapshot()
@@ -179,7 +227,7 @@ class SessionWriter:
                mounting_id: str, metadata: dict, procedure_text: str, station_yaml: str,
                flush_interval_s: float = 0.5, on_exists: str = "suffix",
                on_flush: Callable[[dict], None] | None = None,
-               background_flush: bool = True, gps: bool = False) -> "SessionWriter":
+               background_flush: bool = True, gps: bool = False, clock=None) -> "SessionWriter":
         """Create the file and every object in it, write the run's identity, start SWMR.
 
         metadata needs 'stream_mode' (or 'imu_mode': 'continuous' | 'polled' | 'none') and
@@ -188,6 +236,7 @@ class SessionWriter:
         on_exists: 'suffix' adds _2, _3, ... to the name; 'error' raises SessionError.
         on_flush(snapshot) is called after every flush with the row counts now on disk.
         gps=True creates the gps/ group (a run with a GPS receiver: SWMR allows no later creation).
+        clock: the run's clock; a virtual one also paces the flushes (see the module's doc).
         """
         if start_utc.tzinfo is None:
             raise ValueError("start_utc must be timezone-aware (UTC)")
@@ -244,7 +293,7 @@ class SessionWriter:
             if isinstance(e, OSError):
                 raise SessionError(f"{path}: cannot create session file: {e}") from e
             raise
-        w = cls(f, path, flush_interval_s, on_flush, background_flush)
+        w = cls(f, path, flush_interval_s, on_flush, background_flush, clock)
         w._start_posix = start_utc.timestamp()
         ident = {"imu_serial": imu_serial, "imu_firmware": metadata.get("imu_firmware"),
                  "table_idn": metadata.get("table_idn")}
@@ -288,10 +337,18 @@ class SessionWriter:
             "t_end_s": [np.nan if t_end_s is None else t_end_s],
             "attitude_deg": [attitude_deg], "rate_dps": [rate_dps]})
 
-    def end_segment(self, index: int, t_end_s: float) -> None:
+    def end_segment(self, index: int, t_end_s: float, attitude_deg=None) -> None:
+        """Close a segment opened by add_segment(t_end_s=None); attitude_deg (outer, middle,
+        inner) replaces the one given at its start (the read-back over the segment)."""
         with self._lock:
             self._check_open()
-            self._cols[L.SEGMENTS].set_row(index, "t_end_s", t_end_s)
+            try:
+                self._cols[L.SEGMENTS].set_row(index, "t_end_s", t_end_s)
+                if attitude_deg is not None:
+                    self._cols[L.SEGMENTS].set_row(index, "attitude_deg",
+                                                   np.asarray(attitude_deg, dtype=float))
+            except (OSError, RuntimeError) as e:   # a row on disk is written in place
+                raise SessionError(f"{self.path}: writing the session failed: {e}") from e
 
     def add_event(self, t_s: float, level: str, message: str) -> None:
         level = {"warn": "warning"}.get(level.lower(), level.lower())
@@ -436,7 +493,10 @@ class SessionWriter:
             self._dirty[L.STATUS] = np.array(status.encode(), dtype=f"S{L.STATUS_LEN}")
             self._stop.set()
             try:
-                self._flush_locked()
+                try:
+                    self._flush_locked()
+                except SessionError:
+                    self._flush_end_only()
             finally:
                 self._closed = True
                 try:
@@ -445,6 +505,36 @@ class SessionWriter:
                     pass
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
+
+    def _unclaim(self) -> None:
+        """After a failed write: the datasets back to the rows that were written. A resize that
+        went through before its data could not would otherwise show the reader rows of zeros."""
+        for c in self._cols.values():
+            for ds in c.ds.values():
+                try:
+                    if ds.shape[0] > c.n_file:
+                        ds.resize(c.n_file, axis=0)
+                except Exception:  # noqa: BLE001 - the file is failing; the flags stay set
+                    pass
+
+    def _flush_end_only(self) -> None:
+        """After a failed flush (a full disk): the bulk rows that did not fit are lost either
+        way, but the end record and status have had their place in the file since its creation,
+        so they may still go in (with the few event and segment rows, if there is room for
+        them) and the file then says why it ended. Raises the first failure if nothing fits."""
+        first = self.error
+        small = (L.EVENTS, L.SEGMENTS)
+        for keep in (small, ()):
+            for t, c in self._cols.items():
+                if t not in keep:
+                    c.drop_pending()
+            self._dirty = {k: v for k, v in self._dirty.items() if k in (L.END, L.STATUS)}
+            try:
+                self._flush_locked()
+                return
+            except SessionError as e:
+                last = e
+        raise (first or last) from last
 
     @property
     def closed(self) -> bool:
@@ -488,7 +578,10 @@ class SessionWriter:
             raise SessionError(f"{self.path}: session is closed")
 
     def _maybe_flush_locked(self) -> bool:
-        if time.monotonic() - self._last_flush < self.flush_interval_s:
+        due = time.monotonic() - self._last_flush >= self.flush_interval_s
+        if not due and self._clock is not None:
+            due = self._clock.now() - self._last_flush_clock >= VIRTUAL_FLUSH_S
+        if not due:
             return False
         self._flush_locked()
         return True
@@ -499,13 +592,29 @@ class SessionWriter:
                 c.write()                       # points past the bytes a reader can see
             for path, value in self._dirty.items():
                 self._f[path][()] = value
-            self._dirty.clear()
-            self._n_flush += 1
-            self._f[L.HEARTBEAT][()] = np.array([time.time(), self._n_flush])
+            self._f[L.HEARTBEAT][()] = np.array([time.time(), self._n_flush + 1])
             self._f.flush()
         except (OSError, RuntimeError) as e:   # h5py raises either when the disk is full
-            raise SessionError(f"{self.path}: writing the session failed: {e}") from e
+            # Rows handed to HDF5 in this flush may never reach the disk: claim none of them.
+            self._unclaim()
+            full = disk_full_reason(e)
+            err = SessionError(f"{self.path}: disk full: writing the session failed ({full})"
+                               if full else f"{self.path}: writing the session failed: {e}")
+            if self.error is None:
+                self.error = err
+                if self.on_error is not None:
+                    try:
+                        self.on_error(err)
+                    except Exception:  # noqa: BLE001 - telling must not hide the failure
+                        pass
+            raise err from e
+        for c in self._cols.values():
+            c.commit()
+        self._dirty.clear()
+        self._n_flush += 1
         self._last_flush = time.monotonic()
+        if self._clock is not None:
+            self._last_flush_clock = self._clock.now()
         self.flushed = self._snapshot()
         if self.on_flush is not None:
             self.on_flush(dict(self.flushed))
