@@ -50,6 +50,9 @@ class TableFaults:
     # A controller that refuses to stop: 'mode' answers :Mode:Off of a moving axis with an
     # execution error, 'interlock' refuses :Interlock:Open, 'both' refuses both (on `axis`).
     refuse_stop: str | None = None
+    # A controller that refuses one command mid-procedure: every command line (not a query)
+    # starting with this text (case and spacing ignored) gets an execution error.
+    reject_command: str | None = None
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,10 @@ class AclController:
                     return (t, 0, "OK") if wd == "OK" else (t, self._error(wd[0], wd[1], _ESR_EXEC), wd[1])
             if "?" not in line and any(p.fullmatch(line.strip()) for p in self.ignored):
                 return t, 0, "OK"
+            reject = self.faults.reject_command
+            if reject and "?" not in line and _normal(line).startswith(_normal(reject)):
+                text = f"command refused (injected fault): {line.strip()}"
+                return t, self._error(-200, text, _ESR_EXEC), text
             try:
                 units = parse_line(line)
             except AclParseError as e:
@@ -410,6 +417,7 @@ class TableSimulator:
         self.controller = AclController(world, axes, idn, faults, ignored_commands=ignored_commands,
                                         watchdog=watchdog)
         self.log_path, self.resource = log_path, ""
+        self.log_error: str | None = None
         self.command_log: list[tuple[float, str]] = []
         self._head = struct.Struct("<iI" if byteorder == "little" else ">iI")
         self._log_lock = threading.Lock()
@@ -457,9 +465,15 @@ class TableSimulator:
             th.join(timeout=2.0)
         self._threads.clear()
         self._clients.clear()
-        if self._log_file is not None:
-            self._log_file.close()
-            self._log_file = None
+        self._close_log()
+
+    def _close_log(self) -> None:
+        f, self._log_file = self._log_file, None
+        if f is not None:
+            try:
+                f.close()
+            except OSError:
+                pass
 
     def __enter__(self):
         self.start()
@@ -513,8 +527,12 @@ class TableSimulator:
         with self._log_lock:
             self.command_log.append((t, line))
             if self._log_file is not None:
-                self._log_file.write(f"{t:.6f}\t{line}\n")
-                self._log_file.flush()
+                try:
+                    self._log_file.write(f"{t:.6f}\t{line}\n")
+                    self._log_file.flush()
+                except OSError as e:       # a full disk: the controller goes on, unlogged
+                    self.log_error = f"{self.log_path}: {e}"
+                    self._close_log()
         if self.framing == "tcp":
             counted, after = self._end
             body = text.encode("ascii", "replace") + counted
