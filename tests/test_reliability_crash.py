@@ -1,42 +1,40 @@
-"""kill -9 of `labkit run` at a random instant of its record: the session file it leaves opens
-(SessionReader, `labkit info`, h5py in SWMR mode), reads as interrupted, holds every sample up
-to at most 1 s before the kill, and one `labkit repair` makes it open with plain h5py too.
+"""kill -9 of `labkit run` while the outer axis turns at 6 deg/s (a short copy of
+yaw_rate_6dps): the guardian, with a connection of its own to the controller, sends the safe-stop
+lines after the kill and reads mode and interlocks back; its record is beside the session
+(`.labkit/<stem>.guardian.json`, confirmed) and `labkit info` shows it; the session reads as
+`unclosed`, continuous up to its last flush.
 
-The campaign (validation/fault_campaign.py) runs 20 of these; here two, side by side.
+In virtual time (as here) the simulated clock stops with the run, so the guardian's lines carry
+the instant of the kill and the check is their order: the run's last telemetry, then the safe
+stop, then the read-back, nothing else. validation/fault_campaign.py times 20 trials at x1.
+The campaign's figure for what a kill loses is wall time; here it is simulated time: at most
+one flush interval in virtual time (VIRTUAL_FLUSH_S = 2 s) plus one telemetry period.
 """
 import random
 import sys
-import threading
+
+import pytest
 
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "validation"))
-import fault_campaign as fc  # noqa: E402
+from campaign import crash  # noqa: E402
 
-LOST_MAX_S = 1.0
+from labkit.session.writer import VIRTUAL_FLUSH_S  # noqa: E402
+
+pytestmark = pytest.mark.timeout(600)
+LOST_MAX_S = VIRTUAL_FLUSH_S + 0.1
 
 
-def test_kill9_at_random_instants_leaves_readable_interrupted_sessions(tmp_path):
-    seeds = [random.Random(2024).randrange(1 << 20) + k for k in range(2)]
-    results = {}
+@pytest.mark.parametrize("seed", [2024, 7])
+def test_kill9_while_turning_the_guardian_stops_the_table(tmp_path, seed):
+    r = crash.kill_trial(tmp_path, random.Random(seed), seed=seed)
+    failed = [k for k, ok in crash.kill_checks(r, LOST_MAX_S).items() if not ok]
+    detail = {k: v for k, v in vars(r).items() if k != "info"}
+    assert failed == [], f"{failed}\n{detail}\n{r.info}"
 
-    def trial(k):
-        results[k] = fc.kill_trial(tmp_path / f"trial{k}", random.Random(seeds[k]), seed=seeds[k])
 
-    threads = [threading.Thread(target=trial, args=(k,)) for k in range(len(seeds))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(180)
-    assert len(results) == len(seeds)
-    for k, r in results.items():
-        assert "why" not in r, r
-        assert r["status"] == "interrupted", r
-        assert r["info_ok"], r                     # `labkit info` reads it and says interrupted
-        assert r["h5py_swmr_open"], r              # h5py opens it as it is
-        assert r["repair_ok"] and r["h5py_open_after_repair"], r   # one command for plain h5py
-        assert r["status_after_repair"] == "interrupted", r
-        assert r["imu_samples"] > 100, r
-        assert r["counter_gaps"] == 0, r           # no sample missing inside the record
-        assert r["lost_imu_s"] <= LOST_MAX_S and r["lost_telemetry_s"] <= LOST_MAX_S, r
-        assert r["simulators_exited"], r           # the child process follows labkit out
+def test_the_kill_checks_can_fail():
+    bad = crash.KillTrial(seed=0, speed=None, delay_s=0.0, run_stopped_table=True)
+    failed = [k for k, ok in crash.kill_checks(bad, LOST_MAX_S).items() if not ok]
+    assert len(failed) == len(crash.kill_checks(bad, LOST_MAX_S))

@@ -1,14 +1,15 @@
 """An output folder that cannot be written, a disk too small for the session, a disk that
 fills during the record: a clear error before motion where it can be known, a safe stop where
-it cannot.
+it cannot, and then every tool agrees on what the file holds.
 
-A full disk is made with RLIMIT_FSIZE on the `labkit run` process: its writes past the limit
-fail (EFBIG) exactly as they would on a full file system (ENOSPC), without needing root.
+A full disk mid-record (validation/campaign/disk.py): a small tmpfs that the test fills once
+the record has started (a real ENOSPC; mounting needs root, as CI has), once with the
+simulators' log on another disk (it is the witness of the safe stop) and once with everything
+on the full disk (the end record beside the session then needs the bytes set aside for it);
+and RLIMIT_FSIZE on the run (EFBIG, no privilege needed).
 """
-import os
-import resource
+import re
 import shutil
-import subprocess
 import sys
 from collections import namedtuple
 
@@ -17,10 +18,14 @@ import pytest
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "validation"))
-import fault_campaign as fc  # noqa: E402
+from campaign import disk  # noqa: E402
+from campaign.runs import PROCEDURES, cli  # noqa: E402
 
 from labkit.procedure import runner  # noqa: E402
 from labkit.sim.serve import SimConfig, start_in_process  # noqa: E402
+
+pytestmark = pytest.mark.timeout(600)
+FAULT_PROCEDURE = PROCEDURES / "fault_static.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +37,7 @@ def bench():
 
 def _run_refused(bench, out, tmp_path):
     n_cmd, n_imu = len(bench.table_sim.command_log), bench.imu_sim.bytes_received
-    rc, stdout, err, raised = fc.cli(["run", fc.FAULT_PROCEDURE, "--imu", bench.imu_port,
+    rc, stdout, err, raised = cli(["run", FAULT_PROCEDURE, "--imu", bench.imu_port,
                                       "--table", bench.table_resource, "--out", out])
     assert rc == 2 and not raised and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1, err
@@ -69,66 +74,115 @@ def test_session_size_estimate_bounds_a_real_session():
     """The free-space check must neither let a session overflow nor refuse one that fits."""
     from types import SimpleNamespace
 
-    from labkit.session.reader import SessionReader
+    from labkit.session.store import SessionStore
 
     path = ROOT / "fixtures" / "sessions" / "m3_static_133hz.h5"   # 133 Hz, with calibrations
-    with SessionReader(path) as r:
-        t = r.imu().t_s
-    plan = SimpleNamespace(total_duration_s=float(t.iloc[-1] - t.iloc[0]), imu_rate_hz=133.0,
+    t = SessionStore.open(path).imu.t_s
+    plan = SimpleNamespace(worst_duration_s=float(t[-1] - t[0]), imu_rate_hz=133.0,
                            imu_mode="continuous")
     need, real = runner.estimated_session_bytes(plan), path.stat().st_size
     assert real <= need <= 3 * real, (real, need)
 
 
-LIMIT_BYTES = 420_000      # a session file passes this a few seconds into the record
+VARIANTS = ["tmpfs", "tmpfs_sidecars_on_full_disk", "rlimit"]
 
 
-@pytest.fixture(scope="module")
-def disk_full_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("disk_full")
-
-    def limit():
-        resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT_BYTES, LIMIT_BYTES))
-
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    p = subprocess.run([sys.executable, "-m", "labkit", "run", str(fc.FAULT_PROCEDURE), "--out",
-                        str(out), "--speed", "10", "--seed", "8", "--no-calibrate", "--quiet"],
-                       capture_output=True, text=True, cwd=ROOT, env=env, preexec_fn=limit,
-                       timeout=120)
-    sessions = sorted(out.glob("*.h5"))
-    assert len(sessions) == 1, p.stderr
-    return p, sessions[0]
+@pytest.fixture(scope="module", params=VARIANTS)
+def full(request, tmp_path_factory):
+    """One run per variant whose disk fills during the record, and what the tools say after."""
+    how = request.param.split("_", 1)[0]
+    if how == "tmpfs":
+        why = disk.tmpfs_unavailable(tmp_path_factory.mktemp("probe"))
+        if why:
+            pytest.skip(f"a real full disk needs a tmpfs: {why} (the rlimit variant still runs)")
+    work = tmp_path_factory.mktemp(request.param)
+    r = disk.run_disk_full(work, how, sidecars_on_full_disk="sidecars" in request.param)
+    tools = disk.tools_agree(r.session, work) if r.session is not None else {}
+    return request.param, r, tools
 
 
-def test_disk_full_mid_run_brings_the_table_to_its_safe_state(disk_full_run):
-    p, session = disk_full_run
-    log = fc.read_table_log(fc.table_log_of(session))
-    motion = [t for t, line in log if any(fc.is_motion(u) for u in fc.units(line))]
-    assert motion, "the run never moved the table: the limit hit before the record"
-    stop = fc.safe_stop_report(log, motion[-1] + 1e-9)   # after the last motion command
-    assert stop["missing"] == [] and stop["motion_after_event"] == [], stop
-    # stopped well before the procedure's end (22 s of record and warm-up): cut short
-    safe_at = motion[-1] + stop["latency_s"]
-    assert safe_at < log[0][0] + 20.0, (safe_at, log[0][0])
-    assert "writing the session failed" in p.stderr and "safe state" in p.stderr, p.stderr
-    assert str(session) in p.stderr
+def _detail(r, tools) -> str:
+    return (f"rc {r.rc}\nend lines {r.end_lines}\nsidecars {list(r.sidecars)}\n"
+            f"tools { {k: v for k, v in tools.items() if k not in ('info', 'calibration')} }\n"
+            "console tail:\n" + "\n".join(r.console.splitlines()[-10:]))
 
 
-def test_disk_full_mid_run_is_one_clear_line_and_exit_code_2(disk_full_run):
-    p, session = disk_full_run
-    assert p.returncode == 2, p.returncode
-    assert "Traceback" not in p.stderr, p.stderr
-    assert len([ln for ln in p.stderr.splitlines() if ln.startswith("labkit run: error:")]) == 1
+def test_disk_full_is_exit_1_with_the_reason_and_the_table_safe_on_the_console(full):
+    name, r, tools = full
+    assert r.rc == 1 and "Traceback" not in r.console + r.stdout, _detail(r, tools)
+    e = r.end_lines
+    assert e[0].startswith("status: aborted (disk full: writing the session failed ("), e
+    assert e[1] == "table safe: all axes off, interlocks open (read back)", e
+    assert e[2].startswith("data quality: "), e
+    assert any(ln.startswith("error: disk full") for ln in e), e
+    assert r.session is not None and e[-1].endswith(r.session.name), e
 
 
-def test_disk_full_mid_run_keeps_what_was_flushed(disk_full_run, tmp_path):
-    from labkit.session.reader import SessionReader
+def test_disk_full_reason_is_recorded_in_the_session_or_beside_it(full):
+    name, r, tools = full
+    side = r.sidecars.get("end.json")
+    in_session = tools["status"] == "aborted" and tools["reason"].startswith("disk full")
+    if not in_session:
+        import json
+        assert side is not None, _detail(r, tools)
+        doc = json.loads(side.read_text())
+        assert doc["status"] == "aborted" and doc["reason"].startswith("disk full"), doc
+        assert doc["safe_stop"]["confirmed"], doc
+    else:
+        assert tools["end"]["safe_stop"]["confirmed"], tools["end"]
+    assert not any(k.endswith(".reserve") for k in r.sidecars), r.sidecars
 
-    p, session = disk_full_run
-    copy = tmp_path / session.name
-    shutil.copy(session, copy)
-    rc, out, err, raised = fc.cli(["repair", copy])
-    assert rc == 0, err
-    with SessionReader(copy) as r:
-        assert len(r.imu()) > 100
-        assert r.status in ("interrupted", "failed")
+
+def test_disk_full_detected_and_the_table_safe_within_1_s_of_the_first_failed_write(full):
+    name, r, tools = full
+    if "sidecars" in name:
+        pytest.skip("the simulators' log shares the full disk here: it is no witness")
+    t = disk.time_check(r, tools["end"] if tools["end"].get("write_failed_at_s") is not None
+                        else _sidecar_doc(r), tools["repaired_copy"])
+    assert t["known"], _detail(r, tools)
+    assert t["found"] and t["readback"] and t["after"] == [], t
+    assert t["commands_between"] == [], t
+    assert t["latency_s"] <= disk.DETECT_WINDOW_S, t
+
+
+def _sidecar_doc(r) -> dict:
+    import json
+    side = r.sidecars.get("end.json")
+    return json.loads(side.read_text()) if side else {}
+
+
+def test_info_repair_and_calibrate_agree_on_what_the_file_holds(full):
+    name, r, tools = full
+    m = re.search(r"the file holds the (\d+) IMU samples", "\n".join(r.end_lines))
+    assert m, r.end_lines
+    said = int(m.group(1))
+    assert tools["repair_rc"] == 0 and tools["info_rc"] == 0, _detail(r, tools)
+    assert tools["repair_samples"] == tools["info_samples"] == tools["store_samples"] == said, \
+        _detail(r, tools)
+    # the record was open when the disk filled: its segment reaches the last sample written
+    assert [g[0] for g in tools["segments"]] == ["warmup", "static"], tools["segments"]
+    assert tools["calibrate_rc"] == 0, tools["calibrate_err"]
+    assert tools["calibrate_samples"] == tools["in_segments"] > 0, _detail(r, tools)
+
+
+def test_the_end_record_beside_a_session_fits_on_a_disk_with_no_byte_left(tmp_path):
+    """When the session cannot take its end record, it goes beside it into the bytes set aside
+    at the session's creation; without them a full disk takes nothing (the control)."""
+    import json
+
+    from labkit.session.store import sidecar_path
+
+    why = disk.tmpfs_unavailable(tmp_path)
+    if why:
+        pytest.skip(why)
+    with disk.tmpfs(tmp_path / "disk", 1 << 20) as d:
+        reserved, bare = d / "a.h5", d / "b.h5"
+        runner._reserve_sidecar(reserved)
+        disk.fill(d, 0)
+        doc = {"status": "aborted", "reason": "disk full: writing the session failed (x)",
+               "detail": "y" * 4000}
+        runner._write_sidecar(sidecar_path(bare, "end"), doc)
+        assert not sidecar_path(bare, "end").exists()
+        runner._write_sidecar(sidecar_path(reserved, "end"), doc)
+        assert json.loads(sidecar_path(reserved, "end").read_text()) == doc
+        assert not list(d.glob(".labkit/*.reserve"))

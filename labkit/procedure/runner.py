@@ -679,7 +679,10 @@ def _write_sidecar(path: Path, doc: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
     except OSError:
-        pass
+        try:
+            path.unlink(missing_ok=True)    # not a half-written record
+        except OSError:
+            pass
 
 
 def _calibrate(path, ui):

@@ -1,0 +1,104 @@
+"""Against one table reached by address (simulators started on their own, as a bench's
+instruments are, at real time), runs that meet another run or what one left behind:
+
+- a station with `table.guardian: none`: a kill -9 while the outer axis turns leaves it turning
+  (nothing stops it), and the next run reports "found the table live", records it, and brings
+  the table to its safe state before anything else;
+- two runs at once: the second is refused with a message naming the holder (pid, procedure,
+  start time), exit status 2, and sends the table nothing; the first completes unaffected;
+- a run refused for an IMU serial that is not the station's sends the table nothing at all.
+"""
+import re
+import sys
+
+import pytest
+
+from conftest import ROOT, run_labkit
+
+sys.path.insert(0, str(ROOT / "validation"))
+from campaign import bench  # noqa: E402
+from campaign.runs import PROCEDURES, read_sim_log, sim_logs_in  # noqa: E402
+
+from labkit.instruments.acl_commands import query_axis_state  # noqa: E402
+
+pytestmark = pytest.mark.timeout(600)
+SAFE = [f":Mode:Off {n}" for n in (1, 2, 3)] + [f":Int:Open {n}" for n in (1, 2, 3)] + \
+    [":Util:Lock OFF"]
+
+
+@pytest.fixture(scope="module")
+def sims(tmp_path_factory):
+    with bench.Bench(tmp_path_factory.mktemp("bench")) as b:
+        yield b
+
+
+@pytest.fixture
+def locks(tmp_path):
+    """Instrument locks of these runs only (other runs on this host keep theirs)."""
+    return {"LABKIT_LOCK_DIR": str(tmp_path / "locks")}
+
+
+def test_without_a_guardian_the_next_run_finds_the_table_live_and_stops_it_first(
+        sims, tmp_path, locks):
+    from labkit.session.store import SessionStore
+
+    station = bench.station_without_guardian(tmp_path / "no_guardian.yaml")
+    r = bench.found_live(sims, tmp_path, station, env=locks)
+    killed = SessionStore.open(r.killed_session)
+    assert any("no guardian" in e.message for e in killed.events)
+    # after the kill, until the next run: nothing stopped the table
+    after_kill = [ln for t, ln in r.log[:r.log_at_kill] if t >= r.t_kill_s]
+    assert not any(ln in SAFE for ln in after_kill), after_kill
+    # the next run: its identification and its look at the table, then the safe stop, the
+    # read-back, and only then its own start lines
+    mine = [ln for _, ln in r.log[r.log_at_kill:]]
+    i = mine.index(SAFE[0])
+    assert mine[:i] == ["*IDN?", "*IDN?", ":Query:System?", query_axis_state([1, 2, 3]),
+                        ":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3"], mine[:i]
+    assert mine[i:i + len(SAFE) + 2] == SAFE + [query_axis_state([1, 2, 3]), "*CLS"]
+    assert r.rc == 0, r.stdout
+    s = SessionStore.open(r.session)
+    live = [e for e in s.events if e.message.startswith("found the table live: ")]
+    assert live and "outer axis interlock close, mode rate, +6.000 deg/s" in live[0].message
+    assert s.end["found_live"] and "mode rate" in s.end["found_live"]
+    assert any(ln.startswith("note: the table was found live at start (outer axis interlock "
+                             "close, mode rate, +6.000 deg/s") for ln in r.stdout.splitlines())
+
+
+def test_a_second_run_against_a_table_in_use_is_refused_and_sends_it_nothing(
+        sims, tmp_path, locks):
+    from labkit.session.store import SessionStore
+
+    r = bench.two_runs(sims, tmp_path, env=locks)
+    assert r.second_rc == 2, r.second_stderr
+    err = r.second_stderr.strip().splitlines()[-1]
+    m = re.search(r"in use by labkit run pid (\d+) on \S+, procedure (\S+), started (\S+Z);", err)
+    assert m and int(m.group(1)) == r.first_pid and m.group(2) == "exit_short", err
+    assert "nothing was sent to it" in err
+    # while the second ran, the table heard only the first run's telemetry
+    assert r.second_lines and {ln for _, ln in r.second_lines} == {
+        ":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3;:Int? 1;Int? 2;Int? 3"}
+    assert [ln for _, ln in r.log].count("*IDN?") == 2     # the first run and its guardian
+    assert r.first_rc == 0, r.first_stdout
+    s = SessionStore.open(r.first_session)
+    assert s.status == "completed"
+    rec = [g for g in s.segments if g.label == "static"][0]
+    n = int(((s.imu.t_s >= rec.t_start_s) & (s.imu.t_s < rec.t_end_s)).sum())
+    # 3 s at 133 Hz on the wall clock: a busy host may lose the odd packet, not a second
+    assert abs(n - 3 * 133) <= 5, n
+
+
+def test_a_wrong_imu_serial_is_refused_before_the_table_is_opened(tmp_path):
+    st = tmp_path / "station.yaml"
+    st.write_text(bench.station_without_guardian(tmp_path / "base.yaml").read_text()
+                  .replace("expected_serial: null", "expected_serial: 1"))
+    out = tmp_path / "sessions"
+    p = run_labkit("run", PROCEDURES / "exit_short.yaml", "--station", st, "--out", out,
+                   "--no-calibrate")
+    assert p.returncode == 2, p.stderr
+    line = p.stderr.strip().splitlines()[-1]
+    assert "IMU serial 10597059 is not the station's expected serial 1" in line, line
+    assert "nothing was sent to the table" in line
+    (log,) = sim_logs_in(out)
+    assert read_sim_log(log) == []                  # not a line, not even *IDN?
+    assert not list(out.glob("*.h5"))

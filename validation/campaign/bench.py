@@ -1,0 +1,149 @@
+"""Simulators started on their own, outside any run, and runs that reach them by address as they
+would reach a bench's instruments (`--imu PTY --table RESOURCE`): two runs against one table,
+and a table left turning by a killed run that had no guardian.
+
+The simulators are the same process `labkit run` starts for itself (labkit.sim.serve) at x1 (a
+run against addresses runs on the wall clock), with the table's command log kept in a file.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from campaign.runs import PROCEDURES, ROOT, LiveRun, labkit_env, read_sim_log, session_in
+
+SHORT = PROCEDURES / "exit_short.yaml"
+YAW = PROCEDURES / "exit_yaw_6dps.yaml"
+RECORD_LINE = r"step \d+/\d+ \(line \d+\): record '"
+
+
+class Bench:
+    """The simulators as a child process; `stop()` (or leaving the `with`) ends them."""
+
+    def __init__(self, work: Path, seed: int = 5):
+        from labkit.core.jsonconv import to_jsonable
+        from labkit.sim.serve import SimConfig
+
+        work = Path(work)
+        work.mkdir(parents=True, exist_ok=True)
+        self.log_path = work / "sim-table.log"
+        cfg = SimConfig(speed=1.0, seed=seed, table_log_path=str(self.log_path))
+        self.proc = subprocess.Popen([sys.executable, "-m", "labkit.sim.serve", "--json",
+                                      json.dumps(to_jsonable(cfg))], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, cwd=ROOT,
+                                     env=labkit_env(), start_new_session=True)
+        info = json.loads(self.proc.stdout.readline())
+        self.imu_port, self.table_resource = info["imu_port"], info["table_resource"]
+        self.t0_mono_s = info["clock"]["t0_mono_s"]
+
+    def log(self) -> list[tuple[float, str]]:
+        return read_sim_log(self.log_path)
+
+    def now_s(self) -> float:
+        return time.monotonic() - self.t0_mono_s
+
+    def args(self) -> list[str]:
+        return ["--imu", self.imu_port, "--table", self.table_resource]
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+@dataclass
+class TwoRuns:
+    first_rc: int
+    first_stdout: str
+    first_session: Path | None
+    second_rc: int
+    second_stderr: str
+    first_pid: int
+    log_before_second: int                  # lines in the log when the second started
+    second_lines: list = field(default_factory=list)   # lines the log got while it ran
+    log: list = field(default_factory=list)                # from the first run's start
+
+
+def two_runs(bench: Bench, work: Path, env: dict | None = None) -> TwoRuns:
+    """A second run started while the first records against the same table."""
+    work = Path(work)
+    n_start = len(bench.log())
+    first = LiveRun("run", SHORT, *bench.args(), "--out", work / "first", "--no-calibrate",
+                    env=env)
+    try:
+        first.wait_for(RECORD_LINE, 120)
+        n_before = len(bench.log())
+        t_start = bench.now_s()
+        second = LiveRun("run", SHORT, *bench.args(), "--out", work / "second", "--no-calibrate",
+                         env=env)
+        second_rc = second.finish(120)
+        t_end = bench.now_s()
+        first_rc = first.finish(120)
+    finally:
+        first.kill()
+    log = bench.log()[n_start:]
+    during = [(t, ln) for t, ln in log if t_start <= t <= t_end]
+    return TwoRuns(first_rc, first.stdout, session_in(work / "first"), second_rc, second.stderr,
+                   first.proc.pid, n_before, during, log)
+
+
+@dataclass
+class FoundLive:
+    killed_session: Path | None
+    t_kill_s: float
+    log_at_kill: int
+    rc: int
+    stdout: str
+    session: Path | None
+    log: list = field(default_factory=list)
+
+
+def found_live(bench: Bench, work: Path, station: Path, env: dict | None = None) -> FoundLive:
+    """A run with no guardian killed while the outer axis turns, then the next run."""
+    work = Path(work)
+    killed = LiveRun("run", YAW, "--station", station, *bench.args(), "--out", work / "killed",
+                     "--no-calibrate", env=env)
+    try:
+        killed.wait_for(RECORD_LINE, 120)
+        time.sleep(1.0)
+        t_kill = bench.now_s()
+        killed.proc.send_signal(signal.SIGKILL)
+        killed.finish(30)
+    finally:
+        killed.kill()
+    time.sleep(0.5)                         # nobody stops the table: it goes on turning
+    n_at_kill = len(bench.log())
+    nxt = LiveRun("run", SHORT, *bench.args(), "--out", work / "next", "--no-calibrate", env=env)
+    try:
+        rc = nxt.finish(180)
+    finally:
+        nxt.kill()
+    return FoundLive(session_in(work / "killed"), t_kill, n_at_kill, rc, nxt.stdout,
+                     session_in(work / "next"), bench.log())
+
+
+def station_without_guardian(path: Path) -> Path:
+    """The built-in station with `table.guardian: none`."""
+    from importlib import resources
+
+    text = resources.files("labkit").joinpath("data", "default_station.yaml").read_text("utf-8")
+    text = text.replace("  tcp_length_byteorder: little\n",
+                        "  tcp_length_byteorder: little\n  guardian: none\n", 1)
+    assert "guardian: none" in text
+    path.write_text(text, encoding="utf-8")
+    return path
