@@ -2,7 +2,8 @@
 packet is lost, no sample is invented, and the session stores the counts.
 
 The IMU simulator logs, for every packet it sent, how many of its bytes it altered or dropped;
-the session's samples are walked along that log by their time counter.
+the session's samples are walked along that log by their time counter. Virtual time: the bytes
+damaged are the same on every run.
 """
 import sys
 
@@ -11,7 +12,9 @@ import pytest
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "validation"))
-import fault_campaign as fc  # noqa: E402
+from campaign import corruption as fc  # noqa: E402
+
+pytestmark = pytest.mark.timeout(300)
 
 
 @pytest.mark.parametrize("corrupt, drop", [(1e-3, 0.0), (1e-3, 2e-4), (0.0, 1e-3)])

@@ -16,15 +16,19 @@ import pytest
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "validation"))
-import fault_campaign as fc  # noqa: E402
+from campaign import corruption  # noqa: E402
+from campaign import runs as fc  # noqa: E402
+
+pytestmark = pytest.mark.timeout(300)
+
 
 @pytest.fixture(scope="module")
 def good(tmp_path_factory):
     """A closed session of its own (2 s warm-up, 20 s record at 133 Hz, ~1 MB, no stored
     calibration), so that shared fixtures being rebuilt cannot change what is damaged."""
     out = tmp_path_factory.mktemp("good")
-    with fc.labkit_in_process():
-        rc, _, err, raised = fc.cli(["run", fc.FAULT_PROCEDURE, "--out", out, "--speed", 20,
+    with corruption.labkit_in_process():
+        rc, _, err, raised = fc.cli(["run", corruption.FAULT_PROCEDURE, "--out", out,
                                      "--seed", 9, "--no-calibrate", "--quiet"])
     assert rc == 0 and not raised, err
     (path,) = out.glob("*.h5")
@@ -113,7 +117,7 @@ def _global_heaps(path) -> list[tuple[int, int]]:
 WORKER = """
 import json, shutil, sys
 sys.path.insert(0, sys.argv[1])
-import fault_campaign as fc
+from campaign import runs as fc
 good, tmp, cases = sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
 for off, n, fill in cases:
     path = f"{tmp}/random.h5"
@@ -164,7 +168,7 @@ def test_session_files_hold_no_global_heap_to_hang_on(good, tmp_path):
     assert _global_heaps(good) == []
     path = tmp_path / "calibrated.h5"
     shutil.copy(good, path)
-    rc, out, err, raised = fc.cli(["calibrate", path])     # results added after the run, too
+    rc, out, err, raised = fc.cli(["calibrate", "--store", path])   # a result added after the run
     assert rc == 0, err
     assert _global_heaps(path) == []
 
@@ -194,7 +198,7 @@ def test_report_on_damaged_sample_values_is_a_clear_error(good, tmp_path):
 def test_damaged_stored_calibration_is_a_clear_error(good, tmp_path):
     path = tmp_path / "calibrated.h5"
     shutil.copy(good, path)
-    rc, out, err, raised = fc.cli(["calibrate", path])          # stores calibration/<name>/
+    rc, out, err, raised = fc.cli(["calibrate", "--store", path])   # stores calibration/<name>/
     assert rc == 0, err
     with h5py.File(path, "r") as f:
         chunks = []

@@ -3,7 +3,8 @@ rates, positions and accelerations beyond the envelope, missing fields, YAML syn
 numbers and NaN. Each is refused with one line naming the file, the line and the field, without
 a traceback, and the simulators, reached by address as real instruments are, receive nothing.
 
-The strategies live in validation/fault_campaign.py, which runs 1000 of them; here fewer.
+The strategies live in validation/campaign/fuzz.py; validation/fault_campaign.py runs 1000 of
+them, here fewer.
 """
 import sys
 import textwrap
@@ -14,10 +15,11 @@ from hypothesis import HealthCheck, given, settings
 from conftest import ROOT, run_labkit
 
 sys.path.insert(0, str(ROOT / "validation"))
-import fault_campaign as fc  # noqa: E402
+from campaign import fuzz as fc  # noqa: E402
 
 from labkit.sim.serve import SimConfig, start_in_process  # noqa: E402
 
+pytestmark = pytest.mark.timeout(600)
 STRATEGIES = fc.strategies()
 FUZZ = settings(deadline=None, database=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])

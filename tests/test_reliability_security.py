@@ -12,7 +12,7 @@ import pytest
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "validation"))
-import fault_campaign as fc  # noqa: E402
+from campaign import fuzz as fc  # noqa: E402
 
 from labkit.core.errors import EnvelopeError, SessionError  # noqa: E402
 from labkit.core.axes import AxisLimits  # noqa: E402
@@ -21,6 +21,9 @@ from labkit.sim.acutrol import TableSimulator  # noqa: E402
 from labkit.core.clock import SimClock  # noqa: E402
 from labkit.sim.serve import SimConfig, start_in_process  # noqa: E402
 from labkit.sim.world import World  # noqa: E402
+
+
+pytestmark = pytest.mark.timeout(300)
 
 
 @pytest.fixture(scope="module")

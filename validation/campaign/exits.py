@@ -29,7 +29,7 @@ WAIT_WINDOW_S = 0.2          # the first Ctrl-C during a long wait
 FAULT_AT_S = {None: 5.0, 1.0: 15.0}
 SIGNAL_DELAY_S = {None: 0.3, 1.0: 2.0}     # wall seconds after the record's first line
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record 'static'"
-IMU_RATE_HZ = 133.0
+COUNTER_HZ = 7372.8           # the simulated unit's counter (its tick is fitted, not assumed)
 
 # A defect inside a step, injected into labkit itself (a subprocess of this wrapper): the record
 # step raises a ZeroDivisionError 2 s into its data, as a bug would.
@@ -58,6 +58,7 @@ class ExitPath:
     window_s: float = SAFE_WINDOW_S
     exit_code: int = 1
     in_record: bool = True           # the event lands in the 'static' record
+    fault_offset_s: float = 0.0      # added to FAULT_AT_S (a fault just after a poll)
 
 
 EXIT_PATHS = {p.name: p for p in (
@@ -75,6 +76,13 @@ EXIT_PATHS = {p.name: p for p in (
              faults=("reject_command=:Dem:Rate 1",), procedure="exit_turn.yaml", in_record=False),
     ExitPath("step_bug", "bug", "failed", "internal error: ZeroDivisionError"),
     ExitPath("imu_silent", "fault", "aborted", "IMU link lost", faults=("link_loss_at_s={t}",)),
+    ExitPath("imu_silent_polled", "fault", "aborted", "IMU link lost",
+             faults=("link_loss_at_s={t}",), procedure="exit_polled.yaml"),
+    # A unit polled slowly is heard to be silent only at the first poll it does not answer:
+    # up to one poll period (0.5 s) + the 0.25 s link timeout + one telemetry tick (0.1 s).
+    ExitPath("imu_silent_polled_2hz", "fault", "aborted", "IMU link lost",
+             faults=("link_loss_at_s={t}",), procedure="exit_polled_2hz.yaml",
+             window_s=0.5 + 0.25 + 0.1, fault_offset_s=0.01),
     ExitPath("imu_port_closed", "fault", "aborted", "IMU link lost",
              faults=("close_port_at_s={t}",)),
     ExitPath("interlock_fault", "fault", "aborted", "table middle axis interlock fault",
@@ -114,7 +122,7 @@ class ExitResult:
 def sim_faults(path: ExitPath, speed: float | None) -> list[str]:
     out = []
     for item in path.faults:
-        out += ["--sim-fault", item.format(t=FAULT_AT_S[speed])]
+        out += ["--sim-fault", item.format(t=f"{FAULT_AT_S[speed] + path.fault_offset_s:g}")]
     return out
 
 
@@ -174,14 +182,14 @@ def collect(name: str, run: LiveRun, rc: int, out: Path, speed: float | None) ->
     if res.t_event_s is not None:
         skip = path.faults[0].split("=", 1)[1] if path.trigger == "refused" else None
         res.stop = safe_stop_after(res.log, res.t_event_s, res.plan.safe_stop_acl, skip)
-        res.record = record_before(s, res.t_event_s - clocks.t0_s)
+        res.record = record_before(s, res.t_event_s - clocks.t0_s, res.plan.imu_rate_hz)
     return res
 
 
 def event_time(path: ExitPath, res: ExitResult, run: LiveRun, clocks) -> float | None:
     """The event's instant on the simulators' clock (None: not found, a failed check)."""
     if path.trigger == "fault":
-        return FAULT_AT_S[res.speed]
+        return FAULT_AT_S[res.speed] + path.fault_offset_s
     if path.trigger in ("signal", "hangup") and res.speed is not None:
         sent = run.t_hangup_mono if path.trigger == "hangup" else run.t_signal_mono[0]
         return clocks.from_monotonic(sent)
@@ -221,7 +229,7 @@ def safe_stop_after(log, t_event_s: float, safe_lines, event_line: str | None = 
             "after": [f"{t:.3f} {line}" for t, line in log[end + 1:]]}
 
 
-def record_before(s, t_event_session_s: float) -> dict:
+def record_before(s, t_event_session_s: float, rate_hz: float) -> dict:
     """The 'static' record up to the event: it started before it, its samples are continuous
     (every counter step one sample) and cover it up to the event. Its start is the step's own
     event (a record that raised has no segment)."""
@@ -235,10 +243,12 @@ def record_before(s, t_event_session_s: float) -> dict:
     inside = (imu.t_s >= t0) & (imu.t_s <= t_event_session_s)
     steps = np.diff(imu.counter_ext[inside].astype(np.int64)) if imu.counter_ext is not None \
         else np.diff(imu.counter[inside].astype(np.int64)) % 65536
+    # in sample periods: the unit's counter ticks at 7372.8 Hz
+    steps = np.round(steps / (COUNTER_HZ / rate_hz)).astype(int)
     t_last = float(imu.t_s[inside].max()) if inside.any() else t0
     return {"in_record": t0 < t_event_session_s, "t_start_s": t0,
             "t_end_s": seg[0].t_end_s if seg else None, "samples": int(inside.sum()),
-            "expected": (t_event_session_s - t0) * IMU_RATE_HZ,
+            "expected": (t_event_session_s - t0) * rate_hz, "rate_hz": rate_hz,
             "counter_steps": sorted(set(steps.tolist())),
             "missing_before_event_s": t_event_session_s - t_last}
 
@@ -273,10 +283,11 @@ def exit_checks(res: ExitResult) -> dict[str, bool]:
     if path.in_record:
         r = res.record
         c["event inside the record"] = bool(r.get("in_record"))
-        # 133 Hz from a 7372.8 Hz counter: each sample 55 or 56 ticks, never more
-        c["record continuous up to the event"] = set(r.get("counter_steps", [0])) <= {55, 56}
-        # what was in flight when the event came: at most one telemetry period of clock time
-        c["record kept up to the event"] = r.get("missing_before_event_s", math.inf) <= 0.15
+        # every counter step one sample period (55 or 56 ticks at 133 Hz): none lost
+        c["record continuous up to the event"] = set(r.get("counter_steps", [0])) == {1}
+        # what was in flight when the event came: at most one sample and one telemetry tick
+        c["record kept up to the event"] = r.get("missing_before_event_s", math.inf) <= \
+            1.0 / r.get("rate_hz", math.inf) + 0.1
     return c
 
 
