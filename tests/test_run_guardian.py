@@ -19,7 +19,9 @@ sys.path.insert(0, str(ROOT / "validation"))
 from campaign import bench  # noqa: E402
 from campaign.runs import PROCEDURES, read_sim_log, sim_logs_in  # noqa: E402
 
+from labkit.core.station import default_station  # noqa: E402
 from labkit.instruments.acl_commands import query_axis_state  # noqa: E402
+from labkit.procedure.plan import compile_plan  # noqa: E402
 
 pytestmark = pytest.mark.timeout(600)
 SAFE = [f":Mode:Off {n}" for n in (1, 2, 3)] + [f":Int:Open {n}" for n in (1, 2, 3)] + \
@@ -73,19 +75,18 @@ def test_a_second_run_against_a_table_in_use_is_refused_and_sends_it_nothing(
     assert r.second_rc == 2, r.second_stderr
     err = r.second_stderr.strip().splitlines()[-1]
     m = re.search(r"in use by labkit run pid (\d+) on \S+, procedure (\S+), started (\S+Z);", err)
-    assert m and int(m.group(1)) == r.first_pid and m.group(2) == "exit_short", err
+    assert m and int(m.group(1)) == r.first_pid and m.group(2) == "exit_held", err
     assert "nothing was sent to it" in err
-    # while the second ran, the table heard only the first run's telemetry
-    assert r.second_lines and {ln for _, ln in r.second_lines} == {
-        ":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3;:Int? 1;Int? 2;Int? 3"}
-    assert [ln for _, ln in r.log].count("*IDN?") == 2     # the first run and its guardian
+    # the table heard the first run's plan, its identification and its guardian's, nothing else
+    plan = compile_plan(str(bench.HELD), default_station())
+    assert bench.second_run_sent(r.log, plan) == []
     assert r.first_rc == 0, r.first_stdout
     s = SessionStore.open(r.first_session)
     assert s.status == "completed"
     rec = [g for g in s.segments if g.label == "static"][0]
     n = int(((s.imu.t_s >= rec.t_start_s) & (s.imu.t_s < rec.t_end_s)).sum())
-    # 3 s at 133 Hz on the wall clock: a busy host may lose the odd packet, not a second
-    assert abs(n - 3 * 133) <= 5, n
+    # 12 s at 133 Hz on the wall clock: a busy host may lose the odd packet, not a second
+    assert abs(n - 12 * 133) <= 10, n
 
 
 def test_a_wrong_imu_serial_is_refused_before_the_table_is_opened(tmp_path):

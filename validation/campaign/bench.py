@@ -18,6 +18,7 @@ from pathlib import Path
 from campaign.runs import PROCEDURES, ROOT, LiveRun, labkit_env, read_sim_log, session_in
 
 SHORT = PROCEDURES / "exit_short.yaml"
+HELD = PROCEDURES / "exit_held.yaml"          # 12 s of record: the second run comes meanwhile
 YAW = PROCEDURES / "exit_yaw_6dps.yaml"
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record '"
 
@@ -66,6 +67,21 @@ class Bench:
         self.stop()
 
 
+def second_run_sent(log, plan) -> list[str]:
+    """What in a log from the first run's start the first run (and its guardian) did not send:
+    its command lines are exactly its plan's, it identifies the table twice (itself and its
+    guardian) and checks its axes once; anything beyond that came from the second run."""
+    lines = [ln for _, ln in log]
+    extra = []
+    commands = [ln for ln in lines if "?" not in ln]
+    if commands != plan.command_lines():
+        extra += [f"commands differ from the first run's plan: {len(commands)} lines"]
+    for line, n in (("*IDN?", 2), (":Query:System?", 1)):
+        if lines.count(line) != n:
+            extra.append(f"{line} x{lines.count(line)}")
+    return extra
+
+
 @dataclass
 class TwoRuns:
     first_rc: int
@@ -74,8 +90,6 @@ class TwoRuns:
     second_rc: int
     second_stderr: str
     first_pid: int
-    log_before_second: int                  # lines in the log when the second started
-    second_lines: list = field(default_factory=list)   # lines the log got while it ran
     log: list = field(default_factory=list)                # from the first run's start
 
 
@@ -83,23 +97,18 @@ def two_runs(bench: Bench, work: Path, env: dict | None = None) -> TwoRuns:
     """A second run started while the first records against the same table."""
     work = Path(work)
     n_start = len(bench.log())
-    first = LiveRun("run", SHORT, *bench.args(), "--out", work / "first", "--no-calibrate",
+    first = LiveRun("run", HELD, *bench.args(), "--out", work / "first", "--no-calibrate",
                     env=env)
     try:
         first.wait_for(RECORD_LINE, 120)
-        n_before = len(bench.log())
-        t_start = bench.now_s()
         second = LiveRun("run", SHORT, *bench.args(), "--out", work / "second", "--no-calibrate",
                          env=env)
         second_rc = second.finish(120)
-        t_end = bench.now_s()
         first_rc = first.finish(120)
     finally:
         first.kill()
-    log = bench.log()[n_start:]
-    during = [(t, ln) for t, ln in log if t_start <= t <= t_end]
     return TwoRuns(first_rc, first.stdout, session_in(work / "first"), second_rc, second.stderr,
-                   first.proc.pid, n_before, during, log)
+                   first.proc.pid, bench.log()[n_start:])
 
 
 @dataclass
