@@ -110,7 +110,8 @@ def kill_rows(tmp: Path, n: int, seed: int, workers: int) -> list[dict]:
                                  speed=SPEED)
             bad = [c for c, ok in crash.kill_checks(r, lost_max_s=1.0).items() if not ok]
             row = {"trial": k + 1, "ok": not bad, "failed": bad, "kill_to_stop_s": r.kill_to_stop_s,
-                   "lost_s": r.lost_s, "confirmed": bool(r.guardian.get("confirmed"))}
+                   "lost_s": r.lost_s, "confirmed": bool(r.guardian.get("confirmed")),
+                   "counter_steps": r.counter_steps}
             with lock:
                 out.append(row)
                 _say(f"kill -9 #{k + 1:2d}: guardian stop {_ms(r.kill_to_stop_s)} after the kill, "

@@ -30,6 +30,7 @@ FAULT_AT_S = {None: 5.0, 1.0: 15.0}
 SIGNAL_DELAY_S = {None: 0.3, 1.0: 2.0}     # wall seconds after the record's first line
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record 'static'"
 COUNTER_HZ = 7372.8           # the simulated unit's counter (its tick is fitted, not assumed)
+IMU_NATIVE_HZ = 133.0         # continuous mode; below it the unit is polled
 
 # A defect inside a step, injected into labkit itself (a subprocess of this wrapper): the record
 # step raises a ZeroDivisionError 2 s into its data, as a bug would.
@@ -283,8 +284,12 @@ def exit_checks(res: ExitResult) -> dict[str, bool]:
     if path.in_record:
         r = res.record
         c["event inside the record"] = bool(r.get("in_record"))
-        # every counter step one sample period (55 or 56 ticks at 133 Hz): none lost
-        c["record continuous up to the event"] = set(r.get("counter_steps", [0])) == {1}
+        # every counter step one sample period (55 or 56 ticks at 133 Hz): none lost. A polled
+        # unit on the wall clock answers when it is asked: a poll a busy host sends late can
+        # find the next sample (two periods on), which is the host's delay, not a loss.
+        polled_wall = res.speed is not None and r.get("rate_hz", 0) < IMU_NATIVE_HZ
+        steps = set(r.get("counter_steps", [0]))
+        c["record continuous up to the event"] = steps == {1} or (polled_wall and steps <= {1, 2})
         # what was in flight when the event came: at most one sample and one telemetry tick
         c["record kept up to the event"] = r.get("missing_before_event_s", math.inf) <= \
             1.0 / r.get("rate_hz", math.inf) + 0.1

@@ -82,6 +82,8 @@ def strategies():
              "rate.axis": "rate: {{axis: {v}, rate_dps: 5}}",
              "record.label": "record: {{duration_s: 5, label: {v}}}",
              "stop": "stop: {v}", "wait.reason": "wait: {{duration_s: 1, reason: {v}}}"}
+    OPTIONAL = {"position.inner_deg", "rate.accel_dps2"}
+    TEXT = {"record.label", "wait.reason"}
     limits = {"outer": 500.0, "middle": 750.0, "inner": 1000.0}
     accels = {"outer": 275.02, "middle": 366.693, "inner": 859.437}
 
@@ -104,13 +106,19 @@ def strategies():
             elif kind == "huge":
                 v = draw(st.sampled_from(["1e30", "1e308", "123456789012345678901234567890",
                                           "-1e300", f"{too_big[path] * 1.5:g}"]))
+            elif table is numeric:
+                # null is a value of its own where a field may be left out (an axis a position
+                # step does not move, the station's acceleration): not a wrong type there
+                v = draw(wrong.filter(lambda w: w != "null" or path not in OPTIONAL))
             else:
-                v = draw(wrong if table is numeric else st.sampled_from(
-                    ["maybe", "42", "[on]", "{x: 1}", "'a b'", "3.5"]))
-                if path == "record.label" and v == "3.5":
-                    v = "[x]"
+                # a label or a reason is any text: only a list or a mapping is wrong for them
+                v = draw(st.sampled_from(["[on]", "{x: 1}"] if path in TEXT else
+                                         ["maybe", "42", "[on]", "{x: 1}", "'a b'", "3.5"]))
+            # servo and stop also take a mapping of their own: a wrong one names its key
+            fld = f"steps[{i}].{path}" + (".x: unknown key" if v == "{x: 1}" and
+                                          path in ("servo", "stop") else ":")
             return BadInput(kind, doc(at(steps, i, table[path].format(v=v))), line=3 + i,
-                            field=f"steps[{i}].{path}:")
+                            field=fld)
         if kind in ("envelope_rate", "envelope_accel"):
             i = draw(st.integers(2, len(steps) - 1))      # after the servo and the position
             axis = draw(st.sampled_from(sorted(limits)))
