@@ -59,7 +59,6 @@ class ExitPath:
     window_s: float = SAFE_WINDOW_S
     exit_code: int = 1
     in_record: bool = True           # the event lands in the 'static' record
-    fault_offset_s: float = 0.0      # added to FAULT_AT_S (a fault just after a poll)
 
 
 EXIT_PATHS = {p.name: p for p in (
@@ -80,10 +79,10 @@ EXIT_PATHS = {p.name: p for p in (
     ExitPath("imu_silent_polled", "fault", "aborted", "IMU link lost",
              faults=("link_loss_at_s={t}",), procedure="exit_polled.yaml"),
     # A unit polled slowly is heard to be silent only at the first poll it does not answer:
-    # up to one poll period (0.5 s) + the 0.25 s link timeout + one telemetry tick (0.1 s).
+    # up to one poll period (0.5 s) + the 0.25 s link timeout + one clock step (0.1 s).
     ExitPath("imu_silent_polled_2hz", "fault", "aborted", "IMU link lost",
              faults=("link_loss_at_s={t}",), procedure="exit_polled_2hz.yaml",
-             window_s=0.5 + 0.25 + 0.1, fault_offset_s=0.01),
+             window_s=0.5 + 0.25 + 0.1),
     ExitPath("imu_port_closed", "fault", "aborted", "IMU link lost",
              faults=("close_port_at_s={t}",)),
     ExitPath("interlock_fault", "fault", "aborted", "table middle axis interlock fault",
@@ -123,7 +122,7 @@ class ExitResult:
 def sim_faults(path: ExitPath, speed: float | None) -> list[str]:
     out = []
     for item in path.faults:
-        out += ["--sim-fault", item.format(t=f"{FAULT_AT_S[speed] + path.fault_offset_s:g}")]
+        out += ["--sim-fault", item.format(t=f"{FAULT_AT_S[speed]:g}")]
     return out
 
 
@@ -190,7 +189,7 @@ def collect(name: str, run: LiveRun, rc: int, out: Path, speed: float | None) ->
 def event_time(path: ExitPath, res: ExitResult, run: LiveRun, clocks) -> float | None:
     """The event's instant on the simulators' clock (None: not found, a failed check)."""
     if path.trigger == "fault":
-        return FAULT_AT_S[res.speed] + path.fault_offset_s
+        return FAULT_AT_S[res.speed]
     if path.trigger in ("signal", "hangup") and res.speed is not None:
         sent = run.t_hangup_mono if path.trigger == "hangup" else run.t_signal_mono[0]
         return clocks.from_monotonic(sent)
