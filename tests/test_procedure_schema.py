@@ -41,11 +41,6 @@ def test_keys_stay_names_and_exponents_are_numbers():
     assert got.data == {"on": False, "yes": 1000.0, "n": 0.05, "s": "1e3"}
 
 
-def test_merge_keys_are_resolved():
-    got = yamlsrc.load_yaml_text("base: &b {x: 1}\nuse:\n  <<: *b\n  y: 2\n", "f")
-    assert got.data["use"] == {"x": 1, "y": 2}
-
-
 @pytest.mark.parametrize("text, line, message", [
     ("a: 1\nb: [1, 2\nc: 3\n", 3, "syntax"),
     ("a: 1\n  b: 2\n", 2, "syntax"),

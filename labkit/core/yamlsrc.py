@@ -5,15 +5,20 @@ line. `load_yaml` returns the plain data together with a map from data paths (tu
 list indices) to 1-based line numbers; `config_error` turns a pydantic ValidationError into a
 ConfigError(file, line, field, message) aimed at the offending key.
 
-Three departures from PyYAML's YAML 1.1 defaults, both for hand-written files:
-- mapping keys are names, never booleans: `on:` stays the key "on" (values still read `on` as true);
-- `1e3` and `5E-2` are numbers (as in YAML 1.2), not strings;
-- a key given twice in one mapping is an error instead of silently keeping the last.
+Scalars mean what the YAML 1.2 core schema says (labkit.core.yamlcore): `045` is 45, `1:30` is
+text. Mapping keys are names, never booleans: `on:` stays the key "on".
+
+Refused, each with one file:line message and before the work grows with the input:
+- anchors and aliases (`&name`, `*name`, and so `<<:` merges): a labkit file spells every value
+  out, and an alias bomb has nothing to expand;
+- files over MAX_BYTES, nesting deeper than MAX_DEPTH, more than MAX_NODES values, more than one
+  document, tags other than the core schema's (`!!python/...`);
+- a key given twice in one mapping (PyYAML would silently keep the last).
 """
 from __future__ import annotations
 
 import difflib
-import re
+import os
 import types
 import typing
 from dataclasses import dataclass, field
@@ -24,20 +29,103 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from labkit.core.errors import ConfigError
+from labkit.core.yamlcore import resolve_plain, resolve_tagged, unsupported_tag
 
 DataPath = tuple  # of str | int
 
+# The largest shipped file is 13 kB (under 1000 values, 6 levels deep). The caps leave ample room
+# for hand-written files and bound the work for anything else: events come from libyaml (linear
+# time) when PyYAML has it, and MAX_NODES values cost under 20 MB and well under a second.
+MAX_BYTES = 1_000_000
+MAX_DEPTH = 32
+MAX_NODES = 50_000
 
-class _Loader(yaml.SafeLoader):
-    pass
+try:
+    from yaml import CSafeLoader as _EventSource
+except ImportError:                          # PyYAML built without libyaml: same events, slower
+    from yaml import SafeLoader as _EventSource
 
 
-# YAML 1.2 style exponent floats without a dot (`1e3`), which YAML 1.1 would leave as strings.
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+class _Builder:
+    """Plain data and the line of every key and item, straight from the parser's events.
+
+    Working on events (not PyYAML's node graph) is what lets every cap act before the work
+    grows: an anchor is refused where it stands, nesting where it gets too deep."""
+
+    def __init__(self, source, file: str):
+        self.src, self.file = source, file
+        self.lines: dict = {}
+        self.nodes = 0
+
+    def refuse(self, event, message: str, path: DataPath = ()):
+        raise ConfigError(self.file, event.start_mark.line + 1, format_path(path), message)
+
+    def document(self):
+        self.src.get_event()                                   # stream start
+        if self.src.check_event(yaml.StreamEndEvent):
+            return None
+        self.src.get_event()                                   # document start
+        self.lines[()] = self.src.peek_event().start_mark.line + 1
+        data = self.value((), 1)
+        self.src.get_event()                                   # document end
+        if not self.src.check_event(yaml.StreamEndEvent):
+            self.refuse(self.src.peek_event(), "more than one YAML document (---) in the file")
+        return data
+
+    def value(self, path: DataPath, depth: int):
+        ev = self.src.get_event()
+        if isinstance(ev, yaml.AliasEvent) or ev.anchor is not None:
+            sign = "*" if isinstance(ev, yaml.AliasEvent) else "&"
+            self.refuse(ev, f"anchors and aliases ({sign}{ev.anchor}) are not supported in labkit "
+                            "files: write the value out in full", path)
+        self.nodes += 1
+        if self.nodes > MAX_NODES:
+            self.refuse(ev, f"more than {MAX_NODES} values in one file")
+        if depth > MAX_DEPTH:
+            self.refuse(ev, f"nested deeper than {MAX_DEPTH} levels")
+        if isinstance(ev, yaml.ScalarEvent):
+            return self.scalar(ev, path)
+        if isinstance(ev, yaml.SequenceStartEvent):
+            self.collection_tag(ev, "seq", path)
+            items: list = []
+            while not self.src.check_event(yaml.SequenceEndEvent):
+                self.lines[path + (len(items),)] = self.src.peek_event().start_mark.line + 1
+                items.append(self.value(path + (len(items),), depth + 1))
+            self.src.get_event()
+            return items
+        self.collection_tag(ev, "map", path)
+        out: dict = {}
+        while not self.src.check_event(yaml.MappingEndEvent):
+            key_ev = self.src.peek_event()
+            if not isinstance(key_ev, yaml.ScalarEvent) or key_ev.anchor is not None:
+                self.refuse(key_ev, "a key must be a plain name", path)
+            self.src.get_event()
+            key = self.scalar(key_ev, path)
+            if isinstance(key, bool) or key is None or not isinstance(key, (str, int)):
+                key = key_ev.value                 # keys are names: `on:` means "on", not True
+            line = key_ev.start_mark.line + 1
+            if key in out:
+                where = f"{format_path(path)}.{key}" if path else str(key)
+                raise ConfigError(self.file, line, where,
+                                  f"key {key!r} given twice (first at line {self.lines[path + (key,)]})")
+            self.lines[path + (key,)] = line
+            out[key] = self.value(path + (key,), depth + 1)
+        self.src.get_event()
+        return out
+
+    def scalar(self, ev, path: DataPath):
+        if ev.tag is None:
+            return resolve_plain(ev.value) if ev.implicit[0] else ev.value   # quoted: text
+        if ev.tag == "!":
+            return ev.value                                            # non-specific tag: text
+        try:
+            return resolve_tagged(ev.tag, ev.value)
+        except ValueError as e:
+            self.refuse(ev, str(e), path)
+
+    def collection_tag(self, ev, kind: str, path: DataPath) -> None:
+        if ev.tag not in (None, "!", f"tag:yaml.org,2002:{kind}"):
+            self.refuse(ev, unsupported_tag(ev.tag), path)
 
 
 @dataclass
@@ -78,51 +166,19 @@ def format_path(path, data=None) -> str:
     return out
 
 
-def _line(node) -> int:
-    return node.start_mark.line + 1
-
-
-def _build(loader: _Loader, node, path: DataPath, lines: dict, file: str, depth: int = 0):
-    if depth > 64:
-        raise ConfigError(file, _line(node), format_path(path), "nesting too deep (recursive alias?)")
-    if isinstance(node, yaml.MappingNode):
-        loader.flatten_mapping(node)   # resolves `<<:` merge keys
-        out: dict = {}
-        for key_node, value_node in node.value:
-            if not isinstance(key_node, yaml.ScalarNode):
-                raise ConfigError(file, _line(key_node), format_path(path), "a key must be a plain name")
-            key = loader.construct_object(key_node)
-            if isinstance(key, bool) or key is None:
-                key = key_node.value           # keys are names: `on:` means "on", not True
-            if not isinstance(key, (str, int)):
-                key = str(key_node.value)
-            if key in out:
-                where = f"{format_path(path)}.{key}" if path else str(key)
-                raise ConfigError(file, _line(key_node), where,
-                                  f"key {key!r} given twice (first at line {lines[path + (key,)]})")
-            lines[path + (key,)] = _line(key_node)
-            out[key] = _build(loader, value_node, path + (key,), lines, file, depth + 1)
-        return out
-    if isinstance(node, yaml.SequenceNode):
-        items = []
-        for i, item in enumerate(node.value):
-            lines[path + (i,)] = _line(item)
-            items.append(_build(loader, item, path + (i,), lines, file, depth + 1))
-        return items
-    return loader.construct_object(node, deep=True)
+def _too_big(file: str, size: int) -> ConfigError:
+    return ConfigError(file, None, "", f"the file is {size / 1e6:.1f} MB; labkit files are at "
+                                       f"most {MAX_BYTES / 1e6:g} MB")
 
 
 def load_yaml_text(text: str, file: str) -> LoadedYaml:
-    """Parse YAML text safely; syntax errors become ConfigError with the line."""
-    loader = _Loader(text)
+    """Parse YAML text safely; syntax errors and refusals become ConfigError with the line."""
+    if len(text) > MAX_BYTES or len(text.encode("utf-8", "surrogatepass")) > MAX_BYTES:
+        raise _too_big(file, len(text.encode("utf-8", "surrogatepass")))
+    source = _EventSource(text)
+    builder = _Builder(source, file)
     try:
-        node = loader.get_single_node()
-        lines: dict = {}
-        if node is None:
-            data = None
-        else:
-            lines[()] = _line(node)
-            data = _build(loader, node, (), lines, file)
+        data = builder.document()
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark else None
@@ -131,15 +187,23 @@ def load_yaml_text(text: str, file: str) -> LoadedYaml:
     except yaml.YAMLError as exc:
         raise ConfigError(file, None, "", f"YAML error: {exc}") from None
     finally:
-        loader.dispose()
+        source.dispose()
+    lines = builder.lines
     return LoadedYaml(file=file, text=text, data=data, lines=lines)
 
 
 def load_yaml(path: str | Path) -> LoadedYaml:
-    """Read and parse a YAML file; a missing or unreadable file is a ConfigError."""
+    """Read and parse a YAML file; a missing, unreadable or oversized file is a ConfigError."""
     file = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        size = os.stat(path).st_size
+        if size > MAX_BYTES:
+            raise _too_big(file, size)
+        with open(path, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)     # the file may have grown since the stat
+        if len(raw) > MAX_BYTES:
+            raise _too_big(file, len(raw))
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(file, None, "", f"cannot read the file: {exc}") from None
     return load_yaml_text(text, file)
