@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import signal
 import sys
 import time
 
@@ -43,7 +45,7 @@ def _fraction(text: str) -> float:
     return _number(text, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
 
 
-def _speed(text: str) -> float:
+def _float(text: str) -> float:
     try:
         return float(text)
     except ValueError:
@@ -92,11 +94,26 @@ def _registry_options() -> argparse.ArgumentParser:
     return p
 
 
+def _speed(text: str) -> float:
+    value = _float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive multiple of real time (1 = real "
+                                         f"time), got {text!r}")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """A mistake on the command line is one line naming it, not the whole usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} ('{self.prog} --help' lists the options)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from labkit.core import fleet
 
     reg = _registry_options()
-    p = argparse.ArgumentParser(prog="labkit", description=(
+    p = _Parser(prog="labkit", description=(
         "IMU calibration on a three-axis rate table: run procedures, record sessions, "
         "calibrate, report."))
     p.add_argument("--version", action="version", version=f"labkit {__version__}")
@@ -171,7 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     ig = sub.add_parser("import-gps", help="add a GPS receiver download to a closed session")
     ig.add_argument("file", help="$PASHR,POS / NMEA sentence log, or CSV of GPS week seconds")
     ig.add_argument("--into", required=True, metavar="SESSION", help="the session file")
-    ig.add_argument("--format", choices=["auto", "log", "csv"], default="auto")
+    ig.add_argument("--format", choices=["auto", "log", "csv"], default="auto",
+                    help="log: sentences as the receiver sent them; csv: GPS week seconds; "
+                    "auto (default): decided from the file's content")
     ig.add_argument("--tz", help="zone of the logging PC's clock: IANA name "
                     "(America/Sao_Paulo) or offset (-03:00); needed for local host stamps")
     ig.add_argument("--date", help="UTC date (YYYY-MM-DD) of the first fix when the file has "
@@ -183,7 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "time off the host stamps")
 
     k = sub.add_parser("calibrate", help="estimate biases and drifts of sessions", parents=[reg])
-    k.add_argument("sessions", nargs="+", help="session files (.h5); other files are skipped")
+    k.add_argument("sessions", nargs="+", help="session files or folders of them (a glob such as "
+                   "sessions/* is fine: other files are skipped with a warning)")
     k.add_argument("--json", action="store_true", help="one JSON document per session")
     k.add_argument("--compare-integration", action="store_true",
                    help="free integration versus filter (thesis table 4.5 cases)")
@@ -206,7 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="prior 1-sigma = K x the previous result's sigma (default 1)")
 
     rp = sub.add_parser("report", help="report across sessions and mountings", parents=[reg])
-    rp.add_argument("sessions", nargs="*", help="session files or folders (or use --serial)")
+    rp.add_argument("sessions", nargs="*", help="session files or folders of them (a glob such as "
+                    "sessions/* is fine: other files are skipped with a warning), or --serial")
     rp.add_argument("-o", "--out", required=True, help="folder to write the report into")
     rp.add_argument("--serial", type=_serial, help="take the sessions of this unit's current "
                     "results from the registry")
@@ -266,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "simulated in-process")
     nv.add_argument("--seed", type=int, help="simulation seed (default: the scenario's)")
     nv.add_argument("-o", "--out", help="folder for the report (default: none written)")
-    nv.add_argument("--pdop-max", type=_speed, default=5.0,
+    nv.add_argument("--pdop-max", type=_float, default=5.0,
                     help="gate fixes' position above this PDOP (inf: use every fix)")
     nv.add_argument("--gate-velocity", action="store_true", help="gate the velocity too")
     nv.add_argument("--initial-attitude", type=_floats3, metavar="ROLL,PITCH,YAW",
@@ -279,6 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _ignore(signum, frame) -> None:
+    pass
+
+
 def cmd_run(a) -> int:
     global _HARD_EXIT
     from labkit.procedure.runner import RunOptions, parse_sim_faults, run
@@ -286,11 +311,19 @@ def cmd_run(a) -> int:
 
     imu_faults, table_faults = parse_sim_faults(a.sim_fault)
     ui = RunUI(quiet=a.quiet)
-    res = run(RunOptions(procedure=a.procedure, station=a.station, imu=a.imu, table=a.table,
-                         mounting=a.mounting, operator=a.operator, out_dir=a.out, speed=a.speed,
-                         seed=a.seed, calibrate=not a.no_calibrate, sim_imu_faults=imu_faults,
-                         sim_table_faults=table_faults), ui)
-    print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
+    # The run installs its own handlers and restores these: a Ctrl-C that lands after the run
+    # has ended must not cut the end of the output (the status, the table, the session path).
+    # (A Python handler, not SIG_IGN: children started by the run must not inherit deafness.)
+    late = {sig: signal.signal(sig, _ignore) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        res = run(RunOptions(procedure=a.procedure, station=a.station, imu=a.imu, table=a.table,
+                             mounting=a.mounting, operator=a.operator, out_dir=a.out,
+                             speed=a.speed, seed=a.seed, calibrate=not a.no_calibrate,
+                             sim_imu_faults=imu_faults, sim_table_faults=table_faults), ui)
+        print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
+    finally:
+        for sig, old in late.items():
+            signal.signal(sig, old)
     _HARD_EXIT = _HARD_EXIT or getattr(res, "hdf5_write_failed", False)
     return res.exit_code
 
@@ -311,8 +344,13 @@ def cmd_procedures(a) -> int:
     from labkit.procedure.resolve import list_procedures
 
     station = load_station(a.station)
-    for name, source, desc in list_procedures(station.procedures_dir):
-        print(f"{name:<20} {source:<20} {desc}")
+    entries = list_procedures(station.procedures_dir)
+    width = max((len(e.name) for e in entries), default=0)
+    for e in entries:
+        print(f"{e.name:<{width}}  {e.summary}")
+        print(f"{'':<{width}}  {e.path} ({e.source})")
+    if not entries:
+        print("no procedures found")
     return 0
 
 
@@ -403,6 +441,37 @@ def _failure_status(outcomes) -> int:
     return 0 if not bad else 1 if any(o.unexpected for o in bad) else 2
 
 
+def _warn(command: str, message: str) -> None:
+    print(f"labkit {command}: warning: {message}", file=sys.stderr)
+
+
+def session_inputs(command: str, paths) -> list[str]:
+    """The session files among `paths` (a shell glob such as sessions/*): a folder stands for
+    the .h5 files in it, anything else that is not a session file is skipped with a warning.
+    None at all is an error."""
+    from pathlib import Path
+
+    from labkit.session.store import is_session_file
+
+    out: list[str] = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir():
+            found = sorted(str(f) for f in path.glob("*.h5") if is_session_file(f))
+            if not found:
+                _warn(command, f"{p}: folder holds no session files; skipped")
+            out += found
+        elif not path.exists():
+            _warn(command, f"{p}: no such file; skipped")
+        elif not is_session_file(path):
+            _warn(command, f"{p}: not a session file; skipped")
+        else:
+            out.append(str(p))
+    if not out:
+        raise LabkitError("no session files among the inputs: " + " ".join(map(str, paths)))
+    return out
+
+
 def cmd_calibrate(a) -> int:
     from labkit.calib.run import compare_integration_session
     from labkit.core import fleet
@@ -412,7 +481,7 @@ def cmd_calibrate(a) -> int:
         if a.store or a.workers or a.scheduler:
             raise LabkitError("--compare-integration runs here and registers nothing: drop "
                               "--store, --workers and --scheduler")
-        for path in a.sessions:
+        for path in session_inputs("calibrate", a.sessions):
             rows = compare_integration_session(path)
             if a.json:
                 print(json.dumps({"session": path, "cases": rows}))
@@ -430,7 +499,7 @@ def cmd_calibrate(a) -> int:
                          store_in_file=a.store, reuse=not a.recompute, facts=url is not None,
                          tilt_sigma_deg=a.tilt_sigma, heading_sigma_deg=a.heading_sigma,
                          warm_start=warm, warm_sigma_scale=a.warm_start_scale)
-            for p in a.sessions]
+            for p in session_inputs("calibrate", a.sessions)]
 
     def show(o) -> None:
         if not o.ok:
@@ -457,8 +526,12 @@ def cmd_calibrate(a) -> int:
                 note += " (supersedes " + ", ".join(map(str, rec.superseded)) + ")"
             print(f"{o.item.path}: {note}", file=sys.stderr if a.json else sys.stdout)
 
-    return _failure_status(fleet.run(calibrate_job, jobs, options, on_outcome=show,
-                                     name="calibrate"))
+    outcomes = fleet.run(calibrate_job, jobs, options, on_outcome=show, name="calibrate")
+    failed = sum(1 for o in outcomes if not o.ok)
+    if failed:
+        print(f"labkit calibrate: {failed} of {len(jobs)} session{'s' if len(jobs) > 1 else ''} "
+              "failed", file=sys.stderr)
+    return _failure_status(outcomes)
 
 
 def cmd_report(a) -> int:
@@ -473,7 +546,7 @@ def cmd_report(a) -> int:
         raise LabkitError("give session files (or folders), or --serial N to take them from "
                           "the registry")
     url = _registry_url(a) if (a.store or a.serial is not None) else None
-    paths = a.sessions
+    paths = session_inputs("report", a.sessions) if a.sessions else []
     if a.serial is not None:
         from labkit import registry
         paths = registry.session_paths(url, a.serial, since=a.since)

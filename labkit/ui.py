@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import threading
 import time
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.text import Text
 
-NON_TTY_PROGRESS_S = 10.0
+NON_TTY_PROGRESS_S = 10.0      # at most one progress line this often (wall seconds) off a terminal
+TICK_S = 0.5                   # how often the live display looks at the running step
 
 
 def _console(stream) -> Console:
@@ -25,32 +27,49 @@ def _console(stream) -> Console:
 
 
 class RunUI:
-    def __init__(self, quiet: bool = False, stream=None):
+    """The run's console on stderr. Engine hooks: banner, attach, log, signal, start_step,
+    advance, end_step, live. Every line is plain text (no markup), stamped with the wall time
+    since labkit started and the run's own (simulated) time."""
+
+    def __init__(self, quiet: bool = False, stream=None, wall=time.monotonic):
         self.stream = stream or sys.stderr
         self.err = _console(self.stream)
         self.quiet = quiet
         self.tty = self.err.is_terminal
+        self._wall = wall
         self._progress: Progress | None = None
-        self._t0_wall = time.monotonic()
+        self._t0_wall = wall()
         self._clock = None
+        self._t0_run = 0.0
         self._steps_total = 0
         self._overall = self._step_task = None
-        self._last_line_wall = 0.0
+        self._step = None                 # the step running now
+        self._step_t0 = 0.0               # its start, clock time
+        self._last_line_wall = self._t0_wall
         self._before_s = 0.0
         self._total_s = 1.0
+        self._lock = threading.Lock()
+        self._ended = False               # the engine is done: what is left is bookkeeping
 
     # -- plumbing -----------------------------------------------------------------------------
-    def _print(self, *parts, style=None) -> None:
+    def _print(self, text: str, style=None) -> None:
         try:
-            self.err.print(*parts, style=style)
+            self.err.print(Text(text, style=style))
         except (OSError, ValueError):
             pass                      # the terminal is gone (SIGHUP): the session keeps the log
 
     def _stamp(self) -> str:
-        wall = time.monotonic() - self._t0_wall
-        sim = self._clock.now() if self._clock is not None else None
+        wall = self._wall() - self._t0_wall
+        run = self._run_s()
         return f"{time.strftime('%H:%M:%S')} [wall {wall:7.1f} s" + \
-            (f", run {sim - self._t0_run:8.1f} s]" if sim is not None else "]")
+            (f", run {run:8.1f} s]" if run is not None else "]")
+
+    def _run_s(self) -> float | None:
+        return self._clock.now() - self._t0_run if self._clock is not None else None
+
+    def _line(self, text: str, style=None) -> None:
+        self._last_line_wall = self._wall()
+        self._print(f"{self._stamp()} {text}", style)
 
     # -- run hooks ----------------------------------------------------------------------------
     def banner(self, station, prep, sims) -> None:
@@ -58,7 +77,9 @@ class RunUI:
         self._steps_total = len(plan.steps)
         self._total_s = max(plan.total_duration_s, 1e-9)
         proc = prep.procedure
-        self._print(f"procedure {plan.name}: {proc.path} ({proc.source}, sha256 {proc.sha256[:12]})")
+        self._print(f"procedure {plan.name}: {proc.path} ({proc.source}, sha256 {proc.sha256[:12]}); "
+                    f"{self._steps_total} steps, about {_duration(plan.total_duration_s)} of "
+                    f"procedure time")
         if sims is not None:
             what = []
             if station.is_simulated_imu:
@@ -66,9 +87,9 @@ class RunUI:
             if station.is_simulated_table:
                 what.append(f"table simulator on {sims.table_resource}")
             clock = ("virtual time, as fast as the simulators answer (--speed 1 for real time)"
-                     if sims.virtual else f"simulated clock x{sims.speed:g} wall time")
-            self._print(Text("SIMULATED RUN: " + ", ".join(what) + f"; {clock}; the session is "
-                             "flagged simulated", style="bold yellow"))
+                     if sims.virtual else f"simulated clock at {sims.speed:g}x real time")
+            self._print("SIMULATED RUN: " + ", ".join(what) + f"; {clock}; the session is "
+                        "flagged simulated", "bold yellow")
 
     def attach(self, clock, t0_s: float) -> None:
         self._clock, self._t0_run = clock, t0_s
@@ -76,64 +97,126 @@ class RunUI:
     def log(self, message: str, level: str = "info") -> None:
         if self.quiet and level == "info":
             return
-        style = {"warning": "yellow", "error": "bold red"}.get(level)
-        self._print(Text(f"{self._stamp()} {message}", style=style))
+        self._line(message, {"warning": "yellow", "error": "bold red"}.get(level))
 
     def signal(self, reason: str, first: bool, running: bool) -> None:
         if not running:
-            self._print(Text(f"{reason}: the run will not start", style="yellow"))
+            text = f"{reason}: the run will not start"
+        elif self._ended:
+            text = (f"{reason}: the procedure has ended and the table's safe stop has run; "
+                    "finishing the session (--no-calibrate skips the calibration at the end)")
         elif first:
-            self._print(Text(f"{reason}: ending after this step's data is saved, then the table "
-                             "goes to its safe state (press Ctrl-C again to go straight there)",
-                             style="yellow"))
+            text = (f"{reason}: stopping; what was recorded is kept, then the table goes to its "
+                    "safe state (Ctrl-C again: straight to the safe state)")
         else:
-            self._print(Text(f"{reason}: going straight to the safe state", style="yellow"))
+            text = reason if "safe state" in reason else f"{reason}: going straight to the safe state"
+        self._line(text, "yellow")
 
     def start_step(self, step) -> None:
-        if self._progress is not None:
-            if self._step_task is not None:
-                self._progress.remove_task(self._step_task)
-            self._step_task = self._progress.add_task(
-                f"  {step.index + 1}/{self._steps_total} {step.kind}",
-                total=max(step.expected_s, 1e-9), done="")
-        self._last_line_wall = time.monotonic()
+        with self._lock:
+            self._step = step
+            self._step_t0 = self._clock.now() if self._clock is not None else 0.0
+            if self._progress is not None:
+                if self._step_task is not None:
+                    self._progress.remove_task(self._step_task)
+                self._step_task = self._progress.add_task(
+                    f"  {step.index + 1}/{self._steps_total} {step.kind}",
+                    total=max(step.expected_s, 1e-9), done="")
+        self._last_line_wall = self._wall()
 
-    def advance(self, step, done_s: float) -> None:
-        if self._progress is not None:
-            self._progress.update(self._step_task, completed=done_s,
-                                  done=f"{done_s:6.1f}/{step.expected_s:.0f} s")
-            self._progress.update(self._overall, completed=self._before_s + done_s,
-                                  done=f"{self._before_s + done_s:6.1f}/{self._total_s:.0f} s")
-        elif not self.quiet and time.monotonic() - self._last_line_wall >= NON_TTY_PROGRESS_S:
-            self._last_line_wall = time.monotonic()
-            self._print(f"{self._stamp()}   step {step.index + 1} {step.kind}: {done_s:.0f} of "
-                        f"{step.expected_s:.0f} s ({100 * done_s / max(step.expected_s, 1e-9):.0f} %)")
+    def advance(self, step, done_s: float | None = None) -> None:
+        """Progress of the running step: bars on a terminal; otherwise a line when none was
+        printed for NON_TTY_PROGRESS_S of wall time. Called by the engine while it waits, and
+        by the live display's ticker for steps that wait inside a driver (moves)."""
+        with self._lock:
+            if step is None or step is not self._step:
+                return
+            if done_s is None:
+                done_s = self._clock.now() - self._step_t0 if self._clock is not None else 0.0
+            if self._progress is not None:
+                shown = min(done_s, step.expected_s)
+                self._progress.update(self._step_task, completed=shown,
+                                      done=f"{done_s:6.1f}/{step.expected_s:.0f} s")
+                self._progress.update(self._overall, completed=self._before_s + shown,
+                                      done=f"{self._before_s + shown:6.1f}/{self._total_s:.0f} s")
+                return
+            if self.quiet or self._wall() - self._last_line_wall < NON_TTY_PROGRESS_S:
+                return
+        self._line(f"  step {step.index + 1}/{self._steps_total} {step.kind}: "
+                   f"{_progress_text(done_s, step.expected_s, step.worst_s)}")
 
     def end_step(self, step) -> None:
-        self._before_s += step.expected_s
-        if self._progress is not None:
-            self._progress.update(self._step_task, completed=step.expected_s)
-            self._progress.update(self._overall, completed=self._before_s,
-                                  done=f"{self._before_s:6.1f}/{self._total_s:.0f} s")
-        elif not self.quiet:
-            self._print(f"{self._stamp()}   step {step.index + 1} {step.kind} done")
+        with self._lock:
+            self._before_s += step.expected_s
+            self._step = None
+            took = self._clock.now() - self._step_t0 if self._clock is not None else None
+            if self._progress is not None:
+                self._progress.update(self._step_task, completed=step.expected_s)
+                self._progress.update(self._overall, completed=self._before_s,
+                                      done=f"{self._before_s:6.1f}/{self._total_s:.0f} s")
+        if not self.quiet:
+            self._line(f"  step {step.index + 1}/{self._steps_total} {step.kind} ended" +
+                       (f" after {took:.1f} s" if took is not None else ""))
 
     @contextlib.contextmanager
     def live(self):
-        if self.quiet or not self.tty:
-            yield
-            return
-        self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
-                                  TextColumn("{task.fields[done]}"), TimeRemainingColumn(),
-                                  console=self.err, transient=False)
-        self._overall = self._progress.add_task("procedure", total=self._total_s, done="")
-        try:
-            with self._progress:
+        """Progress while the engine runs: rich bars on a terminal, lines otherwise; a ticker
+        thread keeps either going through steps that wait inside a driver."""
+        if self.quiet:
+            try:
                 yield
-        except OSError:
-            yield
+            finally:
+                self._ended = True
+            return
+        stop = threading.Event()
+        ticker = threading.Thread(target=self._tick, args=(stop,), name="ui-progress", daemon=True)
+        if self.tty:
+            self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
+                                      TextColumn("{task.fields[done]}"), TimeRemainingColumn(),
+                                      console=self.err, transient=False)
+            self._overall = self._progress.add_task("procedure", total=self._total_s, done="")
+        ticker.start()
+        try:
+            if self._progress is None:
+                yield
+            else:
+                try:
+                    self._progress.start()
+                except OSError:
+                    self._progress = None
+                yield
         finally:
+            self._ended = True
+            stop.set()
+            ticker.join(timeout=2.0)
+            if self._progress is not None:
+                try:
+                    self._progress.stop()
+                except OSError:
+                    pass
             self._progress = None
+
+    def _tick(self, stop: threading.Event) -> None:
+        while not stop.wait(TICK_S):
+            try:
+                self.advance(self._step)
+            except Exception:     # the console is never a reason to disturb the run
+                pass
+
+
+def _duration(t_s: float) -> str:
+    if t_s < 120:
+        return f"{t_s:.0f} s"
+    if t_s < 7200:
+        return f"{t_s / 60:.1f} min"
+    return f"{t_s / 3600:.1f} h"
+
+
+def _progress_text(done_s: float, expected_s: float, worst_s: float) -> str:
+    if done_s <= expected_s or expected_s <= 0:
+        pct = f" ({100 * done_s / expected_s:.0f} %)" if expected_s > 0 else ""
+        return f"{done_s:.0f} of {expected_s:.0f} s{pct}"
+    return f"{done_s:.0f} s, longer than the expected {expected_s:.0f} s (at most {worst_s:.0f} s)"
 
 
 def end_lines(result) -> list[tuple[str, str | None]]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import re
 from importlib import resources
+from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
@@ -396,6 +397,8 @@ def _from_loaded(loaded: yamlsrc.LoadedYaml, path: str | None) -> Station:
     yamlsrc.load_mapping(loaded, "station description")
     station = yamlsrc.validate(Station, loaded)
     _check_physical(station, loaded)
+    if station.procedures_dir and path is not None:   # relative to the station file, not the cwd
+        station.procedures_dir = str(Path(path).parent / Path(station.procedures_dir).expanduser())
     station._source_path = path
     station._source_text = loaded.text
     return station

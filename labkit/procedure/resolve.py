@@ -34,14 +34,19 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _folders(lab_dir: str | None) -> list[tuple[str, Path]]:
+    lab = [("lab folder", Path(lab_dir).expanduser())] if lab_dir else []
+    return lab + [("shipped with labkit", shipped_dir())]
+
+
 def resolve_procedure(name: str, lab_dir: str | None = None) -> ResolvedProcedure:
     name = str(name)
     p = Path(name)
     if p.is_file():
         return ResolvedProcedure(p, "path", _sha256(p))
-    folders = ([("lab folder", Path(lab_dir).expanduser())] if lab_dir else []) + \
-              [("shipped with labkit", shipped_dir())]
-    if p.parent == Path("."):                       # a bare name: look it up
+    folders = _folders(lab_dir)
+    bare = p.parent == Path(".")
+    if bare:                                        # a bare name: look it up
         for source, folder in folders:
             for cand in _candidates(name):
                 f = folder / cand
@@ -53,28 +58,43 @@ def resolve_procedure(name: str, lab_dir: str | None = None) -> ResolvedProcedur
     hint = (f"; did you mean {', '.join(close)}?" if close else
             f"; known procedures: {', '.join(known)}" if known else "")
     where = " or ".join(str(f) for _, f in folders)
-    raise ConfigError(name, None, "", f"no such procedure file, and no procedure of that name in "
-                                      f"{where}{hint} (`labkit procedures` lists them)")
+    what = (f"no such procedure file, and no procedure of that name in {where}" if bare else
+            "no such procedure file (a name without a folder is also looked up among the "
+            "lab's and the shipped procedures)")
+    raise ConfigError(name, None, "", f"{what}{hint} (`labkit procedures` lists them)")
 
 
-def list_procedures(lab_dir: str | None = None) -> list[tuple[str, str, str]]:
-    """(name, source, first line of the description) for `labkit procedures`."""
-    import yaml
+@dataclass(frozen=True)
+class ProcedureEntry:
+    name: str
+    source: str                  # "lab folder" or "shipped with labkit"
+    path: Path
+    summary: str                 # the description's first sentence, or why it cannot be read
+
+
+def list_procedures(lab_dir: str | None = None) -> list[ProcedureEntry]:
+    """Every procedure a name finds, for `labkit procedures`: a lab's procedure hides a shipped
+    one of the same name, as it does when resolving."""
+    from labkit.core.yamlsrc import load_yaml
 
     out, seen = [], set()
-    folders = ([("lab folder", Path(lab_dir).expanduser())] if lab_dir else []) + \
-              [("shipped with labkit", shipped_dir())]
-    for source, folder in folders:
+    for source, folder in _folders(lab_dir):
         if not folder.is_dir():
             continue
         for f in sorted(folder.glob("*.y*ml")):
             if f.stem in seen:
-                continue                           # a lab's procedure of the same name wins
+                continue
             seen.add(f.stem)
             try:
-                doc = yaml.safe_load(f.read_text(encoding="utf-8")) or {}
-                desc = " ".join(str(doc.get("description", "")).split())
-            except (OSError, yaml.YAMLError):
-                desc = "(unreadable)"
-            out.append((f.stem, source, desc))
+                doc = load_yaml(f).data
+                desc = " ".join(str(doc.get("description", "") if isinstance(doc, dict) else "")
+                                .split())
+            except ConfigError as e:
+                desc = f"(cannot be read: {e.message})"
+            out.append(ProcedureEntry(f.stem, source, f, _first_sentence(desc)))
     return out
+
+
+def _first_sentence(text: str) -> str:
+    head, dot, _ = text.partition(". ")
+    return head + "." if dot else text
