@@ -216,7 +216,8 @@ def _yaml_float(x: float) -> str:
 # ------------------------------------------------------------------------------ JSON Schema
 
 def _validator():
-    jsonschema = pytest.importorskip("jsonschema")
+    import jsonschema
+
     schema = sch.json_schema()
     cls = jsonschema.validators.validator_for(schema)
     cls.check_schema(schema)
