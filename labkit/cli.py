@@ -95,7 +95,10 @@ def _registry_options() -> argparse.ArgumentParser:
 
 
 def _speed(text: str) -> float:
-    value = _float(text)
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"expected a positive multiple of real time (1 = real "
                                          f"time), got {text!r}")
