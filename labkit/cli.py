@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 
 from labkit import __version__
 from labkit.core.errors import LabkitError
@@ -684,8 +685,14 @@ COMMANDS = {"run": cmd_run, "check": cmd_check, "procedures": cmd_procedures, "s
 _HARD_EXIT = False   # set when HDF5 failed mid-write: its teardown at exit can then crash
 
 
+def _plain_warning(message, category, filename, lineno, line=None) -> str:
+    # A library's warning reaches the technician as a sentence, not as `module.py:109: ...`.
+    return f"labkit: warning: {message}\n"
+
+
 def main(argv=None) -> int:
     global _HARD_EXIT
+    warnings.formatwarning = _plain_warning
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)

@@ -103,8 +103,8 @@ class RunUI:
         if not running:
             text = f"{reason}: the run will not start"
         elif self._ended:
-            text = (f"{reason}: the procedure has ended and the table's safe stop has run; "
-                    "finishing the session (--no-calibrate skips the calibration at the end)")
+            said = reason.split(": straight to the safe state")[0]
+            text = f"{said}: the procedure has ended and the table's safe stop has run; finishing"
         elif first:
             text = (f"{reason}: stopping; what was recorded is kept, then the table goes to its "
                     "safe state (Ctrl-C again: straight to the safe state)")

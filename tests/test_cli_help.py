@@ -123,3 +123,14 @@ def test_the_thesis_is_cited_once_in_the_readme_and_once_in_the_docs():
     citing = [name for name, text in docs.items() if "Einwoegerer" in text]
     assert len(citing) == 1, citing
     assert docs[citing[0]].count("Einwoegerer") == 1 and THESIS in words(docs[citing[0]])
+
+
+def test_a_library_warning_has_no_developer_format():
+    import subprocess
+    import sys
+
+    code = ("import os, warnings; from labkit.cli import main; main(['schema', '-o', os.devnull]); "
+            "warnings.warn('the sky is falling', RuntimeWarning)")
+    r = subprocess.run([sys.executable, "-W", "always", "-c", code], capture_output=True,
+                       text=True, timeout=60)
+    assert r.stderr == "labkit: warning: the sky is falling\n", r.stderr

@@ -279,11 +279,13 @@ def test_what_a_signal_is_said_to_do(first, ended, says):
     assert says in stream.getvalue() and stream.getvalue().count("safe state") <= 2
 
 
-def test_a_repeated_signal_is_not_said_twice():
+@pytest.mark.parametrize("ended", [False, True])
+def test_a_repeated_signal_is_not_said_twice(ended):
     ui, stream, _, _ = ui_off_a_terminal()
+    ui._ended = ended
     ui.signal("operator interrupt (Ctrl-C) twice: straight to the safe state", first=False,
               running=True)
-    assert stream.getvalue().count("straight to the safe state") == 1
+    assert stream.getvalue().count("straight to the safe state") == (0 if ended else 1)
 
 
 def result(**kw):
