@@ -142,6 +142,7 @@ class RunUI:
                 return
             if self.quiet or self._wall() - self._last_line_wall < NON_TTY_PROGRESS_S:
                 return
+            self._last_line_wall = self._wall()     # claimed here: the ticker and the engine race
         self._line(f"  step {step.index + 1}/{self._steps_total} {step.kind}: "
                    f"{_progress_text(done_s, step.expected_s, step.worst_s)}")
 

@@ -2,6 +2,8 @@
 they are skipped with one warning each, and a session that cannot be read fails at the end."""
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from conftest import PROCEDURES, run_labkit, session_of
@@ -72,6 +74,7 @@ def test_report_skips_what_is_not_a_session(folder):
     r = run_labkit("report", *inputs, "-o", tmp / "report", cwd=tmp)
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
     assert len(warnings_of(r.stderr, "report")) == 3
+    assert not re.search(r"\b[\w/.-]+\.py:\d+", r.stderr + r.stdout)   # no developer format
     assert r.stdout.strip().splitlines()[-1] == str(tmp / "report" / "index.html")
     summary = (tmp / "report" / "summary.csv").read_text().splitlines()
     assert len(summary) == 2 and good.stem in summary[1]

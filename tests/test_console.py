@@ -244,6 +244,26 @@ def test_progress_off_a_terminal_is_one_line_per_10_s():
     assert lines[-1].endswith("step 5/7 record: 60 of 600 s (10 %)")
 
 
+def test_the_ticker_and_the_engine_never_print_the_same_progress_twice():
+    ui, stream, wall, clock = ui_off_a_terminal()
+    st = step()
+    ui.start_step(st)
+    wall[0] = clock.t = 10.0
+    go = threading.Barrier(8)
+
+    def report():
+        go.wait()
+        for _ in range(50):
+            ui.advance(st, 10.0)
+
+    threads = [threading.Thread(target=report) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(stream.getvalue().splitlines()) == 1
+
+
 def test_a_step_that_waits_in_a_driver_still_shows_progress():
     """A move waits inside the table driver, not in the engine's loop: the live display's
     ticker reports it from the clock."""

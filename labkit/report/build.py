@@ -271,7 +271,7 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, log_path=False, soft_wrap=True)   # no file.py:NN, no wrapping
     with Progress(TextColumn("[bold]calibrating[/] {task.description}"), BarColumn(),
                   MofNCompleteColumn(), TimeElapsedColumn(), console=console,
                   disable=not opts.progress, transient=False) as bar:
