@@ -320,10 +320,14 @@ def cmd_run(a) -> int:
     # (A Python handler, not SIG_IGN: children started by the run must not inherit deafness.)
     late = {sig: signal.signal(sig, _ignore) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        res = run(RunOptions(procedure=a.procedure, station=a.station, imu=a.imu, table=a.table,
-                             mounting=a.mounting, operator=a.operator, out_dir=a.out,
-                             speed=a.speed, seed=a.seed, calibrate=not a.no_calibrate,
-                             sim_imu_faults=imu_faults, sim_table_faults=table_faults), ui)
+        try:
+            res = run(RunOptions(procedure=a.procedure, station=a.station, imu=a.imu,
+                                 table=a.table, mounting=a.mounting, operator=a.operator,
+                                 out_dir=a.out, speed=a.speed, seed=a.seed,
+                                 calibrate=not a.no_calibrate, sim_imu_faults=imu_faults,
+                                 sim_table_faults=table_faults), ui)
+        finally:
+            ui.close()
         print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
     finally:
         for sig, old in late.items():

@@ -8,6 +8,7 @@ fail, and they are dropped.
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import sys
 import threading
@@ -18,7 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.text import Text
 
 NON_TTY_PROGRESS_S = 10.0      # at most one progress line this often (wall seconds) off a terminal
-TICK_S = 0.5                   # how often the live display looks at the running step
+TICK_S = 0.5                   # how often the ticker prints queued lines and looks at the step
 
 
 def _console(stream) -> Console:
@@ -50,13 +51,50 @@ class RunUI:
         self._total_s = 1.0
         self._lock = threading.Lock()
         self._ended = False               # the engine is done: what is left is bookkeeping
+        self._live = False                # the engine is running steps
+        self._pending: collections.deque = collections.deque()   # lines from signal handlers
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
 
     # -- plumbing -----------------------------------------------------------------------------
-    def _print(self, text: str, style=None) -> None:
+    def _emit(self, text: str, style=None) -> None:
         try:
             self.err.print(Text(text, style=style))
         except (OSError, ValueError):
             pass                      # the terminal is gone (SIGHUP): the session keeps the log
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                text, style = self._pending.popleft()
+            except IndexError:
+                return
+            self._emit(text, style)
+
+    def _print(self, text: str, style=None) -> None:
+        self._drain()                 # a signal's line goes before whatever follows it
+        self._emit(text, style)
+
+    def _start_ticker(self) -> None:
+        if self._ticker is None:
+            self._ticker = threading.Thread(target=self._tick, name="ui-ticker", daemon=True)
+            self._ticker.start()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(TICK_S):
+            try:
+                self._drain()
+                if self._live:
+                    self.advance(self._step)
+            except Exception:     # the console is never a reason to disturb the run
+                pass
+
+    def close(self) -> None:
+        """Stop the ticker and print what is still pending; before the end block."""
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join(timeout=2.0)
+        self._drain()
 
     def _stamp(self) -> str:
         wall = self._wall() - self._t0_wall
@@ -76,6 +114,7 @@ class RunUI:
         plan = prep.plan
         self._steps_total = len(plan.steps)
         self._total_s = max(plan.total_duration_s, 1e-9)
+        self._start_ticker()
         proc = prep.procedure
         self._print(f"procedure {plan.name}: {proc.path} ({proc.source}, sha256 {proc.sha256[:12]}); "
                     f"{self._steps_total} steps, about {_duration(plan.total_duration_s)} of "
@@ -100,6 +139,8 @@ class RunUI:
         self._line(message, {"warning": "yellow", "error": "bold red"}.get(level))
 
     def signal(self, reason: str, first: bool, running: bool) -> None:
+        """Called from a signal handler, so it only queues the line: printing here could
+        re-enter a print the handler interrupted. The ticker or the next line prints it."""
         if not running:
             text = f"{reason}: the run will not start"
         elif self._ended:
@@ -110,7 +151,7 @@ class RunUI:
                     "safe state (Ctrl-C again: straight to the safe state)")
         else:
             text = reason if "safe state" in reason else f"{reason}: going straight to the safe state"
-        self._line(text, "yellow")
+        self._pending.append((f"{self._stamp()} {text}", "yellow"))
 
     def start_step(self, step) -> None:
         with self._lock:
@@ -161,48 +202,31 @@ class RunUI:
 
     @contextlib.contextmanager
     def live(self):
-        """Progress while the engine runs: rich bars on a terminal, lines otherwise; a ticker
-        thread keeps either going through steps that wait inside a driver."""
-        if self.quiet:
-            try:
-                yield
-            finally:
-                self._ended = True
-            return
-        stop = threading.Event()
-        ticker = threading.Thread(target=self._tick, args=(stop,), name="ui-progress", daemon=True)
-        if self.tty:
+        """While the engine runs: rich bars on a terminal, lines otherwise; the ticker keeps
+        either going through steps that wait inside a driver."""
+        self._start_ticker()
+        if self.tty and not self.quiet:
             self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
                                       TextColumn("{task.fields[done]}"), TimeRemainingColumn(),
                                       console=self.err, transient=False)
             self._overall = self._progress.add_task("procedure", total=self._total_s, done="")
-        ticker.start()
+            try:
+                self._progress.start()
+            except OSError:
+                self._progress = None
+        self._live = True
         try:
-            if self._progress is None:
-                yield
-            else:
-                try:
-                    self._progress.start()
-                except OSError:
-                    self._progress = None
-                yield
+            yield
         finally:
+            self._live = False
             self._ended = True
-            stop.set()
-            ticker.join(timeout=2.0)
-            if self._progress is not None:
+            with self._lock:
+                progress, self._progress = self._progress, None
+            if progress is not None:
                 try:
-                    self._progress.stop()
+                    progress.stop()
                 except OSError:
                     pass
-            self._progress = None
-
-    def _tick(self, stop: threading.Event) -> None:
-        while not stop.wait(TICK_S):
-            try:
-                self.advance(self._step)
-            except Exception:     # the console is never a reason to disturb the run
-                pass
 
 
 def _duration(t_s: float) -> str:

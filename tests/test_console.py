@@ -296,6 +296,7 @@ def test_what_a_signal_is_said_to_do(first, ended, says):
     ui, stream, _, _ = ui_off_a_terminal()
     ui._ended = ended
     ui.signal("operator interrupt (Ctrl-C)", first=first, running=True)
+    ui.close()
     assert says in stream.getvalue() and stream.getvalue().count("safe state") <= 2
 
 
@@ -305,7 +306,19 @@ def test_a_repeated_signal_is_not_said_twice(ended):
     ui._ended = ended
     ui.signal("operator interrupt (Ctrl-C) twice: straight to the safe state", first=False,
               running=True)
+    ui.close()
     assert stream.getvalue().count("straight to the safe state") == (0 if ended else 1)
+
+
+def test_a_signal_s_line_is_queued_and_comes_before_the_next_line():
+    """The handler may have interrupted a print: it must not print itself (a re-entered print
+    repeats the interrupted line), and its line must not come after what follows it."""
+    ui, stream, _, _ = ui_off_a_terminal()
+    ui.signal("operator interrupt (Ctrl-C)", first=True, running=True)
+    assert stream.getvalue() == ""
+    ui.log("segment 'static' (static): 12.0 s, 240 samples")
+    lines = stream.getvalue().splitlines()
+    assert "operator interrupt (Ctrl-C): stopping" in lines[0] and "segment" in lines[1]
 
 
 def result(**kw):
