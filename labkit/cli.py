@@ -352,7 +352,10 @@ def cmd_procedures(a) -> int:
     from labkit.procedure.resolve import list_procedures
 
     station = load_station(a.station)
-    entries = list_procedures(station.procedures_dir)
+    lab = station.procedures_dir
+    if lab and not os.path.isdir(os.path.expanduser(lab)):
+        _warn("procedures", f"the station's procedures_dir {lab} is not a folder")
+    entries = list_procedures(lab)
     width = max((len(e.name) for e in entries), default=0)
     for e in entries:
         print(f"{e.name:<{width}}  {e.summary}")

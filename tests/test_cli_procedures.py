@@ -130,3 +130,13 @@ def test_pip_installs_the_shipped_procedures(tmp_path):
                        env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith(f"procedure static_20hz ({target / 'labkit' / 'data' / 'procedures'}")
+
+
+def test_a_missing_lab_folder_is_said(tmp_path):
+    station = tmp_path / "lab.yaml"
+    station.write_text("procedures_dir: nowhere\n")
+    r = run_labkit("procedures", "--station", station, cwd=tmp_path, timeout=60)
+    assert r.returncode == 0
+    assert r.stderr.strip() == (f"labkit procedures: warning: the station's procedures_dir "
+                                f"{tmp_path / 'nowhere'} is not a folder")
+    assert [ln.split()[0] for ln in r.stdout.splitlines()[0::2]] == SHIPPED

@@ -90,7 +90,9 @@ def test_timing_faults_max_can_fail_a_run(tmp_path, limit, status, code):
                    "--out", tmp_path, cwd=tmp_path)
     assert r.returncode == code, r.stdout + r.stderr
     lines = r.stdout.splitlines()
-    assert lines[0].startswith(f"status: {status}")
+    assert len(lines) == 4 and lines[0].startswith(f"status: {status} (")
+    assert lines[1] == "table safe: all axes off, interlocks open (read back)"
+    assert lines[2].startswith("data quality: ") and lines[3].endswith(".h5")
     if status == "aborted":
         assert "check failed (line 22): timing faults" in lines[0] and "(limit 0)" in lines[0]
     backward, gaps, dups = map(int, QUALITY.search(lines[2]).groups())

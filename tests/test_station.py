@@ -2,7 +2,10 @@
 from __future__ import annotations
 
 import math
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:          # Python 3.10
+    import tomli as tomllib
 from importlib import resources
 from pathlib import Path
 
