@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     h = sub.add_parser("history", help="one unit's calibrations over time, from the registry",
                        parents=[reg])
-    h.add_argument("serial", type=_serial)
+    h.add_argument("serial", type=_serial, help="the unit's serial number")
     h.add_argument("-o", "--out", help="write index.html, history.csv/json and plots here")
     h.add_argument("--limit", type=_limit, action="append", default=[], metavar="NAME=LIMIT",
                    help="absolute pass limit on |value| of an estimate (accel_bias_x) or a "
@@ -264,17 +264,19 @@ def build_parser() -> argparse.ArgumentParser:
     g_sub.add_parser("init", parents=[reg], help="create the registry (or check it is current)")
     g_sub.add_parser("upgrade", parents=[reg], help="bring the registry's schema up to date")
     gl = g_sub.add_parser("list", parents=[reg], help="list current calibrations")
-    gl.add_argument("--serial", type=_serial)
-    gl.add_argument("--since", type=_date)
+    gl.add_argument("--serial", type=_serial, help="only this unit's calibrations")
+    gl.add_argument("--since", type=_date, help="only calibrations from this date on "
+                    "(2026-03-01, or an ISO time)")
     gl.add_argument("--history", action="store_true", help="superseded results too")
-    gl.add_argument("--json", action="store_true")
+    gl.add_argument("--json", action="store_true", help="a JSON list instead of a table")
     gs = g_sub.add_parser("show", parents=[reg], help="one calibration in full")
-    gs.add_argument("id", type=int)
-    gs.add_argument("--json", action="store_true")
+    gs.add_argument("id", type=int, help="the calibration's id (as `labkit registry list` shows)")
+    gs.add_argument("--json", action="store_true", help="a JSON document instead of text")
     gx = g_sub.add_parser("supersede", parents=[reg], help="replace one result by another")
-    gx.add_argument("id", type=int)
-    gx.add_argument("--by", type=int, required=True, metavar="ID")
-    gx.add_argument("--reason", required=True)
+    gx.add_argument("id", type=int, help="the calibration that is replaced")
+    gx.add_argument("--by", type=int, required=True, metavar="ID",
+                    help="the calibration that replaces it")
+    gx.add_argument("--reason", required=True, help="why, in words (kept in the registry)")
     gx.add_argument("--operator", help="who decided it (default: login name)")
 
     st = sub.add_parser("station", help="station file tools")
