@@ -43,13 +43,13 @@ def warnings_of(stderr: str, command: str) -> list[str]:
 def test_calibrate_skips_what_is_not_a_session_and_fails_at_the_end(folder):
     tmp, out, good = folder
     r = run_labkit("calibrate", *entries(out), "--json", cwd=tmp)
-    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr   # 2: a bad input, not a bug
     assert warnings_of(r.stderr, "calibrate") == [
         "labkit calibrate: warning: sessions/empty: folder holds no session files; skipped",
         "labkit calibrate: warning: sessions/fake.h5: not a session file; skipped",
         "labkit calibrate: warning: sessions/notes.txt: not a session file; skipped"]
     assert "labkit calibrate: error: sessions/cut.h5: truncated" in r.stderr
-    assert r.stderr.strip().splitlines()[-1] == "labkit calibrate: 1 session failed"
+    assert r.stderr.strip().splitlines()[-1] == "labkit calibrate: 1 of 2 sessions failed"
     assert r.stdout.count('"session"') == 1 and str(good.name) in r.stdout   # the good one went on
 
 
