@@ -461,11 +461,14 @@ def _warn(command: str, message: str) -> None:
 def session_inputs(command: str, paths) -> list[str]:
     """The session files among `paths` (a shell glob such as sessions/*): a folder stands for
     the .h5 files in it, anything else that is not a session file is skipped with a warning.
-    None at all is an error."""
+    None at all is an error. One file named alone is passed on as it is: what is wrong with it
+    is then said by the tool that opens it, in one line."""
     from pathlib import Path
 
     from labkit.session.store import is_session_file
 
+    if len(paths) == 1 and not Path(paths[0]).is_dir():
+        return [str(paths[0])]
     out: list[str] = []
     for p in paths:
         path = Path(p)
@@ -541,9 +544,8 @@ def cmd_calibrate(a) -> int:
 
     outcomes = fleet.run(calibrate_job, jobs, options, on_outcome=show, name="calibrate")
     failed = sum(1 for o in outcomes if not o.ok)
-    if failed:
-        print(f"labkit calibrate: {failed} of {len(jobs)} session{'s' if len(jobs) > 1 else ''} "
-              "failed", file=sys.stderr)
+    if failed and len(jobs) > 1:          # one session's own error line says it all
+        print(f"labkit calibrate: {failed} of {len(jobs)} sessions failed", file=sys.stderr)
     return _failure_status(outcomes)
 
 

@@ -78,3 +78,11 @@ def test_report_skips_what_is_not_a_session(folder):
     assert r.stdout.strip().splitlines()[-1] == str(tmp / "report" / "index.html")
     summary = (tmp / "report" / "summary.csv").read_text().splitlines()
     assert len(summary) == 2 and good.stem in summary[1]
+
+
+def test_one_file_named_alone_is_not_skipped_but_explained(folder):
+    tmp, out, _ = folder
+    r = run_labkit("calibrate", out / "notes.txt", cwd=tmp)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1, r.stderr
+    assert err[0].startswith(f"labkit calibrate: error: {out / 'notes.txt'}: ")
