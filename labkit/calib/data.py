@@ -35,6 +35,10 @@ class CalibInput:
     site: Site = LABSIM
     nominal_rate_hz: float = 133.0
     meta: dict = field(default_factory=dict)
+    # An averaged record (labkit.calib.reduce): hold[k] = sample k is its interval's mean input,
+    # held over the step into it; r_weight[k] = full-rate updates its one update stands for.
+    hold: np.ndarray | None = None
+    r_weight: np.ndarray | None = None
 
 
 def calib_input(session, labels: list[str] | None = None, site: Site | None = None) -> CalibInput:
@@ -46,19 +50,10 @@ def calib_input(session, labels: list[str] | None = None, site: Site | None = No
     the yaw rate of the outer axis (a turning middle or inner axis has no calibration model).
     """
     path = session.path
-    segs = list(session.segments)
-    if labels is None:
-        segs = [s for s in segs if s.kind in ("static", "rate")]
-    else:
-        missing = sorted(set(labels) - {s.label for s in segs})
-        if missing:
-            raise SessionError(f"{path}: no segment labelled {missing}; segments are "
-                               f"{[s.label for s in segs]}")
-        segs = [s for s in segs if s.label in labels]
     imu = session.imu
     t = imu.t_s
     t_last = float(t[-1]) if len(t) else np.nan
-    segments = [_segment(path, s, t_last) for s in sorted(segs, key=lambda s: s.t_start_s)]
+    segments = calib_segments(session, t_last, labels)
     # The filter starts where the reference starts: samples before the first segment (the
     # warm-up) would only let the navigation drift with nothing to hold it. A polled unit
     # asked twice within one internal sample answers the same sample twice; keep it once.
@@ -71,9 +66,29 @@ def calib_input(session, labels: list[str] | None = None, site: Site | None = No
     return CalibInput(
         t_s=t[keep], rate_dps=imu.rate_dps[keep], accel_mps2=imu.accel_mps2[keep],
         segments=segments, site=site, nominal_rate_hz=float(session.meta["nominal_rate_hz"]),
-        meta={**session.meta, "session_path": str(path), "status": session.status,
-              "site_source": source, "samples_recorded": int(len(t)),
-              "samples_dropped_duplicate": int(np.count_nonzero(~(t > prev_max)))})
+        meta=input_meta(session, source, len(t), int(np.count_nonzero(~(t > prev_max)))))
+
+
+def calib_segments(session, t_last: float, labels: list[str] | None = None) -> list[Segment]:
+    """The session's calibration segments in time order: the given labels, else every segment
+    of kind 'static' or 'rate'; one left open by a crash ends at t_last."""
+    path = session.path
+    segs = list(session.segments)
+    if labels is None:
+        segs = [s for s in segs if s.kind in ("static", "rate")]
+    else:
+        missing = sorted(set(labels) - {s.label for s in segs})
+        if missing:
+            raise SessionError(f"{path}: no segment labelled {missing}; segments are "
+                               f"{[s.label for s in segs]}")
+        segs = [s for s in segs if s.label in labels]
+    return [_segment(path, s, t_last) for s in sorted(segs, key=lambda s: s.t_start_s)]
+
+
+def input_meta(session, site_source: str, recorded: int, dropped_duplicate: int) -> dict:
+    return {**session.meta, "session_path": str(session.path), "status": session.status,
+            "site_source": site_source, "samples_recorded": int(recorded),
+            "samples_dropped_duplicate": int(dropped_duplicate)}
 
 
 def _segment(path, s, t_last: float) -> Segment:

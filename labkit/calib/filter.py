@@ -51,6 +51,8 @@ class FilterConfig:
       accel_bias_sigma0_mps2 / gyro_drift_sigma0_dps (default: the data sheet) replace the bias
       block of P0; None keeps appendix A's.
     initial_accel_bias_mps2 / initial_gyro_drift_dps: the 15-state initial estimate.
+    static_average_s: reduce static segments to averaged increments over this interval
+      (labkit.calib.reduce; docs/scale.md, "Long records"); None filters every sample.
     """
 
     n_states: int = 15
@@ -73,6 +75,9 @@ class FilterConfig:
     # pass None to use it (p0_diag).
     accel_bias_sigma0_mps2: float | None = 0.06
     gyro_drift_sigma0_dps: float | None = 0.5
+    # Static segments averaged over intervals of this many seconds before filtering
+    # (labkit.calib.reduce; None: every sample). For day-long static records.
+    static_average_s: float | None = None
     max_history_rows: int = 2000
     convergence_sigmas: float = 3.0
     convergence_fraction: float = 0.05
@@ -136,6 +141,10 @@ class FilterConfig:
             v = getattr(self, name)
             if v is not None and not v > 0:
                 bad(name, "must be > 0 or None")
+        if self.static_average_s is not None and not (
+                isinstance(self.static_average_s, numbers.Real) and 0 < self.static_average_s
+                <= 60 and math.isfinite(self.static_average_s)):
+            bad("static_average_s", f"must be in (0, 60] s or None, got {self.static_average_s!r}")
         if self.max_history_rows < 2:
             bad("max_history_rows", "must be >= 2")
         if self.engine not in ("numba", "numpy"):
@@ -228,6 +237,9 @@ def filter_problem(data: CalibInput, config: FilterConfig) -> dict:
     P0 (n x n), r_diag (9,), n, kappa, q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every.
     """
     config.validate()
+    if config.static_average_s is not None and data.hold is None and data.segments:
+        from labkit.calib.reduce import reduce_input
+        data = reduce_input(data, config.static_average_s, config.measurement_rate_hz)
     t, gyro, accel = _arrays(data)
     if not data.segments:
         raise CalibInputError("no segments: the filter needs the reference motion of at least"
@@ -236,9 +248,18 @@ def filter_problem(data: CalibInput, config: FilterConfig) -> dict:
     if not covered.any():
         raise CalibInputError("no sample lies inside any segment")
     q_a, q_g, q_ba, q_bg = config.noise_psds()
+    if data.hold is not None:          # averaged: the reducer applied the measurement schedule
+        held = {"hold": np.ascontiguousarray(data.hold, dtype=np.bool_),
+                "r_weight": np.ascontiguousarray(data.r_weight, dtype=float),
+                "represented": int(data.meta.get("reduction", {}).get("samples_represented",
+                                                                        t.size))}
+        do_update = covered & (held["r_weight"] > 0)
+        held["r_weight"] = np.maximum(held["r_weight"], 1.0)
+    else:
+        held = {}
+        do_update = measurement_schedule(t, covered, config.measurement_rate_hz)
     return {"t": t, "gyro": gyro, "accel": accel, "z": np.ascontiguousarray(ref),
-            "do_update": measurement_schedule(t, covered, config.measurement_rate_hz),
-            "covered": covered,
+            "do_update": do_update, "covered": covered, **held,
             "x0": initial_state(data, ref, covered, *config.bias_start()),
             "P0": config.p0_matrix(), "r_diag": np.array(config.r_diag, float),
             "n": config.n_states, "kappa": float(config.kappa),
@@ -252,12 +273,17 @@ _KERNEL_ARGS = ("t", "gyro", "accel", "z", "do_update", "x0", "P0", "r_diag", "n
 
 def _run(data: CalibInput, config: FilterConfig):
     pb = filter_problem(data, config)
-    runner = kernels.run_filter if config.engine == "numba" else spkf.run_reference
-    out = runner(*(pb[k] for k in _KERNEL_ARGS))
+    args = [pb[k] for k in _KERNEL_ARGS]
+    if "hold" in pb:
+        runner = kernels.run_filter_held if config.engine == "numba" else spkf.run_reference
+        out = runner(*args, pb["hold"], pb["r_weight"])
+    else:
+        runner = kernels.run_filter if config.engine == "numba" else spkf.run_reference
+        out = runner(*args)
     status, idx = int(out[0]), int(out[1])
     if status != kernels.OK:
         raise spkf.FilterError(_FAILURES[status], idx, float(pb["t"][idx]))
-    return pb["t"], pb["z"], pb["covered"], pb["every"], out
+    return pb["t"], pb["z"], pb["covered"], pb["every"], out, pb.get("represented", pb["t"].size)
 
 
 def _prior_notes(config: FilterConfig, x, limit=4.0):
@@ -280,7 +306,7 @@ def _prior_notes(config: FilterConfig, x, limit=4.0):
 
 def calibrate(data: CalibInput, config: FilterConfig = FilterConfig()) -> CalibResult:
     """Run the sigma-point filter over the whole record and collect the result."""
-    t, ref, covered, every, out = _run(data, config)
+    t, ref, covered, every, out, n_represented = _run(data, config)
     _, _, x, P, hist_t, hist_x, hist_sd, innov_sum, innov_sq, n_upd, nis_sum = out
     n = config.n_states
     lat0, h0 = ref[0, 0], ref[0, 2]
@@ -330,7 +356,7 @@ def calibrate(data: CalibInput, config: FilterConfig = FilterConfig()) -> CalibR
         gyro_drift_dps=np.rad2deg(x[12:15]), gyro_drift_sigma_dps=np.rad2deg(sd_final[12:15]),
         convergence_time_s=conv, residuals=residuals, history=history,
         final_nav_error=final_err, final_nav_sigma=final_sd, config=config.to_dict(),
-        n_samples=int(t.size), duration_s=float(t[-1] - t[0]),
+        n_samples=int(n_represented), duration_s=float(t[-1] - t[0]),
         nominal_rate_hz=float(data.nominal_rate_hz), n_states=n, n_updates=int(n_upd),
         nis_mean=float(nis_sum / n_upd) if n_upd else None,
         final_state=x.copy(), final_covariance=P.copy(), notes=notes)
@@ -395,7 +421,7 @@ def compare_integration(data: CalibInput, calibrated: CalibResult,
                                           ("9-state filter, calibrated biases", ba, bg)), start=3):
         d.update(n_states=9, fixed_accel_bias_mps2=list(a), fixed_gyro_drift_dps=list(g))
         cfg = FilterConfig.from_dict(d)
-        t, ref, covered, _, out = _run(data, cfg)
+        t, ref, covered, _, out, _ = _run(data, cfg)
         x = out[2]
         if not covered[-1]:
             raise CalibInputError("the last sample has no reference to compare against")

@@ -17,10 +17,25 @@ from labkit.core.errors import LabkitError, SessionError
 from labkit.core.jsonconv import to_jsonable
 
 NAME_PREFIX = "spkf"
+# A session with more IMU samples than this is a long record (4.4 h at 133 Hz, some 170 MB as
+# arrays): it is streamed from the file, and its static segments are reduced to averaged
+# increments over STATIC_AVERAGE_S (labkit.calib.reduce) unless the configuration says otherwise.
+LONG_RECORD_SAMPLES = 1 << 21
+STATIC_AVERAGE_S = 0.25
 
 
-def session_input(session) -> CalibInput:
-    data = calib_input(session)
+def is_long(session) -> bool:
+    return len(session.imu) > LONG_RECORD_SAMPLES
+
+
+def session_input(session, config: FilterConfig | None = None) -> CalibInput:
+    from labkit.session.store import LazyImu
+
+    if isinstance(session.imu, LazyImu):
+        from labkit.calib.stream import streamed_input
+        data = streamed_input(session, config or config_for_session(session))
+    else:
+        data = calib_input(session)
     if not data.segments:
         raise SessionError(f"{session.path}: no record segment to calibrate (status {session.status})")
     if len(data.t_s) < 10:
@@ -37,12 +52,19 @@ def config_for_session(session, base: FilterConfig | None = None) -> FilterConfi
     white-noise density the filter must assume grows by sqrt(native rate / poll rate). (This is
     why 20 Hz polled data calibrates worse than the 133 Hz stream.)"""
     base = base or FilterConfig()
+    if base.static_average_s is None and is_long(session) and _all_static(session):
+        base = replace(base, static_average_s=STATIC_AVERAGE_S)
     native_hz = session.native_rate_hz
     rate_hz = float(session.meta.get("nominal_rate_hz") or native_hz)
     if session.stream_mode != "polled" or rate_hz >= native_hz:
         return base
     k = math.sqrt(native_hz / rate_hz)
     return replace(base, arw_dps_rthz=base.arw_dps_rthz * k, vrw_mps_rthz=base.vrw_mps_rthz * k)
+
+
+def _all_static(session) -> bool:
+    segs = [g for g in session.segments if g.kind in ("static", "rate")]
+    return bool(segs) and all(not any(g.rate_dps) for g in segs)
 
 
 def _stored_name(res: CalibResult) -> str:
@@ -84,7 +106,7 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
         found = stored_result(session, config.n_states)
         if found is not None and _same_config(found.config, config.to_dict()):
             return found
-    data = session_input(session)
+    data = session_input(session, config)
     if progress:
         progress(f"calibrating {session.path.name}: {len(data.t_s)} samples, "
                  f"{len(data.segments)} segment(s)")
@@ -98,14 +120,21 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
 
 def calibrate_session(path, store: bool = False, config: FilterConfig | None = None,
                       progress=None, reuse: bool = True) -> CalibResult:
-    """Open a session once, calibrate it, optionally append the result to it."""
-    from labkit.session.store import SessionStore
-
-    session = SessionStore.open(path)
+    """Open a session once, calibrate it, optionally append the result to it. A long record
+    is streamed from the file instead of being read whole."""
+    session = open_for_calibration(path)
     res = calibrate_loaded(session, config, progress, reuse)
     if store and not _is_stored(session, res):
         store_result(path, res)
     return res
+
+
+def open_for_calibration(path):
+    """The Session, its IMU samples in memory; a long record's left in the file (LazyImu)."""
+    from labkit.session.store import SessionStore
+
+    session = SessionStore.open(path, lazy_imu=True)
+    return session if is_long(session) else SessionStore.open(path)
 
 
 def calibrate_file(path) -> CalibResult:

@@ -45,6 +45,7 @@ _COUNTED_ENDS = (b"\r\n", b"\x00", b"\r", b"\n")
 _GPIB_ENDS = (b"\x00\r\n", b"\x00\n", b"\r\n", b"\n", b"\x00")
 _NO_LIMIT = 1e37
 _log = logging.getLogger(__name__)
+SENT_KEEP = 1000          # lines of `Acutrol.sent` kept (a day-long run sends about a million)
 
 
 class _NoReply(TableError):
@@ -90,7 +91,7 @@ class Acl3000:
         self.visa_library = visa_library
         self.position_tol_deg, self.rate_tol_dps = position_tol_deg, rate_tol_dps
         self.use_status_bits = use_status_bits
-        self.sent: list[str] = []
+        self.sent: list[str] = []       # the latest lines sent, oldest first (SENT_KEEP at most)
         # Only a preference now: the reader takes whichever byte order gives a plausible header.
         self.tcp_length_byteorder = tcp_length_byteorder
         self._rm, self._inst, self._stale = resource_manager, None, False
@@ -135,6 +136,8 @@ class Acl3000:
         if self._inst is None:
             raise TableError(f"{self.resource}: link is not open")
         self.sent.append(line)
+        if len(self.sent) > 2 * SENT_KEEP:   # telemetry sends ~10 lines a second: keep the latest
+            del self.sent[:-SENT_KEEP]
         try:
             self._inst.write_raw((line + "\n").encode("ascii"))
         except Exception as e:

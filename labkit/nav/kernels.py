@@ -424,7 +424,25 @@ def run_filter(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
     Posterior rows are stored every `every` samples and at the last one.
     Returns (status, index, x, P, hist_t, hist_x, hist_sd, innov_sum, innov_sq, n_upd, nis_sum).
     """
+    return run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa, q_accel,
+                           q_gyro, q_accel_bias, q_gyro_bias, circ, every,
+                           np.zeros(1, np.bool_), np.ones(1))
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
+                    q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every, hold, r_weight):
+    """run_filter with two per-sample arrays (length N, or 1 for the same value everywhere):
+
+    hold[k]: the step into sample k holds sample k's inputs over the whole step (sample k is the
+      mean over its interval: an averaged record) instead of interpolating from sample k-1.
+    r_weight[k]: sample k's update stands for r_weight[k] updates of the same measurement with
+      R = r_diag, made as one update with R = r_diag / r_weight[k].
+    """
     N = t.shape[0]
+    one_hold = hold.shape[0] == 1
+    one_weight = r_weight.shape[0] == 1
+    r_k = np.zeros(9)
     x = x0.copy()
     P = np.zeros((16, 16))      # padded to whole 4-wide blocks; zeros beyond n
     for i in range(n):
@@ -465,7 +483,8 @@ def run_filter(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
         if k > 0:
             dt = t[k] - t[k - 1]
             process_noise(x, dt, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, Q)
-            if not predict(x, P, n, kappa, gyro[k - 1], accel[k - 1], gyro[k], accel[k], dt,
+            j = k if (hold[0] if one_hold else hold[k]) else k - 1
+            if not predict(x, P, n, kappa, gyro[j], accel[j], gyro[k], accel[k], dt,
                            Q, cmask, L, A, WS, dev, devw, wts, P16, mu16):
                 return (FAIL_PREDICT_CHOL, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
                         innov_sum, innov_sq, n_upd, nis_sum)
@@ -473,7 +492,10 @@ def run_filter(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
                 return (FAIL_NONFINITE, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
                         innov_sum, innov_sq, n_upd, nis_sum)
         if do_update[k]:
-            ok, nis = update(x, P, n, z[k], r_diag, cmask, y, S, Ls, T, KT, Kf, P9, Pn)
+            w = r_weight[0] if one_weight else r_weight[k]
+            for i in range(9):
+                r_k[i] = r_diag[i] / w
+            ok, nis = update(x, P, n, z[k], r_k, cmask, y, S, Ls, T, KT, Kf, P9, Pn)
             if not ok:
                 return (FAIL_UPDATE_CHOL, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
                         innov_sum, innov_sq, n_upd, nis_sum)

@@ -95,8 +95,12 @@ def propagate(chi_full, g0, a0, g1, a1, dt):
 
 
 def run_reference(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
-                  q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every):
-    """numpy twin of kernels.run_filter (same arguments, same returned tuple); slow."""
+                  q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every, hold=None,
+                  r_weight=None):
+    """numpy twin of kernels.run_filter (same arguments, same returned tuple; with hold and
+    r_weight, of kernels.run_filter_held); slow."""
+    hold = np.zeros(1, bool) if hold is None else np.asarray(hold, bool)
+    r_weight = np.ones(1) if r_weight is None else np.asarray(r_weight, float)
     wm, wc = weights(n, kappa)
     x = x0.astype(float).copy()
     P = P0.astype(float).copy()
@@ -116,12 +120,14 @@ def run_reference(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
             chi = sigma_points(x[:n], P, kappa, k)
             full = np.tile(x, (chi.shape[0], 1))
             full[:, :n] = chi
-            prop = propagate(full, gyro[k - 1], accel[k - 1], gyro[k], accel[k], dt)
+            j = k if hold[k if hold.size > 1 else 0] else k - 1
+            prop = propagate(full, gyro[j], accel[j], gyro[k], accel[k], dt)
             xn, P = unscented_transform(prop[:, :n], wm, wc, circ[:n], Qbuf[:n, :n], ref=x[:n])
             x = x.copy()
             x[:n] = xn
         if do_update[k]:
-            xn, P, y, nis = linear_update(x[:n], P, z[k], r_diag, circ[:n], k)
+            w = r_weight[k if r_weight.size > 1 else 0]
+            xn, P, y, nis = linear_update(x[:n], P, z[k], r_diag / w, circ[:n], k)
             x = x.copy()
             x[:n] = xn
             n_upd += 1

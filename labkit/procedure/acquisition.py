@@ -13,7 +13,7 @@ import math
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from labkit.instruments.protocols import ImuChunk
 QUEUE_CHUNKS = 4096          # ~30 s of 133 Hz stream in typical reads; a full queue blocks the reader
 COUNTER_WRAP = 1 << 16
 CLOCK_BIN_S = 0.5            # one (counter, receive time) pair kept per bin: the earliest-arriving
+CLOCK_PAIRS_MAX = 1 << 16    # 9 h of 0.5 s bins (1 MB); then bins merge to 1 s, 2 s, ...
 
 
 class SampleMark:
@@ -54,37 +55,78 @@ class TimingQuality:
                 "faults": self.faults}
 
 
-@dataclass
 class ClockPairs:
     """(extended counter, receive time) of the last sample of each read, one pair per bin: the
-    read whose receive time lies closest to the emission (least latency) wins its bin."""
+    read whose receive time lies closest to the emission (least latency) wins its bin.
 
-    counter: list = field(default_factory=list)
-    t_rx_s: list = field(default_factory=list)
-    tick_s: float | None = None            # coarse tick, known after a few seconds
-    _bin: int | None = None
+    Memory is fixed: when `capacity` pairs are held, neighbouring bins merge (the lower-latency
+    pair of each two is kept) and the bin doubles, so a day holds as many pairs as an hour."""
+
+    def __init__(self, capacity: int = CLOCK_PAIRS_MAX, bin_s: float = CLOCK_BIN_S):
+        self._c = np.zeros(capacity, np.int64)
+        self._t = np.zeros(capacity)
+        self.n = 0
+        self.bin_s = bin_s
+        self.tick_s: float | None = None       # coarse tick, known after a few seconds
+        self._bin: int | None = None
+        self._head = 0                          # pairs taken before the tick was known
+
+    @property
+    def counter(self) -> np.ndarray:
+        return self._c[:self.n]
+
+    @property
+    def t_rx_s(self) -> np.ndarray:
+        return self._t[:self.n]
+
+    def _push(self, c: int, t_rx_s: float) -> None:
+        if self.n == len(self._c):
+            self._merge()
+        self._c[self.n], self._t[self.n] = c, t_rx_s
+        self.n += 1
+
+    def _merge(self) -> None:
+        """Halve the pairs: bins twice as wide, the least-latency pair of each two kept."""
+        h, n = self._head, self.n
+        if n - h < 2:                                       # a tiny capacity: merge the head too
+            h = self._head = 0
+        k = (n - h) // 2
+        c, t = self._c[h:h + 2 * k].reshape(k, 2), self._t[h:h + 2 * k].reshape(k, 2)
+        lat = t - (self.tick_s or 0.0) * c                  # receive time less emission, + const
+        pick = np.argmin(lat, axis=1)
+        rows = np.arange(k)
+        keep_c, keep_t = c[rows, pick].copy(), t[rows, pick].copy()
+        tail = slice(h + 2 * k, n)                          # an odd last pair stays as it is
+        m = n - (h + 2 * k)
+        self._c[h:h + k], self._t[h:h + k] = keep_c, keep_t
+        self._c[h + k:h + k + m], self._t[h + k:h + k + m] = self._c[tail].copy(), self._t[tail].copy()
+        self.n = h + k + m
+        self.bin_s *= 2.0
+        self._bin = None if self._bin is None else int(self._t[self.n - 1] // self.bin_s)
 
     def add(self, c: int, t_rx_s: float) -> None:
         if self.tick_s is None:
-            self.counter.append(c)
-            self.t_rx_s.append(t_rx_s)
-            if len(self.counter) >= 8 and t_rx_s - self.t_rx_s[0] >= 2.0 and c > self.counter[0]:
-                self.tick_s = (t_rx_s - self.t_rx_s[0]) / (c - self.counter[0])
+            self._push(c, t_rx_s)
+            self._head = self.n
+            c0, t0 = int(self._c[0]), float(self._t[0])
+            if self.n >= 8 and t_rx_s - t0 >= 2.0 and c > c0:
+                self.tick_s = (t_rx_s - t0) / (c - c0)
             return
-        b = int(t_rx_s // CLOCK_BIN_S)
+        b = int(t_rx_s // self.bin_s)
         if b != self._bin:
             self._bin = b
-            self.counter.append(c)
-            self.t_rx_s.append(t_rx_s)
-        elif t_rx_s - self.tick_s * c < self.t_rx_s[-1] - self.tick_s * self.counter[-1]:
-            self.counter[-1], self.t_rx_s[-1] = c, t_rx_s
+            self._push(c, t_rx_s)
+        else:
+            i = self.n - 1
+            if t_rx_s - self.tick_s * c < self._t[i] - self.tick_s * self._c[i]:
+                self._c[i], self._t[i] = c, t_rx_s
 
     def fit(self) -> dict | None:
-        c, t = np.asarray(self.counter, float), np.asarray(self.t_rx_s, float)
+        c, t = self.counter.astype(float), self.t_rx_s.copy()
         if len(c) < 2 or np.ptp(c) == 0:
             return None
         model = fit_clock_model(c, t).to_dict()
-        model["basis"] = "host receive time, earliest read per 0.5 s"
+        model["basis"] = f"host receive time, earliest read per {self.bin_s:g} s"
         t_model = model["offset_s"] + model["tick_s"] * c
         dev = float(np.median(np.abs(t_model - t)))
         # Sample times from the unit's own counter are exact in spacing; receive times carry

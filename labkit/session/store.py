@@ -67,6 +67,83 @@ class ImuRecord:
 
 
 @dataclass(frozen=True)
+class ImuBlock:
+    """Rows [start, start + len) of a session's IMU samples; columns not asked for are None."""
+
+    start: int
+    t_s: np.ndarray
+    rate_dps: np.ndarray | None = None
+    accel_mps2: np.ndarray | None = None
+    temp_c: np.ndarray | None = None
+    t_host_s: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+IMU_BLOCK_SAMPLES = 1 << 19       # 64 s of 133 Hz per MB of float64 column; ~30 MB per block
+
+
+@dataclass(frozen=True)
+class LazyImu:
+    """A session's IMU samples left in the file, for records too long to hold (a day at 133 Hz
+    is 11.5 M samples, some 900 MB as arrays): `blocks()` streams them, `column()` reads one
+    column (or one axis of it). The row count is fixed when the session is opened. Reading an
+    attribute of ImuRecord (t_s, rate_dps, ...) reads that whole column each time."""
+
+    path: pathlib.Path
+    n: int
+    time_basis: str
+    major: str
+    clock_model: dict
+
+    def __len__(self) -> int:
+        return self.n
+
+    def _t_s(self, f, a: int, b: int) -> np.ndarray:
+        if self.major == "1":
+            return f["imu/t_s"][a:b]
+        if self.time_basis == "counter clock model":
+            c = f["imu/counter_ext"][a:b].astype(float)
+            return self.clock_model["offset_s"] + self.clock_model["tick_s"] * c
+        return f["imu/t_host_s"][a:b]
+
+    def blocks(self, block_samples: int = IMU_BLOCK_SAMPLES,
+               columns=("rate_dps", "accel_mps2"), start: int = 0, stop: int | None = None):
+        """ImuBlocks of at most block_samples rows, in order, with t_s and the named columns."""
+        stop = self.n if stop is None else min(stop, self.n)
+        r = _Reader(self.path, None)
+        try:
+            f = r.f
+            for a in range(start, stop, block_samples):
+                b = min(a + block_samples, stop)
+                cols = {c: r.get(lambda c=c: f[f"imu/{c}"][a:b], what=f"imu/{c}") for c in columns}
+                yield ImuBlock(a, r.get(lambda: self._t_s(f, a, b), what="imu sample times"), **cols)
+        finally:
+            r.close()
+
+    def column(self, name: str, axis: int | None = None) -> np.ndarray:
+        """One whole column ('t_s' included), or one axis of a (N, 3) column, as float64."""
+        r = _Reader(self.path, None)
+        try:
+            if name == "t_s":
+                return r.get(lambda: self._t_s(r.f, 0, self.n), what="imu sample times")
+            ds = r.f[f"imu/{name}"]
+            sel = (slice(0, self.n),) if axis is None else (slice(0, self.n), axis)
+            return r.get(lambda: ds[sel], what=f"imu/{name}")
+        finally:
+            r.close()
+
+    t_s = property(lambda self: self.column("t_s"))
+    t_host_s = property(lambda self: self.column("t_host_s"))
+    counter = property(lambda self: self.column("counter"))
+    counter_ext = property(lambda self: None if self.major == "1" else self.column("counter_ext"))
+    rate_dps = property(lambda self: self.column("rate_dps"))
+    accel_mps2 = property(lambda self: self.column("accel_mps2"))
+    temp_c = property(lambda self: self.column("temp_c"))
+
+
+@dataclass(frozen=True)
 class Telemetry:
     t_s: np.ndarray
     position_deg: np.ndarray      # (N, 3) outer, middle, inner
@@ -119,7 +196,7 @@ class Session:
     station: object               # labkit.core.station.Station, or None (imported / unreadable)
     site: Site
     site_source: str
-    imu: ImuRecord
+    imu: ImuRecord                # LazyImu when opened with lazy_imu=True
     telemetry: Telemetry
     segments: tuple
     events: tuple
@@ -250,6 +327,20 @@ def _validate(r: _Reader) -> str:
     return major
 
 
+def _lazy_imu(r: _Reader, major: str, clock_model: dict) -> LazyImu:
+    names = ["t_s", "t_host_s", "rate_dps", "accel_mps2", "temp_c", "counter"] if major == "1" \
+        else [c.name for c in L.IMU.columns]
+    ds = [r.f[f"imu/{c}"] for c in names]
+    if r.flags_set:
+        for d in ds:
+            r.get(d.refresh, what=d.name)
+    n = min(d.shape[0] for d in ds)
+    applied = bool(clock_model.get("applied_to_t_s")) and n > 0
+    basis = "counter clock model" if applied else "host receive time"
+    model = {"offset_s": clock_model["offset_s"], "tick_s": clock_model["tick_s"]} if applied else {}
+    return LazyImu(r.path, int(n), basis, major, model)
+
+
 def _imu(r: _Reader, major: str, clock_model: dict) -> ImuRecord:
     if major == "1":
         c = r.get(lambda: {k: r.f[f"imu/{k}"][()] for k in
@@ -360,7 +451,9 @@ class SessionStore:
     """Opening sessions and the one write after a run (results)."""
 
     @staticmethod
-    def open(path, *, stale_after_s: float | None = None, results: bool = True) -> Session:
+    def open(path, *, stale_after_s: float | None = None, results: bool = True,
+             lazy_imu: bool = False) -> Session:
+        """lazy_imu=True leaves the IMU samples in the file (Session.imu is a LazyImu)."""
         path = pathlib.Path(path)
         r = _Reader(path, stale_after_s)
         try:
@@ -393,7 +486,7 @@ class SessionStore:
                 reason=why or end.get("reason", ""), traceback=end.get("traceback"), end=end,
                 identity=identity, procedure_text=_text(r.f[L.PROCEDURE_TEXT][()]),
                 station_yaml=station_yaml, station=station, site=site, site_source=site_source,
-                imu=_imu(r, major, clock_model),
+                imu=(_lazy_imu if lazy_imu else _imu)(r, major, clock_model),
                 telemetry=Telemetry(tel["t_s"], tel["position_deg"], tel["rate_dps"]),
                 segments=segments, events=events,
                 quality={k: int(v) for k, v in zip(L.QUALITY_FIELDS, q)},
@@ -410,6 +503,13 @@ class SessionStore:
             raise SessionError(f"{path}: corrupt session: {e}") from e
         finally:
             r.close()
+
+    @staticmethod
+    def iter_imu(path, block_samples: int = IMU_BLOCK_SAMPLES,
+                 columns=("rate_dps", "accel_mps2")):
+        """The IMU samples in ImuBlocks, sample times as Session.imu has them."""
+        yield from SessionStore.open(path, lazy_imu=True, results=False).imu.blocks(
+            block_samples, columns)
 
     @staticmethod
     def iter_raw(path, block_bytes: int = 1 << 20):

@@ -29,6 +29,10 @@ from labkit.session import layout as L
 
 _NAME_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 _MAX_SUFFIX = 99
+# Chunk cache per dataset while recording. An appending writer touches only each column's last
+# chunk (24 KiB at most: imu/rate_dps); HDF5's default (8 MiB per dataset) would keep every
+# chunk written until it holds 8 MiB of each column, some 100 MB over a long record.
+WRITE_CHUNK_CACHE_BYTES = 64 * 1024
 
 
 def fixed_str(v):
@@ -209,7 +213,7 @@ class SessionWriter:
         path = _claim(out, lambda n: session_filename(start_utc, procedure_name, imu_serial,
                                                       mounting_id, n), on_exists == "suffix")
         try:
-            f = h5py.File(path, "w", libver="latest")
+            f = h5py.File(path, "w", libver="latest", rdcc_nbytes=WRITE_CHUNK_CACHE_BYTES)
             try:
                 _create_objects(f, procedure_text, station_yaml)
                 if gps:
