@@ -351,6 +351,10 @@ def calibrate(data: CalibInput, config: FilterConfig = FilterConfig()) -> CalibR
     final_sd = {k: float(v) for k, v in zip(NAV_KEYS, nav_sd[-1])}
     sd_final = np.sqrt(np.clip(np.diag(P), 0.0, None))
     notes = _prior_notes(config, x) if n == 15 else []
+    if config.static_average_s is not None:
+        notes.append(f"static segments averaged over {config.static_average_s:g} s intervals "
+                     f"before filtering ({n_represented} samples in {t.size} filter steps); "
+                     "the innovation statistics are those of the averaged updates")
     return CalibResult(
         accel_bias_mps2=x[9:12].copy(), accel_bias_sigma_mps2=sd_final[9:12].copy(),
         gyro_drift_dps=np.rad2deg(x[12:15]), gyro_drift_sigma_dps=np.rad2deg(sd_final[12:15]),

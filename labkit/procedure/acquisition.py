@@ -21,6 +21,7 @@ from labkit.core.angles import wrap_deg
 from labkit.core.clock import wake_event
 from labkit.instruments.imu400_codec import extend_counter, fit_clock_model
 from labkit.instruments.protocols import ImuChunk
+from labkit.procedure.memtrace import MemoryTrace
 
 QUEUE_CHUNKS = 4096          # ~30 s of 133 Hz stream in typical reads; a full queue blocks the reader
 COUNTER_WRAP = 1 << 16
@@ -150,6 +151,7 @@ class ImuAcquisition:
         self.last_temp_c = math.nan
         self.last_t_s: float | None = None
         self.queue_high_water = 0
+        self.memory = MemoryTrace()
         self._q: queue.Queue = queue.Queue(maxsize=queue_chunks)
         self._item = wake_event(clock)
         self._lock = threading.Lock()
@@ -252,6 +254,7 @@ class ImuAcquisition:
             w.set_quality(st.good_packets, st.bad_packets, st.skipped_bytes)
         w.set_timing(self.timing.to_dict())
         w.maybe_flush()
+        self.memory.maybe_sample(t_rx)
 
     def _count_timing(self, c_ext: np.ndarray, t_rx: float) -> None:
         q = self.timing

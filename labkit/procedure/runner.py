@@ -529,7 +529,7 @@ def quality_summary(engine) -> dict:
             "recorded_in_segments": recorded, "expected_in_segments": round(expected),
             "loss_fraction": (max(0.0, 1.0 - recorded / expected) if expected else None),
             **{f"timing_{k}": v for k, v in t.to_dict().items() if k != "samples"},
-            "telemetry_rows": engine.poller.n}
+            "telemetry_rows": engine.poller.n, "memory": engine.recorder.memory.to_dict()}
 
 
 def _finish(writer, engine, end, simulated, prep, sims) -> RunResult:

@@ -83,6 +83,13 @@ def allan_curve(y: np.ndarray, rate_hz: float, *, sensor: str, axis: str, unit: 
     m = averaging_factors(n, rate_hz, per_decade)
     tau, adev, _err, _ns = allantools.oadev(y - y.mean(), rate=rate_hz, data_type="freq",
                                             taus=m / rate_hz)
+    return curve_from_deviation(tau, adev, n, rate_hz, sensor=sensor, axis=axis, unit=unit, ci=ci)
+
+
+def curve_from_deviation(tau, adev, n: int, rate_hz: float, *, sensor: str, axis: str, unit: str,
+                         ci: float = ONE_SIGMA) -> AllanCurve:
+    """The AllanCurve of computed overlapping deviations: confidence intervals from Greenhall's
+    equivalent degrees of freedom (noise type from the local slope), noise coefficients."""
     keep = adev > 0
     tau, adev = tau[keep], adev[keep]
     m_used = np.round(tau * rate_hz).astype(int)

@@ -58,6 +58,16 @@ def _integration_rows(session, result):
     return compare_integration(data, result)
 
 
+INTEGRATION_MAX_S = 4 * 3600.0
+
+
+def _too_long_to_integrate(session) -> bool:
+    from labkit.session.store import LazyImu
+
+    return isinstance(session.imu, LazyImu) or (
+        len(session.imu) > 1 and session.imu.t_s[-1] - session.imu.t_s[0] > INTEGRATION_MAX_S)
+
+
 # --- per-session facts ---------------------------------------------------------------------
 def resolve_sessions(session_paths) -> list[str]:
     """Session files in the order given; a folder stands for the *.h5 files in it. Paths are
@@ -95,8 +105,11 @@ def test_type(segments) -> str:
 
 def data_quality(imu, quality: dict, clock: dict, nominal_rate_hz: float, status: str,
                  opts: ReportOptions) -> dict:
-    """Packets, actual versus nominal rate, sample-interval jitter, host latency, verdict."""
-    t = imu.t_s
+    """Packets, actual versus nominal rate, sample-interval jitter, host latency, verdict.
+    A long record's IMU samples (LazyImu) are gone through in blocks."""
+    from labkit.session.store import LazyImu
+
+    t = imu if isinstance(imu, LazyImu) else imu.t_s
     n = len(t)
     good, bad = quality.get("good_packets", 0), quality.get("bad_packets", 0)
     q = {"good_packets": int(good), "bad_packets": int(bad),
@@ -105,7 +118,10 @@ def data_quality(imu, quality: dict, clock: dict, nominal_rate_hz: float, status
          "nominal_rate_hz": nominal_rate_hz,
          "clock_residual_rms_ms": (1e3 * clock["residual_rms_s"]
                                    if clock.get("residual_rms_s") is not None else None)}
-    if n > 1:
+    if n > 1 and not isinstance(t, np.ndarray):
+        from labkit.report.long_record import interval_stats
+        q.update(interval_stats(imu, nominal_rate_hz))
+    elif n > 1:
         dt = np.diff(t)
         span = float(t[-1] - t[0])
         actual = (n - 1) / span if span > 0 else math.nan
@@ -170,14 +186,17 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)[:80] or "session"
 
 
-def _load_session(path: str, opts: ReportOptions) -> dict:
-    from labkit.session.store import SessionStore
+def _allan_and_temperature(path, imu, segments, opts: ReportOptions):
+    """(Allan curves, note on the record they are taken over, (t, temperature) to plot)."""
+    from labkit.session.store import LazyImu
 
-    session = SessionStore.open(path)
-    meta, imu = session.meta, session.imu
-    nominal = meta.get("nominal_rate_hz")
-    nominal = float(nominal) if nominal is not None and np.isfinite(nominal) else None
-    k, rec_note = _allan_record(imu, session.segments)
+    if isinstance(imu, LazyImu):        # a long record: one axis at a time, octave taus
+        from labkit.report.allan_long import long_allan_set
+        from labkit.report.long_record import allan_rows, decimated
+        start, stop, rec_note = allan_rows(imu, segments, CALIB_KINDS)
+        curves = long_allan_set(imu, start, stop, path, ci=opts.allan_ci)
+        return curves, rec_note, decimated(imu, "temp_c", plots.MAX_POINTS)
+    k, rec_note = _allan_record(imu, segments)
     gyro, accel = imu.rate_dps[k], imu.accel_mps2[k]
     # A sample beyond the unit's range cannot come from the unit: the file is damaged.
     for name, x, limit in (("gyro", gyro, 1e4), ("accelerometer", accel, 1e4)):
@@ -187,6 +206,17 @@ def _load_session(path: str, opts: ReportOptions) -> dict:
             raise SessionError(f"{path}: imu: {name} sample {i} is {x[i].tolist()}: not a value "
                                "the IMU can produce (damaged file?)")
     curves = allan_mod.allan_set(imu.t_s[k], gyro, accel, ci=opts.allan_ci)
+    return curves, rec_note, (imu.t_s, imu.temp_c)
+
+
+def _load_session(path: str, opts: ReportOptions) -> dict:
+    from labkit.calib.run import open_for_calibration
+
+    session = open_for_calibration(path)    # a long record's samples stay in the file
+    meta, imu = session.meta, session.imu
+    nominal = meta.get("nominal_rate_hz")
+    nominal = float(nominal) if nominal is not None and np.isfinite(nominal) else None
+    curves, rec_note, temperature = _allan_and_temperature(path, imu, session.segments, opts)
     return {
         "path": path, "file": pathlib.Path(path).name, "id": meta.get("run_id") or pathlib.Path(path).stem,
         "imu_serial": meta.get("imu_serial"), "mounting_id": str(meta.get("mounting_id", "")),
@@ -208,7 +238,7 @@ def _load_session(path: str, opts: ReportOptions) -> dict:
         "timing": session.timing,
         "sim_truth": sim_truth(meta),
         "allan_record": rec_note, "_allan": curves, "_session": session,
-        "_temperature": (imu.t_s, imu.temp_c),
+        "_temperature": temperature,
     }
 
 
@@ -404,6 +434,13 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
         s["calibration"] = res.to_json_dict(session_path=s["path"]) if res is not None else None
         s["integration"] = None
         if res is not None and opts.integration and s["test_type"] == "static":
+            if _too_long_to_integrate(s["_session"]):
+                s["integration_error"] = (
+                    f"not computed for a record of {s['quality'].get('duration_s', 0) / 3600:.1f}"
+                    f" h: free integration is compared over records of up to "
+                    f"{INTEGRATION_MAX_S / 3600:.0f} h (the unaided vertical channel diverges "
+                    "exponentially, the horizontal error grows past any meaning)")
+                continue
             try:
                 s["integration"] = _integration_rows(s["_session"], res)
             except LabkitError as e:

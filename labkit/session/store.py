@@ -122,14 +122,16 @@ class LazyImu:
         finally:
             r.close()
 
-    def column(self, name: str, axis: int | None = None) -> np.ndarray:
-        """One whole column ('t_s' included), or one axis of a (N, 3) column, as float64."""
+    def column(self, name: str, axis: int | None = None, start: int = 0,
+               stop: int | None = None) -> np.ndarray:
+        """One column ('t_s' included), or one axis of a (N, 3) column, rows [start, stop)."""
+        stop = self.n if stop is None else min(stop, self.n)
         r = _Reader(self.path, None)
         try:
             if name == "t_s":
-                return r.get(lambda: self._t_s(r.f, 0, self.n), what="imu sample times")
+                return r.get(lambda: self._t_s(r.f, start, stop), what="imu sample times")
             ds = r.f[f"imu/{name}"]
-            sel = (slice(0, self.n),) if axis is None else (slice(0, self.n), axis)
+            sel = (slice(start, stop),) if axis is None else (slice(start, stop), axis)
             return r.get(lambda: ds[sel], what=f"imu/{name}")
         finally:
             r.close()
