@@ -60,8 +60,8 @@ class ClockPairs:
     """(extended counter, receive time) of the last sample of each read, one pair per bin: the
     read whose receive time lies closest to the emission (least latency) wins its bin.
 
-    Memory is fixed: when `capacity` pairs are held, neighbouring bins merge (the lower-latency
-    pair of each two is kept) and the bin doubles, so a day holds as many pairs as an hour."""
+    Memory is fixed: when `capacity` pairs are held the bins double (the least-latency pair of
+    each wider bin is kept), so a day holds as many pairs as nine hours."""
 
     def __init__(self, capacity: int = CLOCK_PAIRS_MAX, bin_s: float = CLOCK_BIN_S):
         self._c = np.zeros(capacity, np.int64)
@@ -85,25 +85,41 @@ class ClockPairs:
             self._merge()
         self._c[self.n], self._t[self.n] = c, t_rx_s
         self.n += 1
+        if self.tick_s is not None and self.n >= 32 and self.n & (self.n - 1) == 0:
+            self._refine_tick()
+
+    def _refine_tick(self) -> None:
+        """The tick from every pair held. The first estimate (a few seconds of reads) is off by
+        ~1e-3, which across one bin of a long record (1e5 ticks) is more than the latency that
+        decides which read the bin keeps."""
+        c = self._c[self._head:self.n].astype(float)
+        if len(c) >= 2 and np.ptp(c) > 0:
+            tick = float(np.polyfit(c - c[0], self._t[self._head:self.n], 1)[0])
+            if tick > 0:
+                self.tick_s = tick
 
     def _merge(self) -> None:
-        """Halve the pairs: bins twice as wide, the least-latency pair of each two kept."""
+        """Bins twice as wide: of the pairs in each, the least-latency one is kept."""
         h, n = self._head, self.n
         if n - h < 2:                                       # a tiny capacity: merge the head too
             h = self._head = 0
-        k = (n - h) // 2
-        c, t = self._c[h:h + 2 * k].reshape(k, 2), self._t[h:h + 2 * k].reshape(k, 2)
+        self._refine_tick()
+        width = 2.0 * self.bin_s
+        while True:
+            c, t = self._c[h:n], self._t[h:n]
+            b = np.floor(t / width).astype(np.int64)
+            if len(np.unique(b)) < n - h:
+                break
+            width *= 2.0                                    # sparse reads: one pair per bin already
         lat = t - (self.tick_s or 0.0) * c                  # receive time less emission, + const
-        pick = np.argmin(lat, axis=1)
-        rows = np.arange(k)
-        keep_c, keep_t = c[rows, pick].copy(), t[rows, pick].copy()
-        tail = slice(h + 2 * k, n)                          # an odd last pair stays as it is
-        m = n - (h + 2 * k)
-        self._c[h:h + k], self._t[h:h + k] = keep_c, keep_t
-        self._c[h + k:h + k + m], self._t[h + k:h + k + m] = self._c[tail].copy(), self._t[tail].copy()
-        self.n = h + k + m
-        self.bin_s *= 2.0
-        self._bin = None if self._bin is None else int(self._t[self.n - 1] // self.bin_s)
+        order = np.lexsort((lat, b))
+        first = np.concatenate([[True], b[order][1:] != b[order][:-1]])
+        keep = np.sort(order[first])
+        m = len(keep)
+        self._c[h:h + m], self._t[h:h + m] = c[keep], t[keep]
+        self.n = h + m
+        self.bin_s = width
+        self._bin = int(self._t[self.n - 1] // self.bin_s)
 
     def add(self, c: int, t_rx_s: float) -> None:
         if self.tick_s is None:
