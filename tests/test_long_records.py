@@ -110,6 +110,15 @@ def test_memory_trace_is_fixed_in_size_and_counts_growth_after_the_first_minute(
     assert d["t_s"] == sorted(d["t_s"])
 
 
+def test_the_write_chunk_cache_holds_two_of_the_largest_chunk():
+    from labkit.session import layout as L
+    from labkit.session.writer import WRITE_CHUNK_CACHE_BYTES
+
+    largest = max(t.chunk_rows * np.dtype(c.dtype).itemsize * (c.width or 1)
+                  for t in L.TABLES + L.GPS_TABLES for c in t.columns)
+    assert 2 * largest <= WRITE_CHUNK_CACHE_BYTES <= 1 << 20
+
+
 # -- reading a long session -----------------------------------------------------------------------
 def test_lazy_imu_reads_what_the_eager_session_holds(tmp_path):
     path, _ = write_static(tmp_path, seconds=60.0)

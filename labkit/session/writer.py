@@ -30,9 +30,9 @@ from labkit.session import layout as L
 _NAME_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 _MAX_SUFFIX = 99
 # Chunk cache per dataset while recording. An appending writer touches only each column's last
-# chunk (24 KiB at most: imu/rate_dps); HDF5's default (8 MiB per dataset) would keep every
-# chunk written until it holds 8 MiB of each column, some 100 MB over a long record.
-WRITE_CHUNK_CACHE_BYTES = 64 * 1024
+# chunk; HDF5's default (8 MiB per dataset) keeps every chunk written until it holds 8 MiB of
+# each column, some 100 MB over a long record. Two of the largest chunk (events/message, 128 KiB).
+WRITE_CHUNK_CACHE_BYTES = 256 * 1024
 
 
 def fixed_str(v):
