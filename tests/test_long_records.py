@@ -253,6 +253,15 @@ def test_a_long_session_is_streamed_reduced_and_the_same_as_in_memory(tmp_path, 
     assert np.all(np.abs(res.accel_bias_mps2 - truth.accel_bias_mps2) < 4 * res.accel_bias_sigma_mps2)
 
 
+def test_free_integration_is_not_compared_over_a_long_record(tmp_path, monkeypatch):
+    from labkit.core.errors import SessionError
+
+    path, _ = write_static(tmp_path, seconds=60.0)
+    monkeypatch.setattr(calib_run, "LONG_RECORD_SAMPLES", 1000)
+    with pytest.raises(SessionError, match=r"h; the free-integration comparison is for records up"):
+        calib_run.compare_integration_session(path)
+
+
 def test_a_session_below_the_threshold_is_read_as_before(tmp_path):
     path, _ = write_static(tmp_path, seconds=30.0)
     s = calib_run.open_for_calibration(path)

@@ -22,6 +22,9 @@ NAME_PREFIX = "spkf"
 # increments over STATIC_AVERAGE_S (labkit.calib.reduce) unless the configuration says otherwise.
 LONG_RECORD_SAMPLES = 1 << 21
 STATIC_AVERAGE_S = 0.25
+# Free integration is compared over records up to this long: past it the unaided vertical
+# channel has diverged exponentially and the horizontal error is past any meaning.
+FREE_INTEGRATION_MAX_S = 4 * 3600.0
 
 
 def is_long(session) -> bool:
@@ -160,6 +163,12 @@ def _same_config(stored: dict, current: dict) -> bool:
 def compare_integration_session(path) -> list[dict]:
     from labkit.session.store import SessionStore
 
+    session = SessionStore.open(path, lazy_imu=True)
+    span_s = len(session.imu) / session.nominal_rate_hz
+    if is_long(session) or span_s > FREE_INTEGRATION_MAX_S:
+        raise SessionError(f"{path}: a record of {span_s / 3600:.1f} h; the free-integration "
+                           f"comparison is for records up to {FREE_INTEGRATION_MAX_S / 3600:.0f} h "
+                           "(the unaided vertical channel diverges exponentially)")
     session = SessionStore.open(path)
     data = session_input(session)
     kinds = {s.kind for s in data.segments}

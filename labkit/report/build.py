@@ -58,14 +58,12 @@ def _integration_rows(session, result):
     return compare_integration(data, result)
 
 
-INTEGRATION_MAX_S = 4 * 3600.0
-
-
 def _too_long_to_integrate(session) -> bool:
+    from labkit.calib.run import FREE_INTEGRATION_MAX_S
     from labkit.session.store import LazyImu
 
-    return isinstance(session.imu, LazyImu) or (
-        len(session.imu) > 1 and session.imu.t_s[-1] - session.imu.t_s[0] > INTEGRATION_MAX_S)
+    t = session.imu if isinstance(session.imu, LazyImu) else session.imu.t_s
+    return isinstance(t, LazyImu) or (len(t) > 1 and t[-1] - t[0] > FREE_INTEGRATION_MAX_S)
 
 
 # --- per-session facts ---------------------------------------------------------------------
@@ -435,11 +433,12 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
         s["integration"] = None
         if res is not None and opts.integration and s["test_type"] == "static":
             if _too_long_to_integrate(s["_session"]):
+                from labkit.calib.run import FREE_INTEGRATION_MAX_S
                 s["integration_error"] = (
                     f"not computed for a record of {s['quality'].get('duration_s', 0) / 3600:.1f}"
                     f" h: free integration is compared over records of up to "
-                    f"{INTEGRATION_MAX_S / 3600:.0f} h (the unaided vertical channel diverges "
-                    "exponentially, the horizontal error grows past any meaning)")
+                    f"{FREE_INTEGRATION_MAX_S / 3600:.0f} h (the unaided vertical channel "
+                    "diverges exponentially, the horizontal error grows past any meaning)")
                 continue
             try:
                 s["integration"] = _integration_rows(s["_session"], res)

@@ -9,7 +9,7 @@ from labkit.session.store import Session, SessionStore
 
 
 def summarize(path, n_events: int = 10) -> str:
-    s = SessionStore.open(path)
+    s = SessionStore.open(path, lazy_imu=True)   # a day-long record: only its times are read
     m, imu, tel = s.meta, s.imu, s.telemetry
     q, timing, clock = s.quality, s.timing, s.clock_model
     lines = [
