@@ -58,7 +58,7 @@ def read_session_facts(path) -> SessionFacts:
     from labkit.session.store import SessionStore
 
     p = pathlib.Path(path).resolve()
-    s = SessionStore.open(p, results=False)
+    s = SessionStore.open(p, results=False, lazy_imu=True)   # no samples: a day is 900 MB
     meta, status, procedure_text, segments = s.meta, s.status, s.procedure_text, s.segments
     rate = meta.get("nominal_rate_hz")
     serial = meta.get("imu_serial")

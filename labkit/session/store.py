@@ -533,7 +533,7 @@ class SessionStore:
         path = pathlib.Path(path)
         if not name or "/" in name or name.startswith("."):
             raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
-        s = SessionStore.open(path, results=False)
+        s = SessionStore.open(path, results=False, lazy_imu=True)
         if s.status == L.RUNNING:
             raise SessionError(f"{path}: the run is still being recorded; store results after it closes")
         if s.flags_set:
