@@ -20,7 +20,8 @@ from labkit.instruments.imu400_codec import fit_clock_model
 from labkit.nav import kernels, spkf
 from labkit.procedure.acquisition import ClockPairs
 from labkit.procedure.memtrace import MemoryTrace
-from labkit.report.allan_long import allan_octave, long_allan_set, octave_factors, oadev_phase
+from labkit.report.allan_long import (allan_octave, frequency_to_phase, long_allan_set,
+                                      oadev_phase, octave_factors)
 from labkit.report.build import ReportOptions, build_report, data_quality
 from labkit.report.long_record import decimated, interval_stats
 from labkit.session.store import LazyImu, SessionStore
@@ -275,7 +276,9 @@ def test_compiled_overlapping_deviation_is_allantools_oadev():
     y = rng.standard_normal(50_000) + np.cumsum(rng.standard_normal(50_000)) * 1e-3
     m = octave_factors(len(y), FS)
     tau, ad, _, ns = allantools.oadev(y, rate=FS, data_type="freq", taus=m / FS)
-    dev, n = oadev_phase(allantools.frequency2phase(y, FS), m, FS)
+    phase = frequency_to_phase(y, FS)
+    assert np.array_equal(phase, allantools.frequency2phase(y, FS))
+    dev, n = oadev_phase(phase, m, FS)
     assert np.allclose(tau, m[:len(tau)] / FS)
     assert np.allclose(dev[:len(ad)], ad, rtol=1e-12, atol=0) and np.array_equal(n[:len(ns)], ns)
     assert 1 in m and round(FS) in m and m.max() <= len(y) // 4

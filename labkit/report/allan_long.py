@@ -4,8 +4,8 @@ tau over allantools' phase data, confidence intervals from allantools.
 
 allantools.oadev forms five temporary arrays of the record's length per tau: on a day at 133 Hz
 (11.5 M samples) that is 3.7 s of CPU per axis and 460 MB of memory. The compiled sum below is
-the same sum (NIST SP 1065 eq. 11, stride 1) without the temporaries; tests hold it equal to
-allantools.oadev.
+the same sum (NIST SP 1065 eq. 11, stride 1) without the temporaries, over the same phase data;
+tests hold both equal to allantools'.
 """
 from __future__ import annotations
 
@@ -44,6 +44,18 @@ def oadev_phase(phase, m, rate_hz):
     return dev, ns
 
 
+def frequency_to_phase(y: np.ndarray, rate_hz: float) -> np.ndarray:
+    """allantools.frequency2phase (mean removed, cumulative sum times tau0, a 0 first) in one
+    array of the record's length instead of five."""
+    phase = np.empty(len(y) + 1)
+    phase[0] = 0.0
+    rest = phase[1:]
+    np.subtract(y, np.nanmean(y), out=rest)
+    np.cumsum(rest, out=rest)
+    rest *= 1.0 / float(rate_hz)
+    return phase
+
+
 def octave_factors(n: int, rate_hz: float) -> np.ndarray:
     """m = 1, 2, 4, ... up to n/4 (past it fewer than ~4 independent clusters), and the m of
     tau = 1 s, where the random walk is read."""
@@ -59,14 +71,15 @@ def allan_octave(y: np.ndarray, rate_hz: float, *, sensor: str, axis: str, unit:
                  ci: float = ONE_SIGMA) -> AllanCurve:
     """Overlapping Allan deviation at octave taus with its confidence intervals."""
     y = np.asarray(y, float)
-    y = y[np.isfinite(y)]
+    if not np.isfinite(y).all():
+        y = y[np.isfinite(y)]
     n = len(y)
     if n < 8:
         empty = np.empty(0)
         return AllanCurve(sensor, axis, unit, empty, empty, empty, empty, ci, n, rate_hz,
                           {"note": f"record too short for an Allan deviation ({n} samples)"})
     m = octave_factors(n, rate_hz)
-    phase = allantools.frequency2phase(y, rate_hz)          # mean removed there
+    phase = frequency_to_phase(y, rate_hz)
     dev, ns = oadev_phase(phase, m, float(rate_hz))
     del phase
     ok = ns > 1
