@@ -5,7 +5,7 @@ Prints the recording process's resident memory over the record (from its own sam
 session's end record), and for calibrate, Allan and report the wall and CPU time and the peak
 resident memory of their process. Peers in the same run: the full-rate filter on the first hour,
 extrapolated to the record (against the averaged-increment calibration), and allantools.oadev on
-the first million samples of one axis (against the compiled sum). JSON on the last line.
+one axis of the record, up to 2^24 samples (against the compiled sum). JSON on the last line.
 
     python benchmarks/long_record.py [--hours 24] [--out DIR] [--session PATH]
 
@@ -115,7 +115,7 @@ from labkit.calib.data import calib_input
 from labkit.calib.filter import FilterConfig, calibrate
 from labkit.calib.run import STATIC_AVERAGE_S
 from labkit.session.store import ImuRecord, SessionStore
-from labkit.report.allan_long import oadev_phase, octave_factors
+from labkit.report.allan_long import frequency_to_phase, oadev_phase, octave_factors
 s = SessionStore.open(sys.argv[1], lazy_imu=True)
 n_total = len(s.imu)
 hour = int(3600 * s.nominal_rate_hz)
@@ -127,22 +127,30 @@ cut = dataclasses.replace(               # the session with its first hour in me
                    for g in s.segments if g.t_start_s < t[-1]))
 data = calib_input(cut)
 calibrate(data, FilterConfig())              # compiled code loaded before timing
-c0 = time.process_time(); full = calibrate(data, FilterConfig()); c_full = time.process_time() - c0
-c0 = time.process_time(); red = calibrate(data, FilterConfig(static_average_s=STATIC_AVERAGE_S))
+c0 = time.process_time()
+full = calibrate(data, FilterConfig())
+c_full = time.process_time() - c0
+c0 = time.process_time()
+red = calibrate(data, FilterConfig(static_average_s=STATIC_AVERAGE_S))
 c_red = time.process_time() - c0
-y = rate[: 1 << 20, 0]
+y = s.imu.column("rate_dps", axis=0, stop=1 << 24)
 m = octave_factors(len(y), s.nominal_rate_hz)
-c0 = time.process_time(); allantools.oadev(y, rate=s.nominal_rate_hz, data_type="freq", taus=m / s.nominal_rate_hz)
+fs = s.nominal_rate_hz
+c0 = time.process_time()
+allantools.oadev(y, rate=fs, data_type="freq", taus=m / fs)
 c_at = time.process_time() - c0
-oadev_phase(allantools.frequency2phase(y[:1000], 133.0), m[:2], 133.0)
-c0 = time.process_time(); oadev_phase(allantools.frequency2phase(y, s.nominal_rate_hz), m, s.nominal_rate_hz)
+oadev_phase(frequency_to_phase(y[:1000], fs), m[:2], fs)          # compiled code loaded
+c0 = time.process_time()
+oadev_phase(frequency_to_phase(y, fs), m, fs)
 c_k = time.process_time() - c0
+sd = full.accel_bias_sigma_mps2
 print(json.dumps({
     "hour_samples": len(data.t_s), "full_rate_cpu_s_hour": c_full, "reduced_cpu_s_hour": c_red,
     "full_rate_extrapolated_cpu_s": c_full * n_total / len(data.t_s),
-    "reduced_over_full": {"accel_bias_sigma_ratio": (red.accel_bias_sigma_mps2 / full.accel_bias_sigma_mps2).tolist(),
-                          "accel_bias_diff_in_sigma": ((red.accel_bias_mps2 - full.accel_bias_mps2) / full.accel_bias_sigma_mps2).tolist()},
-    "allantools_oadev_cpu_s_1M": c_at, "compiled_oadev_cpu_s_1M": c_k}))
+    "reduced_over_full": {
+        "accel_bias_sigma_ratio": (red.accel_bias_sigma_mps2 / sd).tolist(),
+        "accel_bias_diff_in_sigma": ((red.accel_bias_mps2 - full.accel_bias_mps2) / sd).tolist()},
+    "peer_samples": len(y), "allantools_oadev_cpu_s": c_at, "compiled_oadev_cpu_s": c_k}))
 """
 
 
@@ -205,9 +213,10 @@ def main(argv=None) -> int:
           f"{peers['full_rate_extrapolated_cpu_s']:.0f} s for the record; averaged increments "
           f"{peers['reduced_cpu_s_hour']:.2f} s for the hour "
           f"({peers['full_rate_cpu_s_hour'] / peers['reduced_cpu_s_hour']:.0f}x)")
-    print(f"  allantools.oadev on 2^20 samples of one axis: {peers['allantools_oadev_cpu_s_1M']:.2f} s"
-          f" CPU, compiled sum {peers['compiled_oadev_cpu_s_1M']:.2f} s "
-          f"({peers['allantools_oadev_cpu_s_1M'] / peers['compiled_oadev_cpu_s_1M']:.1f}x)")
+    print(f"  allantools.oadev on one axis ({peers['peer_samples']} samples): "
+          f"{peers['allantools_oadev_cpu_s']:.2f} s CPU, compiled sum "
+          f"{peers['compiled_oadev_cpu_s']:.2f} s "
+          f"({peers['allantools_oadev_cpu_s'] / peers['compiled_oadev_cpu_s']:.1f}x)")
     summary.update({
         "session": path, "samples": len(s.imu), "hours": duration_s / 3600,
         "recorder_memory": {k: mem.get(k) for k in ("settled_rss_mb", "max_rss_after_mb",
