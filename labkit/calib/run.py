@@ -22,10 +22,28 @@ from labkit.core.jsonconv import to_jsonable
 
 NAME_PREFIX = "spkf"
 WARM_MARK = "w"
+# A session with more IMU samples than this is a long record (4.4 h at 133 Hz, some 170 MB as
+# arrays): it is streamed from the file, and its static segments are reduced to averaged
+# increments over STATIC_AVERAGE_S (labkit.calib.reduce) unless the configuration says otherwise.
+LONG_RECORD_SAMPLES = 1 << 21
+STATIC_AVERAGE_S = 0.25
+# Free integration is compared over records up to this long: past it the unaided vertical
+# channel has diverged exponentially and the horizontal error is past any meaning.
+FREE_INTEGRATION_MAX_S = 4 * 3600.0
 
 
-def session_input(session) -> CalibInput:
-    data = calib_input(session)
+def is_long(session) -> bool:
+    return len(session.imu) > LONG_RECORD_SAMPLES
+
+
+def session_input(session, config: FilterConfig | None = None) -> CalibInput:
+    from labkit.session.store import LazyImu
+
+    if isinstance(session.imu, LazyImu):
+        from labkit.calib.stream import streamed_input
+        data = streamed_input(session, config or config_for_session(session))
+    else:
+        data = calib_input(session)
     if not data.segments:
         raise SessionError(f"{session.path}: no record segment to calibrate (status {session.status})")
     if len(data.t_s) < 10:
@@ -76,6 +94,8 @@ def config_for_session(session, base: FilterConfig | None = None,
     base = base or FilterConfig()
     tilt, heading, source = mounting_for_session(session, tilt_sigma_deg, heading_sigma_deg, base)
     base = replace(base, tilt_sigma_deg=tilt, heading_sigma_deg=heading, mounting_source=source)
+    if base.static_average_s is None and is_long(session) and _all_static(session):
+        base = replace(base, static_average_s=STATIC_AVERAGE_S)
     native_hz = session.native_rate_hz
     rate_hz = float(session.meta.get("nominal_rate_hz") or native_hz)
     if session.stream_mode != "polled" or rate_hz >= native_hz:
@@ -86,6 +106,11 @@ def config_for_session(session, base: FilterConfig | None = None,
 
 def _prefix(n_states: int, warm: bool) -> str:
     return f"{NAME_PREFIX}{n_states}{WARM_MARK if warm else ''}_"
+
+
+def _all_static(session) -> bool:
+    segs = [g for g in session.segments if g.kind in ("static", "rate")]
+    return bool(segs) and all(not any(g.rate_dps) for g in segs)
 
 
 def _stored_name(res: CalibResult) -> str:
@@ -133,7 +158,7 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
         found = stored_result(session, config.n_states, warm=warm_from is not None)
         if found is not None and _same_config(found.config, config.to_dict()):
             return found
-    data = session_input(session)
+    data = session_input(session, config)
     if progress:
         progress(f"calibrating {session.path.name}: {len(data.t_s)} samples, "
                  f"{len(data.segments)} segment(s)")
@@ -202,10 +227,9 @@ def calibrate_session(path, store: bool = False, config: FilterConfig | None = N
                       heading_sigma_deg: float | None = None, warm_start=None,
                       warm_sigma_scale: float = 1.0) -> CalibResult:
     """Open a session once, calibrate it, optionally append the result to it. warm_start: a
-    session path or result JSON path (load_warm_start), or a CalibResult."""
-    from labkit.session.store import SessionStore
-
-    session = SessionStore.open(path)
+    session path or result JSON path (load_warm_start), or a CalibResult. A long record is
+    streamed from the file instead of being read whole."""
+    session = open_for_calibration(path)
     if config is None:
         config = config_for_session(session, tilt_sigma_deg=tilt_sigma_deg,
                                     heading_sigma_deg=heading_sigma_deg)
@@ -219,6 +243,14 @@ def calibrate_session(path, store: bool = False, config: FilterConfig | None = N
     if store and not _is_stored(session, res):
         store_result(path, res)
     return res
+
+
+def open_for_calibration(path):
+    """The Session, its IMU samples in memory; a long record's left in the file (LazyImu)."""
+    from labkit.session.store import SessionStore
+
+    session = SessionStore.open(path, lazy_imu=True)
+    return session if is_long(session) else SessionStore.open(path)
 
 
 def calibrate_file(path, tilt_sigma_deg: float | None = None,
@@ -246,6 +278,12 @@ def _same_config(stored: dict, current: dict) -> bool:
 def compare_integration_session(path) -> list[dict]:
     from labkit.session.store import SessionStore
 
+    session = SessionStore.open(path, lazy_imu=True)
+    span_s = len(session.imu) / session.nominal_rate_hz
+    if is_long(session) or span_s > FREE_INTEGRATION_MAX_S:
+        raise SessionError(f"{path}: a record of {span_s / 3600:.1f} h; the free-integration "
+                           f"comparison is for records up to {FREE_INTEGRATION_MAX_S / 3600:.0f} h "
+                           "(the unaided vertical channel diverges exponentially)")
     session = SessionStore.open(path)
     data = session_input(session)
     kinds = {s.kind for s in data.segments}

@@ -59,6 +59,10 @@ def disk_full_reason(exc: BaseException) -> str | None:
 
 def is_disk_full(exc: BaseException) -> bool:
     return disk_full_reason(exc) is not None
+# Chunk cache per dataset while recording. An appending writer touches only each column's last
+# chunk; HDF5's default (8 MiB per dataset) keeps every chunk written until it holds 8 MiB of
+# each column, some 100 MB over a long record. Two of the largest chunk (events/message, 128 KiB).
+WRITE_CHUNK_CACHE_BYTES = 256 * 1024
 
 
 def fixed_str(v):
@@ -258,7 +262,7 @@ class SessionWriter:
         path = _claim(out, lambda n: session_filename(start_utc, procedure_name, imu_serial,
                                                       mounting_id, n), on_exists == "suffix")
         try:
-            f = h5py.File(path, "w", libver="latest")
+            f = h5py.File(path, "w", libver="latest", rdcc_nbytes=WRITE_CHUNK_CACHE_BYTES)
             try:
                 _create_objects(f, procedure_text, station_yaml)
                 if gps:
