@@ -104,7 +104,7 @@ def test_host_receive_times_never_precede_the_epoch():
     sim, gps, _, epochs = run(AshtechZ12, {"messages": ("POS",), "period_s": 0.5,
                                            "clock_offset_s": offset}, {"rid_query": False})
     for e in epochs:
-        t_host = gps.clock.from_monotonic(e.t_rx_s)
+        t_host = e.t_rx_s
         assert t_host >= epoch_time(sim, e.fix) - 1e-6
 
 

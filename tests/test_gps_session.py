@@ -162,11 +162,11 @@ def test_recorded_simulator_stream_aligns_to_the_injected_offset(tmp_path):
             def record(chunk):
                 first = None
                 for ln in chunk.lines:
-                    row = w.append_gps_raw(ln.raw, gps.clock.from_monotonic(chunk.t_mono_s),
+                    row = w.append_gps_raw(ln.raw, chunk.t_s,
                                            ln.status)
                     first = row if first is None else first
                 for e in chunk.epochs:
-                    w.append_gps_fix(e.fix, gps.clock.from_monotonic(e.t_rx_s),
+                    w.append_gps_fix(e.fix, e.t_rx_s,
                                      e.first_line_index)
             gps.start_stream(record)
             end = time.monotonic() + 20

@@ -15,14 +15,13 @@ velocity, differs between Ashtech manuals: `vertical_velocity_unit` ('dm/s' or '
 """
 from __future__ import annotations
 
-import time
 from typing import Sequence
 
 import serial
 
 from labkit.core.errors import GpsError, GpsTimeout
 from labkit.instruments.gps_fix import EpochAssembler
-from labkit.instruments.nmea_codec import LineFramer, parse_line, sentence
+from labkit.instruments.nmea_codec import sentence
 from labkit.instruments.nmea_gps import NmeaGps
 from labkit.instruments.protocols import GpsIdentity
 
@@ -112,27 +111,14 @@ class AshtechZ12(NmeaGps):
 
     # ---------------------------------------------------------------- plumbing
     def _exchange(self, body: str, kinds: tuple):
-        """Write one command; read lines until a good one of `kinds` or timeout_s. Lines of a
-        receiver still streaming are read past."""
+        """Write one command; read lines until a good one of `kinds` or timeout_s (clock
+        seconds). Lines of a receiver still streaming are read past."""
         self._idle()
         ser = self._ser
         try:
-            ser.reset_input_buffer()
+            self._discard_input()
             self._write(self.command_bytes(body))
-            framer = LineFramer()
-            deadline = time.monotonic() + self.timeout_s
-            while True:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                ser.timeout = min(left, 0.1)
-                data = ser.read(ser.in_waiting or 1)
-                for p in framer.feed(data) if data else []:
-                    if p.kind != "line":
-                        continue
-                    s = parse_line(p.raw)
-                    if s.good and s.kind in kinds:
-                        return s
+            return self._lines_until(self.timeout_s, lambda s: s.kind in kinds)
         except (serial.SerialException, OSError) as e:
             raise GpsError(f"{self.port}: read failed after '${body}' ({e})") from e
         finally:

@@ -7,8 +7,12 @@ epoch (labkit.instruments.gps_fix). Every line's checksum is verified: a bad lin
 kept raw, never decoded; garbage between lines is kept and skipped.
 
 `port` is a device path or any pyserial URL (serial.serial_for_url), like the IMU driver's.
-Timeouts are wall seconds on the link; host receive times are time.monotonic(), which `clock`
-converts to run time (`clock.from_monotonic`).
+Everything is `clock` time, as in the IMU driver: host receive times are `clock.now()` at the
+read, the link timeout and the wait for a reply are clock seconds (on the bench, wall seconds;
+against the simulators in virtual time, the simulators' pace decides whether an answer is late,
+not the machine's load). The reader is a clock participant blocked in its read inside
+`clock.waiting(deadline)`; every byte written and read is told to the clock (`note_io("gps")`):
+tx before the write, rx after the read, once busy again.
 """
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from typing import Callable, Sequence
 
 import serial
 
-from labkit.core.clock import RealClock
+from labkit.core.clock import RealClock, wake_event
 from labkit.core.errors import GpsError, GpsTimeout, LinkLost
 from labkit.instruments.gps_fix import Epoch, EpochAssembler
 from labkit.instruments.nmea_codec import FIX_KINDS, VERTICAL_UNITS, LineFramer, parse_line
@@ -52,6 +56,9 @@ class NmeaGps:
         self._streaming = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        # Set with _stop: the reader, blocked in a read, is busy from that instant, so virtual
+        # time cannot move on before it has seen the stop.
+        self._kick = wake_event(self.clock)
 
     # ---------------------------------------------------------------- port
     def open(self) -> None:
@@ -76,6 +83,7 @@ class NmeaGps:
                 ser.close()
             except Exception:
                 pass
+            self.clock.note_io("gps", closed=True)   # bytes still in flight will not be read
 
     def __enter__(self):
         self.open()
@@ -114,10 +122,12 @@ class NmeaGps:
         self._assembler = EpochAssembler(self.messages, self.vertical_velocity_unit)
         self._n_lines = 0
         self._stop.clear()
+        self._kick.clear()
         self._ser.timeout = _READ_POLL_S
         self._streaming = True
-        self._thread = threading.Thread(target=self._reader, name=f"{self.kind}-gps-reader",
-                                        daemon=True)
+        part = self.clock.participant(f"{self.kind}-gps-reader")
+        self._thread = threading.Thread(target=self._reader, args=(part,),
+                                        name=f"{self.kind}-gps-reader", daemon=True)
         self._thread.start()
 
     def stop_stream(self) -> None:
@@ -125,6 +135,7 @@ class NmeaGps:
         if not self._streaming:
             return
         self._stop.set()
+        self._kick.set()
         self._thread.join(timeout=5)
         self._thread = None
         self._streaming = False
@@ -132,11 +143,11 @@ class NmeaGps:
             self._ser.timeout = self.timeout_s
         except (serial.SerialException, OSError):
             pass                             # the port is gone; self.error says why
-        t_mono, t_utc = time.monotonic(), time.time()
-        lines, epochs = self._decide(self._framer.flush(), t_mono)
+        t_s, t_utc = self.clock.now(), time.time()
+        lines, epochs = self._decide(self._framer.flush(), t_s)
         epochs += self._count_epochs(self._assembler.flush())
         if (lines or epochs) and self.error is None:
-            self._deliver(GpsChunk(b"", lines, epochs, t_mono, t_utc))
+            self._deliver(GpsChunk(b"", lines, epochs, t_s, t_utc))
 
     @property
     def effective_link_timeout_s(self) -> float:
@@ -146,7 +157,7 @@ class NmeaGps:
         return max(3.0 * self.period_s, 2.0)
 
     # ---------------------------------------------------------------- decoding
-    def _decide(self, pieces, t_mono: float) -> tuple[list[GpsLine], list[Epoch]]:
+    def _decide(self, pieces, t_s: float) -> tuple[list[GpsLine], list[Epoch]]:
         lines, epochs = [], []
         for p in pieces:
             if p.kind == "garbage":
@@ -160,7 +171,7 @@ class NmeaGps:
                 status = s.status
                 if s.good and s.kind in FIX_KINDS:
                     try:
-                        epochs += self._assembler.feed(s, t_mono, self._n_lines + len(lines))
+                        epochs += self._assembler.feed(s, t_s, self._n_lines + len(lines))
                     except (ValueError, IndexError):
                         status = "malformed"     # the checksum held but a field does not read
                 if status == "good":
@@ -180,25 +191,38 @@ class NmeaGps:
         return epochs
 
     # ---------------------------------------------------------------- threads
-    def _reader(self):
-        ser, last_rx = self._ser, time.monotonic()
-        while not self._stop.is_set():
+    def _reader(self, part):
+        with part:
+            self._read_loop(self._ser, self.clock)
+
+    def _read_loop(self, ser, clock):
+        last_rx = clock.now()
+        kick = self._kick
+        while True:
+            kick.clear()                     # then look: a stop after this sets it again
+            if self._stop.is_set():
+                return
+            # The one instant this wait may last until, compared as computed: in virtual time
+            # the clock stops exactly there.
+            deadline = last_rx + self.effective_link_timeout_s
             try:
-                data = ser.read(ser.in_waiting or 1)
-                if data:
-                    more = ser.in_waiting
-                    if more:
-                        data += ser.read(more)
+                with clock.waiting(deadline, wake=kick):
+                    data = ser.read(ser.in_waiting or 1)
+                    if data and ser.in_waiting:
+                        data += ser.read(ser.in_waiting)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return
-            t_mono, t_utc = time.monotonic(), time.time()
+            # Told only now, busy again: in virtual time the clock must not move on between
+            # these bytes arriving and their being stamped and handed on.
+            now, t_utc = clock.now(), time.time()
             if data:
-                last_rx = t_mono
-                lines, epochs = self._decide(self._framer.feed(data), t_mono)
-                if not self._deliver(GpsChunk(data, lines, epochs, t_mono, t_utc)):
+                clock.note_io("gps", rx=len(data))
+                last_rx = now
+                lines, epochs = self._decide(self._framer.feed(data), now)
+                if not self._deliver(GpsChunk(data, lines, epochs, now, t_utc)):
                     return
-            elif t_mono - last_rx > self.effective_link_timeout_s:
+            elif now >= deadline and not self._stop.is_set():
                 self._lose(f"no data for {self.effective_link_timeout_s:g} s while streaming")
                 return
 
@@ -240,35 +264,79 @@ class NmeaGps:
 
     def _write(self, data: bytes) -> None:
         try:
+            self.clock.note_io("gps", tx=len(data))
             self._ser.write(data)
         except (serial.SerialException, OSError) as e:
             raise GpsError(f"{self.port}: cannot send {data!r} ({e})") from e
 
+    def _discard_input(self) -> int:
+        """Drop what the port holds, counted: in virtual time those bytes were delivered."""
+        n = self._ser.in_waiting
+        data = self._ser.read(n) if n else b""
+        if data:
+            self.clock.note_io("gps", rx=len(data))
+        return len(data)
+
+    def _reply_deadline(self, wait_s: float) -> float:
+        """The clock time until which a reply or a listen is waited for."""
+        return self.clock.now() + wait_s
+
+    def _recv_by(self, deadline_s: float, wall_end: float) -> bytes:
+        """What the port holds (at least a byte), waiting until clock time deadline_s for the
+        first. In virtual time the wait is the clock's; otherwise wall time, ending at wall_end
+        (time.monotonic), whatever the clock does."""
+        ser, clock = self._ser, self.clock
+        if getattr(clock, "lockstep", False):
+            ser.timeout = _READ_POLL_S
+            while clock.now() < deadline_s:
+                with clock.waiting(deadline_s):
+                    data = ser.read(ser.in_waiting or 1)
+                    if data and ser.in_waiting:
+                        data += ser.read(ser.in_waiting)
+                if data:                     # counted once busy again, as the reader does
+                    clock.note_io("gps", rx=len(data))
+                    return data
+            return b""
+        left = wall_end - time.monotonic()
+        if left <= 0:
+            return b""
+        ser.timeout = min(left, 0.1)
+        data = ser.read(ser.in_waiting or 1)
+        if data:
+            clock.note_io("gps", rx=len(data))
+        return data
+
+    def _lines_until(self, wait_s: float, accept):
+        """Read good sentences for up to wait_s (clock seconds) until accept(sentence) is true;
+        returns that sentence or None. Bytes a receiver streams meanwhile are read past."""
+        framer = LineFramer()
+        deadline = self._reply_deadline(wait_s)
+        speed = self.clock.speed or 1.0
+        wall_end = time.monotonic() + wait_s / speed
+        while True:
+            data = self._recv_by(deadline, wall_end)
+            if not data:
+                return None
+            for p in framer.feed(data):
+                if p.kind != "line":
+                    continue
+                s = parse_line(p.raw)
+                if s.good and accept(s):
+                    return s
+
     def _listen(self, max_s: float, until=None, want=None):
-        """Read good lines for up to max_s wall seconds. Returns [(raw, kind)] of good lines;
+        """Read good lines for up to max_s seconds. Returns [(raw, kind)] of good lines;
         stops early when want(sentence) is true (returns that one last) or until(kinds)."""
         self._idle()
-        framer, seen, kinds = LineFramer(), [], set()
-        deadline = time.monotonic() + max_s
+        seen, kinds = [], set()
+
+        def accept(s) -> bool:
+            seen.append((s.raw, s.kind))
+            kinds.add(s.kind)
+            return bool((want is not None and want(s)) or (until is not None and until(kinds)))
         try:
-            while True:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return seen
-                self._ser.timeout = min(left, 0.1)
-                data = self._ser.read(self._ser.in_waiting or 1)
-                for p in framer.feed(data) if data else []:
-                    if p.kind != "line":
-                        continue
-                    s = parse_line(p.raw)
-                    if not s.good:
-                        continue
-                    seen.append((p.raw, s.kind))
-                    kinds.add(s.kind)
-                    if want is not None and want(s):
-                        return seen
-                    if until is not None and until(kinds):
-                        return seen
+            self._lines_until(max_s, accept)
+            return seen
         except (serial.SerialException, OSError) as e:
             raise GpsError(f"{self.port}: read failed ({e})") from e
         finally:

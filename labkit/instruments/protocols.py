@@ -82,8 +82,8 @@ class GpsChunk:
 
     raw: bytes                   # unchanged
     lines: list                  # GpsLine pieces completed by this read (their last byte is here)
-    epochs: list                 # gps_fix.Epoch completed by this read; t_rx_s is time.monotonic()
-    t_mono_s: float              # host time.monotonic() when the chunk was read
+    epochs: list                 # gps_fix.Epoch completed by this read; t_rx_s on the driver's clock
+    t_s: float                   # host receive time: the driver's clock.now() at the read
     t_utc_s: float               # host time.time() at the same instant
 
 

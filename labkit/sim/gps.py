@@ -6,6 +6,12 @@ is 2 Hz). The receiver's UTC at world time t is start_utc + t + clock_offset_s: 
 how far the receiver's time runs ahead of the world (and so of a host on the world clock). Each
 epoch's report is `source.fix_at(t_epoch)`, sent latency_s after the epoch. A no-fix epoch sends
 POS with empty position fields and GGA quality 0. Timing goes through `self.world.clock` only.
+
+In virtual time (`hub` given) the receiver is driven by the lockstep hub exactly as the IMU
+simulator is: it declares each epoch's instant to the hub (`set_event`), which stops time there
+and calls `advance_to`, so the epoch's lines leave at that instant; the serving loop only answers
+commands, at the hub's time; every byte in and out is counted (`note_sim_io("gps", ...)`).
+Without a hub the serving loop polls the (wall-based) world clock every loop_period_s.
 """
 from __future__ import annotations
 
@@ -60,7 +66,7 @@ class GpsSimulator:
                  firmware: str = "ZX02", vertical_velocity_unit: str = "dm/s",
                  geoid_sep_m: float = 0.0, latency_s: float = 0.0, rid_reply: bool = True,
                  talker: str = "GP", faults: GpsFaults = GpsFaults(), seed: int = 0,
-                 loop_period_s: float = 0.005):
+                 loop_period_s: float = 0.005, hub=None):
         if port_letter not in PORT_LETTERS:
             raise ValueError(f"port letter must be one of {PORT_LETTERS}, got {port_letter!r}")
         if len(firmware) != 4:
@@ -82,9 +88,13 @@ class GpsSimulator:
         self.path: str | None = None
         self.error: Exception | None = None
         self._master = self._slave = None
+        self._wake_r = self._wake_w = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
+        self._hub = hub
+        if hub is not None:
+            hub.on_advance(self.advance_to)
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> str:
@@ -92,13 +102,16 @@ class GpsSimulator:
         tty.setraw(slave)
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
+        self._wake_r, self._wake_w = os.pipe()
         self.path = os.ttyname(slave)
         if self.start_utc is None:
             self.start_utc = datetime.now(timezone.utc)
         self._start_posix = self.start_utc.timestamp()
         self._out = bytearray()
         self._cmd = bytearray()
+        self._silent = False                 # the link is lost: nothing leaves any more
         self._next_utc = self._first_epoch_utc(self.world.clock.now())
+        self._declare()
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name="gps-sim", daemon=True)
         self._thread.start()
@@ -106,10 +119,17 @@ class GpsSimulator:
 
     def stop(self) -> None:
         self._stop.set()
+        if self._wake_w is not None:
+            try:
+                os.write(self._wake_w, b"x")     # the serving loop leaves its select at once
+            except OSError:
+                pass
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
-        for name in ("_master", "_slave"):
+        if self._hub is not None:
+            self._hub.set_event("gps", None)
+        for name in ("_master", "_slave", "_wake_r", "_wake_w"):
             fd = getattr(self, name)
             if fd is not None:
                 setattr(self, name, None)
@@ -142,19 +162,77 @@ class GpsSimulator:
         try:
             while not self._stop.is_set():
                 wr = [self._master] if self._out else []
-                r, _, _ = select.select([self._master], wr, [], self.loop_period_s)
-                data = self._read() if r else b""
-                now = self.world.clock.now()
-                lost = self.faults.link_loss_at_s is not None and now >= self.faults.link_loss_at_s
-                if lost:
-                    self._out.clear()
-                    continue
-                self._cmd += data
-                self._commands(now)
-                self._epochs(now)
-                self._flush()
+                # In virtual time the hub produces the epochs: this loop only answers commands
+                # and flushes output, so it sleeps until there is one or the other.
+                wait_s = self.loop_period_s if self._hub is None else 0.2
+                r, _, _ = select.select([self._master, self._wake_r], wr, [], wait_s)
+                if self._stop.is_set():
+                    return
+                data = self._read() if self._master in r else b""
+                with self._lock:
+                    if self._master is None:
+                        return
+                    if self._hub is not None:
+                        self._serve_virtual(data)
+                        continue
+                    now = self.world.clock.now()
+                    if self._lost(now):
+                        self._out.clear()
+                        continue
+                    self._cmd += data
+                    self._commands(now)
+                    self._epochs(now)
+                    self._flush()
         except Exception as e:  # kept for tests; the pty stays open so the driver sees silence
             self.error = e
+
+    def _serve_virtual(self, data: bytes) -> None:
+        """A command was sent at the hub's chosen time: an epoch due by then goes out first (in
+        either order of this thread and advance_to, the host reads the same bytes), then the
+        answer. A dead line ignores commands."""
+        now = self._hub.t
+        if data and not self._silent and not self._lost(now):
+            self._epochs(now)
+            self._cmd += data
+            self._commands(now)
+            self._declare()
+        self._flush()
+        self._count(rx=len(data))
+
+    def _lost(self, t_s: float) -> bool:
+        return self.faults.link_loss_at_s is not None and t_s >= self.faults.link_loss_at_s
+
+    def advance_to(self, t_s: float) -> None:
+        """Everything the receiver sends up to t_s (virtual time: called by the hub once every
+        process has heard of t_s). A link lost before t_s goes silent at its own instant: the
+        epochs before it arrive."""
+        with self._lock:
+            if self._master is None or self._silent:
+                return
+            loss = self.faults.link_loss_at_s
+            if loss is not None and loss <= t_s:
+                self._epochs(loss, before=True)
+                self._flush()
+                self._silent = True
+                self._hub.set_event("gps", None)
+                self._count()
+                return
+            self._epochs(t_s)
+            self._flush()
+            self._declare()
+            self._count()
+
+    def _declare(self) -> None:
+        """Tell the hub when this receiver next speaks unasked: its next epoch's output."""
+        if self._hub is None:
+            return
+        enabled = self.state.messages[self.port_letter]
+        t = self.world_time(self._next_utc) + self.latency_s if enabled else None
+        self._hub.set_event("gps", t)
+
+    def _count(self, rx: int = 0) -> None:
+        if self._hub is not None:
+            self._hub.note_sim_io("gps", rx=rx, pending=len(self._out))
 
     def _read(self) -> bytes:
         try:
@@ -172,6 +250,8 @@ class GpsSimulator:
         try:
             n = os.write(self._master, self._out)
             del self._out[:n]
+            if self._hub is not None and n:
+                self._hub.note_sim_io("gps", tx=n, pending=len(self._out))
         except BlockingIOError:
             pass
         if len(self._out) > _MAX_PENDING_BYTES:
@@ -242,9 +322,11 @@ class GpsSimulator:
         return C.NAK
 
     # ---------------------------------------------------------------- epochs
-    def _epochs(self, now: float):
+    def _epochs(self, now: float, before: bool = False):
+        """Every epoch whose output is due by `now` (strictly before it with `before`)."""
         enabled = self.state.messages[self.port_letter]
-        while self.world_time(self._next_utc) + self.latency_s <= now:
+        while (due := self.world_time(self._next_utc) + self.latency_s) < now or (
+                not before and due == now):
             utc = self._next_utc
             self._next_utc = utc + self.state.period_s
             if not enabled:

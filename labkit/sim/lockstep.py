@@ -6,6 +6,9 @@ the simulators have processed every byte the host wrote, and no simulator holds 
 not write yet). It then moves to the earliest deadline any participant waits for, tells every
 process, and once each has acknowledged the new time lets the simulators produce what happened
 up to that instant (`on_advance`): a byte never reaches a process before its time does.
+A simulator whose instrument speaks unasked at instants of its own (a GPS receiver's epochs)
+declares the next one (`set_event`): the hub stops there too, so the output leaves at its exact
+instant however coarse the processes' own deadlines are.
 The data of a run therefore depend on the seed and the plan only, never on machine load.
 """
 from __future__ import annotations
@@ -65,6 +68,7 @@ class LockstepHub:
         self._srv.listen(8)
         self._agents: dict[int, _Agent] = {}
         self._sim: dict[str, list] = {}            # link -> [tx written, rx processed, pending]
+        self._events: dict[str, float] = {}        # simulator -> its next unasked output instant
         self._on_advance: list = []
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -79,6 +83,17 @@ class LockstepHub:
         """fn(t_s): produce everything up to t_s (called in the hub's thread, before any process
         hears of the new time)."""
         self._on_advance.append(fn)
+
+    def set_event(self, name: str, t_s: float | None) -> None:
+        """The next instant at which simulator `name` produces output nobody asked for (None or
+        inf: none foreseen). Time advances to the earliest of these and the processes' deadlines;
+        the simulator produces it in on_advance and declares the next one there."""
+        with self._lock:
+            if t_s is None or t_s == float("inf"):
+                self._events.pop(name, None)
+            else:
+                self._events[name] = float(t_s)
+        self._poke()
 
     def note_sim_io(self, link: str, tx: int = 0, rx: int = 0, pending: int | None = None) -> None:
         with self._lock:
@@ -193,7 +208,8 @@ class LockstepHub:
                     return
                 self.stalls += 1
             self._unbalanced_since = None
-            target = min(a.deadline for a in agents)
+            target = min(min(a.deadline for a in agents),
+                         min(self._events.values(), default=float("inf")))
             if target == float("inf"):
                 return                       # everyone waits for an event nobody will cause
             self.t = max(self.t, target)

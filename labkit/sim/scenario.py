@@ -14,7 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from labkit.core.errors import ConfigError
 from labkit.core.yamlsrc import load_mapping, validate
@@ -143,6 +143,9 @@ class Scenario(BaseModel):
     model_config = _STRICT
     name: str
     seed: int = 0
+    # UTC at world time 0 of a simulated run (the receiver's clock, and a simulated field
+    # session's start): whole seconds, so the receiver's epochs fall on the world's grid.
+    start_utc: str = "2006-11-20T14:31:00Z"
     start: StartPoint
     heading_deg: float                   # of the first leg, from north
     mount_deg: Vec3 = (0.0, 0.0, 0.0)    # IMU case roll, pitch, yaw relative to the car body
@@ -150,6 +153,25 @@ class Scenario(BaseModel):
     path: Road
     motion: Motion
     gps: GpsModel = GpsModel()
+
+    @field_validator("start_utc")
+    @classmethod
+    def _whole_seconds(cls, text: str):
+        from labkit.core.gpstime import parse_utc
+
+        try:
+            t = parse_utc(text)
+        except Exception as e:  # TimeError: its message says what an ISO time looks like
+            raise ValueError(str(e)) from None
+        if t.microsecond:
+            raise ValueError(f"{text!r}: give whole seconds")
+        return text
+
+    @property
+    def start_posix_s(self) -> float:
+        from labkit.core.gpstime import parse_utc
+
+        return parse_utc(self.start_utc).timestamp()
 
     @property
     def duration_s(self) -> float:

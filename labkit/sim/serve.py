@@ -7,6 +7,10 @@ process holding it has gone: the run and its guardian). It runs in a session of 
 closed terminal or a signal to the run's process group does not take the table away from the
 run's safe stop.
 
+With a scenario (`SimConfig.scenario`, a built-in name or a file) the world is a drive
+(labkit.sim.drive): the vehicle world moves the IMU and feeds the GPS receiver, and there is no
+table simulator, as there is no table in a car.
+
 The world's clock is virtual (`speed` None: the lockstep hub of labkit.sim.lockstep, as fast as
 the traffic allows, the same bytes for one seed at any machine load) or a scaled wall clock.
 """
@@ -44,12 +48,15 @@ class SimConfig:
     # None: no GPS receiver. A dict: keyword arguments of GpsSimulator (start_utc as ISO 8601
     # text, faults as GpsFaults keywords), e.g. {"messages": ["POS"], "period_s": 0.5}.
     gps: dict | None = None
+    # A drive (labkit.sim.scenario: built-in name or file): the vehicle world drives the IMU and
+    # the GPS simulators (started with defaults if `gps` is None), and no table is simulated.
+    scenario: str | None = None
 
 
 @dataclass
 class SimHandle:
     imu_port: str
-    table_resource: str
+    table_resource: str | None         # None: a drive, no table simulated
     clock_info: dict               # {"kind": "lockstep", "address"} or {"kind": "wall", speed, t0}
     truth: dict
     table_log_path: str | None = None
@@ -113,10 +120,7 @@ class SimHandle:
 
 
 def start_in_process(cfg: SimConfig) -> SimHandle:
-    """Both simulators on threads of this process (tests, and the child of start_subprocess)."""
-    from labkit.sim.acutrol import TableFaults, TableSimulator
-    from labkit.sim.imu400 import ImuFaults, ImuSimulator
-
+    """The simulators on threads of this process (tests, and the child of start_subprocess)."""
     hub = None
     if cfg.speed is None:
         from labkit.sim.lockstep import LockstepHub
@@ -125,6 +129,20 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
     else:
         clock = SimClock(speed=cfg.speed)
         clock_info = {"kind": "wall", "speed": clock.speed, "t0_mono_s": clock.t0_mono_s}
+    try:
+        if cfg.scenario is not None:
+            return _start_drive(cfg, hub, clock, clock_info)
+        return _start_lab(cfg, hub, clock, clock_info)
+    except BaseException:
+        if hub is not None:
+            hub.close()
+        raise
+
+
+def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
+    from labkit.sim.acutrol import TableFaults, TableSimulator
+    from labkit.sim.imu400 import ImuFaults, ImuSimulator
+
     world = World(clock=clock, site=cfg.site,
                   mount_misalignment_rad=tuple(np.deg2rad(cfg.mount_misalignment_deg)))
     table = TableSimulator(world, framing=cfg.framing, faults=TableFaults(**cfg.table_faults),
@@ -133,7 +151,7 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
     imu = ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
                        serial_number=cfg.imu_serial, hub=hub)
     port = imu.start()
-    gps = _start_gps(world, cfg.gps) if cfg.gps is not None else None
+    gps = _start_gps(world, cfg.gps, hub) if cfg.gps is not None else None
 
     def stop():
         if gps is not None:
@@ -149,7 +167,38 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
                      gps_sim=gps, hub=hub)
 
 
-def _start_gps(world: World, options: dict):
+def _start_drive(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
+    """A car on the scenario's road: the IMU and the GPS receiver on one vehicle world."""
+    from labkit.sim.drive import IMU_POWER_ON_S, start_drive
+    from labkit.sim.imu400 import ImuFaults, ImuSimulator
+
+    drive = start_drive(cfg.scenario, cfg.seed, clock=clock)
+    sc = drive.scenario
+    imu = ImuSimulator(drive.world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
+                       serial_number=cfg.imu_serial, power_on_at_s=IMU_POWER_ON_S, hub=hub)
+    port = imu.start()
+    options = {"messages": ["POS"], "period_s": 1.0 / sc.gps.rate_hz, "seed": cfg.seed,
+               **(cfg.gps or {})}
+    options.setdefault("start_utc", sc.start_utc)
+    options.setdefault("clock_offset_s", sc.gps.clock_offset_s)
+    options["source"] = drive.gps
+    try:
+        gps = _start_gps(drive.world, options, hub)
+    except BaseException:
+        imu.stop()
+        raise
+
+    def stop():
+        gps.stop()
+        imu.stop()
+
+    truth = {"seed": cfg.seed, "imu": to_jsonable(getattr(imu, "truth", {})),
+             "drive": drive.truth()}
+    return SimHandle(port, None, clock_info, truth, None, stop, imu_sim=imu,
+                     gps_port=gps.path, gps_sim=gps, hub=hub)
+
+
+def _start_gps(world, options: dict, hub=None):
     from labkit.core.gpstime import parse_utc
     from labkit.sim.gps import GpsFaults, GpsSimulator
 
@@ -158,7 +207,7 @@ def _start_gps(world: World, options: dict):
         kw["start_utc"] = parse_utc(kw["start_utc"])
     if isinstance(kw.get("faults"), dict):
         kw["faults"] = GpsFaults(**kw["faults"])
-    sim = GpsSimulator(world, kw.pop("source", None), **kw)
+    sim = GpsSimulator(world, kw.pop("source", None), hub=hub, **kw)
     sim.start()
     return sim
 
@@ -201,7 +250,7 @@ class BootingSims:
             raise RuntimeError("the simulators did not start (no address line from the child "
                                "process)")
         info = json.loads(line)
-        return SimHandle(info["imu_port"], info["table_resource"], info["clock"], info["truth"],
+        return SimHandle(info["imu_port"], info.get("table_resource"), info["clock"], info["truth"],
                          info.get("table_log_path"), None, proc, gps_port=info.get("gps_port"))
 
 
