@@ -243,3 +243,57 @@ def test_a_failing_consumer_stops_the_stream_once():
         time.sleep(0.01)
     g.stop_stream()
     assert isinstance(g.error, RuntimeError)
+
+
+# ------------------------------------------------------------------------ clock accounting
+
+class CountingClock:
+    """The wall clock, recording what the driver tells it about the link (note_io)."""
+
+    def __init__(self, script):
+        from labkit.core.clock import RealClock
+        self._clock, self.script, self.events = RealClock(), script, []
+        self.virtual, self.speed = False, 1.0
+
+    def __getattr__(self, name):
+        return getattr(self._clock, name)
+
+    def note_io(self, link, tx=0, rx=0, closed=False):
+        # what the instrument had received when the driver said it was about to write
+        self.events.append((link, tx, rx, closed, len(self.script.written)))
+
+
+def test_stale_bytes_are_discarded_before_a_command_and_counted():
+    # An ACK left in the port from before must not pass for the answer to this command.
+    script = ProtocolScript([(None, ACK), (b"$PASHS,NME,PER,0.5\r\n", NAK)])
+    clock = CountingClock(script)
+    g = z12(script, clock=clock)
+    with pytest.raises(GpsError, match=r"rejected '\$PASHS,NME,PER,0.5'"):
+        g.set("PASHS,NME,PER,0.5")
+    script.assert_done()
+    rx = [e for e in clock.events if e[2]]
+    assert sum(e[2] for e in rx) == len(ACK) + len(NAK)     # every byte read was told
+    assert all(e[0] == "gps" for e in clock.events)
+
+
+def test_the_clock_hears_of_a_write_before_the_instrument_gets_it():
+    script = ProtocolScript([(b"$PASHS,NME,ALL,A,OFF\r\n", ACK), (b"$PASHS,NME,PER,0.5\r\n", ACK),
+                             (b"$PASHS,NME,POS,A,ON\r\n", ACK)])
+    clock = CountingClock(script)
+    z12(script, clock=clock).configure(0.5, ["POS"])
+    tx = [e for e in clock.events if e[1]]
+    assert [e[1] for e in tx] == [22, 20, 21]
+    # told before the write: the instrument had only the earlier commands
+    assert [e[4] for e in tx] == [0, 22, 42]
+    assert sum(e[2] for e in clock.events) == 3 * len(ACK)
+
+
+def test_a_stream_tells_the_clock_every_byte_and_close_lets_go_of_the_link():
+    script = ProtocolScript([(None, POS_FIX + POS_EMPTY)])
+    clock = CountingClock(script)
+    g = z12(script, clock=clock)
+    chunks = stream(g, script)
+    g.close()
+    assert sum(e[2] for e in clock.events) == len(POS_FIX + POS_EMPTY)
+    assert clock.events[-1][3] is True                     # closed: nothing more will be read
+    assert all(c.t_s >= 0 for c in chunks)

@@ -93,3 +93,25 @@ def test_a_wake_ends_a_wait_early_and_stops_time(hub):
     assert woken and 1.0 <= t <= 1.1 + 1e-9
     th.join(5)
     clock.close()
+
+
+def test_time_stops_at_a_simulator_event(hub):
+    """A simulator's declared event is a stop of time like a participant's deadline: output
+    produced in on_advance leaves at that instant, whatever the processes wait for."""
+    clock = LockstepClock(hub.address)
+    produced = []
+
+    def advance(t):
+        produced.append(t)
+        hub.set_event("gps", t + 0.3 if t < 1.0 else None)
+    hub.on_advance(advance)
+    hub.set_event("gps", 0.3)
+    clock.sleep(2.0)
+    assert clock.now() == 2.0
+    # on_advance(2.0) runs in the hub's thread once the agent has acknowledged 2.0
+    import time
+    end = time.monotonic() + 5.0
+    while len(produced) < 5 and time.monotonic() < end:
+        time.sleep(0.001)
+    assert produced == pytest.approx([0.3, 0.6, 0.9, 1.2, 2.0])
+    clock.close()
