@@ -41,6 +41,35 @@ def test_sim_serves_a_gps_receiver():
     assert p.returncode == 0, err
 
 
+def test_sim_scenario_serves_the_cars_imu_and_receiver_without_a_table():
+    p = subprocess.Popen([sys.executable, "-m", "labkit", "sim", "--scenario", "thesis-route"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        lines = []
+        while not any("Ctrl-C" in ln for ln in lines):
+            line = p.stdout.readline()
+            assert line, p.stderr.read()
+            lines.append(line)
+        assert not any(ln.startswith("table simulator") for ln in lines)
+        assert any(ln.startswith("drive thesis-route:") and "parked the first 180 s" in ln
+                   for ln in lines)
+        path = next(ln for ln in lines if ln.startswith("GPS")).split(": ", 1)[1].strip()
+        with serial.Serial(path, 9600, timeout=5) as s:
+            # the scenario's start, 2006-11-20 14:31:00 UTC, near INPE (23 12.39' S)
+            line = s.readline()
+            assert line.startswith(b"$PASHR,POS,0,") and b",2312.3" in line, line
+    finally:
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+    assert p.returncode == 0, err
+
+
+def test_sim_bad_scenario_is_one_line():
+    r = run_labkit("sim", "--scenario", "nowhere")
+    assert r.returncode == 2 and "nowhere" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_station_check_identifies_the_receiver(tmp_path):
     world = World(clock=SimClock(speed=1.0))
     with GpsSimulator(world, messages=("POS",), period_s=0.5) as sim:
