@@ -108,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
     r.add_argument("--imu", help="'sim' or a serial port / pyserial URL (overrides the station)")
     r.add_argument("--table", help="'sim' or a VISA resource (overrides the station)")
+    r.add_argument("--gps", help="field procedures (table: none): 'sim' or the receiver's serial "
+                   "port / pyserial URL (overrides the station's gps: section)")
+    r.add_argument("--scenario", help="field procedures on simulators: the simulated drive, a "
+                   "built-in scenario (short, thesis-route; default short) or a scenario YAML file")
     r.add_argument("--mounting", default="M1", help="mounting id recorded in the session")
     r.add_argument("--operator", help="operator name (default: login name)")
     r.add_argument("--out", default="sessions", help="folder for the session file")
@@ -121,13 +125,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="test aid, simulators only (refused with a real instrument): inject a "
                    "fault, repeatable. Keys: corrupt_byte_rate, drop_byte_rate (per byte), "
                    "link_loss_at_s, close_port_at_s (IMU); interlock_fault_at_s, "
-                   "velocity_trip_at_s, axis (table). Times are simulator-clock seconds from "
+                   "velocity_trip_at_s, axis (table); gps.link_loss_at_s, gps.corrupt_line_rate, "
+                   "gps.garbage_rate (GPS receiver). Times are simulator-clock seconds from "
                    "its start; see docs/reliability.md")
 
     c = sub.add_parser("check", help="validate a procedure and print its plan: every command the "
                        "run will send")
     c.add_argument("procedure", help="a procedure file or name (as for run)")
     c.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
+    c.add_argument("--scenario", help="field procedures: fit the records to this simulated drive "
+                   "(built-in name or scenario file)")
 
     pr = sub.add_parser("procedures", help="list the procedures labkit finds by name")
     pr.add_argument("--station", help="station file whose procedures_dir is searched first")
@@ -263,9 +270,11 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("-o", "--out", help="file to write (default: standard output)")
 
     nv = sub.add_parser("navigate", help="loosely coupled IMU/GPS navigation of a drive")
-    nv.add_argument("--scenario", required=True,
-                    help="built-in scenario (short, thesis-route) or a scenario YAML file; "
-                    "simulated in-process")
+    nv.add_argument("session", nargs="?", help="a recorded field session (.h5: its imu and gps "
+                    "groups; errors against the truth when it is a simulated drive)")
+    nv.add_argument("--scenario",
+                    help="instead of a session: a built-in scenario (short, thesis-route) or a "
+                    "scenario YAML file, simulated in-process")
     nv.add_argument("--seed", type=int, help="simulation seed (default: the scenario's)")
     nv.add_argument("-o", "--out", help="folder for the report (default: none written)")
     nv.add_argument("--pdop-max", type=_speed, default=5.0,
@@ -283,15 +292,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_run(a) -> int:
     global _HARD_EXIT
+    from labkit.procedure.field_run import split_gps_faults
     from labkit.procedure.runner import RunOptions, parse_sim_faults, run
     from labkit.ui import RunUI, print_end
 
-    imu_faults, table_faults = parse_sim_faults(a.sim_fault)
+    gps_faults, others = split_gps_faults(a.sim_fault)
+    imu_faults, table_faults = parse_sim_faults(others)
     ui = RunUI(quiet=a.quiet)
     res = run(RunOptions(procedure=a.procedure, station=a.station, imu=a.imu, table=a.table,
                          mounting=a.mounting, operator=a.operator, out_dir=a.out, speed=a.speed,
                          seed=a.seed, calibrate=not a.no_calibrate, sim_imu_faults=imu_faults,
-                         sim_table_faults=table_faults), ui)
+                         sim_table_faults=table_faults, gps=a.gps, scenario=a.scenario,
+                         sim_gps_faults=gps_faults), ui)
     print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
     _HARD_EXIT = _HARD_EXIT or getattr(res, "hdf5_write_failed", False)
     return res.exit_code
@@ -304,7 +316,11 @@ def cmd_check(a) -> int:
 
     station = load_station(a.station)
     proc = resolve_procedure(a.procedure, station.procedures_dir)
-    print(format_plan(compile_plan(str(proc.path), station)))
+    scenario = None
+    if a.scenario is not None:
+        from labkit.sim.scenario import load_scenario
+        scenario = load_scenario(a.scenario)
+    print(format_plan(compile_plan(str(proc.path), station, scenario)))
     return 0
 
 
@@ -596,12 +612,18 @@ def cmd_repair(a) -> int:
 
 
 def cmd_navigate(a) -> int:
-    from labkit.report.navigation import navigate_scenario
+    from labkit.report.navigation import navigate_scenario, navigate_session
 
-    doc, index = navigate_scenario(a.scenario, seed=a.seed, out_dir=a.out, pdop_max=a.pdop_max,
-                                   gate_velocity=a.gate_velocity,
-                                   initial_attitude_deg=a.initial_attitude,
-                                   calibration=a.calibration)
+    if (a.session is None) == (a.scenario is None):
+        raise LabkitError("give a session file or --scenario NAME (one of them)")
+    common = dict(out_dir=a.out, pdop_max=a.pdop_max, gate_velocity=a.gate_velocity,
+                  initial_attitude_deg=a.initial_attitude, calibration=a.calibration)
+    if a.session is not None:
+        if a.seed is not None:
+            raise LabkitError("--seed is for --scenario: a session holds its own data")
+        doc, index = navigate_session(a.session, **common)
+    else:
+        doc, index = navigate_scenario(a.scenario, seed=a.seed, **common)
     if a.json:
         print(json.dumps(doc))
     else:

@@ -63,8 +63,12 @@ class RunUI:
             what = []
             if station.is_simulated_imu:
                 what.append(f"IMU simulator on {sims.imu_port}")
-            if station.is_simulated_table:
+            if station.is_simulated_table and sims.table_resource is not None:
                 what.append(f"table simulator on {sims.table_resource}")
+            if getattr(sims, "gps_port", None):
+                drive = (sims.truth or {}).get("drive")
+                what.append(f"GPS simulator on {sims.gps_port}"
+                            + (f" (drive {drive['scenario']!r})" if drive else ""))
             clock = ("virtual time, as fast as the simulators answer (--speed 1 for real time)"
                      if sims.virtual else f"simulated clock x{sims.speed:g} wall time")
             self._print(Text("SIMULATED RUN: " + ", ".join(what) + f"; {clock}; the session is "
@@ -141,7 +145,9 @@ def end_lines(result) -> list[tuple[str, str | None]]:
     (text, style) pairs; the path is the last line."""
     out: list[tuple[str, str | None]] = []
     out.append((f"status: {result.status} ({result.reason})", None))
-    if result.table_safe is None:
+    if getattr(result, "no_table", False):
+        out.append(("table: none (a field run: no table was opened or commanded)", None))
+    elif result.table_safe is None:
         out.append(("table: never commanded by this run", None))
     elif result.table_safe:
         out.append((f"table safe: {result.table_state} (read back)", "green"))
@@ -162,6 +168,14 @@ def end_lines(result) -> list[tuple[str, str | None]]:
                     f"{q.get('timing_duplicates', 0)} duplicates, longest interval "
                     f"{1e3 * q.get('timing_longest_interval_s', 0.0):.1f} ms",
                     "yellow" if q.get("timing_faults") or q.get("bad_packets") else None))
+    if q and "gps_fixes" in q:
+        a = q.get("gps_alignment") or {}
+        align = (f"receiver {-a['offset_s']:+.4f} s from the session clock"
+                 if a.get("method") == "lower-envelope" and a.get("offset_s") is not None
+                 else f"alignment {a.get('method', 'none')}")
+        out.append((f"gps: {q['gps_fixes']} epochs with a fix, {q['gps_no_fix']} without, "
+                    f"{q['gps_bad_lines']} bad lines, link {q['gps_link']}; {align}",
+                    "yellow" if q["gps_link"] != "ok" or q["gps_bad_lines"] else None))
     if result.error:
         out.append((f"error: {result.error}", "bold red"))
     if result.calibration_error:

@@ -18,7 +18,11 @@ inside them. Choices made here (docs/procedures.md explains them):
 - a record (and a rate check) needs the IMU configured by an earlier `imu` step, and one
   procedure uses one IMU configuration;
 - motion while an axis's servo is off is an error, and the procedure must end with no axis
-  turning (`stop` or `servo: off`); the engine's safe stop runs on every exit anyway.
+  turning (`stop` or `servo: off`); the engine's safe stop runs on every exit anyway;
+- a field procedure (`table: none`) has no table step and sends no controller line at all; it
+  records the IMU and, after a `gps` step, the GPS receiver. Its records may say `until:
+  drive_start | drive_end`: compiled against a simulated drive (a scenario) they last until the
+  car moves off (less START_ALLOWANCE_S for the run's own start-up) or to the drive's end.
 """
 from __future__ import annotations
 
@@ -34,8 +38,8 @@ from labkit.core.yamlsrc import LoadedYaml
 from labkit.instruments import acl_commands as acl
 from labkit.instruments.imu400_codec import COMMANDS, PACKET_LEN
 from labkit.procedure import schema as sch
-from labkit.procedure.steps import (CheckStep, ImuStep, MoveStep, RateStep, RecordStep, Reference,
-                                    ServoStep, Step, StopStep, WaitStep, WarmupStep)
+from labkit.procedure.steps import (CheckStep, GpsStep, ImuStep, MoveStep, RateStep, RecordStep,
+                                    Reference, ServoStep, Step, StopStep, WaitStep, WarmupStep)
 
 BITS_PER_BYTE_8N1 = 10
 # Worst cases. A profile the controller runs is exact; these margins cover a slow read-back, a
@@ -48,6 +52,11 @@ SEGMENT_TAIL_S = 1.0           # a record waits this long (clock time) for packe
 IMU_SETUP_S = 2.0              # mode commands with their replies
 CHECK_S = 0.5
 STOP_LATENCY_S = 0.5           # from any fault to the safe-stop lines at the controller
+# A field run's session starts this long (world time, at most) after the simulated drive's
+# zero: identifying the IMU and the receiver. A record `until: drive_start` ends this much
+# before the car moves off, so it holds no motion.
+START_ALLOWANCE_S = 5.0
+TABLE_STEPS = ("servo", "position", "rate", "stop")
 
 
 @dataclass(frozen=True)
@@ -76,6 +85,16 @@ class Plan:
     safe_stop_acl: tuple[str, ...]     # on every exit, however the run ends
     excursions: tuple[Excursion, ...] = ()
     description: str = ""
+    table: str = "station"             # 'none': a field procedure, no table opened
+    scenario: str | None = None        # the simulated drive the `until` records were fitted to
+
+    @property
+    def field(self) -> bool:
+        return self.table == "none"
+
+    @property
+    def gps_step(self):
+        return next((s for s in self.steps if isinstance(s, GpsStep)), None)
 
     @property
     def procedure_sha256(self) -> str:
@@ -145,8 +164,11 @@ class _Axis:
 
 
 class _Compiler:
-    def __init__(self, proc: sch.Procedure, loaded: LoadedYaml, station: Station):
+    def __init__(self, proc: sch.Procedure, loaded: LoadedYaml, station: Station, scenario=None):
         self.proc, self.loaded, self.station = proc, loaded, station
+        self.field = proc.table == "none"
+        self.scenario = scenario           # labkit.sim.scenario.Scenario, or None
+        self.gps_line = 0
         self.axes = {a: _Axis(a, station.axis(a).limited,
                               r_accel_dps2=station.axis(a).max_accel_dps2) for a in AXES}
         self.configs = station.axis_configs()
@@ -415,6 +437,12 @@ class _Compiler:
         if p.label in self.labels:
             raise self.err(("record", "label"), f"label {p.label!r} already used at line "
                                                 f"{self.labels[p.label]}")
+        if self.field:
+            self.field_record(p)
+            return
+        for key in ("parked", "until"):
+            if getattr(p, key) not in (None, False):
+                raise self.err(("record", key), f"{key} is for field procedures (table: none)")
         ref = self.reference(need_known=True)
         self.labels[p.label] = self.line
         self.last_record = p.label
@@ -432,7 +460,76 @@ class _Compiler:
                         f"{motion}{polls}", p.duration_s, p.duration_s + SEGMENT_TAIL_S),
             duration_s=p.duration_s, label=p.label, reference=ref))
 
+    def field_record(self, p: sch.RecordParams) -> None:
+        """A record in a vehicle: no table, no reference attitude; `until` fits it to the
+        simulated drive when the plan is compiled against one."""
+        if p.until == "drive_start" and not p.parked:
+            raise self.err(("record", "until"), "until: drive_start records the car parked: "
+                                                "add parked: true")
+        duration, note = p.duration_s, ""
+        if p.until is not None and self.scenario is not None:
+            from labkit.sim.vehicle import SpeedProfile
+            prof = SpeedProfile(self.scenario.motion)
+            start = sum(s.expected_s for s in self.steps)
+            if p.until == "drive_start":
+                duration = prof.parked_at_start_s - START_ALLOWANCE_S - start
+                what = (f"until {START_ALLOWANCE_S:g} s before the car moves off at "
+                        f"{prof.parked_at_start_s:g} s")
+            else:
+                duration = prof.duration_s - start
+                what = f"to the end of the drive at {prof.duration_s:.1f} s"
+            if not duration > 0:
+                raise self.err(("record", "until"), f"scenario {self.scenario.name!r}: nothing "
+                                                    f"left to record {what}")
+            note = f"; simulated drive {self.scenario.name!r}: {what}"
+        elif p.until is not None:
+            note = (f"; on a simulated drive: until the car moves off" if p.until == "drive_start"
+                    else "; on a simulated drive: to the drive's end")
+        mode, rate = self.imu
+        self.labels[p.label] = self.line
+        self.last_record = p.label
+        kind = "parked" if p.parked else "drive"
+        polls = (f"; IMU '{COMMANDS['get'].decode('ascii')}' (get) every {1000.0 / rate:.1f} ms"
+                 if mode == "polled" else "")
+        gps = "" if self.gps_line else "; no GPS (no gps step before it)"
+        self.steps.append(RecordStep(
+            **self.base(f"record {p.label!r} ({kind}) for {duration:g} s at {rate:g} Hz "
+                        f"(~{int(round(duration * rate))} samples){polls}{gps}{note}",
+                        duration, duration + SEGMENT_TAIL_S),
+            duration_s=duration, label=p.label, segment_kind=kind,
+            reference=Reference("static", (None, None, None), (0.0, 0.0, 0.0))))
+
+    def gps(self, p: sch.GpsParams) -> None:
+        if not self.field:
+            raise self.err(("gps",), "a gps step belongs to a field procedure: add `table: none`")
+        if self.gps_line:
+            raise self.err(("gps",), f"the GPS was configured at line {self.gps_line}; one "
+                                     "procedure records one GPS configuration")
+        cfg = self.station.gps
+        kind = cfg.kind if cfg is not None else "ashtech"
+        messages = tuple(p.messages or (cfg.effective_messages() if cfg is not None else ["POS"]))
+        if kind == "ashtech":
+            steps = p.period_s / 0.5
+            if not 0.5 <= p.period_s <= 999.5 or abs(steps - round(steps)) > 1e-9:
+                raise self.err(("gps", "period_s"), f"the Z-12 output period is 0.5 to 999.5 s in "
+                                                    f"0.5 s steps, got {p.period_s:g}")
+        elif "POS" in messages:
+            raise self.err(("gps", "messages"), "POS is the Ashtech $PASHR,POS line; an nmea "
+                                                "receiver sends GGA, GSA, RMC, VTG, ZDA")
+        self.gps_line = self.line
+        port = cfg.receiver_port if cfg is not None else "A"
+        cmds = ([f"$PASHS,NME,ALL,{port},OFF", f"$PASHS,NME,PER,{p.period_s:g}"]
+                + [f"$PASHS,NME,{m},{port},ON" for m in messages]) if kind == "ashtech" else []
+        desc = (f"GPS every {p.period_s:g} s ({1.0 / p.period_s:g} Hz): {' '.join(messages)}; "
+                f"link lost -> {'abort (data kept)' if p.on_link_loss == 'abort' else 'event'}")
+        self.elapse(0.0, IMU_SETUP_S, "GPS set-up")
+        self.steps.append(GpsStep(**self.base(desc, 0.0, IMU_SETUP_S), period_s=p.period_s,
+                                  messages=messages, on_link_loss=p.on_link_loss,
+                                  gps_commands=tuple(cmds)))
+
     def check(self, p: sch.CheckParams) -> None:
+        if self.field and p.rate_steady is not None:
+            raise self.err(("check", "rate_steady"), "a field procedure has no table to check")
         parts = []
         on_record = (p.packet_loss_max, p.temperature_min_c, p.temperature_max_c,
                      p.timing_faults_max)
@@ -468,9 +565,16 @@ class _Compiler:
         handlers = {"servo": self.servo, "position": self.position, "orient": self.orient,
                     "rate": self.rate,
                     "stop": self.stop, "wait": self.wait, "warmup": self.warmup,
-                    "imu": self.imu_step, "record": self.record, "check": self.check}
+                    "imu": self.imu_step, "record": self.record, "check": self.check,
+                    "gps": self.gps}
         for self.i, step in enumerate(self.proc.steps):
-            handlers[sch.step_kind(step)](sch.step_params(step))
+            kind = sch.step_kind(step)
+            if self.field and kind in TABLE_STEPS:
+                raise self.err((kind,), f"a procedure with table: none has no table: a {kind} "
+                                        "step is not allowed")
+            handlers[kind](sch.step_params(step))
+        if self.field:
+            return self.field_plan()
         turning = [ax for ax in self.axes.values() if ax.rate_mode]
         if turning:
             ax = turning[0]
@@ -490,19 +594,31 @@ class _Compiler:
                     excursions=tuple(self.excursions.values()))
 
 
-def compile_loaded(proc: sch.Procedure, loaded: LoadedYaml, station: Station) -> Plan:
-    return _Compiler(proc, loaded, station).run()
+    def field_plan(self) -> Plan:
+        mode, rate = self.imu if self.imu else ("none", self.station.imu.native_rate_hz)
+        return Plan(procedure_path=self.loaded.file, procedure_text=self.loaded.text,
+                    name=self.proc.name, description=self.proc.description, station=self.station,
+                    steps=tuple(self.steps), imu_mode=mode, imu_rate_hz=rate, start_acl=(),
+                    limit_queries=(), safe_stop_acl=(), table="none",
+                    scenario=self.scenario.name if self.scenario is not None else None)
 
 
-def compile_plan(procedure_path: str, station: Station) -> Plan:
-    """Validate a procedure file against the schema and the station; ConfigError if wrong."""
+def compile_loaded(proc: sch.Procedure, loaded: LoadedYaml, station: Station,
+                   scenario=None) -> Plan:
+    return _Compiler(proc, loaded, station, scenario).run()
+
+
+def compile_plan(procedure_path: str, station: Station, scenario=None) -> Plan:
+    """Validate a procedure file against the schema and the station; ConfigError if wrong.
+    scenario (labkit.sim.scenario.Scenario): a field procedure's `until` records fit its drive."""
     proc, loaded = sch.load_procedure(procedure_path)
-    return compile_loaded(proc, loaded, station)
+    return compile_loaded(proc, loaded, station, scenario)
 
 
-def compile_plan_text(text: str, station: Station, file: str = "<procedure>") -> Plan:
+def compile_plan_text(text: str, station: Station, file: str = "<procedure>",
+                      scenario=None) -> Plan:
     proc, loaded = sch.load_procedure_text(text, file)
-    return compile_loaded(proc, loaded, station)
+    return compile_loaded(proc, loaded, station, scenario)
 
 
 def fmt_duration(t_s: float) -> str:
@@ -517,6 +633,8 @@ def format_plan(plan: Plan) -> str:
     """What `labkit check` prints: every line the engine will send, step by step, with the
     procedure line, the expected and worst-case duration and the limited axes' excursions."""
     st = plan.station
+    if plan.field:
+        return format_field_plan(plan)
     inst = ["IMU simulator" if st.is_simulated_imu else f"IMU on {st.imu.port}",
             "table simulator" if st.is_simulated_table else f"table at {st.table.resource}"]
     out = [f"procedure {plan.name} ({plan.procedure_path}, sha256 {plan.procedure_sha256[:12]})"]
@@ -547,6 +665,36 @@ def format_plan(plan: Plan) -> str:
     out.append("on every exit, however the run ends (safe stop, then mode and interlock read back "
                "on every axis):")
     out += [f"{'':>12}ACL {c}" for c in plan.safe_stop_acl]
+    out.append("")
+    out.append(f"total expected duration: {fmt_duration(plan.total_duration_s)} "
+               f"({plan.total_duration_s:.1f} s); at most {fmt_duration(plan.worst_duration_s)}")
+    return "\n".join(out)
+
+
+def format_field_plan(plan: Plan) -> str:
+    """`labkit check` of a field procedure: no table, the IMU and GPS commands step by step."""
+    st = plan.station
+    g = st.gps
+    out = [f"procedure {plan.name} ({plan.procedure_path}, sha256 {plan.procedure_sha256[:12]})"]
+    if plan.description:
+        out.append(f"  {plan.description.strip()}")
+    gps = ("GPS simulator" if g is None or st.is_simulated_gps else f"GPS ({g.kind}) on {g.port}")
+    out.append(f"station {st.site.name} ({st.source_path or 'built-in'}): "
+               f"{'IMU simulator' if st.is_simulated_imu else 'IMU on ' + st.imu.port}, {gps}")
+    out.append("no table (table: none): no table is opened or locked, no controller line is "
+               "sent, no safe stop and no guardian")
+    if plan.scenario:
+        out.append(f"durations fitted to the simulated drive {plan.scenario!r}")
+    out.append("IMU not used" if plan.imu_mode == "none"
+               else f"IMU {plan.imu_mode} at {plan.imu_rate_hz:g} Hz")
+    out.append("")
+    t = 0.0
+    for s in plan.steps:
+        out.append(f"{s.index + 1:>3}. line {s.line:<4} t={fmt_duration(t):>14}  {s.kind:<8} "
+                   f"{s.description}  [{s.expected_s:.2f} s, at most {s.worst_s:.2f} s]")
+        out += [f"{'':>12}IMU '{COMMANDS[c].decode('ascii')}' ({c})" for c in s.imu]
+        out += [f"{'':>12}GPS {c}" for c in getattr(s, "gps_commands", ())]
+        t += s.expected_s
     out.append("")
     out.append(f"total expected duration: {fmt_duration(plan.total_duration_s)} "
                f"({plan.total_duration_s:.1f} s); at most {fmt_duration(plan.worst_duration_s)}")

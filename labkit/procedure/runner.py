@@ -63,6 +63,9 @@ class RunOptions:
     calibrate: bool = True
     sim_imu_faults: dict = field(default_factory=dict)     # ImuFaults keywords (simulator only)
     sim_table_faults: dict = field(default_factory=dict)   # TableFaults keywords (simulator only)
+    gps: str | None = None          # field procedures: 'sim' or a port; overrides the station
+    scenario: str | None = None     # field procedures on simulators: the drive (name or file)
+    sim_gps_faults: dict = field(default_factory=dict)     # GpsFaults keywords (simulator only)
 
 
 @dataclass
@@ -79,6 +82,7 @@ class RunResult:
     calibration_error: str | None = None
     error: str | None = None                # what went wrong after the table was owned
     procedure: object = None
+    no_table: bool = False                  # a field run (table: none): no table at all
 
     @property
     def exit_code(self) -> int:
@@ -290,6 +294,13 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
     from labkit.instruments import locks
 
     prep = prepare(opts)
+    if prep.plan.field:
+        from labkit.procedure.field_run import run_field
+        return run_field(opts, ui, guard, prep)
+    if opts.gps is not None or opts.scenario is not None or opts.sim_gps_faults:
+        raise ConfigError("--gps" if opts.gps is not None else "--scenario", None, "",
+                          "a GPS receiver and a simulated drive belong to field procedures "
+                          "(table: none)")
     station, plan = prep.station, prep.plan
     simulated = station.is_simulated_imu or station.is_simulated_table
     seed = opts.seed if opts.seed is not None else secrets.randbits(31)

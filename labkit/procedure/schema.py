@@ -125,6 +125,24 @@ class RecordParams(_Model):
 
     duration_s: Duration_s
     label: Name
+    # Field procedures (table: none) only.
+    parked: bool = Field(False, description="table: none only: the vehicle stands still during "
+                                            "this record (the navigator aligns on it)")
+    until: Literal["drive_start", "drive_end"] | None = Field(
+        None, description="table: none only, simulated drives: the record lasts until the "
+                          "scenario's car moves off / ends its drive instead of duration_s")
+
+
+class GpsParams(_Model):
+    """Configure the station's GPS receiver and record its stream into the session's gps/ group
+    (table: none procedures)."""
+
+    period_s: Annotated[float, Field(gt=0, le=999.5, description="output interval, s "
+                                                                   "(0.5 = 2 Hz)")] = 0.5
+    messages: list[Literal["POS", "GGA", "GSA", "RMC", "VTG", "ZDA"]] | None = Field(
+        None, min_length=1, description="default: the station's (POS for an Ashtech receiver)")
+    on_link_loss: Literal["abort", "continue"] = Field(
+        "abort", description="a silent receiver ends the run (data kept) or is only an event")
 
 
 class RateSteadyParams(_Model):
@@ -212,11 +230,15 @@ class CheckStep(_Model):
     check: CheckParams
 
 
+class GpsStep(_Model):
+    gps: GpsParams
+
+
 STEP_MODELS: dict[str, type[_Model]] = {
     "servo": ServoStep, "position": PositionStep, "orient": OrientStep, "rate": RateStep,
     "stop": StopStep,
     "wait": WaitStep, "warmup": WarmupStep, "imu": ImuStep, "record": RecordStep,
-    "check": CheckStep,
+    "check": CheckStep, "gps": GpsStep,
 }
 STEP_KINDS = tuple(STEP_MODELS)
 
@@ -281,6 +303,10 @@ class Procedure(_Model):
     name: Name
     description: str = ""
     mounting: MountingUncertainty | None = None
+    # none: a field procedure (IMU and GPS in a vehicle): no table is opened, no table step
+    # allowed, nothing is sent to a controller.
+    table: Literal["none"] | None = Field(None, description="'none' for a field procedure "
+                                                           "(no rate table)")
     steps: Annotated[list[Step], Field(min_length=1, max_length=1000)]
 
 

@@ -99,6 +99,16 @@ class RecordStep(Step):
     duration_s: float
     label: str
     reference: Reference
+    segment_kind: str = ""        # field records: 'parked' or 'drive'; else the reference's
+
+
+@dataclass(frozen=True, kw_only=True)
+class GpsStep(Step):
+    kind: ClassVar[str] = "gps"
+    period_s: float
+    messages: tuple[str, ...]
+    on_link_loss: Literal["abort", "continue"] = "abort"
+    gps_commands: tuple[str, ...] = ()   # what an Ashtech receiver is sent (none for nmea)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,4 +125,4 @@ class CheckStep(Step):
 
 
 STEP_TYPES: tuple[type[Step], ...] = (ServoStep, MoveStep, RateStep, StopStep, WaitStep,
-                                      WarmupStep, ImuStep, RecordStep, CheckStep)
+                                      WarmupStep, ImuStep, RecordStep, CheckStep, GpsStep)

@@ -219,21 +219,40 @@ def navigate_scenario(scenario, seed=None, out_dir=None, pdop_max=5.0, gate_velo
                       initial_attitude_deg=None, calibration=None):
     """Simulate a drive in-process, navigate it (and the other PDOP case for table 4.9), and
     write the report if out_dir is given. Returns (summary document, index.html path | None)."""
-    from labkit.core.errors import LabkitError
     from labkit.nav.field import field_data_from_scenario
+
+    data = field_data_from_scenario(scenario, seed=seed)
+    return navigate_data(data, f"scenario {scenario}", out_dir, pdop_max, gate_velocity,
+                         initial_attitude_deg, calibration)
+
+
+def navigate_session(path, out_dir=None, pdop_max=5.0, gate_velocity=False,
+                     initial_attitude_deg=None, calibration=None):
+    """Navigate a recorded field session (its imu and gps groups; the truth too when it is a
+    simulated drive); the same outputs as navigate_scenario."""
+    from labkit.nav.field_session import field_data_from_session
+
+    data = field_data_from_session(path)
+    return navigate_data(data, str(path), out_dir, pdop_max, gate_velocity,
+                         initial_attitude_deg, calibration)
+
+
+def navigate_data(data, what, out_dir=None, pdop_max=5.0, gate_velocity=False,
+                  initial_attitude_deg=None, calibration=None):
+    from dataclasses import replace
+
+    from labkit.core.errors import LabkitError
     from labkit.nav.loose import NavOptions, navigate
 
     cal = _load_calibration(calibration) if calibration else None
-    data = field_data_from_scenario(scenario, seed=seed)
     opts = NavOptions(pdop_max=pdop_max, gate_velocity=gate_velocity, calibration=cal,
                       initial_attitude_deg=initial_attitude_deg)
     try:
         result = navigate(data, opts)
         other_gate = 5.0 if not math.isfinite(pdop_max) else math.inf
-        from dataclasses import replace
         other = navigate(data, replace(opts, pdop_max=other_gate))
     except LabkitError as e:
-        raise LabkitError(f"scenario {scenario}: {e}") from None
+        raise LabkitError(f"{what}: {e}") from None
     index = None
     if out_dir is not None:
         index = write_navigation_report(result, out_dir, data=data, other=other)

@@ -24,7 +24,7 @@ END_STATUSES = tuple(s.value for s in END_STATUS_WORDS)
 STATUSES = (RUNNING, *END_STATUSES)
 UNCLOSED = EndStatus.UNCLOSED.value
 
-SEGMENT_KINDS = ("static", "rate", "warmup", "move", "settle", "other")
+SEGMENT_KINDS = ("static", "rate", "warmup", "move", "settle", "other", "parked", "drive")
 EVENT_LEVELS = ("debug", "info", "warning", "error")
 STREAM_MODES = ("continuous", "polled", "none")   # none: a run that does not use the IMU
 
