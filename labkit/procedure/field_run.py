@@ -61,6 +61,9 @@ def field_station(station, opts):
         raise ConfigError("--gps", None, "", "the field procedure records a GPS receiver and the "
                           "station has no gps: section; give --gps PORT (or sim)")
     imu_sim, gps_sim = station.is_simulated_imu, station.is_simulated_gps
+    if gps_sim and station.gps.kind != "ashtech":
+        raise ConfigError("--gps", None, "gps.kind", "the GPS simulator is an Ashtech Z-12: "
+                          "leave gps.kind out (or ashtech) to run on it")
     if imu_sim != gps_sim:
         raise ConfigError("--gps" if imu_sim else "--imu", None, "",
                           "a simulated drive needs both the IMU and the GPS simulated (one world "

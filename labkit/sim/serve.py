@@ -177,8 +177,11 @@ def _start_drive(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
     imu = ImuSimulator(drive.world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
                        serial_number=cfg.imu_serial, power_on_at_s=IMU_POWER_ON_S, hub=hub)
     port = imu.start()
-    options = {"messages": ["POS"], "period_s": 1.0 / sc.gps.rate_hz, "seed": cfg.seed,
-               **(cfg.gps or {})}
+    # In virtual time the receiver starts with its output off, as the driver leaves it before
+    # configuring it: a line sent before a host opens the pty would be flushed by the open,
+    # unseen by the clock's byte counts. On wall time it talks at once, for a terminal.
+    options = {"messages": ["POS"] if hub is None else [], "period_s": 1.0 / sc.gps.rate_hz,
+               "seed": cfg.seed, **(cfg.gps or {})}
     options.setdefault("start_utc", sc.start_utc)
     options.setdefault("clock_offset_s", sc.gps.clock_offset_s)
     options["source"] = drive.gps
