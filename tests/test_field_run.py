@@ -83,7 +83,9 @@ def test_the_same_seed_gives_the_same_imu_and_gps_data(runs):
                       n.split("/")[0] in groups else None)
         assert len(names) > 10
         for n in names:
-            assert np.array_equal(fa[n][()], fb[n][()]), n
+            x, y = fa[n][()], fb[n][()]
+            nan = np.asarray(x).dtype.kind == "f"         # no-fix epochs hold NaN positions
+            assert np.array_equal(x, y, equal_nan=nan), n
 
 
 def test_navigate_the_recorded_session_against_the_injected_truth(runs, tmp_path):

@@ -247,8 +247,7 @@ def _create_field_session(opts, station, prep, ident, gps_ident, sims, seed, clo
                                   station_yaml=station.snapshot_yaml(), gps=True)
     writer.set_identity(ident.serial, ident.firmware, None)
     writer.set_gps_identity({"kind": gps_ident.kind, "model": gps_ident.model,
-                             "firmware": gps_ident.firmware, "details": gps_ident.details,
-                             "port": gps_port})
+                             "firmware": gps_ident.firmware, "details": gps_ident.details})
     return writer, t0_s
 
 
