@@ -24,6 +24,11 @@ SCENARIO = ROOT / "tests" / "scenarios" / "field_short.yaml"
 CLOCK_OFFSET_S = 0.4           # the scenario's receiver clock, ahead of the world's
 
 
+# A whole run in a subprocess, as a user runs it: 114 s of a simulated drive in virtual time,
+# about ten seconds of wall time each. Marked slow; still in the default suite.
+slow = pytest.mark.slow
+
+
 def field_run(out, *extra, seed=7):
     return run_labkit("run", "field_gps.yaml", "--scenario", SCENARIO, "--seed", seed, "--out",
                       out, *extra, timeout=400)
@@ -38,6 +43,7 @@ def runs(tmp_path_factory):
     return procs
 
 
+@slow
 def test_a_field_run_completes_without_a_table(runs):
     r = runs[0]
     assert r.returncode == 0, r.stdout + r.stderr
@@ -58,6 +64,7 @@ def test_a_field_run_completes_without_a_table(runs):
     assert s.segments[1].t_end_s + t0 >= 113.69       # the drive to its end
 
 
+@slow
 def test_the_receiver_is_recorded_and_aligned_to_the_session_clock(runs):
     g = read_gps(session_of(runs[0]))
     assert len(g) > 200 and g.quality["bad_lines"] == 0
@@ -73,6 +80,7 @@ def test_the_receiver_is_recorded_and_aligned_to_the_session_clock(runs):
     assert np.allclose(g.t_host_s, g.t_s, atol=1e-6)
 
 
+@slow
 def test_the_same_seed_gives_the_same_imu_and_gps_data(runs):
     a, b = (session_of(r) for r in runs)
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
@@ -88,6 +96,7 @@ def test_the_same_seed_gives_the_same_imu_and_gps_data(runs):
             assert np.array_equal(x, y, equal_nan=nan), n
 
 
+@slow
 def test_navigate_the_recorded_session_against_the_injected_truth(runs, tmp_path):
     path = session_of(runs[0])
     r = run_labkit("navigate", path, "-o", tmp_path / "nav", "--json", timeout=300)
@@ -112,6 +121,7 @@ def test_navigate_the_recorded_session_against_the_injected_truth(runs, tmp_path
     assert len(gaps) == 1 and gaps[0]["duration_s"] == pytest.approx(8.5, abs=0.6)
 
 
+@slow
 def test_a_lost_gps_link_aborts_with_the_data_kept(tmp_path):
     r = field_run(tmp_path, "--sim-fault", "gps.link_loss_at_s=40")
     assert r.returncode == 1, r.stdout + r.stderr
