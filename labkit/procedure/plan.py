@@ -56,7 +56,7 @@ STOP_LATENCY_S = 0.5           # from any fault to the safe-stop lines at the co
 # zero: identifying the IMU and the receiver. A record `until: drive_start` ends this much
 # before the car moves off, so it holds no motion.
 START_ALLOWANCE_S = 5.0
-TABLE_STEPS = ("servo", "position", "rate", "stop")
+TABLE_STEPS = ("servo", "position", "orient", "rate", "stop")
 
 
 @dataclass(frozen=True)
