@@ -129,6 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
     r.add_argument("--imu", help="'sim' or a serial port / pyserial URL (overrides the station)")
     r.add_argument("--table", help="'sim' or a VISA resource (overrides the station)")
+    r.add_argument("--gps", help="field procedures (table: none): 'sim' or the receiver's serial "
+                   "port / pyserial URL (overrides the station's gps: section)")
+    r.add_argument("--scenario", help="field procedures on simulators: the simulated drive, a "
+                   "built-in scenario (short, thesis-route; default short) or a scenario YAML file")
     r.add_argument("--mounting", default="M1", help="mounting id recorded in the session")
     r.add_argument("--operator", help="operator name (default: login name)")
     r.add_argument("--out", default="sessions", help="folder for the session file")
@@ -142,13 +146,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="test aid, simulators only (refused with a real instrument): inject a "
                    "fault, repeatable. Keys: corrupt_byte_rate, drop_byte_rate (per byte), "
                    "link_loss_at_s, close_port_at_s (IMU); interlock_fault_at_s, "
-                   "velocity_trip_at_s, axis (table). Times are simulator-clock seconds from "
+                   "velocity_trip_at_s, axis (table); gps.link_loss_at_s, gps.corrupt_line_rate, "
+                   "gps.garbage_rate (GPS receiver). Times are simulator-clock seconds from "
                    "its start; see docs/reliability.md")
 
     c = sub.add_parser("check", help="validate a procedure and print its plan: every command the "
                        "run will send")
     c.add_argument("procedure", help="a procedure file or name (as for run)")
     c.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
+    c.add_argument("--scenario", help="field procedures: fit the records to this simulated drive "
+                   "(built-in name or scenario file)")
 
     pr = sub.add_parser("procedures", help="list the procedures labkit finds by name")
     pr.add_argument("--station", help="station file whose procedures_dir is searched first")
@@ -159,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
     s.add_argument("--framing", choices=["tcp", "gpib"], default="tcp",
                    help="the table simulator's reply framing (default tcp)")
+    s.add_argument("--scenario", help="a drive instead of the lab: built-in scenario (short, "
+                   "thesis-route) or a scenario YAML file; the car's IMU and GPS receiver, no table")
 
     i = sub.add_parser("info", help="summarise a session file")
     i.add_argument("session", help="session file (.h5)")
@@ -288,9 +297,11 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("-o", "--out", help="file to write (default: standard output)")
 
     nv = sub.add_parser("navigate", help="loosely coupled IMU/GPS navigation of a drive")
-    nv.add_argument("--scenario", required=True,
-                    help="built-in scenario (short, thesis-route) or a scenario YAML file; "
-                    "simulated in-process")
+    nv.add_argument("session", nargs="?", help="a recorded field session (.h5: its imu and gps "
+                    "groups; errors against the truth when it is a simulated drive)")
+    nv.add_argument("--scenario",
+                    help="instead of a session: a built-in scenario (short, thesis-route) or a "
+                    "scenario YAML file, simulated in-process")
     nv.add_argument("--seed", type=int, help="simulation seed (default: the scenario's)")
     nv.add_argument("-o", "--out", help="folder for the report (default: none written)")
     nv.add_argument("--pdop-max", type=_float, default=5.0,
@@ -312,10 +323,12 @@ def _ignore(signum, frame) -> None:
 
 def cmd_run(a) -> int:
     global _HARD_EXIT
+    from labkit.procedure.field_run import split_gps_faults
     from labkit.procedure.runner import RunOptions, parse_sim_faults, run
     from labkit.ui import RunUI, print_end
 
-    imu_faults, table_faults = parse_sim_faults(a.sim_fault)
+    gps_faults, others = split_gps_faults(a.sim_fault)
+    imu_faults, table_faults = parse_sim_faults(others)
     ui = RunUI(quiet=a.quiet)
     # The run installs its own handlers and restores these: a Ctrl-C that lands after the run
     # has ended must not cut the end of the output (the status, the table, the session path).
@@ -327,7 +340,8 @@ def cmd_run(a) -> int:
                                  table=a.table, mounting=a.mounting, operator=a.operator,
                                  out_dir=a.out, speed=a.speed, seed=a.seed,
                                  calibrate=not a.no_calibrate, sim_imu_faults=imu_faults,
-                                 sim_table_faults=table_faults), ui)
+                                 sim_table_faults=table_faults, gps=a.gps,
+                                 scenario=a.scenario, sim_gps_faults=gps_faults), ui)
         finally:
             ui.close()
         print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
@@ -345,7 +359,11 @@ def cmd_check(a) -> int:
 
     station = load_station(a.station)
     proc = resolve_procedure(a.procedure, station.procedures_dir)
-    print(format_plan(compile_plan(str(proc.path), station)))
+    scenario = None
+    if a.scenario is not None:
+        from labkit.sim.scenario import load_scenario
+        scenario = load_scenario(a.scenario)
+    print(format_plan(compile_plan(str(proc.path), station, scenario)))
     return 0
 
 
@@ -370,15 +388,28 @@ def cmd_procedures(a) -> int:
 def cmd_sim(a) -> int:
     from labkit.sim.serve import SimConfig, start_in_process
 
-    gps = {"messages": ["POS"], "period_s": 0.5, "seed": a.seed}
-    with start_in_process(SimConfig(speed=a.speed, seed=a.seed, framing=a.framing, gps=gps)) as h:
+    if a.scenario is not None:
+        from labkit.sim.scenario import load_scenario
+        load_scenario(a.scenario)            # a bad file is one clear line, before anything starts
+        cfg = SimConfig(speed=a.speed, seed=a.seed, scenario=a.scenario)
+    else:
+        gps = {"messages": ["POS"], "period_s": 0.5, "seed": a.seed}
+        cfg = SimConfig(speed=a.speed, seed=a.seed, framing=a.framing, gps=gps)
+    with start_in_process(cfg) as h:
         print(f"IMU simulator (IMU400CD): {h.imu_port}")
-        print(f"table simulator (ACL3000, {a.framing} framing): {h.table_resource}")
-        print(f"GPS simulator (Ashtech Z-12, $PASHR,POS every 0.5 s): {h.gps_port}")
+        if h.table_resource is not None:
+            print(f"table simulator (ACL3000, {a.framing} framing): {h.table_resource}")
+        period = h.gps_sim.state.period_s
+        print(f"GPS simulator (Ashtech Z-12, $PASHR,POS every {period:g} s): {h.gps_port}")
+        if a.scenario is not None:
+            d = h.truth["drive"]
+            print(f"drive {d['scenario']}: {d['duration_s']:.0f} s from {d['start_utc']}, parked "
+                  f"the first {d['parked_at_start_s']:.0f} s; no table")
         print(f"clock x{a.speed:g}, seed {a.seed}. Try:")
         print(f"  python -m serial.tools.miniterm {h.imu_port} 38400")
         print(f"  python -m serial.tools.miniterm {h.gps_port} 9600")
-        print(f"  pyvisa-shell -b py   then: open {h.table_resource}")
+        if h.table_resource is not None:
+            print(f"  pyvisa-shell -b py   then: open {h.table_resource}")
         print("Ctrl-C to stop.", flush=True)
         try:
             while True:
@@ -669,12 +700,18 @@ def cmd_repair(a) -> int:
 
 
 def cmd_navigate(a) -> int:
-    from labkit.report.navigation import navigate_scenario
+    from labkit.report.navigation import navigate_scenario, navigate_session
 
-    doc, index = navigate_scenario(a.scenario, seed=a.seed, out_dir=a.out, pdop_max=a.pdop_max,
-                                   gate_velocity=a.gate_velocity,
-                                   initial_attitude_deg=a.initial_attitude,
-                                   calibration=a.calibration)
+    if (a.session is None) == (a.scenario is None):
+        raise LabkitError("give a session file or --scenario NAME (one of them)")
+    common = dict(out_dir=a.out, pdop_max=a.pdop_max, gate_velocity=a.gate_velocity,
+                  initial_attitude_deg=a.initial_attitude, calibration=a.calibration)
+    if a.session is not None:
+        if a.seed is not None:
+            raise LabkitError("--seed is for --scenario: a session holds its own data")
+        doc, index = navigate_session(a.session, **common)
+    else:
+        doc, index = navigate_scenario(a.scenario, seed=a.seed, **common)
     if a.json:
         print(json.dumps(doc))
     else:
