@@ -15,19 +15,32 @@ OMEGA_IE_RPS = 7.2921115e-5          # Earth rotation rate (value used by the th
 G0_MPS2 = 9.780327                   # normal gravity at the equator
 
 
+# The two formulas below are written in plain arithmetic on sin(latitude) so that the compiled
+# kernels (labkit.nav.kernels) compile these very functions instead of carrying copies.
+
+def gravity_from_sin2_mps2(sin2_lat, h_m):
+    """Normal gravity magnitude from sin^2(phi), thesis appendix B (Farrell & Barth form), with
+    sin^2(2 phi) = 4 sin^2(phi) (1 - sin^2(phi))."""
+    s2 = sin2_lat
+    g_lat = G0_MPS2 * (1.0 + 0.0053024 * s2 - 0.0000058 * 4.0 * s2 * (1.0 - s2))
+    return g_lat - (3.0877e-6 - 0.0044e-6 * s2) * h_m + 0.072e-12 * h_m * h_m
+
+
+def radii_from_sin_m(sin_lat):
+    """(R_M meridian, R_N prime vertical) radii of curvature from sin(phi)."""
+    w2 = 1.0 - E2 * sin_lat * sin_lat
+    sw = np.sqrt(w2)
+    return A_M * (1.0 - E2) / (w2 * sw), A_M / sw
+
+
 def gravity_mps2(lat_rad, h_m):
     """Normal gravity magnitude, thesis appendix B (Farrell & Barth form)."""
-    s2 = np.sin(lat_rad) ** 2
-    g_lat = G0_MPS2 * (1.0 + 0.0053024 * s2 - 0.0000058 * np.sin(2.0 * lat_rad) ** 2)
-    return g_lat - (3.0877e-6 - 0.0044e-6 * s2) * h_m + 0.072e-12 * h_m**2
+    return gravity_from_sin2_mps2(np.sin(lat_rad) ** 2, h_m)
 
 
 def radii_m(lat_rad):
     """(R_M meridian, R_N prime vertical) radii of curvature."""
-    w2 = 1.0 - E2 * np.sin(lat_rad) ** 2
-    r_n = A_M / np.sqrt(w2)
-    r_m = A_M * (1.0 - E2) / w2**1.5
-    return r_m, r_n
+    return radii_from_sin_m(np.sin(lat_rad))
 
 
 def earth_rate_ned_rps(lat_rad):

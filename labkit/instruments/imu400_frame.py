@@ -2,13 +2,17 @@
 ranking overlapping candidate windows (see labkit.instruments.imu400_codec, which calls it)."""
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from labkit.core.jitcache import tracking_njit
+from labkit.instruments import imu400_codec
 from labkit.instruments.imu400_codec import _N_WORDS, HEADER, PACKET_LEN
 
+# The packet constants are compiled in: key the cache on the codec's source too.
+njit = tracking_njit(__file__, imu400_codec.__file__)
 
-@numba.njit(cache=True, nogil=True, inline="always")
+
+@njit(nogil=True, inline="always")
 def _window(buf, n, p):
     """1: valid window at p; 0: not one; -1: the window runs past the end of the buffer."""
     if p >= n:
@@ -23,7 +27,7 @@ def _window(buf, n, p):
     return 1 if (s & 0xFF) == buf[p + 17] else 0
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(nogil=True)
 def _frame(buf, final, linked0, bad_skip0, offsets, words):
     """Walk buf; fills offsets/words; returns (m, consumed, bad, skipped, linked, bad_skip)."""
     n = buf.shape[0]

@@ -3,27 +3,32 @@ free integration, as numba kernels over plain arrays (cache=True).
 
 The equations are those of strapdown.nav_derivative, one state at a time; tests hold the two
 implementations equal. Everything here is SI and allocation-free inside the per-sample loop.
-All compiled code sits in this one file: numba's cache is invalidated per source file, so a
-kernel calling compiled code from another module could run stale.
+All compiled code sits in this one file, and the Earth model is compiled from
+labkit.core.earth itself (its constants and formulas, never a copy): the cache entries are keyed
+on both files (labkit.core.jitcache), so an edit to either one reaches the compiled code.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from numba import int64, njit
+from numba import int64
 
 from labkit.core import earth
+from labkit.core.jitcache import tracking_njit
+
+njit = tracking_njit(__file__, earth.__file__)
 
 # Floating-point contraction (a*b + c -> one FMA) only: no reassociation, NaN/inf kept.
 FM = {"contract"}
 
-A_M = earth.A_M
-E2 = earth.E2
 OM = earth.OMEGA_IE_RPS
-G0 = earth.G0_MPS2
 TWO_PI = 2.0 * math.pi
 INV_TWO_PI = 1.0 / TWO_PI
+
+# The Earth model's own functions, compiled inline (labkit.core.earth writes them for this).
+_gravity = njit(inline="always", error_model="numpy", fastmath=FM)(earth.gravity_from_sin2_mps2)
+_radii = njit(inline="always", error_model="numpy", fastmath=FM)(earth.radii_from_sin_m)
 
 # Status codes returned by run_filter (with the sample index).
 OK = 0
@@ -88,11 +93,9 @@ def _deriv_point(WS, xo, do, p, gx, gy, gz, ax, ay, az):
     sl, cl = sincos(lat)
     icl = 1.0 / cl
     tl = sl * icl
-    w2 = 1.0 - E2 * sl * sl
-    sw = math.sqrt(w2)
-    isw = 1.0 / sw
-    irn = 1.0 / (A_M * isw + h)                       # 1 / (R_N + h)
-    irm = 1.0 / (A_M * (1.0 - E2) * isw * isw * isw + h)  # 1 / (R_M + h)
+    r_m, r_n = _radii(sl)
+    irn = 1.0 / (r_n + h)
+    irm = 1.0 / (r_m + h)
     sr, cr = sincos(WS[xo + 6 * MP + p])
     sp, cp = sincos(WS[xo + 7 * MP + p])
     sy, cy = sincos(WS[xo + 8 * MP + p])
@@ -114,10 +117,7 @@ def _deriv_point(WS, xo, do, p, gx, gy, gz, ax, ay, az):
     fn = c00 * fx + c10 * fy + c20 * fz
     fe = c01 * fx + c11 * fy + c21 * fz
     fd = c02 * fx + c12 * fy + c22 * fz
-    s2 = sl * sl
-    # g(phi, h), thesis appendix B (sin^2(2 phi) = 4 sin^2 cos^2)
-    g = (G0 * (1.0 + 0.0053024 * s2 - 0.0000058 * 4.0 * s2 * cl * cl)
-         - (3.0877e-6 - 0.0044e-6 * s2) * h + 0.072e-12 * h * h)
+    g = _gravity(sl * sl, h)                          # g(phi, h), thesis appendix B
     WS[do + p] = vn * irm
     WS[do + MP + p] = ve * irn * icl
     WS[do + 2 * MP + p] = -vd
@@ -210,10 +210,7 @@ def process_noise(x, dt_s, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, out):
         for j in range(n):
             out[i, j] = 0.0
     lat, h = x[0], x[2]
-    sl = math.sin(lat)
-    w2 = 1.0 - E2 * sl * sl
-    r_n = A_M / math.sqrt(w2)
-    r_m = A_M * (1.0 - E2) / (w2 * math.sqrt(w2))
+    r_m, r_n = _radii(math.sin(lat))
     d0 = 1.0 / (r_m + h)
     d1 = 1.0 / ((r_n + h) * math.cos(lat))
     d = (d0, d1, -1.0)
@@ -523,3 +520,10 @@ def integrate(t, gyro, accel, x0, every):
     for i in range(15):
         x[i] = WS[X_OFF + i * MP]
     return x, hist_t, hist_x
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def earth_terms(lat_rad, h_m):
+    """(g, R_M, R_N, Omega) as the compiled code has them: held to labkit.core.earth by tests."""
+    r_m, r_n = _radii(math.sin(lat_rad))
+    return _gravity(math.sin(lat_rad) ** 2, h_m), r_m, r_n, OM

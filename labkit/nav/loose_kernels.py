@@ -19,17 +19,19 @@ update in NED metres with Joseph's form. Position and velocity rows are used or 
 """
 from __future__ import annotations
 
-import hashlib
 import math
-from pathlib import Path
 
 import numpy as np
-from numba import njit
 
+from labkit.core import earth
+from labkit.core.jitcache import tracking_njit
 from labkit.nav import kernels
 from labkit.nav.kernels import FM, MP, WS_SIZE, cholesky, predict, process_noise, wrap
 
-A_M, E2, OM = kernels.A_M, kernels.E2, kernels.OM
+# Compiled code of labkit.nav.kernels (and through it the Earth model) runs inside these
+# functions: their cache entries are keyed on those files too.
+njit = tracking_njit(__file__, kernels.__file__, earth.__file__)
+OM = kernels.OM
 N_X, N_U, N_S = 15, 3, 18
 OK, FAIL_PREDICT, FAIL_UPDATE, FAIL_NONFINITE = 0, 1, 2, 3
 CIRC = np.zeros(N_X, np.bool_)
@@ -38,9 +40,8 @@ CIRC[6:9] = True
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
 def _radii(lat):
-    s = math.sin(lat)
-    w2 = 1.0 - E2 * s * s
-    return A_M * (1.0 - E2) / (w2 * math.sqrt(w2)), A_M / math.sqrt(w2)
+    """(R_M, R_N) of the Earth model."""
+    return kernels._radii(math.sin(lat))
 
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
@@ -337,29 +338,3 @@ def run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use_pos, use_vel, 
             row += 1
     return (OK, N - 1, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var, resid, nis, x, u,
             P)
-
-
-# numba invalidates a cached function only when its own file changes, but the functions here
-# carry compiled code of labkit.nav.kernels: drop this module's cache when that file changes.
-def _drop_stale_cache() -> None:
-    src = Path(kernels.__file__).read_bytes() + Path(__file__).read_bytes()
-    digest = hashlib.sha256(src).hexdigest()
-    marker = Path(__file__).with_name("__pycache__") / "loose_kernels.source"
-    try:
-        if marker.read_text() == digest:
-            return
-    except OSError:
-        pass
-    for fn in (_radii, _cnb, lever_terms, measure, kalman_update, _predict18, _finite, _record,
-               run_loose):
-        cache = getattr(fn, "_cache", None)
-        if cache is not None and hasattr(cache, "flush"):
-            cache.flush()
-    try:
-        marker.parent.mkdir(exist_ok=True)
-        marker.write_text(digest)
-    except OSError:
-        pass
-
-
-_drop_stale_cache()
