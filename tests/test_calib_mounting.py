@@ -129,8 +129,9 @@ def test_where_the_mounting_uncertainty_comes_from():
     assert load_procedure_text(proc)[0].mounting.tilt_sigma_deg == 0.1
 
     def session(text, st):
-        return SimpleNamespace(procedure_text=text, station=st, native_rate_hz=133.0,
-                               stream_mode="continuous", meta={"nominal_rate_hz": 133.0})
+        return SimpleNamespace(procedure_text=text, imu=(), segments=(), station=st,
+                               native_rate_hz=133.0, stream_mode="continuous",
+                               meta={"nominal_rate_hz": 133.0})
 
     assert mounting_for_session(session("name: p\n", None)) == \
         (0.05, 0.2, "labkit default (thesis appendix A attitude sigmas)")
