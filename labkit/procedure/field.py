@@ -19,6 +19,7 @@ class NoTelemetry:
 
     fault = None
     error = None
+    write_error = None
     n = 0
     latest = None
 
