@@ -3,8 +3,9 @@ without saying goodbye (kill -9, OOM, a segfault, a power cut of the shell).
 
 The run starts it before the first command, in its own session and process group (a closed
 terminal or a signal to the run's group does not reach it), with a pipe on its standard input
-that only the run holds. The guardian opens its OWN connection to the controller at once and
-proves it with `*IDN?`. When the pipe ends without the run's "bye" line, it sends the safe-stop
+that only the run holds. When the run says "open" (once the IMU has been identified as the
+station's unit: a run refused before that sends the table nothing), the guardian opens its OWN
+connection to the controller and proves it with `*IDN?`. When the pipe ends without the run's "bye" line, it sends the safe-stop
 lines on that connection, reads mode and interlocks back, and records what it did in a sidecar
 next to the session (`.labkit/<session>.guardian.json`; the session itself may be half-written).
 It inherits the run's instrument locks, so no other run can take the table before it is safe.
@@ -46,6 +47,11 @@ def main(argv=None) -> int:
     table = Acl3000(cfg["resource"], framing=cfg["framing"], axes=axes,
                     tcp_length_byteorder=cfg.get("tcp_length_byteorder", "little"),
                     timeout_s=2.0, safe_timeout_s=0.5)
+    # Started early so that its interpreter's start-up overlaps the run's; the table is not
+    # touched until the run has decided to use it (a pipe that ends first: nothing to guard).
+    first = sys.stdin.readline().strip()
+    if first != "open":
+        return 0
     try:
         table.open()
         idn = table.identify()

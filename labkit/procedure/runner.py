@@ -353,6 +353,8 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
             raise RunRefused(f"{port}: IMU serial {ident.serial} is not the station's expected "
                              f"serial {expected}; nothing was sent to the table")
         imu.unit = station.imu_unit(ident.serial)
+        if guardian is not None:
+            guardian.open()
         table = _open_table(station, resource, clock)
         table_idn = table.identify()
         guard.check()
@@ -466,6 +468,7 @@ class Guardian:
     @classmethod
     def start(cls, station, resource, plan, out: Path, sims, held) -> "Guardian":
         g = cls.spawn(station, resource, plan, out, sims, held)
+        g.open()
         g.wait_ready()
         return g
 
@@ -487,6 +490,10 @@ class Guardian:
         g = cls(proc)
         g.resource = resource
         return g
+
+    def open(self) -> None:
+        """The run will use the table: the guardian connects to it (wait_ready says it did)."""
+        self._say("open")
 
     def wait_ready(self) -> None:
         line = self.proc.stdout.readline()
