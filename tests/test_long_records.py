@@ -214,11 +214,13 @@ def test_reduced_static_record_agrees_with_the_full_rate_filter(seed):
     half = calibrate(data, FilterConfig(static_average_s=0.5))
     assert red.n_samples == full.n_samples == len(data.t_s)
     assert red.n_updates < full.n_updates / 30
+    # The derivation is about the noise: the sigmas without the mounting's share (the simulated
+    # records have no mounting error, and the mounting term is the same in both filters).
     for est, sd, est_r, sd_r, true in (
-            (full.accel_bias_mps2, full.accel_bias_sigma_mps2, red.accel_bias_mps2,
-             red.accel_bias_sigma_mps2, truth.accel_bias_mps2),
-            (full.gyro_drift_dps, full.gyro_drift_sigma_dps, red.gyro_drift_dps,
-             red.gyro_drift_sigma_dps, truth.gyro_drift_dps)):
+            (full.accel_bias_mps2, full.accel_bias_noise_sigma_mps2, red.accel_bias_mps2,
+             red.accel_bias_noise_sigma_mps2, truth.accel_bias_mps2),
+            (full.gyro_drift_dps, full.gyro_drift_noise_sigma_dps, red.gyro_drift_dps,
+             red.gyro_drift_noise_sigma_dps, truth.gyro_drift_dps)):
         assert np.all(np.abs(est - true) < 4 * sd) and np.all(np.abs(est_r - true) < 4 * sd_r)
         ratio = sd_r / sd
         hausman = np.sqrt(np.maximum(ratio ** 2 - 1, 0.03 ** 2))
@@ -226,10 +228,10 @@ def test_reduced_static_record_agrees_with_the_full_rate_filter(seed):
     g, arw, vrw = 9.79, math.radians(4.5 / 60), 1.0 / 60
     for res, T in ((red, 0.25), (half, 0.5)):
         r = (g * arw * T / vrw) ** 2
-        excess = (res.accel_bias_sigma_mps2 / full.accel_bias_sigma_mps2) ** 2 - 1
+        excess = (res.accel_bias_noise_sigma_mps2 / full.accel_bias_noise_sigma_mps2) ** 2 - 1
         assert np.all((r / 12 <= excess[:2]) & (excess[:2] <= r / 3)), (T, excess / r)
-        others = np.r_[res.accel_bias_sigma_mps2[2] / full.accel_bias_sigma_mps2[2],
-                       res.gyro_drift_sigma_dps / full.gyro_drift_sigma_dps]
+        others = np.r_[res.accel_bias_noise_sigma_mps2[2] / full.accel_bias_noise_sigma_mps2[2],
+                       res.gyro_drift_noise_sigma_dps / full.gyro_drift_noise_sigma_dps]
         assert np.all(np.abs(others - 1) < 0.002 * (T / 0.25) ** 2), (T, others)
     assert any("averaged over 0.25 s" in n for n in red.notes)
 

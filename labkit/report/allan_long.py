@@ -13,9 +13,12 @@ import math
 
 import allantools
 import numpy as np
-from numba import njit
-
+from labkit.core import errors as _errors
+from labkit.core.jitcache import tracking_njit
+from labkit.report import allan as _allan
 from labkit.report.allan import AXES, ONE_SIGMA, AllanCurve, curve_from_deviation
+
+njit = tracking_njit(__file__, _allan.__file__, _errors.__file__)
 
 # A gyro or accelerometer value beyond this cannot come from the unit: the file is damaged.
 IMPLAUSIBLE = 1e4
@@ -23,7 +26,7 @@ IMPLAUSIBLE = 1e4
 
 # The sum of squares may be reassociated (summed in SIMD lanes): it then vectorises, 3x faster;
 # the result differs from the sequential sum by rounding only (~1e-14 relative).
-@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
+@njit(error_model="numpy", fastmath={"reassoc", "contract"})
 def oadev_phase(phase, m, rate_hz):
     """(deviation, n) at each averaging factor m of phase data x (seconds):
     sigma^2(m tau0) = sum_i (x[i+2m] - 2 x[i+m] + x[i])^2 / (2 n (m tau0)^2), n = N - 2m."""
