@@ -25,17 +25,24 @@ def labkit_in_process():
     import labkit.sim.serve as serve
 
     cap = Capture()
-    real = serve.start_subprocess
+    real = serve.start_subprocess, serve.spawn_subprocess
 
     def start(cfg, timeout_s: float = 60.0):
         cap.sims = serve.start_in_process(cfg)
         return cap.sims
 
-    serve.start_subprocess = start
+    class Booting:                          # what spawn_subprocess hands back, on threads here
+        def __init__(self, cfg):
+            self.cfg = cfg
+
+        def wait_ready(self, timeout_s: float = 60.0):
+            return start(self.cfg)
+
+    serve.start_subprocess, serve.spawn_subprocess = start, Booting
     try:
         yield cap
     finally:
-        serve.start_subprocess = real
+        serve.start_subprocess, serve.spawn_subprocess = real
 
 
 def run_in_process(work: Path, *args, procedure: Path = FAULT_PROCEDURE, seed: int = 5):
