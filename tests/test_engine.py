@@ -93,6 +93,38 @@ def test_a_record_cut_short_keeps_what_it_has(tmp_path):
         assert abs(seg.n_samples - 133 * (seg.t_end_s - seg.t_start_s)) <= 2
 
 
+def test_a_second_stop_request_cuts_the_wait_for_the_records_last_sample(tmp_path):
+    """Polled at 0.2 Hz, a first request 32 s into the record (2 s after a sample) leaves it waiting up to
+    SEGMENT_TAIL_S (1 s) for a sample 5 s away; a second one 0.3 s later ends that wait: the
+    safe stop follows it within 0.2 s, not the 1 s wait."""
+    text = "\n".join(HEAD[:4] + ["  - imu: {mode: polled, rate_hz: 0.2}",
+                                 "  - record: {duration_s: 100, label: level}",
+                                 "  - servo: off"]) + "\n"
+    plan = compile_plan_text(text, STATION)
+    with SimulatedBench(tmp_path) as bench:
+        engine = bench.make_engine(plan)
+        asked = []
+
+        def ask_twice():
+            with bench.clock.participant("operator"):
+                bench.clock.sleep(32.0)
+                asked.append(bench.clock.now())
+                engine.request_stop("operator interrupt (Ctrl-C)")
+                bench.clock.sleep(0.3)
+                asked.append(bench.clock.now())
+                engine.request_stop("operator interrupt (Ctrl-C) twice: straight to the safe state")
+
+        th = threading.Thread(target=ask_twice)
+        th.start()
+        end = engine.run()
+        th.join(5)
+        assert end.status == EndStatus.INTERRUPTED and "twice" in end.reason
+        stops = [t for t, line in bench.table_sim.command_log if line == ":Mode:Off 1"]
+        assert len(asked) == 2 and stops and 0 <= stops[-1] - asked[1] <= 0.2
+        assert end.table_safe
+        assert_safe_at_the_end(bench, plan)
+
+
 @pytest.mark.parametrize("fault", ["interlock_fault_at_s", "velocity_trip_at_s"])
 def test_a_table_fault_aborts_and_leaves_the_table_safe(tmp_path, fault):
     plan = plan_of("  - record: {duration_s: 60, label: level}", "  - servo: off")

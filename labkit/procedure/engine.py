@@ -106,6 +106,7 @@ class Engine:
         # The first failed session write, from whichever thread made it, with its clock time:
         # the run stops on it at once, not at its next append.
         self.write_error: Exception | None = None
+        self._tail_mark = None      # the record's end mark while waiting for its last samples
         self.write_failed_at_s: float | None = None
         if hasattr(writer, "on_error"):
             writer.on_error = self._write_failed
@@ -131,6 +132,9 @@ class Engine:
             if not self.stop.immediate:       # a second request upgrades the first: say so
                 self.stop.reason = reason
             self.stop.immediate = True
+        tail = self._tail_mark
+        if tail is not None and self.stop.immediate:
+            tail.done.set()                   # no waiting for samples still in flight
         self.wake.set()
 
     def _write_failed(self, err: Exception) -> None:
@@ -381,7 +385,11 @@ class Engine:
             t_end = self.now_s()
             end_mark = self.recorder.mark(t_end)
             if self.streaming and self.imu.error is None and not urgent:
-                self.clock.wait(end_mark.done, SEGMENT_TAIL_S)
+                # A second stop request while this waits ends the wait (request_stop).
+                self._tail_mark = end_mark
+                if not (self.stop is not None and self.stop.immediate):
+                    self.clock.wait(end_mark.done, SEGMENT_TAIL_S)
+                self._tail_mark = None
             n = self.recorder.resolve(end_mark) - self.recorder.resolve(start_mark)
             self._close_segment(row, label, kind, t_start, t_end, n)
 

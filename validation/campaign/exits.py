@@ -28,6 +28,7 @@ WAIT_WINDOW_S = 0.2          # the first Ctrl-C during a long wait
 # identified) passes on the simulators' clock too, a few seconds on a loaded machine.
 FAULT_AT_S = {None: 5.0, 1.0: 15.0}
 SIGNAL_DELAY_S = {None: 0.3, 1.0: 2.0}     # wall seconds after the record's first line
+TWICE_GAP_S = 0.25           # wall seconds from a first Ctrl-C to the second
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record 'static'"
 COUNTER_HZ = 7372.8           # the simulated unit's counter (its tick is fitted, not assumed)
 IMU_NATIVE_HZ = 133.0         # continuous mode; below it the unit is polled
@@ -59,13 +60,19 @@ class ExitPath:
     window_s: float = SAFE_WINDOW_S
     exit_code: int = 1
     in_record: bool = True           # the event lands in the 'static' record
+    speed: float | None = None       # the path's own speed, whatever the campaign's
+    event_signal: int = 0            # the signal whose instant is the event
 
 
 EXIT_PATHS = {p.name: p for p in (
     ExitPath("sigint_once", "signal", "interrupted", "operator interrupt (Ctrl-C)",
              signals=(signal.SIGINT,)),
+    # At real time, the second Ctrl-C TWICE_GAP_S after the first, while the record waits for
+    # its last sample (a unit polled at 0.2 Hz: the full SEGMENT_TAIL_S): safe within the window
+    # of the second only if it cut that wait. (In virtual time the wait passes in no wall time.)
     ExitPath("sigint_twice", "signal", "interrupted", "Ctrl-C) twice: straight to the safe state",
-             signals=(signal.SIGINT, signal.SIGINT)),
+             signals=(signal.SIGINT, signal.SIGINT), procedure="exit_polled_slow.yaml",
+             speed=1.0, event_signal=1),
     ExitPath("sigint_in_wait", "signal", "interrupted", "operator interrupt (Ctrl-C)",
              signals=(signal.SIGINT,), procedure="exit_wait.yaml", window_s=WAIT_WINDOW_S,
              in_record=False),
@@ -130,6 +137,7 @@ def run_exit(name: str, work: Path, *, speed: float | None = None, seed: int = 1
              timeout_s: float = 240.0) -> ExitResult:
     """One exit path: the run, then everything it left, checked by `exit_checks`."""
     path = EXIT_PATHS[name]
+    speed = path.speed if path.speed is not None else speed
     work = Path(work)
     out = work / "sessions"
     args = ["run", PROCEDURES / path.procedure, "--out", out, "--seed", seed, "--no-calibrate",
@@ -149,7 +157,7 @@ def run_exit(name: str, work: Path, *, speed: float | None = None, seed: int = 1
                 run.hang_up()
             for k, sig in enumerate(path.signals):
                 if k:
-                    run.wait_for(r"Ctrl-C\): ending after this step", 30)
+                    time.sleep(TWICE_GAP_S)
                 run.send(sig)
         rc = run.finish(timeout_s)
     finally:
@@ -191,7 +199,8 @@ def event_time(path: ExitPath, res: ExitResult, run: LiveRun, clocks) -> float |
     if path.trigger == "fault":
         return FAULT_AT_S[res.speed]
     if path.trigger in ("signal", "hangup") and res.speed is not None:
-        sent = run.t_hangup_mono if path.trigger == "hangup" else run.t_signal_mono[0]
+        sent = run.t_hangup_mono if path.trigger == "hangup" else \
+            run.t_signal_mono[path.event_signal]
         return clocks.from_monotonic(sent)
     if path.trigger == "refused":
         head = path.faults[0].split("=", 1)[1].lower().replace(" ", "")
