@@ -195,4 +195,7 @@ def _on_cluster(c, fn, items, on_outcome, name) -> list[Outcome]:
         fut.release()
         if on_outcome:
             on_outcome(res)
-    return out
+    done = [o for o in out if o is not None]
+    if len(done) != len(out):      # as_completed yields every future: a gap is a bug here
+        raise RuntimeError(f"{len(out) - len(done)} of {len(out)} items got no outcome")
+    return done

@@ -55,8 +55,8 @@ def tracking_njit(module_file: str, *depends: str):
             return numba.njit(**options)(g)
         return compile_(fn) if fn is not None else compile_
 
-    njit.digest = digest
-    njit.files = files
+    njit.digest = digest  # type: ignore[attr-defined]  # mypy has no attributes on a function
+    njit.files = files  # type: ignore[attr-defined]
     return njit
 
 

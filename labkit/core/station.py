@@ -11,7 +11,7 @@ import math
 import re
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal, get_args
 
 import yaml
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, PrivateAttr, ValidationInfo,
@@ -80,18 +80,32 @@ class PassLimits(_Model):
         return self.accel_bias_mg if quantity == "accel_bias" else self.gyro_drift_deg_h
 
 
+if TYPE_CHECKING:
+    StopBits = float             # a Literal may not hold a float for a type checker
+else:
+    StopBits = Literal[1, 1.5, 2]    # pyserial's three values; pydantic checks them
+
+
+def _default_units() -> dict[UnitKey, ImuUnit]:
+    return {"default": ImuUnit()}
+
+
+def _default_pass_limits() -> dict[UnitKey, PassLimits]:
+    return {"default": PassLimits()}
+
+
 class ImuConfig(_Model):
     port: Annotated[str, Field(min_length=1)] = SIM   # 'sim', a device path or a pyserial URL
     baudrate: Literal[1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200] = 38400
     bytesize: Literal[5, 6, 7, 8] = 8
     parity: Literal["N", "E", "O", "M", "S"] = "N"
-    stopbits: Literal[1, 1.5, 2] = 1
+    stopbits: StopBits = 1
     timeout_s: Annotated[float, Field(gt=0, le=60)] = 1.0
     native_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 133.0   # continuous-mode output rate
     expected_serial: Annotated[int, Field(ge=0, lt=2**32)] | None = None
-    units: dict[UnitKey, ImuUnit] = Field(default_factory=lambda: {"default": ImuUnit()})
+    units: dict[UnitKey, ImuUnit] = Field(default_factory=_default_units)
     # calibration pass limits by serial number or 'default' (data sheet unless given)
-    pass_limits: dict[UnitKey, PassLimits] = Field(default_factory=lambda: {"default": PassLimits()})
+    pass_limits: dict[UnitKey, PassLimits] = Field(default_factory=_default_pass_limits)
 
 
 def _axis_default(number: int, name: AxisName) -> AxisLimits:
@@ -114,6 +128,7 @@ class Axes(_Model):
 
 
 LimitMode = Literal["P", "R", "A", "S", "T", "O"]
+ALL_LIMIT_MODES: tuple[LimitMode, ...] = get_args(LimitMode)
 # One ACL line as the station gives it: printable ASCII, no terminator (the driver adds LF).
 AclLine = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[ -~]+$")]
 
@@ -128,7 +143,7 @@ class LimitForm(_Model):
 
     style: Literal["combined", "legacy"] = "combined"
     mode_names: Literal["letters", "words"] = "letters"
-    modes: list[LimitMode] = Field(default_factory=lambda: ["P", "R", "A", "S", "T", "O"])
+    modes: list[LimitMode] = Field(default_factory=lambda: list(ALL_LIMIT_MODES))
 
     @field_validator("modes")
     @classmethod

@@ -8,6 +8,7 @@ departure from the core schema: `on`/`off` and `yes`/`no` are booleans like `tru
 from __future__ import annotations
 
 import re
+from typing import Callable
 
 # YAML 1.2 core schema; on/off and yes/no are booleans too (as values; keys stay names).
 _NULL = re.compile(r"(?:~|null|Null|NULL|)")
@@ -60,7 +61,7 @@ def resolve_plain(text: str):
 
 
 _PREFIX = "tag:yaml.org,2002:"
-_TAGGED = {"str": str, "null": _null, "bool": _bool, "int": _int, "float": _float}
+_TAGGED: dict[str, Callable[[str], object]] = {"str": str, "null": _null, "bool": _bool, "int": _int, "float": _float}
 
 
 def unsupported_tag(tag: str) -> str:
