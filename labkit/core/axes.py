@@ -6,7 +6,7 @@ controller's axis numbers on this station (configuration, never code).
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, get_args
+from typing import Annotated, Literal, Mapping, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
@@ -14,6 +14,9 @@ from labkit.core.errors import EnvelopeError
 
 AxisName = Literal["outer", "middle", "inner"]
 AXES: tuple[AxisName, ...] = get_args(AxisName)      # yaw, pitch, roll
+# The key of a per-axis mapping: AxisName from a station, plain text where a driver takes a name
+# from its caller and checks it itself.
+AxisKey = TypeVar("AxisKey", bound=str)
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -53,6 +56,12 @@ class AxisLimits(_Frozen):
     def continuous(self) -> bool:
         return not self.limited
 
+    def position_bounds(self) -> tuple[float, float] | None:
+        """(low, high) in degrees on a limited axis, None on one that turns without limit."""
+        if self.position_min_deg is None or self.position_max_deg is None:
+            return None
+        return self.position_min_deg, self.position_max_deg
+
 
 class PhysicalAxis(_Frozen):
     """What the table itself can do; a station may only narrow it."""
@@ -84,7 +93,7 @@ def _finite(v) -> bool:
         return False
 
 
-def check_envelope(axes: dict[str, AxisLimits], *, position_deg: dict | None = None,
+def check_envelope(axes: Mapping[AxisKey, AxisLimits], *, position_deg: dict | None = None,
                    rate_dps: dict | None = None, accel_dps2: dict | None = None) -> None:
     """Raise EnvelopeError naming the axis, the value and the limit of the first demand outside."""
     def cfg(name):

@@ -10,7 +10,7 @@ import re
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-from labkit.core.axes import AxisLimits
+from labkit.core.axes import AxisKey, AxisLimits
 from labkit.core.station import LimitForm
 
 LIMIT_MODES = {"P": "position", "R": "rate", "A": "absolute rate", "S": "synthesis",
@@ -103,7 +103,7 @@ def limit_mode_lines(axis_number: int, letter: str, rate_dps: float, accel_dps2:
     return [f":Limit:Rate {m},{axis_number},{rate}", f":Limit:Acceleration {m},{axis_number},{acc}"]
 
 
-def limit_program_lines(limits: Mapping[str, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
+def limit_program_lines(limits: Mapping[AxisKey, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
     """Every axis's max rate and acceleration for each profiler mode of the form, then High and
     Low position on limited axes. One unit per line: each is acknowledged (or refused) alone."""
     out: list[str] = []
@@ -111,9 +111,11 @@ def limit_program_lines(limits: Mapping[str, AxisLimits], form: LimitForm = DEFA
         n = a.number
         for letter in form.modes:
             out += limit_mode_lines(n, letter, a.max_rate_dps, a.max_accel_dps2, form)
-        if a.limited:
-            out += [f":Limit:HighPosition {n},{num(a.position_max_deg)}",
-                    f":Limit:LowPosition {n},{num(a.position_min_deg)}"]
+        bounds = a.position_bounds()
+        if bounds is not None:
+            low_deg, high_deg = bounds
+            out += [f":Limit:HighPosition {n},{num(high_deg)}",
+                    f":Limit:LowPosition {n},{num(low_deg)}"]
     return out
 
 
@@ -126,9 +128,9 @@ class _Ask:
     what: str               # 'mode' (rate,acc[,jerk]), 'rate', 'accel', 'high', 'low'
 
 
-def _readback_plan(limits: Mapping[str, AxisLimits], form: LimitForm) -> list[tuple[str, str, list[_Ask]]]:
+def _readback_plan(limits: Mapping[AxisKey, AxisLimits], form: LimitForm) -> list[tuple[AxisKey, str, list[_Ask]]]:
     """(axis name, line, units) per axis: one round trip per axis, units chained in the line."""
-    plan = []
+    plan: list[tuple[AxisKey, str, list[_Ask]]] = []
     for name, a in limits.items():
         n, asks = a.number, []
         for letter in form.modes:
@@ -148,7 +150,7 @@ def _readback_plan(limits: Mapping[str, AxisLimits], form: LimitForm) -> list[tu
     return plan
 
 
-def limit_readback_queries(limits: Mapping[str, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
+def limit_readback_queries(limits: Mapping[AxisKey, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
     """The query lines that read back what `limit_program_lines` set, one line per axis."""
     return [line for _, line, _ in _readback_plan(limits, form)]
 
@@ -203,14 +205,15 @@ def _differs(sent: float, read: float, step: float) -> bool:
     return abs(sent - read) > step / 2 + 5e-7 + 1e-9 * abs(sent)
 
 
-def parse_limit_readback(limits: Mapping[str, AxisLimits], replies: Iterable[str],
+def parse_limit_readback(limits: Mapping[AxisKey, AxisLimits], replies: Iterable[str],
                          form: LimitForm = DEFAULT_LIMIT_FORM, sent: Iterable[str] = ()) -> LimitReadback:
     """Read-back replies (one per `limit_readback_queries` line) against the station's limits.
     ValueError when a reply does not have the shape its query asks for."""
     plan, replies = _readback_plan(limits, form), list(replies)
     if len(replies) != len(plan):
         raise ValueError(f"{len(plan)} limit read-back replies expected, got {len(replies)}")
-    axes, bad = {}, []
+    axes: dict[str, AxisLimitReadback] = {}
+    bad = []
     for (name, line, asks), reply in zip(plan, replies):
         a = limits[name]
         parts = reply.split(";")
@@ -238,9 +241,10 @@ def parse_limit_readback(limits: Mapping[str, AxisLimits], replies: Iterable[str
                 if _differs(want, got, step):
                     bad.append(f"{label} mode {letter} {what}: sent {num(want)} {unit}, "
                                f"controller holds {got:g} {unit}")
-        for what, want in (("high", a.position_max_deg), ("low", a.position_min_deg)):
-            if what in pos and _differs(want, *pos[what]):
-                bad.append(f"{label} {what} position limit: sent {num(want)} deg, controller holds "
+        for what, want_deg in (("high", a.position_max_deg), ("low", a.position_min_deg)):
+            # `pos` holds a reply only for a limited axis, whose bounds are both set
+            if what in pos and want_deg is not None and _differs(want_deg, *pos[what]):
+                bad.append(f"{label} {what} position limit: sent {num(want_deg)} deg, controller holds "
                            f"{pos[what][0]:g} deg")
         held = {k: (v[0] if abs(v[0]) < _NO_LIMIT else None) for k, v in pos.items()}
         axes[name] = AxisLimitReadback(

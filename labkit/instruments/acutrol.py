@@ -16,10 +16,10 @@ import math
 import struct
 import threading
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Protocol, Sequence
 
 from labkit.core.angles import wrap_deg
-from labkit.core.axes import AxisLimits, check_envelope, full_envelope
+from labkit.core.axes import AxisName, AxisLimits, check_envelope, full_envelope
 from labkit.core.clock import RealClock
 from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, TableFault
 from labkit.core.station import LimitForm, WatchdogConfig
@@ -60,6 +60,17 @@ class TcpFramingSeen:
     trailer: bytes | None = None      # uncounted bytes after each text; None until the first reply
 
 
+class _VisaLink(Protocol):
+    """The calls this driver makes on a pyvisa message-based resource."""
+
+    timeout: Any                  # ms; pyvisa's property takes numbers and None
+
+    def write_raw(self, message: bytes) -> int: ...
+    def read_raw(self, size: int | None = None) -> bytes: ...
+    def read_bytes(self, count: int) -> bytes: ...
+    def close(self) -> None: ...
+
+
 def _finite(v) -> bool:
     try:
         return math.isfinite(float(v))
@@ -70,7 +81,7 @@ def _finite(v) -> bool:
 class Acl3000:
     """ACL3000 over GPIB-style or TCP framing; axes are addressed by station name."""
 
-    def __init__(self, resource: str, *, framing: str = "tcp", axes: dict[str, AxisLimits] | None = None,
+    def __init__(self, resource: str, *, framing: str = "tcp", axes: Mapping[AxisName, AxisLimits] | None = None,
                  timeout_s: float = 2.0, clock=None, visa_library: str = "@py",
                  tcp_length_byteorder: str = "little", position_tol_deg: float = 0.001,
                  rate_tol_dps: float = 0.01, use_status_bits: bool = True, poll_s: float = 0.05,
@@ -81,11 +92,13 @@ class Acl3000:
         if tcp_length_byteorder not in ("little", "big"):
             raise TableError(f"{resource}: tcp_length_byteorder must be 'little' or 'big', "
                              f"got {tcp_length_byteorder!r}")
-        axes = full_envelope() if axes is None else axes
-        numbers = [c.number for c in axes.values()]
+        envelope = full_envelope() if axes is None else axes
+        numbers = [c.number for c in envelope.values()]
         if len(set(numbers)) != len(numbers):
             raise TableError(f"{resource}: two axes share an ACL axis number: {numbers}")
-        self.resource, self.framing, self.axes = resource, framing, dict(axes)
+        self.resource, self.framing = resource, framing
+        # names as the caller gives them: every method checks the name it is handed (_number)
+        self.axes: dict[str, AxisLimits] = {name: c for name, c in envelope.items()}
         self.timeout_s, self.safe_timeout_s, self.poll_s = timeout_s, safe_timeout_s, poll_s
         self.clock = clock if clock is not None else RealClock()
         self.visa_library = visa_library
@@ -94,12 +107,14 @@ class Acl3000:
         self.sent: list[str] = []       # the latest lines sent, oldest first (SENT_KEEP at most)
         # Only a preference now: the reader takes whichever byte order gives a plausible header.
         self.tcp_length_byteorder = tcp_length_byteorder
-        self._rm, self._inst, self._stale = resource_manager, None, False
+        self._rm, self._stale = resource_manager, False
+        self._inst: _VisaLink | None = None
         self._lock = threading.RLock()
         self._position_axes: set[str] = set()
         self.limit_form = limit_form if limit_form is not None else LimitForm()
         self.framing_seen = TcpFramingSeen()
-        self.watchdog, self.watchdog_armed, self.watchdog_error = watchdog, False, None
+        self.watchdog, self.watchdog_armed = watchdog, False
+        self.watchdog_error: str | None = None
         self._kicked_at = -math.inf
 
     # --- link ---------------------------------------------------------------------------------
@@ -132,14 +147,18 @@ class Acl3000:
     def __exit__(self, *exc):
         self.close()
 
-    def _write(self, line: str) -> None:
+    def _link(self) -> _VisaLink:
         if self._inst is None:
             raise TableError(f"{self.resource}: link is not open")
+        return self._inst
+
+    def _write(self, line: str) -> None:
+        inst = self._link()
         self.sent.append(line)
         if len(self.sent) > 2 * SENT_KEEP:   # telemetry sends ~10 lines a second: keep the latest
             del self.sent[:-SENT_KEEP]
         try:
-            self._inst.write_raw((line + "\n").encode("ascii"))
+            inst.write_raw((line + "\n").encode("ascii"))
         except Exception as e:
             raise LinkLost(f"{self.resource}: writing {line!r} failed: {e}") from e
 
@@ -149,7 +168,8 @@ class Acl3000:
     def _read(self, line: str, count: int | None = None) -> bytes:
         import pyvisa
         try:
-            data = self._inst.read_raw() if count is None else self._inst.read_bytes(count)
+            inst = self._link()     # inside: a closed link is a lost one here
+            data = inst.read_raw() if count is None else inst.read_bytes(count)
         except pyvisa.errors.VisaIOError as e:
             if e.error_code == pyvisa.constants.StatusCode.error_timeout:
                 # A late reply must not be taken for the next line's: reconnect before the next one.
@@ -182,18 +202,19 @@ class Acl3000:
     def _probe_trailer(self, line: str) -> bytes:
         """After the first reply: a short read for a terminator the length did not count."""
         import pyvisa
-        saved, got = self._inst.timeout, b""
+        inst = self._link()
+        saved, got = inst.timeout, b""
         try:
-            self._inst.timeout = max(1, int(self.TRAILER_PROBE_S * 1000))
+            inst.timeout = max(1, int(self.TRAILER_PROBE_S * 1000))
             while got in (b"", b"\r"):
                 try:
-                    got += self._inst.read_bytes(1)
+                    got += inst.read_bytes(1)
                 except pyvisa.errors.VisaIOError as e:
                     if e.error_code != pyvisa.constants.StatusCode.error_timeout:
                         raise LinkLost(f"{self.resource}: reading after the reply to {line!r} failed: {e}") from e
                     break
         finally:
-            self._inst.timeout = saved
+            inst.timeout = saved
         if got not in (b"", b"\x00", b"\r", b"\n", b"\r\n"):
             raise self._garbled(line, got, "unexpected bytes after the counted text")
         return got
@@ -469,7 +490,7 @@ class Acl3000:
         n = self._number(axis)
         line = f":Limit:Abs? {n};:" + ";".join(f"Limit? {n},{m}" for m in LIMIT_MODES)
         v = self._floats(line, 6 + 3 * len(LIMIT_MODES))
-        out = dict(zip(("rate_dps", "accel_dps2", "jerk_dps3", "position_min_deg", "position_max_deg",
+        out: dict[str, Any] = dict(zip(("rate_dps", "accel_dps2", "jerk_dps3", "position_min_deg", "position_max_deg",
                         "vtrip_dps"), v[:6]))
         for k in ("position_min_deg", "position_max_deg"):  # the controller's "no limit": continuous
             out[k] = None if abs(out[k]) >= _NO_LIMIT else out[k]
@@ -541,7 +562,7 @@ class Acl3000:
 
     def _kick_if_due(self, line: str) -> None:
         wd = self.watchdog
-        if not self.watchdog_armed or line == wd.kick or self.clock.now() - self._kicked_at < wd.period_s / 2:
+        if wd is None or not self.watchdog_armed or line == wd.kick or self.clock.now() - self._kicked_at < wd.period_s / 2:
             return
         try:
             self.kick_watchdog()

@@ -8,7 +8,7 @@ the steps make sense together and fit the table is the plan's business (procedur
 from __future__ import annotations
 
 import difflib
-from typing import Annotated, Any, Literal, Union
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
 
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag,
                       model_validator)
@@ -280,11 +280,14 @@ def _check_step_shape(value: Any) -> Any:
     return value
 
 
-Step = Annotated[
-    Union[tuple(Annotated[m, Tag(k)] for k, m in STEP_MODELS.items())],
-    Discriminator(_step_tag),
-    BeforeValidator(_check_step_shape),
-]
+if TYPE_CHECKING:
+    Step = _Model                # the union below is built from STEP_MODELS at import time
+else:
+    Step = Annotated[
+        Union[tuple(Annotated[m, Tag(k)] for k, m in STEP_MODELS.items())],
+        Discriminator(_step_tag),
+        BeforeValidator(_check_step_shape),
+    ]
 
 
 class MountingUncertainty(_Model):
