@@ -114,7 +114,7 @@ class AshtechZ12(NmeaGps):
         """Write one command; read lines until a good one of `kinds` or timeout_s (clock
         seconds). Lines of a receiver still streaming are read past."""
         self._idle()
-        ser = self._ser
+        ser = self._port()
         try:
             self._discard_input()
             self._write(self.command_bytes(body))

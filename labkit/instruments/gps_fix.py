@@ -111,7 +111,7 @@ class EpochAssembler:
         cur = self._open
         if cur is not None and (s.kind in cur.parts or (
                 math.isfinite(sod) and math.isfinite(cur.sod) and abs(sod - cur.sod) > 1e-3)):
-            out.append(self._close())
+            out.append(self._close(cur))
             cur = None
         if cur is None:
             cur = self._open = _Open(sod, t_rx_s, len(s.raw), line_index)
@@ -119,12 +119,13 @@ class EpochAssembler:
             cur.sod = sod
         cur.parts[s.kind] = values
         if self.expected <= set(cur.parts):
-            out.append(self._close())
+            out.append(self._close(cur))
         return out
 
     def flush(self) -> list[Epoch]:
-        return [self._close()] if self._open is not None else []
+        return [self._close(self._open)] if self._open is not None else []
 
-    def _close(self) -> Epoch:
-        cur, self._open = self._open, None
+    def _close(self, cur: _Open) -> Epoch:
+        """The open epoch `cur` as an Epoch; none is open afterwards."""
+        self._open = None
         return Epoch(fix_from_values(cur.parts), cur.t_rx_s, cur.nbytes, cur.index)

@@ -29,7 +29,7 @@ import numpy as np
 import serial
 
 from labkit.core.errors import ImuError, ImuTimeout, LinkLost
-from labkit.instruments.protocols import ImuChunk, ImuIdentity, ImuSamples, StreamStats
+from labkit.instruments.protocols import ImuChunk, ImuIdentity, ImuSamples, SerialPort, StreamStats
 from labkit.core.clock import RealClock, wake_event
 from labkit.instruments.imu400_codec import (COMMANDS, PACKET_LEN, REPLIES, ImuUnit, StreamDecoder,
                                              decode_buffer, warm_up)
@@ -61,7 +61,7 @@ class Imu400:
         self.error: Exception | None = None
         self.stream_mode: str | None = None
         self.output_mode = "scaled"          # what set_scaled / set_voltage last selected
-        self._ser = None
+        self._ser: SerialPort | None = None
         self._streaming = False
         self._threads: list[threading.Thread] = []
         self._stop_poll = wake_event(self.clock)
@@ -128,8 +128,9 @@ class Imu400:
 
     def autobaud(self, baudrate: int) -> None:
         self._exchange("autobaud", 1, REPLIES["autobaud"])
+        ser = self._port()
         try:
-            self._ser.baudrate = baudrate
+            ser.baudrate = baudrate
         except (ValueError, serial.SerialException) as e:
             raise ImuError(f"{self.port}: cannot switch to {baudrate} baud ({e})") from e
         self.baudrate = baudrate
@@ -185,8 +186,11 @@ class Imu400:
         self._idle()
         if mode not in STREAM_MODES:
             raise ImuError(f"{self.port}: unknown stream mode {mode!r} (use 'continuous' or 'polled')")
-        if mode == "polled" and not (rate_hz is not None and rate_hz > 0):
-            raise ImuError(f"{self.port}: polled streaming needs rate_hz > 0, got {rate_hz!r}")
+        poll_period_s: float | None = None
+        if mode == "polled":
+            if rate_hz is None or not rate_hz > 0:
+                raise ImuError(f"{self.port}: polled streaming needs rate_hz > 0, got {rate_hz!r}")
+            poll_period_s = 1.0 / rate_hz
         if self.output_mode != "scaled":
             raise ImuError(f"{self.port}: streams decode scaled packets; call set_scaled() first")
         self.error = None
@@ -203,15 +207,15 @@ class Imu400:
         # however slowly we poll (a dropped byte still leaves the rest of the reply).
         self._unanswered_since: float | None = None
         self._discard_input()
-        self._ser.timeout = _READ_POLL_S
+        self._port().timeout = _READ_POLL_S
         self._write(COMMANDS["continuous" if mode == "continuous" else "polled"])
         self._streaming = True
         reader = self.clock.participant("imu400-reader")
         self._threads = [threading.Thread(target=self._reader, args=(reader,),
                                           name="imu400-reader", daemon=True)]
-        if mode == "polled":
+        if poll_period_s is not None:
             poller = self.clock.participant("imu400-poller")
-            self._threads.append(threading.Thread(target=self._poller, args=(poller, 1.0 / rate_hz),
+            self._threads.append(threading.Thread(target=self._poller, args=(poller, poll_period_s),
                                                   name="imu400-poller", daemon=True))
         for t in self._threads:
             t.start()
@@ -240,7 +244,7 @@ class Imu400:
         self._threads = []
         self._streaming = False
         try:
-            self._ser.timeout = self.timeout_s
+            self._port().timeout = self.timeout_s
         except (serial.SerialException, OSError):
             pass                             # the port is gone; self.error says why
         tail = self._decoder.flush()         # the stream has ended: decide the pending bytes
@@ -347,18 +351,22 @@ class Imu400:
                 pass
 
     # ---------------------------------------------------------------- plumbing
-    def _idle(self):
+    def _port(self) -> SerialPort:
         if self._ser is None:
             raise ImuError(f"{self.port}: port is not open (call open() first)")
+        return self._ser
+
+    def _idle(self):
+        self._port()
         if self._streaming:
             raise ImuError(f"{self.port}: streaming; call stop_stream() first")
 
     def _send(self, data: bytes) -> None:
         self.clock.note_io("imu", tx=len(data))
-        self._ser.write(data)
+        self._port().write(data)
 
     def _recv(self, n: int) -> bytes:
-        data = self._ser.read(n)
+        data = self._port().read(n)
         if data:
             self.clock.note_io("imu", rx=len(data))
         return data
@@ -367,12 +375,12 @@ class Imu400:
         """Up to n bytes, waiting until clock time deadline_s for the first. In virtual time the
         wait is the clock's (the simulators' pace, not the machine's, decides whether a reply
         is late); otherwise the port's own timeout, in wall seconds."""
-        clock = self.clock
+        clock, ser = self.clock, self._port()
         if getattr(clock, "lockstep", False):
-            self._ser.timeout = _READ_POLL_S
+            ser.timeout = _READ_POLL_S
             while clock.now() < deadline_s:
                 with clock.waiting(deadline_s):
-                    data = self._ser.read(n)
+                    data = ser.read(n)
                 if data:                     # counted once busy again, as the reader does
                     clock.note_io("imu", rx=len(data))
                     return data
@@ -380,12 +388,12 @@ class Imu400:
         left = (deadline_s - clock.now()) / (clock.speed or 1.0)
         if left <= 0:
             return b""
-        self._ser.timeout = left
+        ser.timeout = left
         return self._recv(n)
 
     def _discard_input(self) -> int:
         """Drop what the port holds (counted: in virtual time those bytes were delivered)."""
-        n = self._ser.in_waiting
+        n = self._port().in_waiting
         return len(self._recv(n)) if n else 0
 
     def _write(self, cmd: bytes):
@@ -398,12 +406,12 @@ class Imu400:
         """Read and discard until the line is quiet for quiet_s; returns the bytes discarded."""
         if getattr(self.clock, "lockstep", False):
             return self._drain_virtual(max_s)
-        n, quiet_since = 0, time.monotonic()
+        n, quiet_since, ser = 0, time.monotonic(), self._port()
         end = quiet_since + max_s
-        self._ser.timeout = self.quiet_s / 4
+        ser.timeout = self.quiet_s / 4
         try:
             while time.monotonic() < end:
-                data = self._recv(self._ser.in_waiting or 1)
+                data = self._recv(ser.in_waiting or 1)
                 if data:
                     n += len(data)
                     quiet_since = time.monotonic()
@@ -412,16 +420,16 @@ class Imu400:
         except (serial.SerialException, OSError) as e:
             raise ImuError(f"{self.port}: read failed ({e})") from e
         finally:
-            self._ser.timeout = self.timeout_s
+            ser.timeout = self.timeout_s
         return n
 
     def _drain_virtual(self, max_s: float) -> int:
-        clock, n = self.clock, 0
+        clock, n, ser = self.clock, 0, self._port()
         quiet_since = clock.now()
         end = quiet_since + max_s
         try:
             while clock.now() < end:
-                data = self._recv_by(self._ser.in_waiting or 1, min(quiet_since + self.quiet_s, end))
+                data = self._recv_by(ser.in_waiting or 1, min(quiet_since + self.quiet_s, end))
                 if data:
                     n += len(data)
                     quiet_since = clock.now()
@@ -430,7 +438,7 @@ class Imu400:
         except (serial.SerialException, OSError) as e:
             raise ImuError(f"{self.port}: read failed ({e})") from e
         finally:
-            self._ser.timeout = self.timeout_s
+            ser.timeout = self.timeout_s
         return n
 
     def _exchange(self, name: str, n_reply: int, expect: bytes | None, expected: str | None = None,
@@ -438,30 +446,30 @@ class Imu400:
         """Send one command and wait up to timeout_s for its documented reply."""
         self._idle()
         cmd = COMMANDS[name]
-        expected = expected or _show(expect)
-        ser = self._ser
+        expected = expected or (_show(expect) if expect is not None else "a reply")
+        ser = self._port()
         try:
             self._discard_input()
             self._write(cmd)
-            reply = bytearray()
+            buf = bytearray()
             deadline = self.clock.now() + self.timeout_s
-            while len(reply) < n_reply:
-                more = self._recv_by(n_reply - len(reply), deadline)
+            while len(buf) < n_reply:
+                more = self._recv_by(n_reply - len(buf), deadline)
                 if not more:
                     break
-                reply += more
-            if read_until_quiet and reply:
+                buf += more
+            if read_until_quiet and buf:
                 while True:
                     more = self._recv_by(ser.in_waiting or 1, self.clock.now() + self.quiet_s)
                     if not more:
                         break
-                    reply += more
+                    buf += more
         except (serial.SerialException, OSError) as e:
             raise ImuError(f"{self.port}: read failed after {_show(cmd)} ({e})") from e
         finally:
             if self._ser is not None:
                 ser.timeout = self.timeout_s
-        reply = bytes(reply)
+        reply = bytes(buf)
         if len(reply) < n_reply:
             got = f"; got {len(reply)} of {n_reply} bytes: {reply.hex(' ')}" if reply else ""
             raise ImuTimeout(f"{self.port}: no reply to {_show(cmd)} (expected {expected}) "

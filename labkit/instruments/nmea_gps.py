@@ -26,7 +26,7 @@ from labkit.core.clock import RealClock, wake_event
 from labkit.core.errors import GpsError, GpsTimeout, LinkLost
 from labkit.instruments.gps_fix import Epoch, EpochAssembler
 from labkit.instruments.nmea_codec import FIX_KINDS, VERTICAL_UNITS, LineFramer, parse_line
-from labkit.instruments.protocols import GpsChunk, GpsIdentity, GpsLine, GpsStats
+from labkit.instruments.protocols import GpsChunk, GpsIdentity, GpsLine, GpsStats, SerialPort
 
 _READ_POLL_S = 0.02              # reader wake-up while waiting for bytes
 
@@ -52,7 +52,7 @@ class NmeaGps:
         self.messages = self._check_messages(messages)
         self.stats = GpsStats()
         self.error: Exception | None = None
-        self._ser = None
+        self._ser: SerialPort | None = None
         self._streaming = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -123,12 +123,12 @@ class NmeaGps:
         self._n_lines = 0
         self._stop.clear()
         self._kick.clear()
-        self._ser.timeout = _READ_POLL_S
+        self._port().timeout = _READ_POLL_S
         self._streaming = True
         part = self.clock.participant(f"{self.kind}-gps-reader")
-        self._thread = threading.Thread(target=self._reader, args=(part,),
-                                        name=f"{self.kind}-gps-reader", daemon=True)
-        self._thread.start()
+        self._thread = thread = threading.Thread(target=self._reader, args=(part,),
+                                                 name=f"{self.kind}-gps-reader", daemon=True)
+        thread.start()
 
     def stop_stream(self) -> None:
         """Stop reading; the line in progress and the open epoch are decided and delivered."""
@@ -136,11 +136,12 @@ class NmeaGps:
             return
         self._stop.set()
         self._kick.set()
-        self._thread.join(timeout=5)
+        if self._thread is not None:         # set with _streaming by start_stream
+            self._thread.join(timeout=5)
         self._thread = None
         self._streaming = False
         try:
-            self._ser.timeout = self.timeout_s
+            self._port().timeout = self.timeout_s
         except (serial.SerialException, OSError):
             pass                             # the port is gone; self.error says why
         t_s, t_utc = self.clock.now(), time.time()
@@ -256,23 +257,28 @@ class NmeaGps:
                            f"{list(messages)!r}")
         return msgs
 
-    def _idle(self):
+    def _port(self) -> SerialPort:
         if self._ser is None:
             raise GpsError(f"{self.port}: port is not open (call open() first)")
+        return self._ser
+
+    def _idle(self):
+        self._port()
         if self._streaming:
             raise GpsError(f"{self.port}: streaming; call stop_stream() first")
 
     def _write(self, data: bytes) -> None:
         try:
             self.clock.note_io("gps", tx=len(data))
-            self._ser.write(data)
+            self._port().write(data)
         except (serial.SerialException, OSError) as e:
             raise GpsError(f"{self.port}: cannot send {data!r} ({e})") from e
 
     def _discard_input(self) -> int:
         """Drop what the port holds, counted: in virtual time those bytes were delivered."""
-        n = self._ser.in_waiting
-        data = self._ser.read(n) if n else b""
+        ser = self._port()
+        n = ser.in_waiting
+        data = ser.read(n) if n else b""
         if data:
             self.clock.note_io("gps", rx=len(data))
         return len(data)
@@ -285,7 +291,7 @@ class NmeaGps:
         """What the port holds (at least a byte), waiting until clock time deadline_s for the
         first. In virtual time the wait is the clock's; otherwise wall time, ending at wall_end
         (time.monotonic), whatever the clock does."""
-        ser, clock = self._ser, self.clock
+        ser, clock = self._port(), self.clock
         if getattr(clock, "lockstep", False):
             ser.timeout = _READ_POLL_S
             while clock.now() < deadline_s:

@@ -118,7 +118,21 @@ class Gps(Protocol):
     def stop_stream(self) -> None: ...
 
 
-@dataclass
+# ---------------------------------------------------------------------------- serial line
+
+class SerialPort(Protocol):
+    """The pyserial calls the serial drivers make: serial.Serial, or a test's scripted port."""
+
+    timeout: float | None        # seconds a read waits; set by the drivers as they go
+    baudrate: int
+
+    @property
+    def in_waiting(self) -> int: ...
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def write(self, data: bytes) -> int | None: ...
+    def read(self, size: int = 1) -> bytes: ...
+
 
 # ---------------------------------------------------------------------------- table
 
