@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
 from labkit.core.angles import wrap_deg
 from labkit.core.axes import AXES, AxisName, check_envelope
@@ -196,7 +197,7 @@ class _Compiler:
                     expected_s=float(expected_s), worst_s=float(worst_s), acl=tuple(acl_lines),
                     imu=tuple(imu))
 
-    def envelope(self, path: tuple, axis: str, **demand) -> None:
+    def envelope(self, path: tuple, axis: AxisName, **demand) -> None:
         try:
             check_envelope({axis: self.configs[axis]}, **{k: {axis: v} for k, v in demand.items()})
         except EnvelopeError as exc:
@@ -220,10 +221,12 @@ class _Compiler:
         if ax.position_deg is None or expected_s < 0:
             return
         new = ax.position_deg + mean_rate_dps * expected_s
-        if not ax.limited:
+        lim = self.station.axis(ax.name)
+        bounds = lim.position_bounds()
+        if bounds is None:                   # turns without limit (not ax.limited)
             ax.position_deg = wrap_deg(new)
             return
-        lim = self.station.axis(ax.name)
+        limit_low_deg, limit_high_deg = bounds
         ax.position_deg = new
         # worst case: the step runs its full worst time at the axis's present rate
         travel = abs(ax.rate_dps) * worst_s
@@ -234,11 +237,10 @@ class _Compiler:
         high = ax.reach_high_deg + (brake if ax.rate_dps > 0 else 0.0)
         ax.swept_low_deg, ax.swept_high_deg = min(ax.swept_low_deg, low), max(ax.swept_high_deg, high)
         self.excursions[ax.name] = Excursion(ax.name, ax.swept_low_deg, ax.swept_high_deg,
-                                             lim.position_min_deg, lim.position_max_deg,
-                                             ax.rate_line)
-        if low < lim.position_min_deg or high > lim.position_max_deg:
-            bound = lim.position_max_deg if high > lim.position_max_deg else lim.position_min_deg
-            far = high if high > lim.position_max_deg else low
+                                             limit_low_deg, limit_high_deg, ax.rate_line)
+        if low < limit_low_deg or high > limit_high_deg:
+            bound = limit_high_deg if high > limit_high_deg else limit_low_deg
+            far = high if high > limit_high_deg else low
             raise self.err((), f"the {ax.name} axis, turning at {ax.rate_dps:g} deg/s since line "
                                f"{ax.rate_line}, could reach {far:.1f} deg during this {what} in "
                                f"the worst case (every wait and timeout at its longest, "
@@ -251,9 +253,12 @@ class _Compiler:
         if need_known and unknown:
             raise self.err((), f"the {', '.join(unknown)} angle is not known: add a position step "
                                f"before recording (the record needs the table's reference attitude)")
-        rates = tuple((self.axes[a].rate_dps if self.axes[a].rate_mode else 0.0) for a in AXES)
+        outer, middle, inner = (self.axes[a] for a in AXES)     # in AXES order
+        r_outer, r_middle, r_inner = ((ax.rate_dps if ax.rate_mode else 0.0)
+                                      for ax in (outer, middle, inner))
+        rates = (r_outer, r_middle, r_inner)
         return Reference("rate" if any(rates) else "static",
-                         tuple(self.axes[a].position_deg for a in AXES), rates)
+                         (outer.position_deg, middle.position_deg, inner.position_deg), rates)
 
     # -- steps --------------------------------------------------------------------------------
     def servo(self, p: sch.ServoParams) -> None:
@@ -313,9 +318,9 @@ class _Compiler:
         duration, notes = 0.0, []
         for a, deg in targets.items():
             ax, lim = self.axes[a], self.station.axis(a)
+            bounds = lim.position_bounds()    # None exactly when not ax.limited
             if ax.position_deg is None:
-                dist = (max(deg - lim.position_min_deg, lim.position_max_deg - deg)
-                        if ax.limited else 180.0)
+                dist = (max(deg - bounds[0], bounds[1] - deg) if bounds is not None else 180.0)
                 notes.append(a)
             else:
                 dist = deg - ax.position_deg if ax.limited else wrap_deg(deg - ax.position_deg)
@@ -358,7 +363,7 @@ class _Compiler:
             ax.r_accel_dps2 = accel
         lines += acl.commands_rate(lim.number, p.rate_dps)
         self.elapse(ramp_s + RATE_SETTLE_S, worst, "ramp", skip=ax)
-        if not ax.rate_mode and ax.limited:
+        if not ax.rate_mode and ax.limited and ax.position_deg is not None:   # known: see above
             ax.reach_low_deg = ax.reach_high_deg = ax.position_deg
         # this axis: the ramp at the mean rate, then the settle time at the new rate; the worst
         # case is the new rate (the larger in magnitude, or v0) for the whole worst time
@@ -409,6 +414,8 @@ class _Compiler:
                                                    f"{native:g} Hz; use mode: polled for other rates")
             rate = native
         else:
+            if p.rate_hz is None:        # the schema requires it when polled; said here too
+                raise self.err(("imu", "rate_hz"), "polled mode needs rate_hz (e.g. rate_hz: 20)")
             rate = p.rate_hz
             if rate > native:
                 raise self.err(("imu", "rate_hz"), f"polling at {rate:g} Hz is faster than the "
@@ -466,6 +473,9 @@ class _Compiler:
         if p.until == "drive_start" and not p.parked:
             raise self.err(("record", "until"), "until: drive_start records the car parked: "
                                                 "add parked: true")
+        if self.imu is None:
+            raise self.err(("record",), "the IMU is not configured: add an `imu` step "
+                                        "(e.g. imu: {mode: continuous}) before recording")
         duration, note = p.duration_s, ""
         if p.until is not None and self.scenario is not None:
             from labkit.sim.vehicle import SpeedProfile
@@ -562,11 +572,11 @@ class _Compiler:
             rate_steady_tolerance_dps=tol, reference=self.reference(need_known=False)))
 
     def run(self) -> Plan:
-        handlers = {"servo": self.servo, "position": self.position, "orient": self.orient,
-                    "rate": self.rate,
-                    "stop": self.stop, "wait": self.wait, "warmup": self.warmup,
-                    "imu": self.imu_step, "record": self.record, "check": self.check,
-                    "gps": self.gps}
+        # each takes its own step kind's parameters (schema.step_params)
+        handlers: dict[str, Callable[[Any], None]] = {
+            "servo": self.servo, "position": self.position, "orient": self.orient,
+            "rate": self.rate, "stop": self.stop, "wait": self.wait, "warmup": self.warmup,
+            "imu": self.imu_step, "record": self.record, "check": self.check, "gps": self.gps}
         for self.i, step in enumerate(self.proc.steps):
             kind = sch.step_kind(step)
             if self.field and kind in TABLE_STEPS:

@@ -52,7 +52,7 @@ class PositionParams(_Model):
             raise ValueError("name at least one of outer_deg, middle_deg, inner_deg")
         return self
 
-    def targets_deg(self) -> dict[str, float]:
+    def targets_deg(self) -> dict[AxisName, float]:
         return {a: v for a in AXES
                 if (v := getattr(self, f"{a}_deg")) is not None}
 
