@@ -33,7 +33,8 @@ class SampleMark:
     """The index of the first sample at or after t_s, known once such a sample has arrived."""
 
     def __init__(self, t_s: float, wake: threading.Event):
-        self.t_s, self.index, self.done = t_s, None, wake
+        self.t_s, self.done = t_s, wake
+        self.index: int | None = None
 
 
 @dataclass

@@ -55,6 +55,8 @@ def _temperature(engine, lo, hi) -> tuple[bool, str]:
 
 def _rate_steady(engine, step: CheckStep) -> tuple[bool, str]:
     axis, tol = step.rate_steady_axis, step.rate_steady_tolerance_dps
+    if axis is None or tol is None:      # the plan sets both for a rate check
+        return False, "rate check: no axis or tolerance in the step"
     want = step.reference.rate_of(axis) if step.reference is not None else 0.0
     _, _, recent = engine.poller.history.last(10)
     if not len(recent):

@@ -11,26 +11,30 @@ from __future__ import annotations
 import time
 import traceback
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from labkit.core.axes import AXES
-from labkit.core.clock import wake_event
+from labkit.core.clock import Clock, wake_event
 from labkit.core.errors import LabkitError, LinkLost, SessionError, TableError, TableFault
 from labkit.core.status import EndStatus
-from labkit.instruments.protocols import Cancelled, SafeStopReport
+from labkit.instruments.protocols import Cancelled, Imu, SafeStopReport, Table
 from labkit.procedure.acquisition import ImuAcquisition, TablePoller
 from labkit.procedure.checks import run_check
-from labkit.procedure.plan import SEGMENT_TAIL_S
+from labkit.procedure.plan import SEGMENT_TAIL_S, Plan
 from labkit.procedure.steps import (CheckStep, ImuStep, MoveStep, RateStep, RecordStep, ServoStep,
                                     Step, StopStep, WaitStep, WarmupStep)
 from labkit.session.writer import is_disk_full
+
+if TYPE_CHECKING:
+    from labkit.procedure.field import NoTelemetry
 
 TICK_S = 1.0          # progress granularity of long waits (clock seconds)
 LIVE_RATE_DPS = 1e-3  # an axis reading more than this is moving
 
 
-def _strip_path(err: Exception, writer) -> str:
+def _strip_path(err: BaseException, writer) -> str:
     """The writer's error without the session path in front (the end lines print the path)."""
     text = " ".join(str(err).split())
     head = f"{getattr(writer, 'path', '')}: "
@@ -93,16 +97,18 @@ class _Stop:
 
 
 class Engine:
-    def __init__(self, plan, imu, table, writer, clock, *, t0_s: float, ui=None,
-                 telemetry_hz: float = 10.0):
-        self.plan, self.imu, self.table, self.writer, self.clock = plan, imu, table, writer, clock
+    def __init__(self, plan: Plan, imu: Imu, table: Table | None, writer, clock: Clock, *,
+                 t0_s: float, ui=None, telemetry_hz: float = 10.0):
+        # table None: a field procedure (labkit.procedure.field), which never reaches the table
+        self.plan, self.imu, self.writer, self.clock = plan, imu, writer, clock
+        self._table = table
         self.t0_s = t0_s
         self.ui = ui
         self.wake = wake_event(clock)
         self.recorder = ImuAcquisition(writer, clock, t0_s, plan.imu_rate_hz,
                                        stats=lambda: imu.stats, on_error=self.wake.set)
-        self.poller = TablePoller(table, writer, clock, t0_s, AXES, rate_hz=telemetry_hz,
-                                  on_event=self.wake.set)
+        self.poller: TablePoller | NoTelemetry = TablePoller(
+            table, writer, clock, t0_s, AXES, rate_hz=telemetry_hz, on_event=self.wake.set)
         # The first failed session write, from whichever thread made it, with its clock time:
         # the run stops on it at once, not at its next append.
         self.write_error: Exception | None = None
@@ -115,9 +121,15 @@ class Engine:
         self.started = False            # the first command line has been sent: we own the table
         self.shut_down = False
         self.clock_model: dict | None = None
-        self._handlers = {ServoStep: self._servo, MoveStep: self._move, RateStep: self._rate,
+        self._handlers: dict[type, Callable[[Any], None]] = {ServoStep: self._servo, MoveStep: self._move, RateStep: self._rate,
                           StopStep: self._stop_axes, WaitStep: self._wait, WarmupStep: self._warmup,
                           ImuStep: self._imu, RecordStep: self._record, CheckStep: self._check}
+
+    @property
+    def table(self) -> Table:
+        if self._table is None:
+            raise TableError("this procedure runs without a table")
+        return self._table
 
     # -- requests from outside (signal handlers, other threads) ------------------------------
     def request_stop(self, reason: str, immediate: bool = False) -> None:
@@ -152,6 +164,9 @@ class Engine:
                 self.writer.add_event(t - self.t0_s, "warning", f"{what}: {st.reason}")
             except Exception:
                 pass
+
+    def _stop_reason(self) -> str:
+        return self.stop.reason if self.stop is not None else "stop requested"
 
     # -- time ---------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -211,14 +226,14 @@ class Engine:
                 self._run_step(step)
             end = EndState(EndStatus.COMPLETED, "all steps done", found_live=found)
         except StopRequested:
-            end = EndState(EndStatus.INTERRUPTED, self.stop.reason, found_live=end.found_live)
+            end = EndState(EndStatus.INTERRUPTED, self._stop_reason(), found_live=end.found_live)
         except Cancelled:
             try:
                 self._watch()
                 end = EndState(EndStatus.FAILED, "a wait was cancelled without a cause",
                                found_live=end.found_live)
             except StopRequested:
-                end = EndState(EndStatus.INTERRUPTED, self.stop.reason, found_live=end.found_live)
+                end = EndState(EndStatus.INTERRUPTED, self._stop_reason(), found_live=end.found_live)
             except LabkitError as e:
                 end = EndState(EndStatus.ABORTED, str(e), traceback.format_exc(), found_live=end.found_live)
         except LabkitError as e:
@@ -230,7 +245,7 @@ class Engine:
             end.safe_stop = self.shutdown()
         self._note_stops()
         if end.status == EndStatus.INTERRUPTED:
-            end.reason = self.stop.reason          # a request during the step's end upgrades it
+            end.reason = self._stop_reason()       # a request during the step's end upgrades it
         level = "info" if end.status == EndStatus.COMPLETED else "error"
         self._note(level, f"end: {end.status}: {end.reason}")
         return end

@@ -9,9 +9,17 @@ the receiver-to-session time alignment stored.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from labkit.core.errors import GpsError, LinkLost
+from labkit.procedure.acquisition import TablePoller
 from labkit.procedure.engine import Engine
 from labkit.procedure.steps import GpsStep, RecordStep
+
+if TYPE_CHECKING:
+    from labkit.instruments.protocols import Gps, Imu
+    from labkit.procedure.plan import Plan
+    from labkit.session.gps_align import GpsAlignment
 
 
 class NoTelemetry:
@@ -23,10 +31,13 @@ class NoTelemetry:
     n = 0
     latest = None
 
-    def __init__(self):
-        self.servoed: set = set()
+    def __init__(self) -> None:
+        self.servoed: set[str] = set()
 
     def start(self) -> None:
+        pass
+
+    def halt(self) -> None:
         pass
 
     def stop(self) -> None:
@@ -62,17 +73,18 @@ class GpsAcquisition:
 
 
 class FieldEngine(Engine):
-    def __init__(self, plan, imu, gps, writer, clock, *, t0_s: float, ui=None,
+    def __init__(self, plan: Plan, imu: Imu, gps: Gps | None, writer, clock, *, t0_s: float, ui=None,
                  line_rate_bps: float | None = None):
         super().__init__(plan, imu, None, writer, clock, t0_s=t0_s, ui=ui)
         # No table: the telemetry poller's clock participant must not hold virtual time.
-        self.poller._part.close()
+        if isinstance(self.poller, TablePoller):
+            self.poller._part.close()
         self.poller = NoTelemetry()
         self.gps = gps
         self.gps_recorder: GpsAcquisition | None = None
         self.gps_streaming = False
         self.gps_step: GpsStep | None = None
-        self.gps_alignment = None
+        self.gps_alignment: GpsAlignment | None = None
         self.gps_lost_noted = False
         self.line_rate_bps = line_rate_bps
         self._handlers[GpsStep] = self._gps
@@ -119,14 +131,16 @@ class FieldEngine(Engine):
             st = self.gps.stats
             self.writer.set_gps_quality(st.good_lines, st.bad_lines, st.skipped_bytes, st.fixes,
                                         st.no_fix)
-            self.gps_alignment = self.writer.fit_gps_alignment(self.line_rate_bps)
+            self.gps_alignment = align = self.writer.fit_gps_alignment(self.line_rate_bps)
             self._note("info", f"GPS: {st.fixes} epochs with a fix, {st.no_fix} without, "
-                               f"{st.bad_lines} bad lines; {self.gps_alignment.summary()}")
+                               f"{st.bad_lines} bad lines; {align.summary()}")
         except Exception as e:  # a failing session write: the end record says so
             self._note("error", f"GPS record: {e}")
 
     # -- steps ------------------------------------------------------------------------------------
     def _gps(self, step: GpsStep) -> None:
+        if self.gps is None:
+            raise GpsError("a gps step needs a GPS receiver and none is open")
         self.gps_step = step
         self.gps.configure(step.period_s, list(step.messages))
         self.gps_recorder = GpsAcquisition(self.writer, self.t0_s)

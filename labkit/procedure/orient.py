@@ -117,7 +117,7 @@ def orient_angles(spec: dict, mounting=None) -> GimbalAngles:
         (axis, d), = dirs.items()
         at_zero = p[AXIS_INDEX[axis]]                 # NED direction of the axis at table zero
         return euler_from_dcm(smallest_rotation(at_zero, d).T)
-    names = sorted(dirs, key=AXIS_INDEX.get)
+    names = sorted(dirs, key=AXIS_INDEX.__getitem__)
     a, b = names[0], names[1]
     if abs(dirs[a] @ dirs[b]) > 1e-9:
         raise OrientError(b, f"{b} cannot point {spec[b]} while {a} points {spec[a]}: "
