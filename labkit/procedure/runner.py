@@ -25,11 +25,17 @@ import traceback as tb
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from labkit import __version__
 from labkit.core.errors import ConfigError, ImuError, LabkitError, SessionError, TableError
 from labkit.core.status import (EXIT_NOT_COMPLETED, EXIT_OK, EXIT_TABLE_UNSAFE, EndStatus)
 from labkit.core.station import SIM
+
+if TYPE_CHECKING:
+    from labkit.core.station import Station
+    from labkit.procedure.plan import Plan
+    from labkit.procedure.resolve import ResolvedProcedure
 
 # Table telemetry: at least the 10 Hz a session promises. In virtual time it is exact; on wall
 # clocks a little margin covers a busy host.
@@ -83,6 +89,7 @@ class RunResult:
     error: str | None = None                # what went wrong after the table was owned
     procedure: object = None
     no_table: bool = False                  # a field run (table: none): no table at all
+    hdf5_write_failed: bool = False         # the interpreter must not tear HDF5 down (cli)
 
     @property
     def exit_code(self) -> int:
@@ -93,9 +100,9 @@ class RunResult:
 
 @dataclass
 class Prepared:
-    station: object
-    plan: object
-    procedure: object
+    station: Station
+    plan: Plan
+    procedure: ResolvedProcedure
     speed: float | None             # None: virtual time
     out: Path
 
@@ -165,7 +172,7 @@ def parse_sim_faults(pairs) -> tuple[dict, dict]:
 
     KEY is a field of ImuFaults or TableFaults, optionally prefixed `imu.` / `table.`; times are
     seconds of the simulators' clock from their start."""
-    out = {"imu": {}, "table": {}}
+    out: dict[str, dict] = {"imu": {}, "table": {}}
     for item in pairs or ():
         key, sep, value = str(item).partition("=")
         key, value = key.strip(), value.strip()
@@ -329,8 +336,13 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
             _preload()                            # while the simulators start
             sims = booting.wait_ready()
         clock = _open_clock(prep, sims)
-        port = sims.imu_port if station.is_simulated_imu else station.imu.port
-        resource = sims.table_resource if station.is_simulated_table else station.table.resource
+        port, resource = station.imu.port, station.table.resource
+        if sims is not None:              # started above exactly when an instrument is simulated
+            port = sims.imu_port if station.is_simulated_imu else port
+            if station.is_simulated_table:
+                if sims.table_resource is None:   # a field drive's simulators: no table
+                    raise TableError("the simulators started without a table")
+                resource = sims.table_resource
         ui.banner(station, prep, sims)
         holder = {"procedure": plan.name, "out": str(prep.out.resolve())}
         # A simulator's pty path is reused by the system once freed: its lock is keyed by the
@@ -459,6 +471,8 @@ def _open_table(station, resource, clock):
 
 class Guardian:
     """The run's side of the guardian process (labkit.instruments.guardian)."""
+
+    resource: str                 # the controller it watches, set by spawn
 
     def __init__(self, proc):
         self.proc = proc
