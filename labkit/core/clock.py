@@ -25,7 +25,9 @@ from typing import Iterator, Protocol
 
 class Clock(Protocol):
     virtual: bool
-    speed: float | None            # None: as fast as the traffic allows (virtual time)
+
+    @property
+    def speed(self) -> float | None: ...   # None: as fast as the traffic allows (virtual time)
 
     def now(self) -> float: ...
     def participant(self, name: str) -> "Participant": ...
