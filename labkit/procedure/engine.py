@@ -20,7 +20,7 @@ from labkit.core.clock import Clock, wake_event
 from labkit.core.errors import LabkitError, LinkLost, SessionError, TableError, TableFault
 from labkit.core.status import EndStatus
 from labkit.instruments.protocols import Cancelled, Imu, SafeStopReport, Table
-from labkit.procedure.acquisition import ImuAcquisition, TablePoller
+from labkit.procedure.acquisition import ImuAcquisition, SampleMark, TablePoller
 from labkit.procedure.checks import run_check
 from labkit.procedure.plan import SEGMENT_TAIL_S, Plan
 from labkit.procedure.steps import (CheckStep, ImuStep, MoveStep, RateStep, RecordStep, ServoStep,
@@ -112,7 +112,8 @@ class Engine:
         # The first failed session write, from whichever thread made it, with its clock time:
         # the run stops on it at once, not at its next append.
         self.write_error: Exception | None = None
-        self._tail_mark = None      # the record's end mark while waiting for its last samples
+        # the record's end mark while it waits for its last samples (a second stop ends that)
+        self._tail_mark: SampleMark | None = None
         self.write_failed_at_s: float | None = None
         if hasattr(writer, "on_error"):
             writer.on_error = self._write_failed
