@@ -313,9 +313,19 @@ def test_continuous_stream_sends_C_then_G_and_hands_raw_bytes_unchanged():
 
 
 def test_polled_stream_sends_P_then_G_at_the_clock_rate():
-    script = StreamingScript()
+    """One G per 1/20 s of clock time, never before its instant. (How many a wall clock gets through
+    depends on the machine's load, so only the upper bound is counted here; the count in
+    virtual time is test_imu400_e2e's.)"""
     clock = SimClock(speed=10)
-    imu, unit = make(on_write=script, clock=clock)
+    script = StreamingScript()
+    t_g = []
+
+    def on_write(port, c):
+        if c == b"G":
+            t_g.append(clock.now())
+        script(port, c)
+
+    imu, unit = make(on_write=on_write, clock=clock)
     got = []
     t0 = clock.now()
     imu.start_stream(got.append, mode="polled", rate_hz=20)
@@ -324,8 +334,11 @@ def test_polled_stream_sends_P_then_G_at_the_clock_rate():
     elapsed = clock.now() - t0
     assert unit.written[:1] == b"P" and set(unit.written[1:]) == {ord("G")}
     n_g = len(unit.written) - 1
-    # one G per 1/20 s of clock time; the stop adds at most a few periods of slack
-    assert 20 * 3.0 - 3 <= n_g <= 20 * elapsed + 1
+    assert 2 <= n_g <= 20 * elapsed + 1
+    # the polls keep to the 1/20 s grid from the first one: none before its instant (a late one
+    # is late alone: the next keeps to the grid)
+    early = np.array(t_g) - (t_g[0] + np.arange(len(t_g)) / 20)
+    assert early.min() >= -1e-3, early.min()
     assert sum(len(c.samples) for c in got) == n_g
     assert imu.stream_mode == "polled"
 
