@@ -50,19 +50,21 @@ def plan_pieces(plan) -> list[Piece]:
     rate = 0.0
     pieces, t = [], 0.0
     for s in plan.steps:
-        dur = s.expected_duration_s
+        dur = s.expected_s
         if s.kind == "position":
-            ang.update(s.params["position_deg"])
+            ang.update(dict(s.targets_deg))
         elif s.kind == "rate":
-            if s.params["axis"] != "outer":
+            if s.axis != "outer":
                 raise SystemExit("only outer-axis rates are simulated here")
-            rate = s.params["rate_dps"]
+            rate = s.rate_dps
         elif s.kind in ("stop", "servo") and rate:
             rate = 0.0
         if s.kind == "record":
-            att = s.reference["attitude_deg"]
-            ang = dict(att)
-        label = s.params["label"] if s.kind == "record" else None
+            o, m, i = s.reference.attitude_deg
+            ang = {"outer": ang["outer"] if o is None else o,
+                   "middle": ang["middle"] if m is None else m,
+                   "inner": ang["inner"] if i is None else i}
+        label = s.label if s.kind == "record" else None
         if dur > 0:
             pieces.append(Piece(t, t + dur, (ang["outer"], ang["middle"], ang["inner"]), rate,
                                 label))
