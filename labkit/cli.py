@@ -237,6 +237,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "stage from the one before. Stored apart from the zero-start result")
     k.add_argument("--warm-start-scale", type=_positive, default=1.0, metavar="K",
                    help="prior 1-sigma = K x the previous result's sigma (default 1)")
+    k.add_argument("--model", choices=["auto", "bias", "full"], default="auto",
+                   help="the full error model (scale factors, misalignments, mounting, "
+                   "non-linearity, g-sensitivity; docs/calibration.md): auto (default) fits it "
+                   "when the records hold at least two table states (orientation, outer rate) "
+                   "and their design is well conditioned (condition number < 1e4); full fits it "
+                   "whenever there are two states; bias: the biases alone, as for one "
+                   "orientation. A single-orientation session gives the biases alone either way")
+    k.add_argument("--export-model", metavar="FILE.yaml",
+                   help="one session: write its full model as a model file a station's "
+                   "imu.units entry can name (`model: FILE.yaml`)")
 
     rp = sub.add_parser("report", help="report across sessions and mountings", parents=[reg])
     rp.add_argument("sessions", nargs="*", help="session files or folders of them (a glob such as "
@@ -537,6 +547,11 @@ def cmd_calibrate(a) -> int:
                 print(format_comparison(path, rows))
         return 0
     options = fleet.options_from_args(a)
+    if a.export_model is not None and len(a.sessions) != 1:
+        raise LabkitError("--export-model writes one model file: give one session")
+    if a.export_model is not None and a.model == "bias":
+        raise LabkitError("--export-model needs the full model: drop --model bias")
+    export = os.path.abspath(a.export_model) if a.export_model else None
     # a warm-started result is kept in the session beside the zero-start one and never
     # registered: the calibration of a session is the one from zero
     url = _registry_url(a) if a.store and not a.warm_start else None
@@ -545,7 +560,8 @@ def cmd_calibrate(a) -> int:
     jobs = [CalibrateJob(p, where=os.path.abspath(p) if options.distributed else None,
                          store_in_file=a.store, reuse=not a.recompute, facts=url is not None,
                          tilt_sigma_deg=a.tilt_sigma, heading_sigma_deg=a.heading_sigma,
-                         warm_start=warm, warm_sigma_scale=a.warm_start_scale)
+                         warm_start=warm, warm_sigma_scale=a.warm_start_scale,
+                         model=a.model, export_model=export)
             for p in session_inputs("calibrate", a.sessions)]
 
     def show(o) -> None:
@@ -563,6 +579,12 @@ def cmd_calibrate(a) -> int:
             from labkit.calib.result import CalibResult
             print(o.item.path)
             print(CalibResult.from_json_dict(result).summary_table(), flush=True)
+            if result.get("full_model") is not None:
+                from labkit.calib.full_run import summary_table
+                print(summary_table(result["full_model"]), flush=True)
+        if o.value.get("exported"):
+            print(f"{o.item.path}: full model written to {o.value['exported']}",
+                  file=sys.stderr if a.json else sys.stdout)
         if url is not None:
             from labkit import registry
             rec = registry.record_calibration(url, registry.SessionFacts.from_dict(o.value["facts"]),

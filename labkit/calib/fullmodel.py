@@ -383,7 +383,10 @@ def design_condition(orientations_deg, rates_dps=None, groups=FULL_GROUPS, dwell
     gives the latter."""
     _, j = _weighted_design(orientations_deg, rates_dps, groups, dwell_s, site, mounting,
                             arw_dps_rthz, vrw_mps_rthz)
-    j = j / np.linalg.norm(j, axis=0)
+    norm = np.linalg.norm(j, axis=0)
+    if not np.all(norm > 0):           # a parameter the design does not see at all
+        return math.inf
+    j = j / norm
     s = np.linalg.svd(j, compute_uv=False)
     return float(s[0] / s[-1]) if s[-1] > 0 else math.inf
 

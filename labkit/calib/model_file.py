@@ -2,7 +2,8 @@
 
 Units at this edge are the user's (ppm, mrad, deg/s); the conventions are those of
 labkit.calib.fullmodel (docs/calibration.md, "Full model"). A station's per-serial units entry is
-meant to name the file (`imu.units.<serial>.error_model: <path>`, relative to the station file).
+names the file (`imu.units.<serial>.model: <path>`, relative to the station file); `labkit run` and
+`labkit import` then record compensated samples beside the raw ones (docs/session-format.md).
 """
 from __future__ import annotations
 
@@ -72,6 +73,7 @@ class ModelFile(_M):
     format: str = Field(pattern=f"^{FORMAT}$")
     serial: Annotated[int, Field(ge=0, lt=2**32)] | None = None
     method: str = ""
+    source: dict[str, str] | None = None     # where the estimate came from (session, rule)
     accel: AccelSection
     gyro: GyroSection
     mounting: MountingSection
@@ -82,8 +84,9 @@ def _vec(section: dict, key: str) -> np.ndarray:
     return np.asarray(section[key], float).ravel()
 
 
-def to_file_dict(model: FullModel, serial: int | None = None) -> dict:
+def to_file_dict(model: FullModel, serial: int | None = None, source: dict | None = None) -> dict:
     d: dict = {"format": FORMAT, "serial": serial, "method": model.method,
+               **({"source": {k: str(v) for k, v in source.items()}} if source else {}),
                "accel": {}, "gyro": {}, "mounting": {}, "sigma": {"accel": {}, "gyro": {},
                                                                      "mounting": {}}}
     sig = model.sigmas()
@@ -98,12 +101,13 @@ def to_file_dict(model: FullModel, serial: int | None = None) -> dict:
     return d
 
 
-def save_model(model: FullModel, path, serial: int | None = None) -> Path:
+def save_model(model: FullModel, path, serial: int | None = None,
+               source: dict | None = None) -> Path:
     head = ("# labkit IMU error model; conventions: docs/calibration.md, section Full model.\n"
             "# y_a = D_a (I + L_a) R f + k_a u^2 + b_a;  y_g = D_g (I + N_g) R w + k_g u^2 + b_g"
             " + G R f\n")
     path = Path(path)
-    path.write_text(head + yaml.safe_dump(to_file_dict(model, serial), sort_keys=False,
+    path.write_text(head + yaml.safe_dump(to_file_dict(model, serial, source), sort_keys=False,
                                           default_flow_style=None),
                     encoding="utf-8")
     return path

@@ -160,7 +160,8 @@ class CalibResult:
     def summary_table(self) -> str:
         """Plain text: per axis, accel bias (m/s^2, mg), gyro drift (deg/s, deg/h) with the
         record's 1-sigma (noise + mounting) and its two parts."""
-        lines = [f"labkit calibration: {self.n_states} states, {self.n_samples} samples,"
+        what = (f"{self.n_states} states" if self.n_states else "biases of the full model")
+        lines = [f"labkit calibration: {what}, {self.n_samples} samples,"
                  f" {self.duration_s:.2f} s at {self.nominal_rate_hz:g} Hz",
                  f"{'axis':<5}{'accel bias m/s^2':>28}{'accel bias mg':>22}"
                  f"{'gyro drift deg/s':>26}{'gyro drift deg/h':>24}"]

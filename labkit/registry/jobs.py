@@ -19,20 +19,41 @@ class CalibrateJob:
     heading_sigma_deg: float | None = None
     warm_start: str | None = None           # session or result JSON to start from
     warm_sigma_scale: float = 1.0
+    model: str = "auto"                     # full-model rule (labkit.calib.full_run)
+    export_model: str | None = None         # write the full model's file here
 
     def __str__(self) -> str:
         return self.path
 
 
 def calibrate_job(job: CalibrateJob) -> dict:
-    """{"result": the --json document, "facts": SessionFacts dict or None}."""
-    from labkit.calib.run import calibrate_session
+    """{"result": the --json document, "facts": SessionFacts dict or None, "exported": the
+    model file written or None}."""
+    from labkit.calib.full_run import calibrate_with_model
     from labkit.registry.facts import read_session_facts
 
     where = job.where or job.path
-    res = calibrate_session(where, store=job.store_in_file, reuse=job.reuse,
-                            tilt_sigma_deg=job.tilt_sigma_deg,
-                            heading_sigma_deg=job.heading_sigma_deg,
-                            warm_start=job.warm_start, warm_sigma_scale=job.warm_sigma_scale)
+    cal = calibrate_with_model(where, mode=job.model, store=job.store_in_file, reuse=job.reuse,
+                               tilt_sigma_deg=job.tilt_sigma_deg,
+                               heading_sigma_deg=job.heading_sigma_deg,
+                               warm_start=job.warm_start, warm_sigma_scale=job.warm_sigma_scale)
+    exported = None
+    if job.export_model is not None:
+        exported = export_model(cal, where, job.export_model)
     facts = read_session_facts(where).to_dict() if job.facts else None
-    return {"result": res.to_json_dict(session_path=job.path), "facts": facts}
+    return {"result": cal.to_json_dict(session_path=job.path), "facts": facts,
+            "exported": exported}
+
+
+def export_model(cal, session_path, out: str) -> str:
+    from labkit.calib.model_file import save_model
+    from labkit.core.errors import LabkitError
+    from labkit.session.store import SessionStore
+
+    if cal.model is None:
+        raise LabkitError(f"{session_path}: --export-model: no full model for this session "
+                          f"({cal.decision.reason})")
+    serial = SessionStore.open(session_path, lazy_imu=True, results=False).imu_serial
+    return str(save_model(cal.model, out, serial=serial,
+                          source={"session": str(session_path),
+                                  "rule": cal.decision.reason}))
