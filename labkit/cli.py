@@ -373,8 +373,28 @@ def cmd_check(a) -> int:
     if a.scenario is not None:
         from labkit.sim.scenario import load_scenario
         scenario = load_scenario(a.scenario)
-    print(format_plan(compile_plan(str(proc.path), station, scenario)))
+    plan = compile_plan(str(proc.path), station, scenario)
+    print(format_plan(plan))
+    note = _design_note(plan, station)
+    if note:
+        print(f"# {note}")
     return 0
+
+
+def _design_note(plan, station) -> str | None:
+    """The full-model design of a plan's records, as a comment about the plan."""
+    from labkit.calib.full_run import design_note, design_of
+    from labkit.procedure.orient import plan_orientations
+
+    if getattr(plan, "field", False):
+        return None
+    try:
+        angles, rates, durations = plan_orientations(plan)
+    except LabkitError:              # a record turning the middle or inner axis: no model
+        return None
+    if len(angles) == 0:
+        return None
+    return design_note(design_of(angles, rates, durations, station.site, station.mounting))
 
 
 def cmd_procedures(a) -> int:

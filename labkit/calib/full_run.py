@@ -94,18 +94,38 @@ def _mounting(session):
     return getattr(getattr(session, "station", None), "mounting", None)
 
 
+def design_of(angles_deg, rates_dps, durations_s, site=None, mounting=None) -> Design:
+    """The Design of records at table angles (outer, middle, inner), outer rates, durations."""
+    ang = np.asarray(angles_deg, float).reshape(-1, 3)
+    rates = np.asarray(rates_dps, float).reshape(-1)
+    dur = np.asarray(durations_s, float).reshape(-1)
+    states = {(tuple(np.round(a, 3)), round(float(r), 3)) for a, r in zip(ang, rates)}
+    groups = fm.FULL_GROUPS if np.any(np.abs(rates) >= MIN_RATE_DPS) else fm.STATIC_GROUPS
+    cond = (fm.design_condition(ang, rates, groups, np.maximum(dur, 1.0), site, mounting)
+            if len(states) >= 2 else math.inf)
+    return Design(ang, rates, dur, len(states), tuple(groups), cond)
+
+
 def session_design(data: CalibInput, mounting=None) -> Design:
     segs = sorted(data.segments, key=lambda s: s.t_start_s)
     # CalibInput segments carry (roll, pitch, yaw) = (inner, middle, outer)
-    ang = np.array([[s.attitude_deg[2], s.attitude_deg[1], s.attitude_deg[0]] for s in segs],
-                   float).reshape(-1, 3)
-    rates = np.array([s.yaw_rate_dps if s.kind == "rate" else 0.0 for s in segs], float)
-    dur = np.array([s.t_end_s - s.t_start_s for s in segs], float)
-    states = {(tuple(np.round(a, 3)), round(float(r), 3)) for a, r in zip(ang, rates)}
-    groups = fm.FULL_GROUPS if np.any(np.abs(rates) >= MIN_RATE_DPS) else fm.STATIC_GROUPS
-    cond = (fm.design_condition(ang, rates, groups, np.maximum(dur, 1.0), data.site, mounting)
-            if len(states) >= 2 else math.inf)
-    return Design(ang, rates, dur, len(states), tuple(groups), cond)
+    ang = [[s.attitude_deg[2], s.attitude_deg[1], s.attitude_deg[0]] for s in segs]
+    rates = [s.yaw_rate_dps if s.kind == "rate" else 0.0 for s in segs]
+    dur = [s.t_end_s - s.t_start_s for s in segs]
+    return design_of(ang, rates, dur, data.site, mounting)
+
+
+def design_note(design: Design) -> str | None:
+    """One line about a plan's design (`labkit check`), None for fewer than two table states."""
+    if design.n_states < 2:
+        return None
+    verdict = ("labkit calibrate fits the full model" if design.condition < AUTO_CONDITION_MAX
+               else f"ill conditioned (>= {AUTO_CONDITION_MAX:g}): labkit calibrate fits the "
+                    "biases alone unless --model full")
+    kind = "every group" if design.groups == tuple(fm.FULL_GROUPS) else "the static groups"
+    return (f"full model design: {len(design.rates_dps)} records in {design.n_states} table "
+            f"states, {kind} ({sum(fm.GROUPS[g][0] for g in design.groups)} parameters), "
+            f"condition number {design.condition:.3g}; {verdict}")
 
 
 def decide(data: CalibInput, mode: str = "auto", mounting=None) -> Decision:
