@@ -354,7 +354,11 @@ def cmd_run(a) -> int:
                                  scenario=a.scenario, sim_gps_faults=gps_faults), ui)
         finally:
             ui.close()
-        print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
+        table = res.calibration.summary_table() if res.calibration is not None else None
+        if table is not None and getattr(res, "full_model", None):
+            from labkit.calib.full_run import summary_table
+            table += "\n" + summary_table(res.full_model)
+        print_end(res, table)
     finally:
         for sig, old in late.items():
             signal.signal(sig, old)
@@ -468,6 +472,9 @@ def cmd_import(a) -> int:
     if got.get("rate_hz") is None:
         raise LabkitError(f"{a.raw}: --rate-hz is required (or `rate_hz:` in the sidecar)")
     station = load_station(got["station"]) if got.get("station") else None
+    if station is not None:
+        from labkit.calib.unit_model import check_station_units
+        check_station_units(station)
     start = parse_utc(got["start_utc"]) if got.get("start_utc") else None
     path = import_raw(a.raw, a.out, rate_hz=got["rate_hz"], mode=got["mode"],
                       table_position_deg=got.get("table_position_deg", (0.0, 0.0, 0.0)),
@@ -475,8 +482,22 @@ def cmd_import(a) -> int:
                       label=got.get("label", "imported"), imu_serial=got.get("serial"),
                       mounting_id=got.get("mounting", "import"), start_utc=start,
                       table=not a.no_table, station=station, sources=sources)
+    if station is not None:
+        _compensate_import(path, station)
     print(path)
     return 0
+
+
+def _compensate_import(path, station) -> None:
+    """Compensated samples beside the raw ones when the station names the unit's model."""
+    from labkit.calib.unit_model import compensate_session, unit_model
+    from labkit.session.store import SessionStore
+
+    ref = unit_model(station, SessionStore.open(path, lazy_imu=True, results=False).imu_serial)
+    if ref is not None:
+        prov = compensate_session(path, ref)
+        print(f"compensated samples recorded (imu_compensated/) with the model "
+              f"{prov['model_file']} (sha256 {prov['model_sha256'][:12]})", file=sys.stderr)
 
 
 def cmd_import_gps(a) -> int:

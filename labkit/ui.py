@@ -290,6 +290,12 @@ def end_lines(result) -> list[tuple[str, str | None]]:
         out.append((f"error: {result.error}", "bold red"))
     if result.calibration_error:
         out.append((f"calibration failed: {result.calibration_error}", "yellow"))
+    comp = getattr(result, "compensation", None)
+    if comp:
+        out.append((f"compensated samples recorded (imu_compensated/) with the model "
+                    f"{comp['model_file']} (sha256 {comp['model_sha256'][:12]})", None))
+    if getattr(result, "compensation_error", None):
+        out.append((f"compensation failed: {result.compensation_error}", "yellow"))
     out.append((str(result.path) if result.path is not None else "no session file was written",
                 None))
     return out
@@ -307,6 +313,6 @@ def print_end(result, calibration_table: str | None = None, stream=None) -> None
 
 def _safe(console: Console, text: str, style) -> None:
     try:
-        console.print(Text(text, style=style) if style else text)
+        console.print(Text(text, style=style))      # never markup: "[ppm]" is text
     except (OSError, ValueError):
         pass

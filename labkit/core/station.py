@@ -56,6 +56,19 @@ DATASHEET_ACCEL_BIAS_MG = 12.0
 DATASHEET_GYRO_BIAS_DEG_H = 3600.0
 
 
+class StationUnit(ImuUnit):
+    """A units entry: the unit's scaled-mode constants, and optionally
+
+    model: its full error model file (labkit calibrate --export-model), relative to the station
+      file; `labkit run` and `labkit import` then record compensated samples beside the raw ones.
+    sim_errors: simulators only, the simulated unit's error model (labkit.sim.imu_errors
+      ImuErrorModel field names: scale_factor_accel, misalignment_gyro_rad, nonlinearity_accel_fs,
+      ...), replacing the simulator's defaults; checked when a run starts the simulators."""
+
+    model: Annotated[str, Field(min_length=1)] | None = None
+    sim_errors: dict[str, float | list[float] | None] | None = None
+
+
 class PassLimits(_Model):
     """Absolute pass limits for one unit's calibration, in mg and deg/h.
 
@@ -89,7 +102,7 @@ class ImuConfig(_Model):
     timeout_s: Annotated[float, Field(gt=0, le=60)] = 1.0
     native_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 133.0   # continuous-mode output rate
     expected_serial: Annotated[int, Field(ge=0, lt=2**32)] | None = None
-    units: dict[UnitKey, ImuUnit] = Field(default_factory=lambda: {"default": ImuUnit()})
+    units: dict[UnitKey, StationUnit] = Field(default_factory=lambda: {"default": StationUnit()})
     # calibration pass limits by serial number or 'default' (data sheet unless given)
     pass_limits: dict[UnitKey, PassLimits] = Field(default_factory=lambda: {"default": PassLimits()})
 
@@ -322,6 +335,20 @@ class Station(_Model):
 
     _source_path: str | None = PrivateAttr(default=None)
     _source_text: str = PrivateAttr(default="")
+    _loaded: object = PrivateAttr(default=None)
+
+    def error(self, path, message: str):
+        """A ConfigError at the station file's line of `path` (a tuple of keys)."""
+        from labkit.core.errors import ConfigError
+
+        if self._loaded is None:
+            return ConfigError(self._source_path or "<station>", None,
+                               yamlsrc.format_path(tuple(path)), message)
+        return self._loaded.error(tuple(path), message)
+
+    def unit_key(self, serial: int | None):
+        """The units key a serial number resolves to ('default' when it has no entry)."""
+        return serial if serial is not None and serial in self.imu.units else "default"
 
     @property
     def source_path(self) -> str | None:
@@ -350,10 +377,10 @@ class Station(_Model):
     def axis(self, name: str) -> AxisLimits:
         return getattr(self.table.axes, name)
 
-    def imu_unit(self, serial: int | None = None) -> ImuUnit:
-        """The ImuUnit for this serial number (falls back to the 'default' entry)."""
+    def imu_unit(self, serial: int | None = None) -> StationUnit:
+        """The units entry for this serial number (falls back to the 'default' entry)."""
         unit = self.imu.units.get(serial) if serial is not None else None
-        return unit or self.imu.units.get("default") or ImuUnit()
+        return unit or self.imu.units.get("default") or StationUnit()
 
     def pass_limits(self, serial: int | None = None) -> PassLimits:
         """The calibration pass limits for this serial number (falls back to 'default')."""
@@ -393,15 +420,35 @@ def _check_physical(station: Station, loaded: yamlsrc.LoadedYaml) -> None:
                                    f"maximum of {getattr(top, key):g} {unit}")
 
 
-def _from_loaded(loaded: yamlsrc.LoadedYaml, path: str | None) -> Station:
+def _from_loaded(loaded: yamlsrc.LoadedYaml, path: str | None,
+                 resolve_files: bool = False) -> Station:
     yamlsrc.load_mapping(loaded, "station description")
     station = yamlsrc.validate(Station, loaded)
     _check_physical(station, loaded)
     if station.procedures_dir and path is not None:   # relative to the station file, not the cwd
         station.procedures_dir = str(Path(path).parent / Path(station.procedures_dir).expanduser())
+    if resolve_files:        # a station file, not a snapshot read back from a session
+        _resolve_unit_models(station, loaded, path)
     station._source_path = path
     station._source_text = loaded.text
+    station._loaded = loaded
     return station
+
+
+def _resolve_unit_models(station: Station, loaded: yamlsrc.LoadedYaml, path: str | None) -> None:
+    """A units entry's `model:` is relative to the station file; it must name a file. (What the
+    file holds is checked by labkit.calib.model_file when a run or an import uses it.)"""
+    if path is None:
+        return
+    for key, unit in list(station.imu.units.items()):
+        if unit.model is None:
+            continue
+        where = Path(unit.model).expanduser()
+        where = where if where.is_absolute() else Path(path).parent / where
+        if not where.is_file():
+            raise loaded.error(("imu", "units", key, "model"),
+                               f"no such model file {unit.model!r} (looked for {where})")
+        station.imu.units[key] = unit.model_copy(update={"model": str(where.resolve())})
 
 
 def default_station() -> Station:
@@ -414,7 +461,7 @@ def load_station(path: str | None) -> Station:
     """Load a station file; None gives the built-in default. Raises ConfigError(file:line:field)."""
     if path is None:
         return default_station()
-    return _from_loaded(yamlsrc.load_yaml(path), str(path))
+    return _from_loaded(yamlsrc.load_yaml(path), str(path), resolve_files=True)
 
 
 def load_station_text(text: str, file: str = "<station>") -> Station:
@@ -474,6 +521,6 @@ def station_report(station: Station) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Station", "GpsConfig", "AxisLimits", "ImuUnit", "PassLimits", "load_station",
+__all__ = ["Station", "GpsConfig", "AxisLimits", "ImuUnit", "StationUnit", "PassLimits", "load_station",
            "load_station_text",
            "default_station", "station_report", "SIM"]

@@ -80,6 +80,9 @@ class RunResult:
     quality: dict = field(default_factory=dict)
     calibration: object = None
     calibration_error: str | None = None
+    full_model: dict | None = None          # the end-of-run calibration's full model, if any
+    compensation: dict | None = None        # provenance of imu_compensated/ (a station model)
+    compensation_error: str | None = None
     error: str | None = None                # what went wrong after the table was owned
     procedure: object = None
     no_table: bool = False                  # a field run (table: none): no table at all
@@ -222,7 +225,10 @@ def prepare(opts: RunOptions) -> Prepared:
     from labkit.procedure.plan import compile_plan
     from labkit.procedure.resolve import resolve_procedure
 
+    from labkit.calib.unit_model import check_station_units
+
     station = _apply_overrides(load_station(opts.station), opts.imu, opts.table)
+    check_station_units(station)          # model files and simulated error models, read whole
     proc = resolve_procedure(opts.procedure, station.procedures_dir)
     plan = compile_plan(str(proc.path), station)
     any_real = not (station.is_simulated_imu and station.is_simulated_table)
@@ -310,7 +316,7 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
     station, plan = prep.station, prep.plan
     simulated = station.is_simulated_imu or station.is_simulated_table
     seed = opts.seed if opts.seed is not None else secrets.randbits(31)
-    sims = clock = imu = table = writer = guardian = engine = None
+    sims = clock = imu = table = writer = guardian = engine = ident = None
     held: list = []
     result = RunResult(None, EndStatus.FAILED.value, "did not start", simulated,
                        procedure=prep.procedure)
@@ -325,7 +331,8 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
                 table_log_path=str(log_dir / f"sim-table-{os.getpid()}.log"),
                 mount_misalignment_deg=tuple(getattr(station.mounting.misalignment_deg, k)
                                              for k in "xyz"),
-                imu_faults=opts.sim_imu_faults, table_faults=opts.sim_table_faults))
+                imu_faults=opts.sim_imu_faults, table_faults=opts.sim_table_faults,
+                imu_errors=dict(station.imu_unit(SimConfig.imu_serial).sim_errors or {})))
             _preload()                            # while the simulators start
             sims = booting.wait_ready()
         clock = _open_clock(prep, sims)
@@ -409,9 +416,14 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
             sims.stop()
         for lock in held:
             lock.release()
+    if result.path is not None and ident is not None and \
+            not getattr(result, "hdf5_write_failed", False):
+        result.compensation, result.compensation_error = _compensate(result.path, station,
+                                                                     ident.serial)
     if opts.calibrate and result.status == EndStatus.COMPLETED and result.table_safe \
             and result.path is not None and not result.error:
-        result.calibration, result.calibration_error = _calibrate(result.path, ui)
+        result.calibration, result.calibration_error, result.full_model = \
+            _calibrate(result.path, ui)
     return result
 
 
@@ -704,9 +716,21 @@ def _write_sidecar(path: Path, doc: dict) -> None:
 
 
 def _calibrate(path, ui):
-    from labkit.calib.run import calibrate_session
+    from labkit.calib.full_run import calibrate_with_model
 
     try:
-        return calibrate_session(path, store=True), None
+        cal = calibrate_with_model(path, store=True)
+        return cal.result, None, cal.full_model
+    except LabkitError as e:
+        return None, str(e), None
+
+
+def _compensate(path, station, serial):
+    """Compensated samples beside the raw ones when the station names the unit's model."""
+    from labkit.calib.unit_model import compensate_session, unit_model
+
+    try:
+        ref = unit_model(station, serial)
+        return (compensate_session(path, ref), None) if ref is not None else (None, None)
     except LabkitError as e:
         return None, str(e)

@@ -134,6 +134,12 @@ class ImuSimulator:
         self._thread.start()
         return self.path
 
+    def sensor_truth(self) -> dict:
+        """The sensor's applied constants and noise figures (SensorProcess.to_truth_dict), the
+        truth a full-model calibration is scored against; {} before start()."""
+        sensor = getattr(self, "_sensor", None)
+        return sensor.to_truth_dict() if sensor is not None else {}
+
     def stop(self) -> None:
         self._stop.set()
         if self._wake_w is not None:

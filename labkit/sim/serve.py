@@ -45,6 +45,9 @@ class SimConfig:
     imu_faults: dict = field(default_factory=dict)     # keyword arguments of ImuFaults
     table_faults: dict = field(default_factory=dict)   # keyword arguments of TableFaults
     imu_serial: int = 0x00A1B2C3
+    # The simulated unit's error model: ImuErrorModel field overrides (a station units entry's
+    # sim_errors); empty: the simulator's defaults.
+    imu_errors: dict = field(default_factory=dict)
     # None: no GPS receiver. A dict: keyword arguments of GpsSimulator (start_utc as ISO 8601
     # text, faults as GpsFaults keywords), e.g. {"messages": ["POS"], "period_s": 0.5}.
     gps: dict | None = None
@@ -148,8 +151,11 @@ def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
     table = TableSimulator(world, framing=cfg.framing, faults=TableFaults(**cfg.table_faults),
                            log_path=cfg.table_log_path)
     resource = table.start()
+    from labkit.sim.imu_errors import ImuErrorModel
+
     imu = ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
-                       serial_number=cfg.imu_serial, hub=hub)
+                       serial_number=cfg.imu_serial, hub=hub,
+                       errors=ImuErrorModel.from_mapping(cfg.imu_errors or {}))
     port = imu.start()
     gps = _start_gps(world, cfg.gps, hub) if cfg.gps is not None else None
 
@@ -161,7 +167,9 @@ def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
 
     truth = {"seed": cfg.seed, "imu": to_jsonable(getattr(imu, "truth", {})),
              "mount_misalignment_deg": list(cfg.mount_misalignment_deg),
-             "static_zero": _static_zero_offsets(world, imu)}
+             "static_zero": _static_zero_offsets(world, imu),
+             "sensor": to_jsonable(imu.sensor_truth()),
+             "errors": to_jsonable(asdict(imu.errors))}
     return SimHandle(port, resource, clock_info, truth, cfg.table_log_path, stop,
                      imu_sim=imu, table_sim=table, gps_port=gps.path if gps else None,
                      gps_sim=gps, hub=hub)

@@ -1,0 +1,91 @@
+"""A station's full error model for a unit (`imu.units.<serial>.model`) applied to a session:
+the compensated samples labkit.session.compensated stores beside the raw ones.
+
+Also the start-of-run checks of a station's units entries that need more than the station schema
+can say: each model file read whole (file:line errors in the model file), each simulated unit's
+`sim_errors` read as an ImuErrorModel (errors at the station file's line)."""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from labkit.calib.compensate import compensate
+from labkit.calib.fullmodel_result import FullModel
+from labkit.calib.model_file import load_model
+from labkit.core.errors import LabkitError
+
+
+@dataclass(frozen=True)
+class UnitModel:
+    path: str
+    sha256: str
+    serial: int | None          # the serial the model file names (None: not named)
+    units_key: object           # the station's units key it came from (a serial or 'default')
+    model: FullModel
+
+    def provenance(self, session_serial) -> dict:
+        return {"model_file": self.path, "model_sha256": self.sha256,
+                "model_serial": self.serial, "session_serial": session_serial,
+                "station_units_key": str(self.units_key), "frame": "body",
+                "method": self.model.method}
+
+
+def _file_serial(path: str):
+    try:
+        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return None
+    return doc.get("serial") if isinstance(doc, dict) else None
+
+
+def unit_model(station, serial: int | None) -> UnitModel | None:
+    """The model the station names for this serial (its own entry, else 'default'), or None.
+    A model file naming another unit's serial is refused (at the station's `model:` line)."""
+    key = station.unit_key(serial)
+    unit = station.imu.units.get(key)
+    if unit is None or getattr(unit, "model", None) is None:
+        return None
+    model = load_model(unit.model)
+    file_serial = _file_serial(unit.model)
+    if file_serial is not None and serial is not None and int(file_serial) != int(serial):
+        raise station.error(("imu", "units", key, "model"),
+                            f"{unit.model} is the model of unit {file_serial}; this IMU is "
+                            f"serial {serial}")
+    digest = hashlib.sha256(Path(unit.model).read_bytes()).hexdigest()
+    return UnitModel(unit.model, digest, file_serial, key, model)
+
+
+def check_station_units(station) -> None:
+    """Every model file and simulated error model of a station's units, before a run starts."""
+    from labkit.sim.imu_errors import ImuErrorModel
+
+    for key, unit in station.imu.units.items():
+        if getattr(unit, "model", None) is not None:
+            load_model(unit.model)
+        errs = getattr(unit, "sim_errors", None)
+        if errs is not None:
+            try:
+                ImuErrorModel.from_mapping(errs)
+            except LabkitError as e:
+                msg = str(e)
+                for head in ("ImuErrorModel: ", "ImuErrorModel."):
+                    msg = msg[len(head):] if msg.startswith(head) else msg
+                raise station.error(("imu", "units", key, "sim_errors"), msg) from None
+
+
+def compensate_session(path, ref: UnitModel) -> dict:
+    """Compensate a closed session's raw samples with `ref` and store them beside the raw
+    ones; returns the provenance written."""
+    from labkit.session.compensated import add_compensated
+    from labkit.session.store import SessionStore
+
+    session = SessionStore.open(path, results=False)
+    if len(session.imu) == 0:
+        raise LabkitError(f"{path}: no IMU samples to compensate")
+    out = compensate(session.imu, ref.model)
+    prov = ref.provenance(session.imu_serial)
+    add_compensated(path, out.rate_dps, out.accel_mps2, prov)
+    return prov
