@@ -262,7 +262,7 @@ class SessionCalibration:
         return d
 
 
-def _bias_result_from_full(run: FullModelRun, data: CalibInput, why: str):
+def bias_result_from_full(run: FullModelRun, data: CalibInput, why: str):
     """A CalibResult whose biases are the full model's (batch), for a session the 15-state
     filter cannot calibrate (e.g. a record with an IMU axis vertical, where its attitude
     angles are singular)."""
@@ -320,11 +320,24 @@ def calibrate_with_model(path, mode: str = "auto", store: bool = False, reuse: b
             if store:
                 store_full_model(path, doc)
         if res is None:
-            res = _bias_result_from_full(_RunView(model, dec.design), data, bias_error)
+            res = bias_result_from_full(ModelView(model, dec.design), data, bias_error)
     return SessionCalibration(res, doc, dec, model)
 
 
 @dataclass
-class _RunView:
+class ModelView:
+    """A batch estimate and its design, as bias_result_from_full reads them."""
+
     batch: FullModel
     design: Design
+
+
+def sim_truth_params(session) -> np.ndarray | None:
+    """The simulated unit's parameters in this model (fm.truth_params of the session's stored
+    simulator truth, with the world's mount rotation), or None for a session without it."""
+    truth = session.sim_truth or {}
+    sensor = truth.get("sensor")
+    if not sensor:
+        return None
+    mount = np.deg2rad(np.asarray(truth.get("mount_misalignment_deg") or (0, 0, 0), float))
+    return fm.truth_params(sensor, tuple(mount))

@@ -315,6 +315,41 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
             bar.advance(task)
 
 
+def _full_models(sessions: list[dict], opts: ReportOptions) -> None:
+    """Each session's full model: the stored one, else fitted here when its records call for
+    one (labkit.calib.full_run, rule auto); kept in the report only. A session the 15-state
+    filter could not calibrate shows the full model's biases instead (as labkit calibrate)."""
+    from labkit.calib import full_run
+    from labkit.calib.run import session_input
+
+    for s in sessions:
+        s["full_model"], s["_full_truth"], s["full_model_error"] = None, None, None
+        session = s["_session"]
+        try:
+            doc = full_run.stored_full_model(session)
+            if doc is None and opts.calibrate_missing:
+                data = session_input(session)
+                dec, fit = full_run.full_model_of_session(session, data, "auto")
+                doc = fit.to_json_dict(dec.reason) if fit is not None else None
+                if fit is not None and s["_result"] is None:
+                    s["_result"] = full_run.bias_result_from_full(fit, data,
+                                                                   s["calibration_error"])
+                    s["calibration_error"] = None
+            elif doc is not None and s["_result"] is None:
+                data = session_input(session)
+                view = full_run.ModelView(full_run.model_from_doc(doc["batch"]),
+                                         full_run.session_design(data))
+                s["_result"] = full_run.bias_result_from_full(view, data,
+                                                               s["calibration_error"])
+                s["calibration_error"] = None
+        except LabkitError as e:
+            s["full_model_error"] = str(e)
+            continue
+        s["full_model"] = doc
+        if doc is not None:
+            s["_full_truth"] = full_run.sim_truth_params(session)
+
+
 def _results_on_cluster(todo: list[dict], opts: ReportOptions) -> None:
     """The missing calibrations as dask jobs (labkit.core.fleet): a bad session fails alone."""
     import functools
@@ -417,6 +452,10 @@ def _figures(sessions, analysis, plot_dir: pathlib.Path, workers: int) -> None:
             segments=[g for g in s["segments"] if g["t_end_s"] is not None])
         add(s["plots"], "allan", "allan", base + "_allan", curves=s["_allan"],
             title=f"Allan deviation, {s['allan_record']}")
+        if s.get("full_model_residuals"):
+            add(s["plots"], "full_model", "full_model", base + "_full_model",
+                residuals=s["full_model_residuals"],
+                title=f"{s['id']}: record means before and after full-model compensation")
     for k, g in enumerate(analysis["groups"]):
         g["plots"] = {}
         if g["repeatability"]["accel_bias"]["n_mountings"] > 1:
@@ -541,11 +580,13 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
         if ids.count(s["id"]) > 1:
             s["id"] = f"{s['id']} ({s['file']})"
     _results(sessions, opts)
+    _full_models(sessions, opts)
     for s in sessions:
         res = s["_result"]
         s["calibration"] = res.to_json_dict(session_path=s["path"]) if res is not None else None
         s["integration"] = None
-        if res is not None and opts.integration and s["test_type"] == "static":
+        # (a result of the full model's biases, n_states 0, has no filter to integrate with)
+        if res is not None and res.n_states and opts.integration and s["test_type"] == "static":
             if _too_long_to_integrate(s["_session"]):
                 from labkit.calib.run import FREE_INTEGRATION_MAX_S
                 s["integration_error"] = (
@@ -567,6 +608,8 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
     analysis["include_incomplete"] = opts.include_incomplete
     analysis["min_record_fraction"] = opts.min_record_fraction
     _session_verdicts(sessions, analysis)
+    from labkit.report.fullmodel import full_model_section
+    analysis["full_model"] = full_model_section(sessions)
     _figures(sessions, analysis, plot_dir, opts.workers)
     doc = to_jsonable({
         "labkit_version": labkit.__version__,

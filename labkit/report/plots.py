@@ -289,6 +289,37 @@ def rate_figure(cmp: dict, title: str) -> Figure:
     return fig
 
 
+def full_model_figure(residuals: dict, title: str) -> Figure:
+    """Record-mean error per record before (open) and after (filled) full-model compensation,
+    accelerometers (mg) above, gyros (deg/h) below, |error| on a log scale."""
+    recs = residuals["records"]
+    fig, axs = _fig(10.5, 5.4, 2, 1, margins=(0.8, 0.15, 1.3, 0.45))
+    x = np.arange(len(recs))
+    before = np.abs(np.array([r["before"] for r in recs], float)).reshape(-1, 6)
+    after = np.abs(np.array([r["after"] for r in recs], float)).reshape(-1, 6)
+    floor = 1e-3
+    for row, (off, name, unit) in enumerate(((0, "accelerometer", residuals["units"]["accel"]),
+                                             (3, "gyro", residuals["units"]["gyro"]))):
+        ax = axs[row, 0]
+        for i, (axis, color) in enumerate(zip(AXES, COLORS)):
+            dx = (i - 1) * 0.2
+            ax.plot(x + dx, np.maximum(before[:, off + i], floor), "o", mfc="none", color=color,
+                    ms=5, label=f"{axis} before")
+            ax.plot(x + dx, np.maximum(after[:, off + i], floor), "o", color=color, ms=4,
+                    label=f"{axis} after")
+        ax.set_yscale("log")
+        ax.set_ylabel(f"{name} |error| ({unit})", fontsize=8)
+        ax.grid(axis="y", which="both", alpha=0.3)
+        ax.tick_params(labelsize=7)
+        ax.set_xticks(x, [r["label"] if row else "" for r in recs], rotation=90 if len(recs) > 12
+                      else 0, fontsize=6 if len(recs) > 12 else 8)
+        ax.set_xlim(-0.6, len(recs) - 0.4)
+    axs[1, 0].legend(fontsize=7, ncol=6, loc="upper center", bbox_to_anchor=(0.5, -0.45 if
+                     len(recs) > 12 else -0.15))
+    fig.suptitle(title + f" (|error| below {floor:g} drawn at {floor:g})", fontsize=10)
+    return fig
+
+
 FIGURES = {"convergence": convergence_figure, "temperature": temperature_figure,
            "allan": allan_figure, "repeatability": repeatability_figure, "rates": rate_figure,
-           "warm_start": warm_start_figure}
+           "warm_start": warm_start_figure, "full_model": full_model_figure}
