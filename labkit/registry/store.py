@@ -63,6 +63,22 @@ def estimates_of(result_json: dict) -> list[dict]:
         sigs = sig if isinstance(sig, (list, tuple)) and len(sig) == len(vals) else [None] * len(vals)
         rows += [{"name": f"{q}_{ax}", "quantity": q, "axis": ax, "value": x, "sigma": s,
                   "unit": v["unit"]} for ax, x, s in zip(names, vals, sigs)]
+    return rows + _full_model_estimates(result_json.get("full_model"))
+
+
+def _full_model_estimates(doc) -> list[dict]:
+    """The full model's estimated parameters (batch), named full.<group>_<component>
+    (full.accel_scale_factor_x, full.gyro_misalignment_xy, ...); fixed ones are left out."""
+    batch = (doc or {}).get("batch") if isinstance(doc, dict) else None
+    if not isinstance(batch, dict):
+        return []
+    rows = []
+    for q, v in batch.items():
+        if not (isinstance(v, dict) and "value" in v and "components" in v and v.get("estimated")):
+            continue
+        for comp, x, sd in zip(v["components"], v["value"], v["sigma"]):
+            rows.append({"name": f"full.{q}_{comp}", "quantity": f"full.{q}", "axis": comp,
+                         "value": x, "sigma": sd, "unit": v["unit"]})
     return rows
 
 
