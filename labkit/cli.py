@@ -237,6 +237,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "stage from the one before. Stored apart from the zero-start result")
     k.add_argument("--warm-start-scale", type=_positive, default=1.0, metavar="K",
                    help="prior 1-sigma = K x the previous result's sigma (default 1)")
+    k.add_argument("--model", choices=["auto", "bias", "full"], default="auto",
+                   help="the full error model (scale factors, misalignments, mounting, "
+                   "non-linearity, g-sensitivity; docs/calibration.md): auto (default) fits it "
+                   "when the records hold at least two table states (orientation, outer rate) "
+                   "and their design is well conditioned (condition number < 1e4); full fits it "
+                   "whenever there are two states; bias: the biases alone, as for one "
+                   "orientation. A single-orientation session gives the biases alone either way")
+    k.add_argument("--export-model", metavar="FILE.yaml",
+                   help="one session: write its full model as a model file a station's "
+                   "imu.units entry can name (`model: FILE.yaml`)")
 
     rp = sub.add_parser("report", help="report across sessions and mountings", parents=[reg])
     rp.add_argument("sessions", nargs="*", help="session files or folders of them (a glob such as "
@@ -344,7 +354,11 @@ def cmd_run(a) -> int:
                                  scenario=a.scenario, sim_gps_faults=gps_faults), ui)
         finally:
             ui.close()
-        print_end(res, res.calibration.summary_table() if res.calibration is not None else None)
+        table = res.calibration.summary_table() if res.calibration is not None else None
+        if table is not None and getattr(res, "full_model", None):
+            from labkit.calib.full_run import summary_table
+            table += "\n" + summary_table(res.full_model)
+        print_end(res, table)
     finally:
         for sig, old in late.items():
             signal.signal(sig, old)
@@ -363,8 +377,28 @@ def cmd_check(a) -> int:
     if a.scenario is not None:
         from labkit.sim.scenario import load_scenario
         scenario = load_scenario(a.scenario)
-    print(format_plan(compile_plan(str(proc.path), station, scenario)))
+    plan = compile_plan(str(proc.path), station, scenario)
+    print(format_plan(plan))
+    note = _design_note(plan, station)
+    if note:
+        print(f"# {note}")
     return 0
+
+
+def _design_note(plan, station) -> str | None:
+    """The full-model design of a plan's records, as a comment about the plan."""
+    from labkit.calib.full_run import design_note, design_of
+    from labkit.procedure.orient import plan_orientations
+
+    if getattr(plan, "field", False):
+        return None
+    try:
+        angles, rates, durations = plan_orientations(plan)
+    except LabkitError:              # a record turning the middle or inner axis: no model
+        return None
+    if len(angles) == 0:
+        return None
+    return design_note(design_of(angles, rates, durations, station.site, station.mounting))
 
 
 def cmd_procedures(a) -> int:
@@ -438,6 +472,9 @@ def cmd_import(a) -> int:
     if got.get("rate_hz") is None:
         raise LabkitError(f"{a.raw}: --rate-hz is required (or `rate_hz:` in the sidecar)")
     station = load_station(got["station"]) if got.get("station") else None
+    if station is not None:
+        from labkit.calib.unit_model import check_station_units
+        check_station_units(station)
     start = parse_utc(got["start_utc"]) if got.get("start_utc") else None
     path = import_raw(a.raw, a.out, rate_hz=got["rate_hz"], mode=got["mode"],
                       table_position_deg=got.get("table_position_deg", (0.0, 0.0, 0.0)),
@@ -445,8 +482,22 @@ def cmd_import(a) -> int:
                       label=got.get("label", "imported"), imu_serial=got.get("serial"),
                       mounting_id=got.get("mounting", "import"), start_utc=start,
                       table=not a.no_table, station=station, sources=sources)
+    if station is not None:
+        _compensate_import(path, station)
     print(path)
     return 0
+
+
+def _compensate_import(path, station) -> None:
+    """Compensated samples beside the raw ones when the station names the unit's model."""
+    from labkit.calib.unit_model import compensate_session, unit_model
+    from labkit.session.store import SessionStore
+
+    ref = unit_model(station, SessionStore.open(path, lazy_imu=True, results=False).imu_serial)
+    if ref is not None:
+        prov = compensate_session(path, ref)
+        print(f"compensated samples recorded (imu_compensated/) with the model "
+              f"{prov['model_file']} (sha256 {prov['model_sha256'][:12]})", file=sys.stderr)
 
 
 def cmd_import_gps(a) -> int:
@@ -537,6 +588,11 @@ def cmd_calibrate(a) -> int:
                 print(format_comparison(path, rows))
         return 0
     options = fleet.options_from_args(a)
+    if a.export_model is not None and len(a.sessions) != 1:
+        raise LabkitError("--export-model writes one model file: give one session")
+    if a.export_model is not None and a.model == "bias":
+        raise LabkitError("--export-model needs the full model: drop --model bias")
+    export = os.path.abspath(a.export_model) if a.export_model else None
     # a warm-started result is kept in the session beside the zero-start one and never
     # registered: the calibration of a session is the one from zero
     url = _registry_url(a) if a.store and not a.warm_start else None
@@ -545,7 +601,8 @@ def cmd_calibrate(a) -> int:
     jobs = [CalibrateJob(p, where=os.path.abspath(p) if options.distributed else None,
                          store_in_file=a.store, reuse=not a.recompute, facts=url is not None,
                          tilt_sigma_deg=a.tilt_sigma, heading_sigma_deg=a.heading_sigma,
-                         warm_start=warm, warm_sigma_scale=a.warm_start_scale)
+                         warm_start=warm, warm_sigma_scale=a.warm_start_scale,
+                         model=a.model, export_model=export)
             for p in session_inputs("calibrate", a.sessions)]
 
     def show(o) -> None:
@@ -563,6 +620,12 @@ def cmd_calibrate(a) -> int:
             from labkit.calib.result import CalibResult
             print(o.item.path)
             print(CalibResult.from_json_dict(result).summary_table(), flush=True)
+            if result.get("full_model") is not None:
+                from labkit.calib.full_run import summary_table
+                print(summary_table(result["full_model"]), flush=True)
+        if o.value.get("exported"):
+            print(f"{o.item.path}: full model written to {o.value['exported']}",
+                  file=sys.stderr if a.json else sys.stdout)
         if url is not None:
             from labkit import registry
             rec = registry.record_calibration(url, registry.SessionFacts.from_dict(o.value["facts"]),
