@@ -111,7 +111,8 @@ def test_every_option_in_the_readme_exists():
 
 
 def test_every_procedure_the_readme_names_is_shipped():
-    named = set(re.findall(r"\b(\w+)\.yaml\b", README)) - {"lab", "procedure", "mine", "default_station"}
+    named = {n for n in re.findall(r"\b(\w+)\.yaml\b", README) if not n.endswith("_model")} - \
+        {"lab", "procedure", "mine", "default_station"}          # *_model.yaml: a unit's model file
     shipped = {p.stem for p in PROCEDURES.glob("*.yaml")}
     assert named <= shipped, named - shipped
 
