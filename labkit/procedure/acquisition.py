@@ -14,6 +14,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -307,6 +308,9 @@ class ImuAcquisition:
         return self._pairs.fit()
 
 
+SLOW_WINDOW_S = 5.0     # telemetry below half its rate for this long is said and recorded
+
+
 class TablePoller:
     """Reads the table's position, rate and interlocks at `rate_hz` of clock time on its own
     thread, so a fault is seen within one period whatever step the engine is in."""
@@ -324,8 +328,10 @@ class TablePoller:
         self.latest = None
         self.n = 0
         self.history = TelemetryRing()
-        self.slow_since: float | None = None
-        self.slow_warned = False
+        # called (from this thread) with a message and its level, to be recorded and shown
+        self.on_warning: Callable[[str, str], None] | None = None
+        self.slow = False                   # the rate is below half its target (warned)
+        self._t_start_s = 0.0
         self._stop = wake_event(clock)
         self._part = clock.participant("table-telemetry")
         self._thread = threading.Thread(target=self._run, name="table-telemetry", daemon=True)
@@ -346,6 +352,7 @@ class TablePoller:
     def _run(self):
         with self._part:
             next_t = self.clock.now()
+            self._t_start_s = next_t - self.t0_s
             failures = 0
             while not self._stop.is_set():
                 try:
@@ -371,13 +378,12 @@ class TablePoller:
                     if failures >= 3 and self.error is None:
                         self.error = e
                         self._notify()
+                self._watch_rate()
                 next_t += self.period_s
                 delay = next_t - self.clock.now()
                 if delay < -1.0:      # fell far behind (a slow link): resume the cadence from now
                     next_t = self.clock.now()
-                    self.slow_since = self.slow_since if self.slow_since is not None else next_t
                 elif delay >= 0:
-                    self.slow_since = None
                     self.clock.wait(self._stop, delay)
 
     def _write(self, t_s, pos, rate) -> None:
@@ -395,6 +401,27 @@ class TablePoller:
     def _notify(self):
         if self.on_event is not None:
             self.on_event()
+
+    def _watch_rate(self) -> None:
+        """Say when the reads over the last SLOW_WINDOW_S of clock time fall below half the
+        target rate (a slow controller link), and when they are back: a fault would then be
+        seen late, and the segments' attitude fits rest on fewer read-backs."""
+        now = self.clock.now() - self.t0_s
+        t, _, _ = self.history.last(int(self.rate_hz * SLOW_WINDOW_S) + 2)
+        if now - self._t_start_s < SLOW_WINDOW_S:
+            return
+        n = int(np.count_nonzero(t > now - SLOW_WINDOW_S))
+        rate = n / SLOW_WINDOW_S
+        slow = rate < 0.5 * self.rate_hz
+        if slow != self.slow:
+            self.slow = slow
+            if self.on_warning is not None:
+                self.on_warning(
+                    f"table telemetry at {rate:.1f} Hz over the last {SLOW_WINDOW_S:g} s, below "
+                    f"half its {self.rate_hz:g} Hz (a slow controller link?): faults are seen "
+                    "late" if slow else
+                    f"table telemetry back at {rate:.1f} Hz (target {self.rate_hz:g} Hz)",
+                    "warning" if slow else "info")
 
     def rate_achieved_hz(self, window_s: float = 5.0) -> float | None:
         t, _, _ = self.history.last(int(self.rate_hz * window_s) + 1)

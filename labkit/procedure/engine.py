@@ -109,6 +109,7 @@ class Engine:
                                        stats=lambda: imu.stats, on_error=self.wake.set)
         self.poller: TablePoller | NoTelemetry = TablePoller(
             table, writer, clock, t0_s, AXES, rate_hz=telemetry_hz, on_event=self.wake.set)
+        self.poller.on_warning = self.event
         # The first failed session write, from whichever thread made it, with its clock time:
         # the run stops on it at once, not at its next append.
         self.write_error: Exception | None = None

@@ -1,0 +1,78 @@
+"""The table telemetry says when it falls below half its rate (a slow controller link) and when
+it is back, in virtual time: a fake controller whose read-back takes longer from a given
+instant."""
+import re
+
+import pytest
+
+from labkit.core.clock import LockstepClock
+from labkit.instruments.protocols import TableState
+from labkit.procedure.acquisition import SLOW_WINDOW_S, TablePoller
+from labkit.sim.lockstep import LockstepHub
+
+AXES = ("outer", "middle", "inner")
+
+
+class SlowController:
+    """Answers a read-back at once, or after `latency_s` of clock time within [slow_from, slow_to)."""
+
+    def __init__(self, clock, latency_s, slow_from_s, slow_to_s):
+        self.clock, self.latency_s = clock, latency_s
+        self.slow_from_s, self.slow_to_s = slow_from_s, slow_to_s
+
+    def read_with_interlocks(self):
+        if self.slow_from_s <= self.clock.now() < self.slow_to_s:
+            self.clock.sleep(self.latency_s)
+        zero = {a: 0.0 for a in AXES}
+        return TableState(position_deg=dict(zero), rate_dps=dict(zero)), \
+            {a: "open" for a in AXES}
+
+
+class Writer:
+    def __init__(self):
+        self.rows = 0
+
+    def append_telemetry(self, t, pos, rate):
+        self.rows += len(t)
+
+    def maybe_flush(self):
+        pass
+
+
+@pytest.fixture
+def clock():
+    hub = LockstepHub()
+    c = LockstepClock(hub.address)
+    yield c
+    c.close()
+    hub.close()
+
+
+def run_poller(clock, table, until_s):
+    said = []
+    poller = TablePoller(table, Writer(), clock, 0.0, AXES, rate_hz=10.0)
+    poller.on_warning = lambda message, level: said.append((round(clock.now(), 6), level, message))
+    poller.start()
+    clock.sleep(until_s)
+    poller.stop()
+    return poller, said
+
+
+def test_telemetry_below_half_its_rate_is_said_once_and_its_return_too(clock):
+    # 0.5 s per read-back from 20 s to 40 s: 2 Hz against the 10 Hz target
+    poller, said = run_poller(clock, SlowController(clock, 0.5, 20.0, 40.0), 60.0)
+    levels = [level for _, level, _ in said]
+    assert levels == ["warning", "info"], said
+    (t_slow, _, slow), (t_back, _, back) = said
+    rate_hz = float(re.search(r"at ([0-9.]+) Hz", slow).group(1))
+    assert rate_hz < 5.0 and "below half its 10 Hz" in slow
+    # said when the last 5 s hold fewer than 25 reads: 10 (25 - t) + 2 (t - 20) < 25 from
+    # t = 23.1 s on (to within one slow read, 0.5 s)
+    assert SLOW_WINDOW_S == 5.0 and 23.1 <= t_slow <= 23.7, said
+    # back when they hold 25 again: 2 (45 - t) + 10 (t - 40) >= 25 from t = 40.6 s
+    assert 40.6 <= t_back <= 41.2 and "back at" in back, said
+
+
+def test_a_steady_link_says_nothing(clock):
+    poller, said = run_poller(clock, SlowController(clock, 0.0, 0.0, 0.0), 30.0)
+    assert said == [] and not poller.slow and poller.n >= 299
