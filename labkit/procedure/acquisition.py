@@ -9,6 +9,7 @@ time and watches for faults.
 """
 from __future__ import annotations
 
+import collections
 import math
 import queue
 import threading
@@ -332,6 +333,7 @@ class TablePoller:
         self.on_warning: Callable[[str, str], None] | None = None
         self.slow = False                   # the rate is below half its target (warned)
         self._t_start_s = 0.0
+        self._read_times: collections.deque = collections.deque()   # the last SLOW_WINDOW_S
         self._stop = wake_event(clock)
         self._part = clock.participant("table-telemetry")
         self._thread = threading.Thread(target=self._run, name="table-telemetry", daemon=True)
@@ -365,6 +367,7 @@ class TablePoller:
                     rate = np.array([[st.rate_dps[a] for a in self.axes]])
                     self.latest = (t_s, st)
                     self.history.append(t_s, pos[0], rate[0])
+                    self._read_times.append(t_s)
                     self.n += 1
                     failures = 0
                     for a in sorted(self.servoed):
@@ -407,11 +410,12 @@ class TablePoller:
         target rate (a slow controller link), and when they are back: a fault would then be
         seen late, and the segments' attitude fits rest on fewer read-backs."""
         now = self.clock.now() - self.t0_s
-        t, _, _ = self.history.last(int(self.rate_hz * SLOW_WINDOW_S) + 2)
+        reads = self._read_times
+        while reads and reads[0] <= now - SLOW_WINDOW_S:
+            reads.popleft()
         if now - self._t_start_s < SLOW_WINDOW_S:
             return
-        n = int(np.count_nonzero(t > now - SLOW_WINDOW_S))
-        rate = n / SLOW_WINDOW_S
+        rate = len(reads) / SLOW_WINDOW_S
         slow = rate < 0.5 * self.rate_hz
         if slow != self.slow:
             self.slow = slow
