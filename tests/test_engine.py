@@ -194,6 +194,25 @@ def test_a_failed_check_aborts_with_its_message(tmp_path):
         assert "temperature" in end.reason and end.table_safe
 
 
+@pytest.mark.parametrize("check, failing", [
+    # 1 % of the bytes lost takes about 1 - 0.99^18 = 17 % of the 18-byte packets with it:
+    # far above a 5 % limit, far below a 60 % one; every lost packet is also a counter gap.
+    ("{packet_loss_max: 0.05}", "packet loss"),
+    ("{packet_loss_max: 0.6, timing_faults_max: 0}", "timing faults"),
+])
+def test_each_data_quality_gate_fails_the_check_on_its_own(tmp_path, check, failing):
+    plan = plan_of("  - record: {duration_s: 5, label: level}", f"  - check: {check}",
+                   "  - servo: off")
+    with SimulatedBench(tmp_path, imu_faults=ImuFaults(drop_byte_rate=0.01)) as bench:
+        end = bench.run(plan)
+        assert end.status == EndStatus.ABORTED and "check failed" in end.reason, end.reason
+        assert failing in end.reason and end.table_safe
+        seg = bench.engine.segments[-1]
+        loss = seg.missing_samples / seg.expected_samples
+        assert 0.10 < loss < 0.25, loss          # the premise of both rows: about 17 %
+        assert bench.engine.recorder.timing.faults > 0
+
+
 def test_a_failing_session_write_stops_the_run(tmp_path):
     plan = plan_of("  - record: {duration_s: 60, label: level}", "  - servo: off")
     with SimulatedBench(tmp_path) as bench:

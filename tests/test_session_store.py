@@ -243,6 +243,23 @@ def test_store_and_list_calibrations(tmp_path):
     w.close("completed")
 
 
+def test_repair_refuses_a_session_that_is_still_being_recorded(tmp_path):
+    """A live writer's file has its consistency flags set too: clearing them under it would let
+    a reader trust metadata the writer is about to change. Repair must leave it alone."""
+    w = new_writer(tmp_path)
+    w.append_imu(np.arange(10) / 133.0, np.arange(10), np.arange(10), np.zeros((10, 3)),
+                 np.zeros((10, 3)), np.full(10, 30.0))
+    w.flush()
+    flags = read_superblock(w.path).flags
+    assert flags != 0                      # the writer holds the file: the flags are its own
+    with pytest.raises(SessionError, match="still being recorded"):
+        repair_session(w.path)
+    assert read_superblock(w.path).flags == flags
+    w.close("completed")
+    assert "nothing to repair" in repair_session(w.path)
+    assert len(SessionStore.open(w.path).imu) == 10
+
+
 def test_summary_reports_actual_against_nominal_rate(tmp_path):
     w = new_writer(tmp_path, rate_hz=20.0, metadata={"stream_mode": "polled", "nominal_rate_hz": 20.0})
     t = np.arange(401) / 19.9          # a polled unit running slightly slow

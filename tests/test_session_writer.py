@@ -128,6 +128,36 @@ def test_without_a_clock_model_sample_times_are_the_receive_times(tmp_path):
     assert r.imu.time_basis == "host receive time" and r.status == "interrupted"
 
 
+def test_a_flush_writes_the_raw_bytes_before_the_index_that_points_into_them(tmp_path, monkeypatch):
+    """A flush hands several datasets to HDF5 one after the other, and a process killed between
+    two of them leaves what was handed over. Every time the raw-read index (raw/chunk_offset,
+    chunk_nbytes) grows, the bytes its rows point to must already be in raw/bytes."""
+    import labkit.session.layout as L
+    from labkit.session import writer as wmod
+
+    seen = []
+    real = wmod._Columns.write
+
+    def watched(self):
+        if self.table is L.RAW_CHUNKS and self.n_pending:
+            f = self.ds["chunk_offset"].file
+            offsets = np.concatenate([f["raw/chunk_offset"][()], *self.pending["chunk_offset"]])
+            sizes = np.concatenate([f["raw/chunk_nbytes"][()], *self.pending["chunk_nbytes"]])
+            seen.append((int((offsets + sizes).max()), f["raw/bytes"].shape[0]))
+        real(self)
+
+    monkeypatch.setattr(wmod._Columns, "write", watched)
+    w = new_writer(tmp_path, background_flush=False)
+    for k in range(5):
+        w.append_raw(bytes(range(k, k + 40)), 0.1 * k)
+        w.flush()
+    w.close("completed")
+    assert len(seen) == 5
+    assert all(need <= have for need, have in seen), seen
+    assert b"".join(SessionStore.iter_raw(w.path)) == b"".join(bytes(range(k, k + 40))
+                                                             for k in range(5))
+
+
 def test_file_name_and_never_overwrites(tmp_path):
     first = tmp_path / session_filename(START, "static_133hz", 12345678, "M1")
     assert first.name == "20261214T160501Z_static_133hz_SN12345678_M1.h5"
