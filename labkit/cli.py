@@ -268,6 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="mounting tilt 1-sigma (deg) for every session, replacing theirs")
     rp.add_argument("--heading-sigma", type=_nonneg, metavar="DEG",
                     help="mounting heading 1-sigma (deg) for every session, likewise")
+    rp.add_argument("--recalibrate", action="store_true",
+                    help="calibrate every session afresh (warm starts too) instead of using "
+                    "the results stored in it; nothing is written to the sessions")
 
     h = sub.add_parser("history", help="one unit's calibrations over time, from the registry",
                        parents=[reg])
@@ -660,7 +663,7 @@ def cmd_report(a) -> int:
         from labkit import registry
         paths = registry.session_paths(url, a.serial, since=a.since)
     kw = {"include_incomplete": a.include_incomplete, "tilt_sigma_deg": a.tilt_sigma,
-          "heading_sigma_deg": a.heading_sigma}
+          "heading_sigma_deg": a.heading_sigma, "reuse_stored": not a.recalibrate}
     if a.min_record_fraction is not None:
         kw["min_record_fraction"] = a.min_record_fraction
     index = build_report(paths, a.out,

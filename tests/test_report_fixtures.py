@@ -6,6 +6,10 @@ misalignment, non-linearity) is the same for every mounting, so the spread acros
 and each mounting's deviation from the mean must match the injected ones, within the
 estimation noise (the filter's 1-sigma) and the in-run wander of the simulated bias over one
 record (a first-order Markov process).
+
+The sessions also hold the calibrations stored when they were made; the report here ignores
+them (reuse_stored=False) and calibrates every record with the code under test, so that what is
+compared with the simulator's truth is this code's estimate, never an earlier version's.
 """
 import json
 import math
@@ -39,7 +43,8 @@ def fixture_report(tmp_path_factory):
         shutil.copy(f, work / f.name)
         copies.append(str(work / f.name))
     index = build.build_report(copies, work / "report",
-                               options=build.ReportOptions(progress=False, workers=2))
+                               options=build.ReportOptions(progress=False, workers=2,
+                                                           reuse_stored=False))
     return json.loads((pathlib.Path(index).parent / "summary.json").read_text())
 
 

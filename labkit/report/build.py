@@ -36,6 +36,7 @@ CALIB_KINDS = ("static", "rate")
 class ReportOptions:
     limits: RepeatabilityLimits = field(default_factory=RepeatabilityLimits)
     calibrate_missing: bool = True        # False: a session without a stored result is reported
+    reuse_stored: bool = True             # False: calibrate every session afresh (warm starts too)
     integration: bool = True              # thesis table 4.5 cases for static sessions
     progress: bool = True                 # rich progress bar on stderr while calibrating
     allan_ci: float = allan_mod.ONE_SIGMA
@@ -285,6 +286,10 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
         except LabkitError as e:
             s["calibration_error"] = str(e)
             continue
+        if not opts.reuse_stored:
+            # what this code computes from the record, not what an earlier version stored; a
+            # stored warm start is redone from the fresh result, with its prior scale
+            s["_redo_warm"], s["_warm"], found = s["_warm"], None, None
         if found is not None and _same_config(found.config, cfg.to_dict()):
             s["_result"] = found
         if s["_result"] is None:
@@ -310,6 +315,13 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
                 from labkit.calib.run import calibrate_loaded
                 s["_result"] = calibrate_loaded(s["_session"], s["_config"], reuse=False,
                                                 progress=bar.console.log if opts.progress else None)
+                old_warm = s.pop("_redo_warm", None)
+                if old_warm is not None:
+                    ws = old_warm.warm_start or {}
+                    source = s["path"] if ws.get("same_record") else ws.get("source")
+                    s["_warm"] = calibrate_loaded(
+                        s["_session"], s["_config"], reuse=False, warm_from=s["_result"],
+                        warm_source=source, warm_sigma_scale=ws.get("sigma_scale", 1.0))
             except LabkitError as e:
                 s["calibration_error"] = str(e)
             bar.advance(task)
