@@ -128,9 +128,16 @@ def test_free_integration_case1_drifts_as_the_biases_say():
     assert abs(case2["errors"]["yaw_deg"]) < 4 * ARW * math.sqrt(T)
 
 
-def test_compare_integration_four_cases():
+G_MPS2 = 9.79           # gravity at the synthetic site, to the two figures the bounds below need
+NAV_KEYS = ("north_m", "east_m", "height_m", "v_n_mps", "v_e_mps", "v_d_mps",
+            "roll_deg", "pitch_deg", "yaw_deg")
+
+
+@pytest.mark.parametrize("seed", [1, 4, 5])
+def test_compare_integration_four_cases(seed):
+    """Thesis table 4.5 on a 60 s record, each case against what its own physics predicts."""
     T = 60.0
-    data, _ = make_session(T, 20.0, BA, BG, ARW, VRW, seed=4)
+    data, _ = make_session(T, 20.0, BA, BG, ARW, VRW, seed=seed)
     cal = calibrate(data, WIDE)
     cases = compare_integration(data, cal)
     assert [c["case"] for c in cases] == [1, 2, 3, 4]
@@ -138,10 +145,43 @@ def test_compare_integration_four_cases():
     e = [c["errors"] for c in cases]
     for d in e:
         assert {"position_error_m", "velocity_error_mps", "attitude_error_deg"} <= set(d)
-    assert e[0]["position_error_m"] > 5 * e[1]["position_error_m"]
-    assert e[2]["attitude_error_deg"] > 3 * e[3]["attitude_error_deg"]
-    assert e[3]["position_error_m"] < 1.0
     assert cases[3]["gyro_drift_dps"] == pytest.approx(list(cal.gyro_drift_dps))
+    # The noise's share of a free integration's horizontal position error, per axis (1-sigma):
+    # a tilt random walk of ARW (rad/sqrt(s)) seen through g and integrated twice has variance
+    # g^2 ARW^2 T^5 / 20; the accelerometer's white noise VRW^2 T^3 / 3. About 80 m at 60 s.
+    arw_rad = math.radians(ARW)
+    sd_noise = math.hypot(G_MPS2 * arw_rad * T ** 2.5 / math.sqrt(20), VRW * T ** 1.5 / math.sqrt(3))
+    # Case 1, biases zero: the error is the biases' (1.44 km here), plus that noise; a 2-D error
+    # beyond 4 sigma per axis has probability exp(-8) = 3e-4.
+    clean, _ = make_session(T, 20.0, BA, BG, 0.0, 0.0, seed=seed)
+    p1_clean = free_integration(clean)["errors"]["position_error_m"]
+    assert abs(e[0]["position_error_m"] - p1_clean) < 4 * sd_noise, (e[0], p1_clean, sd_noise)
+    # Case 2, calibrated biases: what is left is the noise and the drift estimate's own error
+    # (g sigma_g T^3 / 6 per axis, sigma_g the filter's noise sigma), added in full (they are
+    # not independent: the drift was estimated from this very noise), and the accelerometer
+    # bias error sigma_a T^2 / 2.
+    sg = math.radians(float(cal.gyro_drift_noise_sigma_dps[:2].max()))
+    sa = float(cal.accel_bias_noise_sigma_mps2.max())
+    sd2 = sd_noise + G_MPS2 * sg * T ** 3 / 6 + sa * T ** 2 / 2
+    assert e[1]["position_error_m"] < 4 * sd2, (e[1], sd2)
+    # Case 4 is the 9-state filter with the calibrated biases: its final errors must be those of
+    # a consistent filter, within 4 of its own sigmas (9 components: a false alarm 9 x 6e-5).
+    held = FilterConfig.from_dict({**cal.config, "n_states": 9,
+                                   "fixed_accel_bias_mps2": list(cal.accel_bias_mps2),
+                                   "fixed_gyro_drift_dps": list(cal.gyro_drift_dps)})
+    r9 = calibrate(data, held)
+    for k in NAV_KEYS:
+        assert e[3][k] == pytest.approx(r9.final_nav_error[k], rel=1e-9, abs=1e-12), k
+        assert abs(r9.final_nav_error[k]) < 4 * r9.final_nav_sigma[k], (k, r9.final_nav_error)
+    # Case 3 holds the biases at zero. The filter is linear in the bias it is given, so case 3
+    # minus case 4 is its response to the calibrated drift alone: the noise-free record's lag.
+    # The calibrated z drift differs from BG[2] by ~sigma_g, so the two lags differ by that
+    # fraction; 4 sigma of it plus 1 % for the filter's non-linearity.
+    lag = e[2]["yaw_deg"] - e[3]["yaw_deg"]
+    clean_cases = compare_integration(clean, calibrate(clean, WIDE))
+    lag_clean = clean_cases[2]["errors"]["yaw_deg"] - clean_cases[3]["errors"]["yaw_deg"]
+    rel = 4 * float(cal.gyro_drift_noise_sigma_dps[2]) / BG[2] + 0.01
+    assert lag == pytest.approx(lag_clean, rel=rel), (lag, lag_clean)
     json.dumps(cases)
     table = comparison_table(cases)
     assert len(table.splitlines()) == 5 and "position_error_m" in table

@@ -125,9 +125,23 @@ def test_voltage_mode_packets_are_unsigned_adc_counts(sim_port):
     res = decode_buffer(read_exact(port, PACKET_LEN), final=True)
     w = res.counts[0]
     assert np.all(w[:7] < 4096)
-    # emulator's voltage map: 2.5 V + 2 V * x / range; z feels -1 g; VRW noise ~8 counts rms
-    expected = (2.5 - 2.0 * 9.7866 / (4 * 9.80)) * 4096 / 5
-    assert abs(int(w[5]) - expected) < 5 * (1.0 / 60 * np.sqrt(FS)) / (4 * 9.80) * 2.0 * 4096 / 5
+    # The emulator's voltage map: 2.5 V + 2 V * a / (range * the unit's 1 g). z feels the Earth
+    # model's gravity at the world's site (the one definition), plus the turn-on bias.
+    sim, _, w_ = sim_port
+    u, m = sim.unit, ImuErrorModel()
+    g = earth.gravity_mps2(np.deg2rad(w_.site.latitude_deg), w_.site.height_m)
+    counts_per_mps2 = 2.0 / (u.g_range * u.g_mps2) * u.adc_counts / u.adc_vref_v   # ~42
+    expected = (2.5 + 2.0 * (-g + sim.truth.bias_accel_mps2[2]) / (u.g_range * u.g_mps2)) \
+        * u.adc_counts / u.adc_vref_v
+    # One sample's white noise, VRW sqrt(fs) = 0.19 m/s^2 (an upper bound: the 75 Hz output
+    # filter only lowers it), 5 sigma; plus, in full, what the default model adds at 1 g that
+    # the expectation leaves out: scale factor, the quadratic non-linearity at 1/range of full
+    # scale, misalignment (x, y see no g) and the warm-up bias.
+    noise = m.vrw_mps_rthr / 60.0 * np.sqrt(FS)
+    left_out = (abs(m.scale_factor_accel[2]) * g
+                + m.nonlinearity_accel_fs * u.g_range * u.g_mps2 / u.g_range ** 2
+                + abs(m.warmup_bias_accel_mps2[2]))
+    assert abs(int(w[5]) - expected) < (5 * noise + left_out) * counts_per_mps2 + 0.5
 
 
 def test_keeps_up_at_speed_100():
