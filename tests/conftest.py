@@ -1,3 +1,4 @@
+import fnmatch
 import os
 import subprocess
 import sys
@@ -7,6 +8,25 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PROCEDURES = ROOT / "procedures"
+# pytest-timeout: the default in pyproject.toml (60 s) is for unit tests; a test marked e2e gets
+# E2E_TIMEOUT_S. End to end: labkit in a subprocess, a whole run on the simulated bench, a report
+# of several calibrations, Chromium. The slowest of them (a module's shared run, set up in its
+# first test) takes about 2 min on a loaded two-core machine.
+E2E_TIMEOUT_S = 300.0
+E2E_MODULES = ("*_e2e", "test_run_*", "test_reliability_*", "test_cli*", "test_console",
+               "test_engine", "test_field_run", "test_fleet", "test_gps_cli", "test_gps_import",
+               "test_gps_virtual", "test_nav_loose", "test_nav_report", "test_calib_convergence",
+               "test_registry_cli", "test_report_build", "test_report_fixtures",
+               "test_reproducible", "test_session_import")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
+        if any(fnmatch.fnmatch(module, pattern) for pattern in E2E_MODULES):
+            item.add_marker(pytest.mark.e2e)
+        if item.get_closest_marker("e2e") is not None and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(E2E_TIMEOUT_S))
 
 
 def run_labkit(*args, timeout=240, cwd=None):
@@ -45,3 +65,21 @@ def sim_commands(session) -> list:
 def commands_only(lines) -> list:
     """The command lines of a simulator log, queries left out (a line with a `?` asks)."""
     return [line for _, line in lines if "?" not in line]
+
+
+def pytest_collection_finish(session):
+    """Compile (or load from numba's cache) the kernels the collected tests import, before the
+    first test's time limit starts: on a fresh clone that takes up to a minute of the machine,
+    which is no test's fault and must not eat into a unit test's seconds."""
+    if session.config.option.collectonly:
+        return
+    if "labkit.instruments.imu400_codec" in sys.modules:
+        from labkit.instruments.imu400_codec import warm_up
+        warm_up()
+    if "labkit.calib.filter" in sys.modules or "labkit.nav.kernels" in sys.modules:
+        from labkit.calib.filter import FilterConfig, calibrate, free_integration
+        from labkit.calib.synth import make_session
+        data, _ = make_session(4.0, 20.0, seed=0)
+        calibrate(data)                                        # kernels.run_filter
+        calibrate(data, FilterConfig(static_average_s=1.0))    # kernels.run_filter_held
+        free_integration(data)                                 # kernels.integrate

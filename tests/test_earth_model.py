@@ -172,6 +172,7 @@ def _probe(tree: pathlib.Path, cache: pathlib.Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.e2e      # compiles the kernels in subprocesses with empty caches: a minute when loaded
 def test_an_edit_of_the_earth_model_reaches_the_cached_kernels(tmp_path):
     """Measured, not assumed: a copy of the package with one cache directory; the second run
     loads from the cache, an edit of G0 in earth.py compiles afresh with the new value, and

@@ -227,8 +227,8 @@ def test_false_window_inside_a_packet_does_not_displace_it():
         inner = [k for k in range(1, 17) if buf[PACKET_LEN + k] == 0xFF]
         if any(PACKET_LEN + k in valid_windows(buf) for k in inner):
             break
-    else:
-        pytest.skip("no inner false window found")
+    else:   # seeded: the search is the same every run, so not finding one is a broken search
+        pytest.fail("the seeded search found no buffer with an inner false window")
     res = decode_buffer(buf, final=True)
     assert res.offsets.tolist() == [0, PACKET_LEN, 2 * PACKET_LEN]
 
