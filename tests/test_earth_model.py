@@ -137,6 +137,7 @@ def test_every_compiled_module_keys_its_cache_on_what_it_imports():
     renames."""
     import labkit.instruments.imu400_frame  # noqa: F401
     import labkit.nav.loose_kernels  # noqa: F401
+    import labkit.report.allan_long  # noqa: F401
 
     compiled = [p for p in (ROOT / "labkit").rglob("*.py")
                 if "njit" in p.read_text() and p.name != "jitcache.py"]
