@@ -73,6 +73,13 @@ def pytest_collection_finish(session):
     which is no test's fault and must not eat into a unit test's seconds."""
     if session.config.option.collectonly:
         return
+    try:
+        _warm_up_kernels()
+    except Exception:  # noqa: BLE001 - broken kernels: the tests that use them fail by name
+        pass
+
+
+def _warm_up_kernels():
     if "labkit.instruments.imu400_codec" in sys.modules:
         from labkit.instruments.imu400_codec import warm_up
         warm_up()

@@ -46,6 +46,14 @@ def test_a_completed_plan_sends_exactly_its_lines(tmp_path):
         assert rec.label == "level" and abs(rec.n_samples - 10 * 133) <= 1   # edges: +-1
         assert bench.engine.recorder.timing.faults == 0
         assert end.safe_stop.attempts == 1 and end.found_live is None
+        # the run's clock model is to time the samples by the unit's counter (the runner stores
+        # it; the reader applies it): its tick within 1/fs over the record of the simulator's
+        # (the earliest read of each interval is at most one sample period late)
+        from labkit.session.store import SessionStore
+        m = bench.engine.clock_model
+        assert m["applied_to_t_s"], m
+        c = SessionStore.open(bench.writer.path).imu.counter_ext
+        assert abs(m["tick_s"] - bench.imu_sim.truth.tick_s) * int(c[-1] - c[0]) < 1 / 133.0
 
 
 def test_a_stop_request_ends_a_long_wait_within_a_fifth_of_a_second(tmp_path):

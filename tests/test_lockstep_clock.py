@@ -1,5 +1,6 @@
 """Virtual time: the hub advances only when every participant waits and no byte is in flight."""
 import threading
+import time
 
 import pytest
 
@@ -70,6 +71,26 @@ def test_time_waits_for_bytes_in_flight(hub):
     got.set()
     clock.sleep(0.5)
     assert seen == [0.5] and clock.now() == 1.0
+    assert hub.stalls == 0
+    clock.close()
+
+
+def test_time_waits_for_the_simulator_to_read_a_command(hub):
+    """The host wrote 5 bytes at t=0: time stays there until the simulator has read them."""
+    clock = LockstepClock(hub.address)
+    clock.note_io("aux", tx=5)
+    seen = []
+
+    def simulator():
+        time.sleep(0.3)                 # wall time: the hub has had every chance to move on
+        seen.append(hub.t)
+        hub.note_sim_io("aux", rx=5)
+
+    th = threading.Thread(target=simulator, daemon=True)
+    th.start()
+    clock.sleep(1.0)
+    th.join(5)
+    assert seen == [0.0] and clock.now() == 1.0
     assert hub.stalls == 0
     clock.close()
 

@@ -133,10 +133,11 @@ def test_disk_full_reason_is_recorded_in_the_session_or_beside_it(full):
     assert not any(k.endswith(".reserve") for k in r.sidecars), r.sidecars
 
 
+# Not with the sidecars on the full disk: the simulators' log would share it, and it is the
+# witness of when the table was stopped.
+@pytest.mark.parametrize("full", ["tmpfs", "rlimit"], indirect=True)
 def test_disk_full_detected_and_the_table_safe_within_1_s_of_the_first_failed_write(full):
     name, r, tools = full
-    if "sidecars" in name:
-        pytest.skip("the simulators' log shares the full disk here: it is no witness")
     t = disk.time_check(r, tools["end"] if tools["end"].get("write_failed_at_s") is not None
                         else _sidecar_doc(r), tools["repaired_copy"])
     assert t["known"], _detail(r, tools)
