@@ -75,6 +75,33 @@ def test_time_waits_for_bytes_in_flight(hub):
     clock.close()
 
 
+def test_time_waits_for_a_reader_that_has_not_got_to_the_bytes_yet(hub):
+    """The simulator wrote 10 bytes at t=0.5 and every participant waits, the reader too (it has
+    not been scheduled yet): time stays at 0.5 until the host has read them."""
+    clock = LockstepClock(hub.address)
+    hub.on_advance(lambda t: hub.note_sim_io("imu", tx=10) if t == 0.5 else None)
+    seen = []
+    p = clock.participant("reader")
+    go = threading.Event()
+
+    def reader():
+        with p:
+            with clock.waiting(None):
+                go.wait(5)              # idle, the bytes unread
+            seen.append(clock.now())
+            clock.note_io("imu", rx=10)
+
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    clock.sleep(0.5)
+    threading.Timer(0.3, go.set).start()   # it gets to them 0.3 s of wall time later
+    clock.sleep(0.5)
+    th.join(5)
+    assert seen == [0.5] and clock.now() == 1.0
+    assert hub.stalls == 0
+    clock.close()
+
+
 def test_time_waits_for_the_simulator_to_read_a_command(hub):
     """The host wrote 5 bytes at t=0: time stays there until the simulator has read them."""
     clock = LockstepClock(hub.address)

@@ -402,7 +402,8 @@ def main(argv=None) -> int:
             k, slot = k_slot                   # each slot runs its share, compiling its cache
             tree, cache = slot / "tree", slot.parent / f"{slot.name}-numba"
             copy_tree(files, tree)
-            out = run_pytest(tree, cache, union[k::jobs])
+            cache.mkdir()                      # stays empty if these tests compile nothing
+            out = run_pytest(tree, cache, union[k::jobs] or union)   # never no file: all of tests/
             caches[slot] = cache
             shutil.rmtree(tree)
             return out
