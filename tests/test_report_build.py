@@ -71,6 +71,19 @@ def test_numbers_equal_labkit_calibrate_json(report):
             assert float(row[f"gyro_drift_sigma_{ax}_dps"]) == c["gyro_drift"]["sigma"][i]
 
 
+def test_numbers_are_the_injected_biases_within_the_filter_s_sigma(report):
+    """The numbers agreeing with `labkit calibrate` says the report shows what the calibration
+    computed; this says the calibration is right: each session's estimate against the biases
+    written into its record (the synthetic mounting is perfect: the noise sigma applies), 4
+    sigma per component (6 components x 5 sessions: a false alarm 30 x 6e-5)."""
+    for s in report["doc"]["sessions"]:
+        truth = s["sim_truth"]
+        for q, key in (("accel_bias", "accel_bias_mps2"), ("gyro_drift", "gyro_drift_dps")):
+            c = s["calibration"][q]
+            err = np.asarray(c["value"]) - np.asarray(truth[key])
+            assert np.all(np.abs(err) < 4 * np.asarray(c["sigma_noise"])), (s["file"], q, err)
+
+
 def test_numbers_equal_the_cli_output(report):
     path = report["paths"][0]
     run = subprocess.run([sys.executable, "-m", "labkit", "calibrate", "--json", path],
