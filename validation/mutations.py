@@ -196,7 +196,7 @@ MUTATIONS: tuple[Mutation, ...] = (
     M("filter_innovation_sign_fixtures", "labkit/nav/kernels.py",
       "        d = z[i] - x[i]", "        d = x[i] - z[i]",
       ("tests/test_report_fixtures.py",),
-      "the same, seen by the fixture report alone (it once compared stored results)"),
+      "the same, seen by the fixture report alone (every record calibrated afresh)"),
     M("filter_no_process_noise", "labkit/nav/kernels.py",
       "            P[i, j] = 0.5 * (P16[i, j] + P16[j, i]) + Q[i, j]",
       "            P[i, j] = 0.5 * (P16[i, j] + P16[j, i])",
