@@ -249,6 +249,14 @@ MUTATIONS: tuple[Mutation, ...] = (
       "G0_MPS2 = 9.780327", "G0_MPS2 = 9.80665",
       EARTH_TESTS,
       "standard gravity for normal gravity at the equator: a 2.7 mg bias on the z accelerometer"),
+    M("g0_reaches_the_compiled_kernels", "labkit/core/earth.py",
+      "G0_MPS2 = 9.780327", "G0_MPS2 = 9.80665",
+      ("tests/test_earth_model.py::test_the_compiled_kernels_hold_the_earth_model_s_values",
+       "tests/test_earth_model.py::test_the_compiled_mechanization_at_rest_feels_the_earth_model_s_gravity"),
+      "the same edit, seen only by the tests that compare the compiled kernels with the Python model",
+      equivalent="must survive: the kernels' cache entries (copied from the baseline) are keyed "
+                 "on earth.py, so the kernels compile afresh with the edited constant and agree "
+                 "with the Python model; a stale entry would fail these tests"),
     M("gravity_latitude_term", "labkit/core/earth.py",
       "g_lat = G0_MPS2 * (1.0 + 0.0053024 * s2 - 0.0000058 * 4.0 * s2 * (1.0 - s2))",
       "g_lat = G0_MPS2 * (1.0 + 0.0053024 * (1.0 - s2) - 0.0000058 * 4.0 * s2 * (1.0 - s2))",
