@@ -336,8 +336,9 @@ def run_pytest(tree: pathlib.Path, cache: pathlib.Path, tests, extra=()) -> Outc
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_")}
     env.update(PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(cache), PYTHONDONTWRITEBYTECODE="1",
                COLUMNS="200")
-    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-rfE",
-           *extra, *tests]
+    # one process per mutation (-n 0: they already run two at a time), stopping at the first kill
+    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-n", "0", "-p", "no:cacheprovider",
+           "-rfE", *extra, *tests]
     t0 = time.monotonic()
     try:
         done = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True,
