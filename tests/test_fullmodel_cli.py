@@ -189,6 +189,10 @@ def test_store_registers_the_full_model_parameters(lab, tmp_path):
     url = f"sqlite:///{tmp_path / 'reg.sqlite'}"
     out = run_labkit("calibrate", lab["a"], "--store", "--registry", url)
     assert out.returncode == 0, out.stderr
+    # six positions: the 15-state filter cannot pass a vertical axis, the biases are the batch
+    # fit's, which has no convergence to speak of
+    assert lab["doc"]["n_states"] == 0
+    assert "biases of the full model" in out.stdout and "convergence:" not in out.stdout
     import sqlalchemy
     eng = sqlalchemy.create_engine(url)
     with eng.connect() as c:

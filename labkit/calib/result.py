@@ -183,10 +183,11 @@ class CalibResult:
                 lines.append(f"  mounting: tilt {m.get('tilt_sigma_deg', 0):g} deg, heading "
                              f"{m.get('heading_sigma_deg', 0):g} deg (1 sigma, "
                              f"{m.get('source', 'given')})")
-        conv = ("not reached" if self.convergence_time_s is None
-                else f"{self.convergence_time_s:.2f} s")
-        why = self.convergence.get("reason") if self.convergence else None
-        lines.append(f"convergence: {conv}" + (f" ({why})" if why else ""))
+        if self.n_states:          # a filter's result (a batch fit has no convergence)
+            conv = ("not reached" if self.convergence_time_s is None
+                    else f"{self.convergence_time_s:.2f} s")
+            why = self.convergence.get("reason") if self.convergence else None
+            lines.append(f"convergence: {conv}" + (f" ({why})" if why else ""))
         if self.warm_start:
             lines.append(f"warm start from {self.warm_start.get('source')}")
         lines += [f"note: {n}" for n in self.notes]
