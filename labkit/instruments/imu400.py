@@ -28,8 +28,9 @@ from typing import Callable
 import numpy as np
 import serial
 
-from labkit.core.errors import ImuError, ImuTimeout, LinkLost
+from labkit.core.errors import ImuError, ImuTimeout
 from labkit.instruments.protocols import ImuChunk, ImuIdentity, ImuSamples, SerialPort, StreamStats
+from labkit.instruments.serial_stream import SerialStream
 from labkit.core.clock import RealClock, wake_event
 from labkit.instruments.imu400_codec import (COMMANDS, PACKET_LEN, REPLIES, ImuUnit, StreamDecoder,
                                              decode_buffer, warm_up)
@@ -44,7 +45,9 @@ def _show(b: bytes) -> str:
     return repr(b.decode("latin-1"))
 
 
-class Imu400:
+class Imu400(SerialStream):
+    LINK = "imu"                     # the link's name to the clock
+
     def __init__(self, port: str, *, unit: ImuUnit = ImuUnit(), baudrate: int = 38400,
                  bytesize: int = 8, parity: str = "N", stopbits: float = 1, timeout_s: float = 1.0,
                  link_timeout_s: float = 1.0, clock=None, quiet_s: float = 0.1,
@@ -90,24 +93,6 @@ class Imu400:
         if self._drain(max_s=3 * self.quiet_s):   # a unit left streaming: G stops it
             self._write(COMMANDS["get"])
             self._drain()
-
-    def close(self) -> None:
-        if self._streaming:
-            self.stop_stream()
-        if self._ser is not None:
-            ser, self._ser = self._ser, None
-            try:
-                ser.close()
-            except Exception:
-                pass
-            self.clock.note_io("imu", closed=True)   # bytes still in flight will not be read
-
-    def __enter__(self):
-        self.open()
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ---------------------------------------------------------------- commands
     def ping(self) -> None:
@@ -276,10 +261,7 @@ class Imu400:
             else:
                 deadline = None              # polled: the poller times each unanswered G
             try:
-                with clock.waiting(deadline, wake=kick):
-                    data = ser.read(ser.in_waiting or 1)
-                    if data and ser.in_waiting:
-                        data += ser.read(ser.in_waiting)
+                data = self._read_available(ser, deadline, kick)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return
@@ -287,7 +269,7 @@ class Imu400:
             # these bytes arriving and their being stamped and handed on.
             now, t_utc = clock.now(), time.time()
             if data:
-                clock.note_io("imu", rx=len(data))
+                clock.note_io(self.LINK, rx=len(data))
                 last_rx = now
                 self._unanswered_since = None
                 samples = self._decoder.feed(data)
@@ -328,27 +310,8 @@ class Imu400:
                 wake_at = next_t if since is None else min(next_t, since + self.link_timeout_s)
                 clock.wait(self._stop_poll, max(wake_at - clock.now(), 0.0))
 
-    def _deliver(self, chunk: ImuChunk) -> bool:
-        try:
-            self._on_chunk(chunk)
-            return True
-        except Exception as e:               # the consumer failed: stop, and say so once
-            self._fail(e)
-            return False
-
-    def _lose(self, why: str) -> None:
-        self._fail(LinkLost(f"{self.port}: link lost: {why}"))
-
-    def _fail(self, err: Exception) -> None:
-        if self.error is not None:
-            return
-        self.error = err
+    def _stop_threads(self) -> None:
         self._stop_poll.set()
-        if self._on_error is not None:
-            try:
-                self._on_error(err)
-            except Exception:
-                pass
 
     # ---------------------------------------------------------------- plumbing
     def _port(self) -> SerialPort:
@@ -362,13 +325,13 @@ class Imu400:
             raise ImuError(f"{self.port}: streaming; call stop_stream() first")
 
     def _send(self, data: bytes) -> None:
-        self.clock.note_io("imu", tx=len(data))
+        self.clock.note_io(self.LINK, tx=len(data))
         self._port().write(data)
 
     def _recv(self, n: int) -> bytes:
         data = self._port().read(n)
         if data:
-            self.clock.note_io("imu", rx=len(data))
+            self.clock.note_io(self.LINK, rx=len(data))
         return data
 
     def _recv_by(self, n: int, deadline_s: float) -> bytes:
@@ -382,7 +345,7 @@ class Imu400:
                 with clock.waiting(deadline_s):
                     data = ser.read(n)
                 if data:                     # counted once busy again, as the reader does
-                    clock.note_io("imu", rx=len(data))
+                    clock.note_io(self.LINK, rx=len(data))
                     return data
             return b""
         left = (deadline_s - clock.now()) / (clock.speed or 1.0)

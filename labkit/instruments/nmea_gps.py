@@ -23,15 +23,17 @@ from typing import Callable, Sequence
 import serial
 
 from labkit.core.clock import RealClock, wake_event
-from labkit.core.errors import GpsError, GpsTimeout, LinkLost
+from labkit.core.errors import GpsError, GpsTimeout
 from labkit.instruments.gps_fix import Epoch, EpochAssembler
 from labkit.instruments.nmea_codec import FIX_KINDS, VERTICAL_UNITS, LineFramer, parse_line
 from labkit.instruments.protocols import GpsChunk, GpsIdentity, GpsLine, GpsStats, SerialPort
+from labkit.instruments.serial_stream import SerialStream
 
 _READ_POLL_S = 0.02              # reader wake-up while waiting for bytes
 
 
-class NmeaGps:
+class NmeaGps(SerialStream):
+    LINK = "gps"               # the link's name to the clock
     kind = "nmea"
 
     def __init__(self, port: str, *, baudrate: int = 9600, bytesize: int = 8, parity: str = "N",
@@ -73,24 +75,6 @@ class NmeaGps:
         except (serial.SerialException, ValueError, OSError) as e:
             raise GpsError(f"{self.port}: cannot open serial port ({e})") from e
         self._ser = ser
-
-    def close(self) -> None:
-        if self._streaming:
-            self.stop_stream()
-        if self._ser is not None:
-            ser, self._ser = self._ser, None
-            try:
-                ser.close()
-            except Exception:
-                pass
-            self.clock.note_io("gps", closed=True)   # bytes still in flight will not be read
-
-    def __enter__(self):
-        self.open()
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ---------------------------------------------------------------- contract
     def identify(self) -> GpsIdentity:
@@ -207,10 +191,7 @@ class NmeaGps:
             # the clock stops exactly there.
             deadline = last_rx + self.effective_link_timeout_s
             try:
-                with clock.waiting(deadline, wake=kick):
-                    data = ser.read(ser.in_waiting or 1)
-                    if data and ser.in_waiting:
-                        data += ser.read(ser.in_waiting)
+                data = self._read_available(ser, deadline, kick)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return
@@ -218,7 +199,7 @@ class NmeaGps:
             # these bytes arriving and their being stamped and handed on.
             now, t_utc = clock.now(), time.time()
             if data:
-                clock.note_io("gps", rx=len(data))
+                clock.note_io(self.LINK, rx=len(data))
                 last_rx = now
                 lines, epochs = self._decide(self._framer.feed(data), now)
                 if not self._deliver(GpsChunk(data, lines, epochs, now, t_utc)):
@@ -226,27 +207,6 @@ class NmeaGps:
             elif now >= deadline and not self._stop.is_set():
                 self._lose(f"no data for {self.effective_link_timeout_s:g} s while streaming")
                 return
-
-    def _deliver(self, chunk: GpsChunk) -> bool:
-        try:
-            self._on_chunk(chunk)
-            return True
-        except Exception as e:               # the consumer failed: stop, and say so once
-            self._fail(e)
-            return False
-
-    def _lose(self, why: str) -> None:
-        self._fail(LinkLost(f"{self.port}: link lost: {why}"))
-
-    def _fail(self, err: Exception) -> None:
-        if self.error is not None:
-            return
-        self.error = err
-        if self._on_error is not None:
-            try:
-                self._on_error(err)
-            except Exception:
-                pass
 
     # ---------------------------------------------------------------- plumbing
     def _check_messages(self, messages) -> tuple:
@@ -269,7 +229,7 @@ class NmeaGps:
 
     def _write(self, data: bytes) -> None:
         try:
-            self.clock.note_io("gps", tx=len(data))
+            self.clock.note_io(self.LINK, tx=len(data))
             self._port().write(data)
         except (serial.SerialException, OSError) as e:
             raise GpsError(f"{self.port}: cannot send {data!r} ({e})") from e
@@ -280,7 +240,7 @@ class NmeaGps:
         n = ser.in_waiting
         data = ser.read(n) if n else b""
         if data:
-            self.clock.note_io("gps", rx=len(data))
+            self.clock.note_io(self.LINK, rx=len(data))
         return len(data)
 
     def _reply_deadline(self, wait_s: float) -> float:
@@ -300,7 +260,7 @@ class NmeaGps:
                     if data and ser.in_waiting:
                         data += ser.read(ser.in_waiting)
                 if data:                     # counted once busy again, as the reader does
-                    clock.note_io("gps", rx=len(data))
+                    clock.note_io(self.LINK, rx=len(data))
                     return data
             return b""
         left = wall_end - time.monotonic()
@@ -309,7 +269,7 @@ class NmeaGps:
         ser.timeout = min(left, 0.1)
         data = ser.read(ser.in_waiting or 1)
         if data:
-            clock.note_io("gps", rx=len(data))
+            clock.note_io(self.LINK, rx=len(data))
         return data
 
     def _lines_until(self, wait_s: float, accept):
