@@ -93,7 +93,7 @@ def prepare_field(opts, prep):
 
 def run_field(opts, ui, guard, prep):
     from labkit.instruments import locks
-    from labkit.procedure.runner import RunResult, RunRefused, _open_imu, _quiet, _unit_note
+    from labkit.procedure.runner import RunResult, _identified_imu, _quiet
 
     prep, scenario = prepare_field(opts, prep)
     station, plan = prep.station, prep.plan
@@ -126,14 +126,7 @@ def run_field(opts, ui, guard, prep):
             real = os.path.realpath(address) if os.path.exists(address) else address
             held.append(locks.acquire(kind, real + tag, holder, ephemeral=simulated))
         guard.check()
-        imu = _open_imu(station, imu_port, clock)
-        ident = imu.identify()
-        unit_note = _unit_note(station, ident.serial)
-        expected = station.imu.expected_serial
-        if expected is not None and ident.serial != expected:
-            raise RunRefused(f"{imu_port}: IMU serial {ident.serial} is not the station's "
-                             f"expected serial {expected}; not recording")
-        imu.unit = station.imu_unit(ident.serial)
+        imu, ident, unit_note = _identified_imu(station, imu_port, clock, "not recording")
         gps = _open_gps(station, gps_port, clock)
         gps_ident = gps.identify()
         guard.check()

@@ -364,14 +364,8 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
             # Its start-up overlaps the instruments' identification; it is waited for below,
             # before anything is commanded.
             guardian = Guardian.spawn(station, resource, plan, prep.out, sims, held)
-        imu = _open_imu(station, port, clock)
-        ident = imu.identify()
-        unit_note = _unit_note(station, ident.serial)
-        expected = station.imu.expected_serial
-        if expected is not None and ident.serial != expected:
-            raise RunRefused(f"{port}: IMU serial {ident.serial} is not the station's expected "
-                             f"serial {expected}; nothing was sent to the table")
-        imu.unit = station.imu_unit(ident.serial)
+        imu, ident, unit_note = _identified_imu(station, port, clock,
+                                                "nothing was sent to the table")
         if guardian is not None:
             guardian.open()
         table = _open_table(station, resource, clock)
@@ -459,6 +453,25 @@ def _unit_note(station, serial: int) -> str | None:
         return f"IMU SN {serial}: scaled-mode constants from the station's entry for this unit"
     return (f"IMU SN {serial}: no units entry for this serial in the station; using 'default' "
             "scaled-mode constants")
+
+
+def _identified_imu(station, port, clock, spared: str):
+    """The IMU opened and identified, with the scaled-mode constants of its serial's units
+    entry, and the note on that choice; a serial other than the station's expected one is
+    refused (`spared`: what the refusal left untouched). A refused or silent unit's port is
+    closed."""
+    imu = _open_imu(station, port, clock)
+    try:
+        ident = imu.identify()
+        expected = station.imu.expected_serial
+        if expected is not None and ident.serial != expected:
+            raise RunRefused(f"{port}: IMU serial {ident.serial} is not the station's expected "
+                             f"serial {expected}; {spared}")
+    except BaseException:
+        imu.close()
+        raise
+    imu.unit = station.imu_unit(ident.serial)
+    return imu, ident, _unit_note(station, ident.serial)
 
 
 def _open_imu(station, port, clock):
