@@ -192,8 +192,7 @@ def _note_start(engine, scenario, sims, t0_s) -> None:
 
 def _create_field_session(opts, station, prep, ident, gps_ident, sims, seed, clock, unit_note,
                           scenario, gps_port):
-    from labkit import __version__
-    from labkit.procedure.runner import _user
+    from labkit.procedure.runner import run_metadata
     from labkit.session.writer import SessionWriter
 
     plan = prep.plan
@@ -209,22 +208,9 @@ def _create_field_session(opts, station, prep, ident, gps_ident, sims, seed, clo
     g = station.gps
     lever = (sims.truth["drive"]["lever_arm_m"] if scenario is not None else list(g.lever_arm_m))
     meta = {
-        "labkit_version": __version__,
-        "operator": opts.operator or _user(),
-        "mounting_id": opts.mounting,
-        "simulated": bool(simulated),
-        "sim_clock": ("virtual" if clock.virtual else f"x{clock.speed:g} wall") if simulated else None,
-        "sim_seed": seed if simulated else None,
-        "sim_truth": sims.truth if simulated else None,
+        **run_metadata(opts, station, prep, sims, seed, clock, unit_note),
         "sim_world_t0_s": t0_s if simulated else None,
         "sim_scenario": scenario.name if scenario is not None else None,
-        "procedure_path": str(prep.procedure.path),
-        "procedure_source": prep.procedure.source,
-        "procedure_sha256": prep.procedure.sha256,
-        "procedure_name": plan.name,
-        "imu_mode": plan.imu_mode,
-        "nominal_rate_hz": plan.imu_rate_hz,
-        "imu_port": station.imu.port,
         "table": "none",
         "table_resource": None,
         "guardian": False,
@@ -232,7 +218,6 @@ def _create_field_session(opts, station, prep, ident, gps_ident, sims, seed, clo
         "gps_kind": g.kind,
         "gps_period_s": plan.gps_step.period_s if plan.gps_step is not None else None,
         "lever_arm_m": [float(v) for v in lever],
-        "imu_units": unit_note,
     }
     writer = SessionWriter.create(prep.out, start_utc=start, procedure_name=plan.name,
                                   imu_serial=ident.serial, mounting_id=opts.mounting,

@@ -373,8 +373,8 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
         guard.check()
         if guardian is not None:
             guardian.wait_ready()
-        writer, t0_s = _create_session(opts, station, prep, ident, table_idn, simulated, sims,
-                                       seed, clock, guardian, unit_note)
+        writer, t0_s = _create_session(opts, station, prep, ident, table_idn, sims, seed, clock,
+                                       guardian, unit_note)
         if guardian is not None:
             guardian.tell_session(writer.path)
         from labkit.procedure.engine import Engine
@@ -572,32 +572,18 @@ class Guardian:
             pass
 
 
-def _create_session(opts, station, prep, ident, table_idn, simulated, sims, seed, clock,
-                    guardian, unit_note):
+def _create_session(opts, station, prep, ident, table_idn, sims, seed, clock, guardian,
+                    unit_note):
     from labkit.session.writer import SessionWriter
 
     plan = prep.plan
     start = datetime.now(timezone.utc)
     t0_s = clock.now()
     meta = {
-        "labkit_version": __version__,
-        "operator": opts.operator or _user(),
-        "mounting_id": opts.mounting,
-        "simulated": bool(simulated),
-        "sim_clock": ("virtual" if clock.virtual else f"x{clock.speed:g} wall") if simulated else None,
-        "sim_seed": seed if simulated else None,
-        "sim_truth": sims.truth if sims is not None else None,
+        **run_metadata(opts, station, prep, sims, seed, clock, unit_note),
         "sim_table_log": sims.table_log_path if sims is not None else None,
-        "procedure_path": str(prep.procedure.path),
-        "procedure_source": prep.procedure.source,
-        "procedure_sha256": prep.procedure.sha256,
-        "procedure_name": plan.name,
-        "imu_mode": plan.imu_mode,
-        "nominal_rate_hz": plan.imu_rate_hz,
-        "imu_port": station.imu.port,
         "table_resource": station.table.resource,
         "guardian": guardian is not None,
-        "imu_units": unit_note,
         # Session time 0 on the run's clock (the simulators' command log is stamped with it),
         # and a wall clock's origin on the host's monotonic clock, to place outside events.
         "clock_t0_s": t0_s,
@@ -610,6 +596,30 @@ def _create_session(opts, station, prep, ident, table_idn, simulated, sims, seed
     writer.set_identity(ident.serial, ident.firmware, table_idn)
     _reserve_sidecar(writer.path)
     return writer, t0_s
+
+
+def run_metadata(opts, station, prep, sims, seed, clock, unit_note) -> dict:
+    """What every run's session says of itself: software, operator, mounting, simulation,
+    procedure and IMU; table and field runs add their own."""
+    plan = prep.plan
+    simulated = sims is not None
+    return {
+        "labkit_version": __version__,
+        "operator": opts.operator or _user(),
+        "mounting_id": opts.mounting,
+        "simulated": simulated,
+        "sim_clock": ("virtual" if clock.virtual else f"x{clock.speed:g} wall") if simulated else None,
+        "sim_seed": seed if simulated else None,
+        "sim_truth": sims.truth if simulated else None,
+        "procedure_path": str(prep.procedure.path),
+        "procedure_source": prep.procedure.source,
+        "procedure_sha256": prep.procedure.sha256,
+        "procedure_name": plan.name,
+        "imu_mode": plan.imu_mode,
+        "nominal_rate_hz": plan.imu_rate_hz,
+        "imu_port": station.imu.port,
+        "imu_units": unit_note,
+    }
 
 
 def _user() -> str:
