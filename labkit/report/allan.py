@@ -69,6 +69,17 @@ def local_alpha(tau_s: np.ndarray, adev: np.ndarray) -> np.ndarray:
     return np.clip(np.round(-1.0 - 2.0 * slope), -2, 2).astype(int)
 
 
+MIN_SAMPLES = 8     # fewer make no Allan deviation worth plotting
+
+
+def too_short(n: int, rate_hz: float, *, sensor: str, axis: str, unit: str,
+              ci: float) -> AllanCurve:
+    """The empty curve of a record of n < MIN_SAMPLES samples, saying so."""
+    empty = np.empty(0)
+    return AllanCurve(sensor, axis, unit, empty, empty, empty, empty, ci, n, rate_hz,
+                      {"note": f"record too short for an Allan deviation ({n} samples)"})
+
+
 def allan_curve(y: np.ndarray, rate_hz: float, *, sensor: str, axis: str, unit: str,
                 ci: float = ONE_SIGMA, per_decade: int = 8) -> AllanCurve:
     """Overlapping Allan deviation of a uniformly sampled record with Greenhall's equivalent
@@ -76,10 +87,8 @@ def allan_curve(y: np.ndarray, rate_hz: float, *, sensor: str, axis: str, unit: 
     y = np.asarray(y, float)
     y = y[np.isfinite(y)]
     n = len(y)
-    if n < 8:
-        empty = np.empty(0)
-        return AllanCurve(sensor, axis, unit, empty, empty, empty, empty, ci, n, rate_hz,
-                          {"note": f"record too short for an Allan deviation ({n} samples)"})
+    if n < MIN_SAMPLES:
+        return too_short(n, rate_hz, sensor=sensor, axis=axis, unit=unit, ci=ci)
     m = averaging_factors(n, rate_hz, per_decade)
     tau, adev, _err, _ns = allantools.oadev(y - y.mean(), rate=rate_hz, data_type="freq",
                                             taus=m / rate_hz)

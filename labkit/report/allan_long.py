@@ -16,7 +16,8 @@ import numpy as np
 from labkit.core import errors as _errors
 from labkit.core.jitcache import tracking_njit
 from labkit.report import allan as _allan
-from labkit.report.allan import AXES, ONE_SIGMA, AllanCurve, curve_from_deviation
+from labkit.report.allan import (AXES, MIN_SAMPLES, ONE_SIGMA, AllanCurve, curve_from_deviation,
+                                 too_short)
 
 njit = tracking_njit(__file__, _allan.__file__, _errors.__file__)
 
@@ -77,10 +78,8 @@ def allan_octave(y: np.ndarray, rate_hz: float, *, sensor: str, axis: str, unit:
     if not np.isfinite(y).all():
         y = y[np.isfinite(y)]
     n = len(y)
-    if n < 8:
-        empty = np.empty(0)
-        return AllanCurve(sensor, axis, unit, empty, empty, empty, empty, ci, n, rate_hz,
-                          {"note": f"record too short for an Allan deviation ({n} samples)"})
+    if n < MIN_SAMPLES:
+        return too_short(n, rate_hz, sensor=sensor, axis=axis, unit=unit, ci=ci)
     m = octave_factors(n, rate_hz)
     phase = frequency_to_phase(y, rate_hz)
     dev, ns = oadev_phase(phase, m, float(rate_hz))
