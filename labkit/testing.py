@@ -261,9 +261,11 @@ class StepClock:
     def sleep(self, dt_s: float) -> None:
         self.wait(None, dt_s)
 
-    def waiting(self, deadline_s, wake=None):
+    def waiting(self, deadline_s, wake=None, link=None):
         import contextlib
-        return contextlib.nullcontext()
+
+        from labkit.core.clock import DeadlineWait
+        return contextlib.nullcontext(DeadlineWait(self, deadline_s))
 
     def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
         pass

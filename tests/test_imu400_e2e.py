@@ -52,7 +52,10 @@ def continuous_run():
         imu.set_scaled()
         t0 = lab.clock.now()
         imu.start_stream(chunks.append)
-        lab.clock.sleep(60.0)
+        # Looking once a second, as the engine does: in virtual time the stream's bytes reach
+        # the host at the instants its participants wake (a silence watch costs no round).
+        for _ in range(60):
+            lab.clock.sleep(1.0)
         t1 = lab.clock.now()
         imu.stop_stream()
         pairs = ClockPairs()                 # what the recorder keeps of the reads
@@ -217,6 +220,41 @@ def test_link_loss_sets_error_and_calls_on_error_once(fault):
         assert errors == [imu.error]
         n = sum(len(c.samples) for c in chunks)
         assert abs(n - FS * 4.0) <= 2        # every sample up to the fault, none after
+        imu.stop_stream()
+    finally:
+        imu.close()
+        sim.stop()
+        lab.close()
+
+
+def test_a_talking_stream_costs_no_round_of_its_own_and_silence_is_seen_on_time():
+    """The reader's 0.25 s silence watch stops the clock only when the line will be quiet: a
+    host that looks once a second gets one read of the whole second per look (not four rounds a
+    second), and a line silenced by a fault is called lost exactly the link timeout after it."""
+    lab = make_lab(yaw_rate_dps=0.0)
+    sim = ImuSimulator(lab.world, seed=25, hub=lab.hub)
+    chunks, errors = [], []
+    imu = Imu400(sim.start(), clock=lab.clock, link_timeout_s=0.25)
+    try:
+        imu.open()
+        imu.start_stream(chunks.append, on_error=errors.append)
+        t0, ticks0 = lab.clock.now(), lab.hub.ticks
+        for _ in range(10):
+            lab.clock.sleep(1.0)
+        assert imu.error is None
+        # one round per look, give or take the first sample instant; a watch that cost a round
+        # would make it 4 per second
+        assert lab.hub.ticks - ticks0 <= 12, lab.hub.ticks - ticks0
+        reads = [c for c in chunks if len(c.samples)]
+        assert all(abs(len(c.samples) - FS) <= 1 for c in reads[1:]), [len(c.samples) for c in reads]
+        t_fault = lab.clock.now() + 0.4
+        sim.faults = ImuFaults(link_loss_at_s=t_fault)
+        lab.clock.sleep(0.4 + 0.24)
+        assert imu.error is None
+        lab.clock.sleep(0.02)                # the watch expires 0.25 s after the last byte
+        assert isinstance(imu.error, LinkLost) and errors == [imu.error]
+        # the last read is at the fault's own instant
+        assert chunks[-1].t_s == pytest.approx(t_fault, abs=1e-9)
         imu.stop_stream()
     finally:
         imu.close()

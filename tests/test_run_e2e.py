@@ -7,6 +7,7 @@ import pytest
 from conftest import PROCEDURES, commands_only, run_labkit, session_of, sim_commands
 from labkit.core.station import default_station
 from labkit.procedure.plan import compile_plan
+from labkit.procedure.runner import TELEMETRY_HOLD_HZ_VIRTUAL, TELEMETRY_HZ_VIRTUAL
 from labkit.session.store import SessionStore
 
 NAMES = ["static_133hz", "static_20hz", "yaw_rate_6dps"]
@@ -42,11 +43,14 @@ def test_shipped_procedure_yields_valid_session(shipped_runs, name):
         assert abs(n - step.duration_s * plan.imu_rate_hz) <= 2, (g.label, n)
     assert s.quality["bad_packets"] == 0
     assert s.timing["backward"] == s.timing["gaps"] == s.timing["duplicates"] == 0
-    # Telemetry at >= 10 Hz of procedure time.
+    # Telemetry at 10 Hz of procedure time, but at the hold rate while a static segment holds
+    # the table still: there a read lands on each whole 1/hold_hz of the clock.
     tel = s.telemetry
-    assert len(tel) / (tel.t_s[-1] - tel.t_s[0]) >= 9.9
     rec = [g for g in s.segments if g.kind != "warmup"][-1]
     during = (tel.t_s > rec.t_start_s) & (tel.t_s < rec.t_end_s)
+    expect_hz = TELEMETRY_HOLD_HZ_VIRTUAL if rec.kind == "static" else TELEMETRY_HZ_VIRTUAL
+    n_reads = np.count_nonzero(during)
+    assert abs(n_reads - (rec.t_end_s - rec.t_start_s) * expect_hz) <= 1, (rec.kind, n_reads)
     pos, rate = tel.position_deg[during], tel.rate_dps[during]
     if name == "yaw_rate_6dps":
         assert np.abs(rate[:, 0] - 6.0).max() < 0.01

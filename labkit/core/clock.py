@@ -7,8 +7,11 @@ The contract every clock keeps:
 - `participant(name)`: a handle for a thread that acts on instruments; it is *busy* from creation
   until it waits, and the clock never moves past a time at which some participant is busy;
 - `wait(wake, timeout_s)`: idle until `wake` is set or `timeout_s` of clock time has passed;
-- `waiting(deadline_s)`: idle while blocked in I/O that only the passing of time can answer (a
-  serial read); the clock may run on to the deadline, not past it;
+- `waiting(deadline_s, link=)`: idle while blocked in I/O that only the passing of time can
+  answer (a serial read); the clock may run on to the deadline, not past it. It yields a handle
+  whose `silent` says, once the I/O returned nothing, that the deadline has passed with the link
+  quiet. With `link` named, in virtual time the deadline is a silence watch: it costs no
+  lockstep round while the link's simulator has bytes due before it;
 - `note_io(link, tx=, rx=)`: bytes written to / read from a simulated serial link, so virtual time
   does not advance while bytes are in flight. Wall clocks ignore it.
 Wall clocks implement participants as no-ops: on the bench nothing waits for anyone.
@@ -33,7 +36,8 @@ class Clock(Protocol):
     def participant(self, name: str) -> "Participant": ...
     def wait(self, wake: threading.Event | None, timeout_s: float) -> bool: ...
     def sleep(self, dt_s: float) -> None: ...
-    def waiting(self, deadline_s: float | None, wake: threading.Event | None = None): ...
+    def waiting(self, deadline_s: float | None, wake: threading.Event | None = None,
+                link: str | None = None): ...
     def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None: ...
 
 
@@ -45,6 +49,17 @@ class Participant(Protocol):
 
 
 # ---------------------------------------------------------------------------- wall clocks
+
+class DeadlineWait:
+    """A blocking wait on a clock that moves by itself: silent once its deadline has passed."""
+
+    def __init__(self, clock, deadline_s: float | None):
+        self._clock, self._deadline_s = clock, deadline_s
+
+    @property
+    def silent(self) -> bool:
+        return self._deadline_s is not None and self._clock.now() >= self._deadline_s
+
 
 class _NoParticipant:
     def __init__(self, name: str):
@@ -95,9 +110,9 @@ class WallClock:
             time.sleep(dt_s / self.speed)
 
     @contextlib.contextmanager
-    def waiting(self, deadline_s: float | None,
-                wake: threading.Event | None = None) -> Iterator[None]:
-        yield
+    def waiting(self, deadline_s: float | None, wake: threading.Event | None = None,
+                link: str | None = None) -> Iterator[DeadlineWait]:
+        yield DeadlineWait(self, deadline_s)
 
     def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
         pass
@@ -116,11 +131,13 @@ SimClock = WallClock      # a scaled wall clock: simulators at a chosen speed
 # ---------------------------------------------------------------------------- virtual time
 
 # One message per state change, fixed size: kind, tick, time or deadline (inf: none), then up to
-# MAX_LINKS (link id, tx, rx, closed) counters.
+# MAX_LINKS (link id, tx, rx, closed, instant) records. The instant is, from a process, its
+# earliest silence watch on the link (inf: none); from the hub, the instant of the link's next
+# byte as its simulator foresees it (inf: none foreseen).
 MAX_LINKS = 4
 _HEAD = struct.Struct("<BIdB")
-_LINK = struct.Struct("<BQQB")
-MSG_IDLE, MSG_BUSY, MSG_TIME, MSG_HELLO, MSG_ACK = 1, 2, 3, 4, 5
+_LINK = struct.Struct("<BQQBd")
+MSG_IDLE, MSG_BUSY, MSG_TIME, MSG_HELLO, MSG_ACK, MSG_WRITTEN = 1, 2, 3, 4, 5, 6
 LINK_IDS = {"imu": 1, "gps": 2, "aux": 3}
 MSG_SIZE = _HEAD.size + MAX_LINKS * _LINK.size
 
@@ -128,8 +145,9 @@ MSG_SIZE = _HEAD.size + MAX_LINKS * _LINK.size
 def pack(kind: int, seq: int, t_s: float, links: dict | None = None) -> bytes:
     links = links or {}
     out = [_HEAD.pack(kind, seq, t_s, len(links))]
-    for name, (tx, rx, closed) in list(links.items())[:MAX_LINKS]:
-        out.append(_LINK.pack(LINK_IDS[name], tx, rx, int(closed)))
+    for name, (tx, rx, closed, *instant) in list(links.items())[:MAX_LINKS]:
+        out.append(_LINK.pack(LINK_IDS[name], tx, rx, int(closed),
+                              instant[0] if instant else float("inf")))
     body = b"".join(out)
     return body + bytes(MSG_SIZE - len(body))
 
@@ -139,8 +157,8 @@ def unpack(msg: bytes) -> tuple[int, int, float, dict]:
     names = {v: k for k, v in LINK_IDS.items()}
     links = {}
     for i in range(n):
-        lid, tx, rx, closed = _LINK.unpack_from(msg, _HEAD.size + i * _LINK.size)
-        links[names[lid]] = (tx, rx, bool(closed))
+        lid, tx, rx, closed, instant = _LINK.unpack_from(msg, _HEAD.size + i * _LINK.size)
+        links[names[lid]] = (tx, rx, bool(closed), instant)
     return kind, seq, t_s, links
 
 
@@ -165,6 +183,8 @@ class _Part:
         self.state = _BUSY
         self.deadline = float("inf")
         self.wake: threading.Event | None = None
+        self.link: str | None = None     # a silence watch on this link (see waiting)
+        self.silent = False              # its last wait ended at the deadline, the link quiet
         self.closed = False
         # Its own condition on the clock's lock: a new time wakes only the threads it is due for.
         self.cv = threading.Condition(clock._lock)
@@ -221,6 +241,10 @@ class LockstepClock:
         self._tick = 0          # the hub's latest tick this agent has acted on
         self._parts: list[_Part] = []
         self._io: dict[str, list] = {}
+        # What the simulators had written on each link once they produced the latest time
+        # (MSG_WRITTEN), and the tick it is for.
+        self._sim_tx: dict[str, int] = {}
+        self._written_tick = -1
         self._reported: tuple | None = None
         self._dead: Exception | None = None
         self._local = threading.local()
@@ -278,27 +302,37 @@ class LockstepClock:
         self.wait(None, dt_s)
 
     @contextlib.contextmanager
-    def waiting(self, deadline_s: float | None,
-                wake: threading.Event | None = None) -> Iterator[None]:
+    def waiting(self, deadline_s: float | None, wake: threading.Event | None = None,
+                link: str | None = None) -> Iterator[_Part]:
         """Blocking I/O inside counts as waiting until deadline_s; setting `wake` (made by
-        wake()) makes the participant busy at once, before it even leaves the blocking call."""
+        wake()) makes the participant busy at once, before it even leaves the blocking call.
+
+        With `link`, the deadline watches the link for silence: the hub stops there only if
+        the link's simulator foresees no byte by then, and wakes the participant at it only
+        then (`silent` set). Bytes due instead wake it by their arrival, so a read cut short
+        by its wall timeout just before they came is not taken for silence."""
         p = self._current()
         with self._lock:
-            if (deadline_s is not None and deadline_s <= self._t) or (wake is not None
-                                                                      and wake.is_set()):
-                yield
+            p.silent = False
+            past = deadline_s is not None and deadline_s <= self._t
+            if (past and link is None) or (wake is not None and wake.is_set()):
+                p.silent = past
+                yield p
                 return
             p.deadline = float("inf") if deadline_s is None else float(deadline_s)
             p.wake = wake
+            p.link = link if deadline_s is not None else None
+            if p.link is not None:
+                self._io.setdefault(p.link, [0, 0, False])
             p.state = _WAITING
             self._report()
         try:
-            yield
+            yield p
         finally:
             with self._lock:
                 # Leaving the wait without telling the hub is safe: bytes that arrived hold the
                 # clock through the link counters, and time never passes the deadline given.
-                p.state, p.deadline, p.wake = _BUSY, float("inf"), None
+                p.state, p.deadline, p.wake, p.link = _BUSY, float("inf"), None, None
 
     def note_io(self, link: str, tx: int = 0, rx: int = 0, closed: bool = False) -> None:
         with self._lock:
@@ -307,6 +341,18 @@ class LockstepClock:
             c[1] += rx
             c[2] = c[2] or closed
             self._report()
+
+    def unread(self, link: str, just_read: int) -> int:
+        """Bytes the simulators wrote on `link` for the current instant that this process has
+        not read yet, having just read `just_read` more than it has counted. A read that
+        returns part of an instant's bytes (a pty hands them over in pieces, at the machine's
+        pace) reads the rest before anything is stamped: what one instant delivers is one
+        read, whatever the load."""
+        with self._cv:
+            while self._written_tick < self._tick and self._dead is None:
+                self._cv.wait(self._WALL_TICK_S)
+            have = self._io.get(link, [0, 0, False])[1] + just_read
+            return max(0, self._sim_tx.get(link, have) - have)
 
     # -- agent --------------------------------------------------------------------------------
     def _remove(self, p: _Part) -> None:
@@ -333,8 +379,13 @@ class LockstepClock:
         idle = all(p.state == _WAITING for p in self._parts)
         if not idle and self._reported is not None and self._reported[0] is False:
             return                           # busy, and already said so
-        deadline = min((p.deadline for p in self._parts), default=float("inf"))
-        links = {k: (v[0], v[1], v[2]) for k, v in self._io.items()}
+        inf = float("inf")
+        deadline = min((p.deadline for p in self._parts if p.link is None), default=inf)
+        watch: dict[str, float] = {}
+        for p in self._parts:
+            if p.link is not None:
+                watch[p.link] = min(watch.get(p.link, inf), p.deadline)
+        links = {k: (v[0], v[1], v[2], watch.get(k, inf)) for k, v in self._io.items()}
         state = (idle, deadline if idle else None, tuple(sorted(links.items())) if idle else None)
         if state == self._reported:
             return
@@ -349,16 +400,28 @@ class LockstepClock:
             self._notify_everyone()
 
     def _receive(self) -> None:
+        inf = float("inf")
         try:
             while True:
-                kind, tick, t, _ = unpack(recv_exact(self._sock, MSG_SIZE))
+                kind, tick, t, next_byte = unpack(recv_exact(self._sock, MSG_SIZE))
+                if kind == MSG_WRITTEN:
+                    with self._cv:
+                        self._sim_tx.update({k: v[0] for k, v in next_byte.items()})
+                        self._written_tick = tick
+                        self._cv.notify_all()
+                    continue
                 if kind != MSG_TIME:
                     continue
                 with self._cv:
                     self._t, self._tick = t, tick
-                    due = [p for p in self._parts if p.state == _WAITING and p.deadline <= t]
+                    # A silence watch whose link has a byte due by t is not due: the byte
+                    # wakes it (the hub never runs past a watch that could expire).
+                    due = [p for p in self._parts if p.state == _WAITING and p.deadline <= t
+                           and not (p.link is not None
+                                    and next_byte.get(p.link, (0, 0, False, inf))[3] <= t)]
                     for p in due:
                         p.state = _BUSY
+                        p.silent = True
                     # The hub lets the simulators produce what happened up to t only once every
                     # process knows it is t: a byte read now is stamped with the right time.
                     self._sock.sendall(pack(MSG_ACK, tick, t))

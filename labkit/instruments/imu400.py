@@ -254,14 +254,15 @@ class Imu400(SerialStream):
                 return
             # The one instant this wait may last until, compared as computed: in virtual time
             # the clock stops exactly there.
-            if self._draining.is_set():
+            draining = self._draining.is_set()
+            if draining:
                 deadline = min(last_rx + self.quiet_s, self._drain_start + _DRAIN_MAX_S)
             elif self.stream_mode == "continuous":
                 deadline = last_rx + self.link_timeout_s
             else:
                 deadline = None              # polled: the poller times each unanswered G
             try:
-                data = self._read_available(ser, deadline, kick)
+                data, silent = self._read_available(ser, deadline, kick, watch=not draining)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return
@@ -276,7 +277,7 @@ class Imu400(SerialStream):
                 if not self._deliver(ImuChunk(data, samples, now, t_utc)):
                     return
                 continue
-            if deadline is None or now < deadline:
+            if not silent:
                 continue
             if not self._draining.is_set():
                 self._lose(f"no data for {self.link_timeout_s:g} s while streaming")

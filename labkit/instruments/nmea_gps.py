@@ -191,7 +191,7 @@ class NmeaGps(SerialStream):
             # the clock stops exactly there.
             deadline = last_rx + self.effective_link_timeout_s
             try:
-                data = self._read_available(ser, deadline, kick)
+                data, silent = self._read_available(ser, deadline, kick)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return
@@ -204,7 +204,7 @@ class NmeaGps(SerialStream):
                 lines, epochs = self._decide(self._framer.feed(data), now)
                 if not self._deliver(GpsChunk(data, lines, epochs, now, t_utc)):
                     return
-            elif now >= deadline and not self._stop.is_set():
+            elif silent and not self._stop.is_set():
                 self._lose(f"no data for {self.effective_link_timeout_s:g} s while streaming")
                 return
 

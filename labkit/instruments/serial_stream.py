@@ -9,6 +9,11 @@ from labkit.core.errors import LinkLost
 from labkit.instruments.protocols import SerialPort
 
 
+# Empty reads (each the port's wall timeout) after which the rest of an instant's bytes is given
+# up: only a port that closed under the read gets there.
+_REST_MISSES_MAX = 50
+
+
 class SerialStream:
     """Mixin; the driver sets `port`, `clock`, `error`, `_ser`, `_streaming`, `_on_chunk`,
     `_on_error` and defines `stop_stream`. LINK names the link to the clock."""
@@ -46,14 +51,26 @@ class SerialStream:
     def open(self) -> None:
         raise NotImplementedError
 
-    def _read_available(self, ser: SerialPort, deadline: float | None, wake) -> bytes:
+    def _read_available(self, ser: SerialPort, deadline: float | None, wake,
+                        watch: bool = True) -> tuple[bytes, bool]:
         """What the port holds, waiting for its first byte until clock time `deadline` (None:
-        until woken); raises what pyserial raises on a closed or vanished port."""
-        with self.clock.waiting(deadline, wake=wake):
+        until woken), and whether the deadline passed with the line silent (the clock's word,
+        not the read's wall timeout); raises what pyserial raises on a closed or vanished
+        port. `watch`: the deadline is the link's silence watch (see Clock.waiting), not a
+        deadline that holds whatever the line does."""
+        with self.clock.waiting(deadline, wake=wake, link=self.LINK if watch else None) as w:
             data = ser.read(ser.in_waiting or 1)
             if data and ser.in_waiting:
                 data += ser.read(ser.in_waiting)
-        return data
+        unread = getattr(self.clock, "unread", None)
+        if data and unread is not None:      # virtual time: the rest of the instant's bytes
+            more, misses = unread(self.LINK, len(data)), 0
+            while more > 0 and misses < _REST_MISSES_MAX:   # a port closed meanwhile: give up
+                got = ser.read(more)
+                data += got
+                more -= len(got)
+                misses = 0 if got else misses + 1
+        return data, (not data and w.silent)
 
     def _deliver(self, chunk) -> bool:
         try:

@@ -176,6 +176,7 @@ class ImuAcquisition:
         self._item = wake_event(clock)
         self._lock = threading.Lock()
         self._marks: list[SampleMark] = []
+        self._last_t_host: np.ndarray = np.empty(0)   # host times of the last read's samples
         self._pairs = ClockPairs()
         self._c_ext: int | None = None      # extended counter of the last sample
         self._t_last_rx: float | None = None
@@ -200,7 +201,10 @@ class ImuAcquisition:
         m = SampleMark(t_s, wake_event(self.clock))
         with self._lock:
             if self.last_t_s is not None and self.last_t_s >= t_s:
-                m.index = self.n_samples     # already past (late mark): the nearest we know
+                # Already past (a late mark): the first sample at or after t_s, as a mark in
+                # time would have placed it, as far as the last read's samples tell.
+                last = self._last_t_host
+                m.index = self.n_samples - (len(last) - int(np.searchsorted(last, t_s)))
                 m.done.set()
             else:
                 self._marks.append(m)
@@ -270,6 +274,7 @@ class ImuAcquisition:
                 self._marks = [m for m in self._marks if m.index is None]
                 self.n_samples += k
                 self.last_t_s = float(t_host[-1])
+                self._last_t_host = t_host
                 self.last_temp_c = float(s.temp_c[-1])
         if self.stats is not None:
             st = self.stats()
@@ -314,13 +319,22 @@ SLOW_WINDOW_S = 5.0     # telemetry below half its rate for this long is said an
 
 class TablePoller:
     """Reads the table's position, rate and interlocks at `rate_hz` of clock time on its own
-    thread, so a fault is seen within one period whatever step the engine is in."""
+    thread, so a fault is seen within one period whatever step the engine is in.
 
-    def __init__(self, table, writer, clock, t0_s: float, axes, rate_hz: float, on_event=None):
+    While the engine holds the table still (a static warm-up or record: `hold(True)`) it reads
+    at `hold_rate_hz` instead. Reads fall on a grid of clock time (whole multiples of the
+    period), so in virtual time they coincide with the other participants' periodic instants
+    rather than adding lockstep rounds of their own."""
+
+    def __init__(self, table, writer, clock, t0_s: float, axes, rate_hz: float, on_event=None,
+                 hold_rate_hz: float | None = None):
         self.table, self.writer, self.clock, self.t0_s = table, writer, clock, t0_s
         self.axes = list(axes)
+        self.moving_rate_hz = float(rate_hz)
+        self.hold_rate_hz = float(hold_rate_hz if hold_rate_hz is not None else rate_hz)
+        self.rate_hz = self.moving_rate_hz        # the rate in force
         self.period_s = 1.0 / rate_hz
-        self.rate_hz = rate_hz
+        self.holding = False
         self.on_event = on_event            # called (from this thread) when fault/error is set
         self.servoed: set[str] = set()
         self.fault: str | None = None
@@ -334,7 +348,10 @@ class TablePoller:
         self.slow = False                   # the rate is below half its target (warned)
         self._t_start_s = 0.0
         self._read_times: collections.deque = collections.deque()   # the last SLOW_WINDOW_S
-        self._stop = wake_event(clock)
+        self._stop = wake_event(clock)          # set by halt/stop, and by a faster rate
+        self._halted = False
+        self._rate_lock = threading.Lock()
+        self._rate_changed = False
         self._part = clock.participant("table-telemetry")
         self._thread = threading.Thread(target=self._run, name="table-telemetry", daemon=True)
 
@@ -344,25 +361,48 @@ class TablePoller:
     def halt(self):
         """No query after the one in flight (if any); returns at once. The safe stop follows
         with the table link to itself."""
+        self._halted = True
         self._stop.set()
 
     def stop(self):
+        self._halted = True
         self._stop.set()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout=5)
+
+    def hold(self, holding: bool) -> None:
+        """The table is held still (True) or may move (False). Going back to the moving rate
+        reads at once: the engine calls this before it commands motion."""
+        with self._rate_lock:
+            if holding == self.holding:
+                return
+            self.holding = holding
+            self.rate_hz = self.hold_rate_hz if holding else self.moving_rate_hz
+            self.period_s = 1.0 / self.rate_hz
+            self._rate_changed = True
+        if not holding and self.hold_rate_hz < self.moving_rate_hz:
+            self._stop.set()                 # not a stop: the wait ends, the loop reads
+
+    def _next_read(self, now: float) -> float:
+        """The first instant of the rate's grid after `now` (k / rate, k whole)."""
+        k = math.floor(now * self.rate_hz + 1e-9) + 1
+        return k / self.rate_hz
 
     def _run(self):
         with self._part:
             next_t = self.clock.now()
             self._t_start_s = next_t - self.t0_s
             failures = 0
-            while not self._stop.is_set():
+            while not self._halted:
+                self._stop.clear()
+                if self._halted:
+                    break
+                t_read = self.clock.now()
                 try:
-                    t_before = self.clock.now()
                     st, interlocks = self.table.read_with_interlocks()
                     # Stamp at the middle of the round trip: at high clock speed a query spans
                     # a noticeable amount of simulated time.
-                    t_s = 0.5 * (t_before + self.clock.now()) - self.t0_s
+                    t_s = 0.5 * (t_read + self.clock.now()) - self.t0_s
                     pos = np.array([[st.position_deg[a] for a in self.axes]])
                     rate = np.array([[st.rate_dps[a] for a in self.axes]])
                     self.latest = (t_s, st)
@@ -381,13 +421,21 @@ class TablePoller:
                     if failures >= 3 and self.error is None:
                         self.error = e
                         self._notify()
+                with self._rate_lock:
+                    if self._rate_changed:      # the slow-rate window restarts at the new rate
+                        self._rate_changed = False
+                        self._read_times.clear()
+                        self._t_start_s = self.clock.now() - self.t0_s
+                        self.slow = False
                 self._watch_rate()
-                next_t += self.period_s
-                delay = next_t - self.clock.now()
-                if delay < -1.0:      # fell far behind (a slow link): resume the cadence from now
-                    next_t = self.clock.now()
-                elif delay >= 0:
-                    self.clock.wait(self._stop, delay)
+                # The grid instant after this read's own (a read woken early by hold(False) is
+                # its own instant; a late one keeps the cadence and catches up).
+                now = self.clock.now()
+                next_t = self._next_read(min(next_t, t_read))
+                if next_t < now - 1.0:    # fell far behind (a slow link): resume from now
+                    next_t = self._next_read(now)
+                if next_t > now:
+                    self.clock.wait(self._stop, next_t - now)
 
     def _write(self, t_s, pos, rate) -> None:
         """Into the session; a failure there is the session's, not the table link's (the

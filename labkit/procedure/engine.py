@@ -8,6 +8,7 @@ record keeps what it has); a second one skips waiting for samples still in fligh
 """
 from __future__ import annotations
 
+import math
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -98,7 +99,8 @@ class _Stop:
 
 class Engine:
     def __init__(self, plan: Plan, imu: Imu, table: Table | None, writer, clock: Clock, *,
-                 t0_s: float, ui=None, telemetry_hz: float = 10.0):
+                 t0_s: float, ui=None, telemetry_hz: float = 10.0,
+                 telemetry_hold_hz: float | None = None):
         # table None: a field procedure (labkit.procedure.field), which never reaches the table
         self.plan, self.imu, self.writer, self.clock = plan, imu, writer, clock
         self._table = table
@@ -108,7 +110,8 @@ class Engine:
         self.recorder = ImuAcquisition(writer, clock, t0_s, plan.imu_rate_hz,
                                        stats=lambda: imu.stats, on_error=self.wake.set)
         self.poller: TablePoller | NoTelemetry = TablePoller(
-            table, writer, clock, t0_s, AXES, rate_hz=telemetry_hz, on_event=self.wake.set)
+            table, writer, clock, t0_s, AXES, rate_hz=telemetry_hz, on_event=self.wake.set,
+            hold_rate_hz=telemetry_hold_hz)
         self.poller.on_warning = self.event
         # The first failed session write, from whichever thread made it, with its clock time:
         # the run stops on it at once, not at its next append.
@@ -158,11 +161,16 @@ class Engine:
         self.wake.set()
 
     def _note_stops(self) -> None:
-        """Each stop request as an event at the instant it was made."""
+        """Each stop request as an event at the instant it was made. In virtual time a signal
+        arrives at a wall-clock instant that maps to no simulated one: the handler may read
+        the clock just before it steps on, so the request is stamped with the simulated
+        instant the engine acts on it, not earlier."""
         st = self.stop
         if st is None:
             return
         while st.noted < len(st.times_s):
+            if self.clock.virtual:
+                st.times_s[st.noted] = max(st.times_s[st.noted], self.clock.now())
             k, t = st.noted, st.times_s[st.noted]
             st.noted += 1
             what = "stop requested" if k == 0 else f"stop requested again ({k + 1})"
@@ -210,16 +218,19 @@ class Engine:
             raise StopRequested(self.stop.reason)
 
     def _sleep(self, duration_s: float, step: Step | None = None) -> None:
-        end = self.clock.now() + duration_s
         start = self.clock.now()
+        end = start + duration_s
         while True:
             self._watch()
-            left = end - self.clock.now()
+            now = self.clock.now()
             if self.ui is not None and step is not None:
-                self.ui.advance(step, min(duration_s, self.clock.now() - start))
-            if left <= 0:
+                self.ui.advance(step, min(duration_s, now - start))
+            if end - now <= 0:
                 return
-            self.clock.wait(self.wake, min(left, TICK_S))
+            # Look again at the next whole TICK_S of clock time: in virtual time that instant
+            # is one the telemetry reads at anyway, so the look costs no lockstep round.
+            tick = (math.floor(now / TICK_S + 1e-9) + 1) * TICK_S
+            self.clock.wait(self.wake, min(end, tick) - now)
 
     # -- run ----------------------------------------------------------------------------------
     def run(self) -> EndState:
@@ -383,6 +394,15 @@ class Engine:
         self._segment(step, step.label, step.reference.kind, step.duration_s, step.reference)
 
     def _segment(self, step, label, kind, duration_s, reference) -> None:
+        # A static segment holds the table still: telemetry reads at its hold rate until the
+        # next step, which may move it.
+        self.poller.hold(reference.kind == "static" and not any(reference.rate_dps))
+        try:
+            self._segment_held(step, label, kind, duration_s, reference)
+        finally:
+            self.poller.hold(False)
+
+    def _segment_held(self, step, label, kind, duration_s, reference) -> None:
         t_start = self.now_s()
         start_mark = self.recorder.mark(t_start)
         # Open in the file from its start: a run that dies mid-record (kill -9, a full disk)
@@ -405,7 +425,12 @@ class Engine:
                 # A second stop request while this waits ends the wait (request_stop).
                 self._tail_mark = end_mark
                 if not (self.stop is not None and self.stop.immediate):
-                    self.clock.wait(end_mark.done, SEGMENT_TAIL_S)
+                    # First until the sample of that instant is due: in virtual time that is
+                    # an instant the clock stops at, so the sample is read then, not at the
+                    # next step of telemetry.
+                    due_s = min(1.5 / self.plan.imu_rate_hz, SEGMENT_TAIL_S)
+                    if not self.clock.wait(end_mark.done, due_s):
+                        self.clock.wait(end_mark.done, SEGMENT_TAIL_S - due_s)
                 self._tail_mark = None
             n = self.recorder.resolve(end_mark) - self.recorder.resolve(start_mark)
             self._close_segment(row, label, kind, t_start, t_end, n)

@@ -37,6 +37,9 @@ class NoTelemetry:
     def start(self) -> None:
         pass
 
+    def hold(self, holding: bool) -> None:
+        pass
+
     def halt(self) -> None:
         pass
 

@@ -231,7 +231,7 @@ def _create_field_session(opts, station, prep, ident, gps_ident, sims, seed, clo
 
 def _finish_field(writer, engine, end, simulated, prep):
     from labkit.procedure.runner import RunResult, _write_sidecar, quality_summary
-    from labkit.session.store import sidecar_path
+    from labkit.session.layout import sidecar_path
 
     q = quality_summary(engine)
     q.pop("telemetry_rows", None)

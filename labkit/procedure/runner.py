@@ -40,6 +40,10 @@ if TYPE_CHECKING:
 # Table telemetry: at least the 10 Hz a session promises. In virtual time it is exact; on wall
 # clocks a little margin covers a busy host.
 TELEMETRY_HZ_VIRTUAL = 10.0
+# In virtual time every telemetry read is a lockstep round of every process, so while the table
+# is held still it is read at the rate the IMU's silence is watched (IMU_LINK_TIMEOUT_S): a
+# fault then is seen within the same 0.25 s as a silent IMU. On wall clocks reads cost nothing.
+TELEMETRY_HOLD_HZ_VIRTUAL = 1.0
 TELEMETRY_HZ_WALL = 12.5
 # A silent IMU must stop the table within 0.5 s: the driver's 1 s default would not.
 IMU_LINK_TIMEOUT_S = 0.25
@@ -379,7 +383,8 @@ def _run(opts: RunOptions, ui, guard: SignalGuard) -> RunResult:
             guardian.tell_session(writer.path)
         from labkit.procedure.engine import Engine
         engine = Engine(plan, imu, table, writer, clock, t0_s=t0_s, ui=ui,
-                        telemetry_hz=TELEMETRY_HZ_VIRTUAL if clock.virtual else TELEMETRY_HZ_WALL)
+                        telemetry_hz=TELEMETRY_HZ_VIRTUAL if clock.virtual else TELEMETRY_HZ_WALL,
+                        telemetry_hold_hz=TELEMETRY_HOLD_HZ_VIRTUAL if clock.virtual else None)
         guard.engine = engine
         ui.attach(clock, t0_s)
         if guardian is None:
@@ -439,6 +444,9 @@ def _preload() -> None:
     import labkit.instruments.imu400  # noqa: F401
     import labkit.procedure.engine  # noqa: F401
     import labkit.session.writer  # noqa: F401
+    from labkit.instruments.imu400_codec import warm_up
+
+    warm_up()                  # the framing kernel (numba), which the IMU's open needs first
 
 
 def _quiet(fn):
@@ -646,7 +654,7 @@ def quality_summary(engine) -> dict:
 
 
 def _finish(writer, engine, end, simulated, prep, sims) -> RunResult:
-    from labkit.session.store import sidecar_path
+    from labkit.session.layout import sidecar_path
 
     stop = end.safe_stop
     q = quality_summary(engine)
@@ -705,7 +713,7 @@ RESERVE_BYTES = 16384
 
 
 def _reserve_path(session: Path) -> Path:
-    from labkit.session.store import sidecar_path
+    from labkit.session.layout import sidecar_path
 
     p = sidecar_path(session, "end")
     return p.with_name(p.name + ".reserve")

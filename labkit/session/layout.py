@@ -7,6 +7,7 @@ fixed-size datasets for status, identity, quality and the clock model.
 """
 from __future__ import annotations
 
+import pathlib
 from dataclasses import dataclass
 
 from labkit.core.axes import AXES  # noqa: F401  (column order of every per-axis dataset)
@@ -176,3 +177,12 @@ GPS_TABLES = (GPS_RAW_BYTES, GPS_LINES, GPS_FIXES)
 GPS_ALIGNMENT = "gps/alignment"   # scalar S4096: JSON {method, offset_s, drift, uncertainty_s, ...}
 GPS_QUALITY = "gps/quality"       # int64 (5,): GPS_QUALITY_FIELDS
 GPS_IDENTITY = "gps/identity"     # scalar S4096: JSON {kind, model, firmware, details}
+
+
+SIDECAR_DIR = ".labkit"       # next to the sessions: simulator logs, guardian and end records
+
+
+def sidecar_path(session_path, kind: str) -> pathlib.Path:
+    """Where a record about a session that is not inside it lives (`kind`: guardian, end)."""
+    p = pathlib.Path(session_path)
+    return p.parent / SIDECAR_DIR / f"{p.stem}.{kind}.json"

@@ -29,17 +29,11 @@ from labkit.core.errors import ConfigError, SessionError
 from labkit.core.jsonconv import to_jsonable
 from labkit.core.site import LABSIM, Site
 from labkit.session import layout as L
+from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
 from labkit.session.superblock import clear_flags, read_superblock
 from labkit.session.writer import fixed_str
 
 _XYZ = ("x", "y", "z")
-SIDECAR_DIR = ".labkit"       # next to the sessions: simulator logs, guardian and end records
-
-
-def sidecar_path(session_path, kind: str) -> pathlib.Path:
-    """Where a record about a session that is not inside it lives (`kind`: guardian, end)."""
-    p = pathlib.Path(session_path)
-    return p.parent / SIDECAR_DIR / f"{p.stem}.{kind}.json"
 
 
 @dataclass(frozen=True)

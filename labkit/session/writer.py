@@ -154,7 +154,7 @@ class _Columns:
                 blocks[:] = [np.concatenate(blocks)]
             ds = self.ds[name]
             ds.resize(end, axis=0)
-            ds[self.n_file:end] = blocks[0]
+            _write_rows(ds, self.n_file, blocks[0])
 
     def commit(self) -> None:
         for blocks in self.pending.values():
@@ -165,6 +165,19 @@ class _Columns:
         for blocks in self.pending.values():
             blocks.clear()
         self.n_pending = 0
+
+
+def _write_rows(ds: h5py.Dataset, start: int, rows: np.ndarray) -> None:
+    """rows into ds[start:start + len(rows)]. Numeric rows go straight to HDF5 (h5py's
+    slicing costs more than the write itself for the few rows of one flush); text through
+    h5py, which converts it."""
+    if rows.dtype.kind in "biuf" and rows.dtype == ds.dtype and len(rows):
+        rows = np.ascontiguousarray(rows)
+        space = ds.id.get_space()
+        space.select_hyperslab((start,) + (0,) * (rows.ndim - 1), rows.shape)
+        ds.id.write(h5py.h5s.create_simple(rows.shape), space, rows)
+    else:
+        ds[start:start + len(rows)] = rows
 
 
 def _create_objects(f: h5py.File, procedure_text: str, station_yaml: str) -> None:

@@ -105,6 +105,8 @@ class ImuSimulator:
         # new time) and counts every byte either way; otherwise the serving loop keeps up with
         # the wall-based world clock itself.
         self._hub = hub
+        self._t_advanced = float("-inf")       # the latest time advance_to produced up to
+        self._fault_event: float | None = None
         self._lock = threading.RLock()
         if hub is not None:
             hub.on_advance(self.advance_to)
@@ -221,6 +223,7 @@ class ImuSimulator:
         """Everything the unit sends up to t_s (virtual time: called by the hub). A fault due
         before t_s takes effect at its own instant: what was sent before it arrives."""
         with self._lock:
+            self._t_advanced = max(self._t_advanced, t_s)
             if self._close_due:
                 self._close_fds()            # after the host has read what came before it
                 self._count()
@@ -250,7 +253,32 @@ class ImuSimulator:
 
     def _count(self, rx: int = 0) -> None:
         if self._hub is not None:
+            self._declare()
             self._hub.note_sim_io("imu", rx=rx, pending=len(self._out))
+
+    def _declare(self) -> None:
+        """Tell the hub what the line will do by itself: its next byte, and the instant a fault
+        is due to silence it. Time stops at that instant, so the host reads every byte sent
+        before it then, and a silence watch counts from the line's true last byte."""
+        self._hub.note_next_byte("imu", self._next_byte_s())
+        f = self.faults
+        due = [x for x in (f.link_loss_at_s, f.close_port_at_s)
+               if x is not None and x > self._t_advanced]
+        t_fault = min(due) if due and self._master is not None else None
+        if t_fault != self._fault_event:
+            self._fault_event = t_fault
+            self._hub.set_event("imu-line", t_fault)
+
+    def _next_byte_s(self) -> float:
+        """When the unit writes its next byte unasked: the next sample instant while it streams,
+        never once its line is to go dead first (a fault) or while it is polled."""
+        if self._close_due or self._master is None or self.truth is None or not self.continuous:
+            return float("inf")
+        t = self.truth.t_power_on_s + self._k_next / self.output_rate_hz
+        f = self.faults
+        if any(x is not None and t >= x for x in (f.link_loss_at_s, f.close_port_at_s)):
+            return float("inf")
+        return t
 
     def _read_commands(self) -> bytes:
         try:

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 from labkit.core.clock import (MSG_ACK, MSG_BUSY, MSG_HELLO, MSG_IDLE, MSG_SIZE, MSG_TIME,
-                               pack, recv_exact, unpack)
+                               MSG_WRITTEN, pack, recv_exact, unpack)
 
 # All idle but bytes unaccounted for this long (wall seconds): a bookkeeping fault. Time moves
 # on (a run must not hang on it) and the stall is counted, so tests can insist there were none.
@@ -35,7 +35,8 @@ class _Agent:
     idle: bool = False
     acked: int = 0                                # the latest tick it has heard of
     deadline: float = float("inf")
-    links: dict = field(default_factory=dict)     # link -> (tx, rx, closed) as the host counts
+    # link -> (tx, rx, closed, earliest silence watch) as the host counts
+    links: dict = field(default_factory=dict)
 
 
 class HubClock:
@@ -69,6 +70,7 @@ class LockstepHub:
         self._agents: dict[int, _Agent] = {}
         self._sim: dict[str, list] = {}            # link -> [tx written, rx processed, pending]
         self._events: dict[str, float] = {}        # simulator -> its next unasked output instant
+        self._next_byte: dict[str, float] = {}     # link -> instant of its next byte, foreseen
         self._on_advance: list = []
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -94,6 +96,15 @@ class LockstepHub:
             else:
                 self._events[name] = float(t_s)
         self._poke()
+
+    def note_next_byte(self, link: str, t_s: float | None) -> None:
+        """The instant of the next byte the simulator of `link` will write as time advances
+        (None or inf: none foreseen). A process's silence watch on the link then costs no
+        round while a byte is due before it. Declared before the simulator counts the bytes
+        that changed it, so the hub never sees a balanced link with a stale foresight; a link
+        never declared has none, and its watches stop the clock as plain deadlines do."""
+        with self._lock:
+            self._next_byte[link] = float("inf") if t_s is None else float(t_s)
 
     def note_sim_io(self, link: str, tx: int = 0, rx: int = 0, pending: int | None = None) -> None:
         with self._lock:
@@ -167,7 +178,7 @@ class LockstepHub:
     def _balanced(self) -> bool:
         host: dict[str, list] = {}
         for a in self._agents.values():
-            for link, (tx, rx, closed) in a.links.items():
+            for link, (tx, rx, closed, _) in a.links.items():
                 h = host.setdefault(link, [0, 0, False])
                 h[0], h[1], h[2] = h[0] + tx, h[1] + rx, h[2] or closed
         for link in set(host) | set(self._sim):
@@ -192,6 +203,14 @@ class LockstepHub:
                     fn(t)
             finally:
                 self._lock.acquire()
+            # What each link carries once t is produced: a process reads all of it at t.
+            msg = pack(MSG_WRITTEN, self.ticks, t,
+                       {k: (c[0], 0, False) for k, c in self._sim.items()})
+            for a in self._agents.values():
+                try:
+                    a.sock.sendall(msg)
+                except OSError:
+                    pass
 
     def _maybe_advance(self) -> None:
         with self._lock:
@@ -208,8 +227,12 @@ class LockstepHub:
                     return
                 self.stalls += 1
             self._unbalanced_since = None
+            inf = float("inf")
+            # A silence watch counts only if no byte is foreseen on its link by then.
+            watches = [w for a in agents for link, (_, _, _, w) in a.links.items()
+                       if w < inf and self._next_byte.get(link, inf) > w]
             target = min(min(a.deadline for a in agents),
-                         min(self._events.values(), default=float("inf")))
+                         min(self._events.values(), default=inf), min(watches, default=inf))
             if target == float("inf"):
                 return                       # everyone waits for an event nobody will cause
             self.t = max(self.t, target)
@@ -217,7 +240,10 @@ class LockstepHub:
             self._emit_pending = True
             for a in agents:
                 a.idle = False
-            msg = pack(MSG_TIME, self.ticks, self.t)
+            # With the time, each link's foreseen next byte: a process wakes a silence watch
+            # only if none is due by then (what on_advance(t) is about to write).
+            msg = pack(MSG_TIME, self.ticks, self.t,
+                       {k: (0, 0, False, v) for k, v in self._next_byte.items()})
             for a in agents:
                 try:
                     a.sock.sendall(msg)

@@ -48,6 +48,18 @@ entry()
 """
 
 
+def signal_slip_s(path: "ExitPath", speed: float | None) -> float:
+    """How much later than its stamp a signal can be acted on in virtual time: a signal comes
+    at a wall-clock instant, and the clock can take one step between the handler and the
+    engine. During a static record a step is one telemetry read at the hold rate; elsewhere the
+    0.1 s the windows already allow for. On wall clocks (the campaign at x1): nothing."""
+    if speed is not None or path.trigger not in ("signal", "hangup") or not path.in_record:
+        return 0.0
+    from labkit.procedure.runner import TELEMETRY_HOLD_HZ_VIRTUAL
+
+    return 1.0 / TELEMETRY_HOLD_HZ_VIRTUAL
+
+
 @dataclass(frozen=True)
 class ExitPath:
     name: str
@@ -281,7 +293,8 @@ def exit_checks(res: ExitResult) -> dict[str, bool]:
     c["then the read-back"] = bool(st.get("readback"))
     c["nothing after the read-back"] = st.get("after") == []
     c["no command between the event and the stop"] = st.get("commands_between") == []
-    c[f"safe within {path.window_s} s"] = res.latency_s <= path.window_s
+    window = path.window_s + signal_slip_s(path, res.speed)
+    c[f"safe within {window:g} s"] = res.latency_s <= window
     if path.trigger != "hangup":       # a closed terminal shows nothing
         e = res.end_lines
         c["console: status first"] = bool(e) and e[0].startswith(f"status: {path.status} (")
