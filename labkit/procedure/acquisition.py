@@ -352,6 +352,7 @@ class TablePoller:
         self._halted = False
         self._rate_lock = threading.Lock()
         self._rate_changed = False
+        self._reschedule = False
         self._part = clock.participant("table-telemetry")
         self._thread = threading.Thread(target=self._run, name="table-telemetry", daemon=True)
 
@@ -372,7 +373,8 @@ class TablePoller:
 
     def hold(self, holding: bool) -> None:
         """The table is held still (True) or may move (False). Going back to the moving rate
-        reads at once: the engine calls this before it commands motion."""
+        ends the slow wait: the next read is the moving grid's next instant, not this one,
+        where the engine is acting (its next step, or a stop) and a read would race it."""
         with self._rate_lock:
             if holding == self.holding:
                 return
@@ -381,12 +383,15 @@ class TablePoller:
             self.period_s = 1.0 / self.rate_hz
             self._rate_changed = True
         if not holding and self.hold_rate_hz < self.moving_rate_hz:
-            self._stop.set()                 # not a stop: the wait ends, the loop reads
+            self._reschedule = True
+            self._stop.set()                 # not a stop: the wait ends, the loop re-plans
 
     def _next_read(self, now: float) -> float:
-        """The first instant of the rate's grid after `now` (k / rate, k whole)."""
-        k = math.floor(now * self.rate_hz + 1e-9) + 1
-        return k / self.rate_hz
+        """The first instant of the rate's grid after `now`: (k + 1/2) / rate, k whole. Half a
+        period off the whole seconds and tenths that plans' steps start and end on, so a read
+        never shares its instant with an engine command by construction."""
+        k = math.floor(now * self.rate_hz - 0.5 + 1e-9) + 1
+        return (k + 0.5) / self.rate_hz
 
     def _run(self):
         with self._part:
@@ -397,6 +402,12 @@ class TablePoller:
                 self._stop.clear()
                 if self._halted:
                     break
+                if self._reschedule:
+                    self._reschedule = False
+                    now = self.clock.now()
+                    next_t = self._next_read(now)
+                    self.clock.wait(self._stop, next_t - now)
+                    continue
                 t_read = self.clock.now()
                 try:
                     st, interlocks = self.table.read_with_interlocks()

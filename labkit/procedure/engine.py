@@ -227,9 +227,10 @@ class Engine:
                 self.ui.advance(step, min(duration_s, now - start))
             if end - now <= 0:
                 return
-            # Look again at the next whole TICK_S of clock time: in virtual time that instant
-            # is one the telemetry reads at anyway, so the look costs no lockstep round.
-            tick = (math.floor(now / TICK_S + 1e-9) + 1) * TICK_S
+            # Look again at the next (k + 1/2) TICK_S of clock time: in virtual time telemetry
+            # reads then during a static hold (its grid, TablePoller._next_read), so the look
+            # costs no lockstep round of its own.
+            tick = (math.floor(now / TICK_S - 0.5 + 1e-9) + 1.5) * TICK_S
             self.clock.wait(self.wake, min(end, tick) - now)
 
     # -- run ----------------------------------------------------------------------------------
