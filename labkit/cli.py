@@ -365,7 +365,10 @@ def cmd_run(a) -> int:
     finally:
         for sig, old in late.items():
             signal.signal(sig, old)
-    _HARD_EXIT = _HARD_EXIT or getattr(res, "hdf5_write_failed", False)
+    # Everything is written and closed (session, simulators, guardian, locks) and the end is
+    # printed: the interpreter's teardown (numba's compiler among it, ~0.25 s) has nothing
+    # left to do that anyone waits for.
+    _HARD_EXIT = True
     return res.exit_code
 
 
@@ -796,7 +799,9 @@ COMMANDS = {"run": cmd_run, "check": cmd_check, "procedures": cmd_procedures, "s
             "history": cmd_history, "registry": cmd_registry}
 
 
-_HARD_EXIT = False   # set when HDF5 failed mid-write: its teardown at exit can then crash
+# Leave without the interpreter's teardown: after a run has ended (nothing is left open), and
+# after HDF5 failed mid-write (its teardown at exit can then crash).
+_HARD_EXIT = False
 
 
 def _plain_warning(message, category, filename, lineno, line=None) -> str:
@@ -822,13 +827,17 @@ def main(argv=None) -> int:
 
 
 def entry() -> None:
-    """The `labkit` command. After a failed HDF5 write (a full disk) the library's state can
-    crash the interpreter's teardown; by then the table is safe, the session closed as far as
-    it can be and the error printed, so the process leaves without that teardown."""
+    """The `labkit` command. After a run, and after a failed HDF5 write (a full disk: the
+    library's state can then crash the interpreter's teardown), the table is safe, the session
+    closed as far as it can be and the end printed, so the process leaves without that
+    teardown."""
     rc = main()
     if _HARD_EXIT:
-        sys.stdout.flush()
-        sys.stderr.flush()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass                          # a closed pipe: nothing more can be said
         os._exit(rc)
     sys.exit(rc)
 

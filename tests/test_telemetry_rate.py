@@ -76,3 +76,40 @@ def test_telemetry_below_half_its_rate_is_said_once_and_its_return_too(clock):
 def test_a_steady_link_says_nothing(clock):
     poller, said = run_poller(clock, SlowController(clock, 0.0, 0.0, 0.0), 30.0)
     assert said == [] and not poller.slow and poller.n >= 299
+
+
+class Stamps(SlowController):
+    """A controller that answers at once and notes the clock time of every read-back."""
+
+    def __init__(self, clock):
+        super().__init__(clock, 0.0, 0.0, 0.0)
+        self.t = []
+
+    def read_with_interlocks(self):
+        self.t.append(self.clock.now())
+        return super().read_with_interlocks()
+
+
+def test_a_hold_reads_at_its_rate_on_the_half_period_grid_and_its_end_reads_no_sooner(clock):
+    """While the engine holds the table still the poller reads at the hold rate, at (k + 1/2)
+    periods of the clock; when the hold ends it goes back to the moving rate's grid, not to a
+    read at that very instant (where the engine is acting, and a read would race it)."""
+    table = Stamps(clock)
+    poller = TablePoller(table, Writer(), clock, 0.0, AXES, rate_hz=10.0, hold_rate_hz=1.0)
+    poller.on_warning = lambda message, level: None
+    poller.start()
+    clock.sleep(1.0)
+    poller.hold(True)
+    clock.sleep(10.0)                        # t = 11.0: a step boundary
+    poller.hold(False)
+    clock.sleep(1.0)
+    poller.stop()
+    t = [round(x, 9) for x in table.t]
+    held = [x for x in t if 1.0 < x <= 11.0]
+    moving_after = [x for x in t if x > 11.0]
+    assert t[:11] == [0.0] + [round((k + 0.5) / 10, 9) for k in range(10)], t[:12]
+    # the read due at 1.05 was planned before the hold began; then whole seconds + 1/2
+    assert held == [1.05] + [k + 0.5 for k in range(1, 11)], held
+    assert 11.0 not in t and moving_after[0] == 11.05, moving_after[:3]
+    assert moving_after == [round(11.0 + (k + 0.5) / 10, 9) for k in range(10)], moving_after
+    assert poller.rate_hz == 10.0 and not poller.holding

@@ -252,6 +252,7 @@ class LockstepClock:
         if kind != MSG_HELLO:
             raise ConnectionError(f"{address}: not a lockstep clock (message kind {kind})")
         self._t, self._tick = t, tick
+        self._written_tick = tick        # nothing written that this process could wait for
         self.participant("main").bind()
         self._rx = threading.Thread(target=self._receive, name="lockstep-agent", daemon=True)
         self._rx.start()

@@ -389,7 +389,8 @@ class TablePoller:
     def _next_read(self, now: float) -> float:
         """The first instant of the rate's grid after `now`: (k + 1/2) / rate, k whole. Half a
         period off the whole seconds and tenths that plans' steps start and end on, so a read
-        never shares its instant with an engine command by construction."""
+        does not share its instant with the engine's step boundaries (in virtual time two
+        threads acting at one instant would be ordered by the machine, not by the plan)."""
         k = math.floor(now * self.rate_hz - 0.5 + 1e-9) + 1
         return (k + 0.5) / self.rate_hz
 

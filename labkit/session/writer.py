@@ -153,7 +153,7 @@ class _Columns:
             if len(blocks) > 1:
                 blocks[:] = [np.concatenate(blocks)]
             ds = self.ds[name]
-            ds.resize(end, axis=0)
+            ds.id.set_extent((end,) + blocks[0].shape[1:])   # h5py's resize(), without its checks
             _write_rows(ds, self.n_file, blocks[0])
 
     def commit(self) -> None:
@@ -178,6 +178,15 @@ def _write_rows(ds: h5py.Dataset, start: int, rows: np.ndarray) -> None:
         ds.id.write(h5py.h5s.create_simple(rows.shape), space, rows)
     else:
         ds[start:start + len(rows)] = rows
+
+
+def _write_whole(ds: h5py.Dataset, value) -> None:
+    """value into the whole of ds: straight to HDF5 when it is an array of the dataset's own
+    type and shape, else through h5py, which converts it."""
+    if isinstance(value, np.ndarray) and value.dtype == ds.dtype and value.shape == ds.shape:
+        ds.id.write(h5py.h5s.ALL, h5py.h5s.ALL, np.ascontiguousarray(value))
+    else:
+        ds[()] = value
 
 
 def _create_objects(f: h5py.File, procedure_text: str, station_yaml: str) -> None:
@@ -224,6 +233,7 @@ class SessionWriter:
         self._raw_total = 0
         self._last_t_s = 0.0
         self._dirty: dict[str, bytes | np.ndarray] = {}
+        self._fixed_ds: dict[str, h5py.Dataset] = {}
         self._last_flush = time.monotonic()
         self._n_flush = 0
         self._closed = False
@@ -582,6 +592,13 @@ class SessionWriter:
             self._maybe_flush_locked()
             return row
 
+    def _fixed(self, path: str) -> h5py.Dataset:
+        """A fixed-size dataset, looked up once (a path lookup costs more than its write)."""
+        ds = self._fixed_ds.get(path)
+        if ds is None:
+            ds = self._fixed_ds[path] = self._f[path]
+        return ds
+
     def _set_dirty(self, path: str, value) -> None:
         with self._lock:
             self._check_open()
@@ -608,8 +625,8 @@ class SessionWriter:
             for c in self._cols.values():      # raw bytes before their index: an index row never
                 c.write()                       # points past the bytes a reader can see
             for path, value in self._dirty.items():
-                self._f[path][()] = value
-            self._f[L.HEARTBEAT][()] = np.array([time.time(), self._n_flush + 1])
+                _write_whole(self._fixed(path), value)
+            _write_whole(self._fixed(L.HEARTBEAT), np.array([time.time(), self._n_flush + 1]))
             self._f.flush()
         except (OSError, RuntimeError) as e:   # h5py raises either when the disk is full
             # Rows handed to HDF5 in this flush may never reach the disk: claim none of them.
