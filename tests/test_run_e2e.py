@@ -44,7 +44,7 @@ def test_shipped_procedure_yields_valid_session(shipped_runs, name):
     assert s.quality["bad_packets"] == 0
     assert s.timing["backward"] == s.timing["gaps"] == s.timing["duplicates"] == 0
     # Telemetry at 10 Hz of procedure time, but at the hold rate while a static segment holds
-    # the table still: there a read lands on each whole 1/hold_hz of the clock.
+    # the table still: there a read lands on each whole 1/hold_hz of the clock + 0.05 s.
     tel = s.telemetry
     rec = [g for g in s.segments if g.kind != "warmup"][-1]
     during = (tel.t_s > rec.t_start_s) & (tel.t_s < rec.t_end_s)

@@ -83,14 +83,15 @@ def test_a_second_ctrl_c_is_recorded_and_goes_straight_to_the_safe_state(exit_ru
 # after the fault. The simulators hand the host their bytes at the clock's steps (0.1 s), so the
 # last byte before the fault is seen up to 0.1 s after it. A table fault is seen at the next
 # telemetry read: the exit procedure's faults come during its static record, where telemetry
-# reads at the hold rate. The safe stop then goes out at once: no clock step passes while the
+# reads at the hold rate, but for the one during a turn, at the full rate. The safe stop then goes out at once: no clock step passes while the
 # engine acts.
 TICK_S = 0.1
 HOLD_READ_S = 1.0 / TELEMETRY_HOLD_HZ_VIRTUAL
 BOUNDS_S = {"imu_silent": 0.25 + TICK_S, "imu_port_closed": 0.25 + TICK_S,
             "imu_silent_polled": 0.05 + 0.25 + TICK_S,
             "imu_silent_polled_2hz": 0.5 + 0.25 + TICK_S,
-            "interlock_fault": HOLD_READ_S, "velocity_trip": HOLD_READ_S}
+            "interlock_fault": HOLD_READ_S, "velocity_trip": HOLD_READ_S,
+            "interlock_fault_turning": TICK_S}
 
 
 @pytest.mark.parametrize("name", sorted(BOUNDS_S))

@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from labkit.core.clock import LockstepClock
+from labkit.core.clock import GRID_OFFSET_S, LockstepClock
 from labkit.instruments.protocols import TableState
 from labkit.procedure.acquisition import SLOW_WINDOW_S, TablePoller
 from labkit.sim.lockstep import LockstepHub
@@ -90,10 +90,11 @@ class Stamps(SlowController):
         return super().read_with_interlocks()
 
 
-def test_a_hold_reads_at_its_rate_on_the_half_period_grid_and_its_end_reads_no_sooner(clock):
-    """While the engine holds the table still the poller reads at the hold rate, at (k + 1/2)
-    periods of the clock; when the hold ends it goes back to the moving rate's grid, not to a
-    read at that very instant (where the engine is acting, and a read would race it)."""
+def test_a_hold_reads_at_its_rate_on_the_shared_grid_and_its_end_reads_no_sooner(clock):
+    """While the engine holds the table still the poller reads at the hold rate, at whole
+    periods + GRID_OFFSET_S of the clock (never on a whole second or tenth, where plans' steps
+    fall); when the hold ends it goes back to the moving rate's grid, not to a read at that
+    very instant (where the engine is acting, and a read would race it)."""
     table = Stamps(clock)
     poller = TablePoller(table, Writer(), clock, 0.0, AXES, rate_hz=10.0, hold_rate_hz=1.0)
     poller.on_warning = lambda message, level: None
@@ -105,11 +106,12 @@ def test_a_hold_reads_at_its_rate_on_the_half_period_grid_and_its_end_reads_no_s
     clock.sleep(1.0)
     poller.stop()
     t = [round(x, 9) for x in table.t]
+    assert t[:10] == [round(k / 10 + GRID_OFFSET_S, 9) for k in range(10)], t[:11]
+    # the read due at 1.05 was planned before the hold began; then whole seconds + 0.05
     held = [x for x in t if 1.0 < x <= 11.0]
+    assert held == [round(k + GRID_OFFSET_S, 9) for k in range(1, 11)], held
     moving_after = [x for x in t if x > 11.0]
-    assert t[:11] == [0.0] + [round((k + 0.5) / 10, 9) for k in range(10)], t[:12]
-    # the read due at 1.05 was planned before the hold began; then whole seconds + 1/2
-    assert held == [1.05] + [k + 0.5 for k in range(1, 11)], held
-    assert 11.0 not in t and moving_after[0] == 11.05, moving_after[:3]
-    assert moving_after == [round(11.0 + (k + 0.5) / 10, 9) for k in range(10)], moving_after
+    assert 11.0 not in t and moving_after == [round(11.0 + k / 10 + GRID_OFFSET_S, 9)
+                                               for k in range(10)], moving_after
+    assert not any(abs(x * 10 - round(x * 10)) < 1e-6 for x in t), t   # no tenth, no second
     assert poller.rate_hz == 10.0 and not poller.holding

@@ -19,11 +19,26 @@ Wall clocks implement participants as no-ops: on the bench nothing waits for any
 from __future__ import annotations
 
 import contextlib
+import math
 import socket
 import struct
 import threading
 import time
 from typing import Iterator, Protocol
+
+
+# Periodic work (the engine's looks, table telemetry) falls at k * period + GRID_OFFSET_S of clock
+# time: the instants of different periods that are multiples of one another coincide (in
+# virtual time one lockstep round serves them all), and none is a whole second or tenth, where
+# plans' steps start and end (two threads acting at one virtual instant are ordered by the
+# machine, not by the plan).
+GRID_OFFSET_S = 0.05
+
+
+def next_on_grid(now_s: float, period_s: float) -> float:
+    """The first instant k * period_s + GRID_OFFSET_S (k whole) after now_s."""
+    k = math.floor((now_s - GRID_OFFSET_S) / period_s + 1e-9) + 1
+    return k * period_s + GRID_OFFSET_S
 
 
 class Clock(Protocol):

@@ -255,14 +255,20 @@ class Imu400(SerialStream):
             # The one instant this wait may last until, compared as computed: in virtual time
             # the clock stops exactly there.
             draining = self._draining.is_set()
+            watch = True
             if draining:
-                deadline = min(last_rx + self.quiet_s, self._drain_start + _DRAIN_MAX_S)
+                # Quiet for quiet_s since the drain began or the last byte (a silence watch),
+                # but never past the cap, which holds whatever the line does.
+                start = self._drain_start if self._drain_start is not None else last_rx
+                quiet_at = max(last_rx, start) + self.quiet_s
+                cap = start + _DRAIN_MAX_S
+                deadline, watch = (quiet_at, True) if quiet_at <= cap else (cap, False)
             elif self.stream_mode == "continuous":
                 deadline = last_rx + self.link_timeout_s
             else:
                 deadline = None              # polled: the poller times each unanswered G
             try:
-                data, silent = self._read_available(ser, deadline, kick, watch=not draining)
+                data, silent = self._read_available(ser, deadline, kick, watch=watch)
             except Exception as e:           # pyserial raises on a closed or vanished port
                 self._lose(f"port error ({e})")
                 return

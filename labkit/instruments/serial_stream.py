@@ -64,13 +64,25 @@ class SerialStream:
                 data += ser.read(ser.in_waiting)
         unread = getattr(self.clock, "unread", None)
         if data and unread is not None:      # virtual time: the rest of the instant's bytes
-            more, misses = unread(self.LINK, len(data)), 0
-            while more > 0 and misses < _REST_MISSES_MAX:   # a port closed meanwhile: give up
+            data += self._read_rest(ser, unread(self.LINK, len(data)))
+        return data, (not data and w.silent)
+
+    def _read_rest(self, ser: SerialPort, more: int) -> bytes:
+        """`more` bytes the simulators wrote for this instant. A port that closes under the
+        read gives up: what was read is kept (the next read sees the error), and what it will
+        never deliver is written off, so the clock does not wait for it."""
+        rest, misses = b"", 0
+        try:
+            while more > 0 and misses < _REST_MISSES_MAX:
                 got = ser.read(more)
-                data += got
+                rest += got
                 more -= len(got)
                 misses = 0 if got else misses + 1
-        return data, (not data and w.silent)
+        except Exception:                    # noqa: BLE001 - pyserial on a vanished port
+            pass
+        if more > 0:
+            self.clock.note_io(self.LINK, rx=more)
+        return rest
 
     def _deliver(self, chunk) -> bool:
         try:

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from labkit.core.angles import wrap_deg
-from labkit.core.clock import wake_event
+from labkit.core.clock import next_on_grid, wake_event
 from labkit.instruments.imu400_codec import extend_counter, fit_clock_model
 from labkit.instruments.protocols import ImuChunk
 from labkit.procedure.memtrace import MemoryTrace
@@ -322,9 +322,9 @@ class TablePoller:
     thread, so a fault is seen within one period whatever step the engine is in.
 
     While the engine holds the table still (a static warm-up or record: `hold(True)`) it reads
-    at `hold_rate_hz` instead. Reads fall on a grid of clock time (whole multiples of the
-    period), so in virtual time they coincide with the other participants' periodic instants
-    rather than adding lockstep rounds of their own."""
+    at `hold_rate_hz` instead. Reads fall on the grid of clock time periodic work shares
+    (labkit.core.clock.next_on_grid), so in virtual time they coincide with the engine's looks
+    rather than adding lockstep rounds of their own, and never with a step's boundary."""
 
     def __init__(self, table, writer, clock, t0_s: float, axes, rate_hz: float, on_event=None,
                  hold_rate_hz: float | None = None):
@@ -352,7 +352,7 @@ class TablePoller:
         self._halted = False
         self._rate_lock = threading.Lock()
         self._rate_changed = False
-        self._reschedule = False
+        self._reschedule = True              # the first read too waits for the grid
         self._part = clock.participant("table-telemetry")
         self._thread = threading.Thread(target=self._run, name="table-telemetry", daemon=True)
 
@@ -387,12 +387,8 @@ class TablePoller:
             self._stop.set()                 # not a stop: the wait ends, the loop re-plans
 
     def _next_read(self, now: float) -> float:
-        """The first instant of the rate's grid after `now`: (k + 1/2) / rate, k whole. Half a
-        period off the whole seconds and tenths that plans' steps start and end on, so a read
-        does not share its instant with the engine's step boundaries (in virtual time two
-        threads acting at one instant would be ordered by the machine, not by the plan)."""
-        k = math.floor(now * self.rate_hz - 0.5 + 1e-9) + 1
-        return (k + 0.5) / self.rate_hz
+        """The first instant of the rate's grid after `now` (labkit.core.clock.next_on_grid)."""
+        return next_on_grid(now, 1.0 / self.rate_hz)
 
     def _run(self):
         with self._part:

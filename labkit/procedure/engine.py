@@ -8,7 +8,6 @@ record keeps what it has); a second one skips waiting for samples still in fligh
 """
 from __future__ import annotations
 
-import math
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from labkit.core.axes import AXES
-from labkit.core.clock import Clock, wake_event
+from labkit.core.clock import Clock, next_on_grid, wake_event
 from labkit.core.errors import LabkitError, LinkLost, SessionError, TableError, TableFault
 from labkit.core.status import EndStatus
 from labkit.instruments.protocols import Cancelled, Imu, SafeStopReport, Table
@@ -32,6 +31,7 @@ if TYPE_CHECKING:
     from labkit.procedure.field import NoTelemetry
 
 TICK_S = 1.0          # progress granularity of long waits (clock seconds)
+HOLD_MIN_S = 5.0      # a static segment at least this long reads telemetry at the hold rate
 LIVE_RATE_DPS = 1e-3  # an axis reading more than this is moving
 
 
@@ -161,16 +161,11 @@ class Engine:
         self.wake.set()
 
     def _note_stops(self) -> None:
-        """Each stop request as an event at the instant it was made. In virtual time a signal
-        arrives at a wall-clock instant that maps to no simulated one: the handler may read
-        the clock just before it steps on, so the request is stamped with the simulated
-        instant the engine acts on it, not earlier."""
+        """Each stop request as an event at the instant it was made."""
         st = self.stop
         if st is None:
             return
         while st.noted < len(st.times_s):
-            if self.clock.virtual:
-                st.times_s[st.noted] = max(st.times_s[st.noted], self.clock.now())
             k, t = st.noted, st.times_s[st.noted]
             st.noted += 1
             what = "stop requested" if k == 0 else f"stop requested again ({k + 1})"
@@ -227,10 +222,9 @@ class Engine:
                 self.ui.advance(step, min(duration_s, now - start))
             if end - now <= 0:
                 return
-            # Look again at the next (k + 1/2) TICK_S of clock time: in virtual time telemetry
-            # reads then during a static hold (its grid, TablePoller._next_read), so the look
-            # costs no lockstep round of its own.
-            tick = (math.floor(now / TICK_S - 0.5 + 1e-9) + 1.5) * TICK_S
+            # Look again at the next instant of the grid periodic work shares: in virtual time
+            # telemetry reads then too, so the look costs no lockstep round of its own.
+            tick = next_on_grid(now, TICK_S)
             self.clock.wait(self.wake, min(end, tick) - now)
 
     # -- run ----------------------------------------------------------------------------------
@@ -396,8 +390,10 @@ class Engine:
 
     def _segment(self, step, label, kind, duration_s, reference) -> None:
         # A static segment holds the table still: telemetry reads at its hold rate until the
-        # next step, which may move it.
-        self.poller.hold(reference.kind == "static" and not any(reference.rate_dps))
+        # next step, which may move it. Not in a short one: its attitude is fitted to the
+        # read-backs, and it needs a few.
+        self.poller.hold(reference.kind == "static" and not any(reference.rate_dps)
+                         and duration_s >= HOLD_MIN_S)
         try:
             self._segment_held(step, label, kind, duration_s, reference)
         finally:

@@ -40,9 +40,10 @@ if TYPE_CHECKING:
 # Table telemetry: at least the 10 Hz a session promises. In virtual time it is exact; on wall
 # clocks a little margin covers a busy host.
 TELEMETRY_HZ_VIRTUAL = 10.0
-# In virtual time every telemetry read is a lockstep round of every process, so while the table
-# is held still it is read at the rate the IMU's silence is watched (IMU_LINK_TIMEOUT_S): a
-# fault then is seen within the same 0.25 s as a silent IMU. On wall clocks reads cost nothing.
+# In virtual time every telemetry read is a lockstep round of every process, so while a static
+# segment holds the table still it is read once a second: a fault there is seen within 1 s of
+# simulated time (the controller opens the faulted axis itself at once). On wall clocks reads
+# cost nothing and the rate stays TELEMETRY_HZ_WALL throughout.
 TELEMETRY_HOLD_HZ_VIRTUAL = 1.0
 TELEMETRY_HZ_WALL = 12.5
 # A silent IMU must stop the table within 0.5 s: the driver's 1 s default would not.

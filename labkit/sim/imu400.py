@@ -81,7 +81,8 @@ class ImuSimulator:
                  power_on_at_s: float | None = None, loop_period_s: float = 0.002, hub=None):
         if not 0 <= serial_number < 2 ** 32:
             raise ValueError(f"serial number must fit in 32 bits, got {serial_number}")
-        self.world, self.unit, self.errors, self.faults = world, unit, errors, faults
+        self.world, self.unit, self.errors = world, unit, errors
+        self._faults = faults
         self.serial_number, self.firmware = int(serial_number), firmware
         self.output_rate_hz, self.tick_s, self.counter_step = output_rate_hz, tick_s, counter_step
         self.bytes_received = 0
@@ -110,6 +111,19 @@ class ImuSimulator:
         self._lock = threading.RLock()
         if hub is not None:
             hub.on_advance(self.advance_to)
+
+    @property
+    def faults(self) -> ImuFaults:
+        return self._faults
+
+    @faults.setter
+    def faults(self, faults: ImuFaults) -> None:
+        """Faults changed while it runs (tests) are told to the hub at once: a silence watch
+        trusts the simulator's word on when its line goes quiet."""
+        with self._lock:
+            self._faults = faults
+            if self._hub is not None and self.truth is not None:
+                self._declare()
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> str:
@@ -153,6 +167,10 @@ class ImuSimulator:
             self._thread.join(timeout=5)
             self._thread = None
         self._close_fds()
+        if self._hub is not None:             # a stopped unit foresees nothing
+            self._hub.note_next_byte("imu", None)
+            self._fault_event = None
+            self._hub.set_event("imu-line", None)
 
     def __enter__(self):
         self.start()
@@ -272,7 +290,8 @@ class ImuSimulator:
     def _next_byte_s(self) -> float:
         """When the unit writes its next byte unasked: the next sample instant while it streams,
         never once its line is to go dead first (a fault) or while it is polled."""
-        if self._close_due or self._master is None or self.truth is None or not self.continuous:
+        if self._close_due or self._master is None or self.truth is None or not self.continuous \
+                or self.faults.drop_byte_rate >= 1.0:
             return float("inf")
         t = self.truth.t_power_on_s + self._k_next / self.output_rate_hz
         f = self.faults

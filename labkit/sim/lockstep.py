@@ -203,9 +203,10 @@ class LockstepHub:
                     fn(t)
             finally:
                 self._lock.acquire()
-            # What each link carries once t is produced: a process reads all of it at t.
+            # What each link carries once t is produced, the bytes still waiting for room in
+            # the line included: a process reads all of it at t.
             msg = pack(MSG_WRITTEN, self.ticks, t,
-                       {k: (c[0], 0, False) for k, c in self._sim.items()})
+                       {k: (c[0] + c[2], 0, False) for k, c in self._sim.items()})
             for a in self._agents.values():
                 try:
                     a.sock.sendall(msg)

@@ -108,6 +108,11 @@ EXIT_PATHS = {p.name: p for p in (
              faults=("interlock_fault_at_s={t}", "axis=middle")),
     ExitPath("velocity_trip", "fault", "aborted", "table inner axis interlock fault",
              faults=("velocity_trip_at_s={t}", "axis=inner")),
+    # The same fault while the table turns (its 'turning' record): telemetry there reads at its
+    # full rate, in virtual time too.
+    ExitPath("interlock_fault_turning", "fault", "aborted", "table outer axis interlock fault",
+             faults=("interlock_fault_at_s={t}", "axis=outer"), procedure="exit_turn.yaml",
+             in_record=False),
 )}
 
 # The controller refuses the stop: not an exit path of its own but what any of them meets.
