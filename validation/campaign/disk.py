@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import resource
 import shutil
@@ -57,15 +58,22 @@ def tmpfs(path: Path, size_bytes: int):
 
 
 def fill(folder: Path, leave_bytes: int) -> Path:
-    """A file that takes all but `leave_bytes` of the folder's file system."""
+    """A file that takes all but `leave_bytes` of the folder's file system. The run records
+    into it meanwhile, so the disk may fill before the filler is done: it then gives back
+    `leave_bytes`, as if it had stopped there."""
     free = shutil.disk_usage(folder).free
     filler = folder / "filler.bin"
-    with open(filler, "wb") as f:
+    with open(filler, "wb", buffering=0) as f:
         left = max(free - leave_bytes, 0)
         block = b"\0" * (1 << 20)
-        while left > 0:
-            n = f.write(block[:min(left, len(block))])
-            left -= n
+        try:
+            while left > 0:
+                n = f.write(block[:min(left, len(block))])
+                left -= n
+        except OSError as e:
+            if e.errno != errno.ENOSPC:
+                raise
+            os.ftruncate(f.fileno(), max(f.tell() - leave_bytes, 0))
     return filler
 
 
