@@ -386,7 +386,7 @@ class ImuSimulator:
     def _voltage_counts(self, rate_dps, accel, temp_c, counter):
         """Voltage mode (labkit assumption for the emulator): 2.5 V +- 2 V over each range."""
         u = self.unit
-        v = np.empty((len(counter), 8))
+        v = np.zeros((len(counter), 8))         # column 7 (the counter) is set after the cast
         v[:, 0:3] = 2.5 + 2.0 * rate_dps / u.rate_range_dps
         v[:, 3:6] = 2.5 + 2.0 * accel / (u.g_range * u.g_mps2)
         v[:, 6] = temp_c / u.temp_gain_c_per_v + u.temp_offset_v
