@@ -2,6 +2,8 @@
 samples as the lockstep clock advances, so every count below is exact and load-independent."""
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -202,15 +204,27 @@ def test_faults_corrupted_and_dropped_bytes_against_truth():
     assert np.isin(decoded_counters, log["counter"]).mean() > 0.99
 
 
-@pytest.mark.parametrize("fault", ["link_loss_at_s", "close_port_at_s"])
-def test_link_loss_sets_error_and_calls_on_error_once(fault):
+@contextlib.contextmanager
+def streaming(seed, link_timeout_s):
+    """A unit streaming on a still table, in virtual time: (lab, sim, imu, chunks, errors)."""
     lab = make_lab(yaw_rate_dps=0.0)
-    sim = ImuSimulator(lab.world, seed=24, hub=lab.hub)
+    sim = ImuSimulator(lab.world, seed=seed, hub=lab.hub)
     errors, chunks = [], []
-    imu = Imu400(sim.start(), clock=lab.clock, link_timeout_s=0.3)
+    imu = Imu400(sim.start(), clock=lab.clock, link_timeout_s=link_timeout_s)
     try:
         imu.open()
         imu.start_stream(chunks.append, on_error=errors.append)
+        yield lab, sim, imu, chunks, errors
+        imu.stop_stream()
+    finally:
+        imu.close()
+        sim.stop()
+        lab.close()
+
+
+@pytest.mark.parametrize("fault", ["link_loss_at_s", "close_port_at_s"])
+def test_link_loss_sets_error_and_calls_on_error_once(fault):
+    with streaming(24, 0.3) as (lab, sim, imu, chunks, errors):
         t_fault = lab.clock.now() + 4.0
         sim.faults = ImuFaults(**{fault: t_fault})
         lab.clock.sleep(3.9)
@@ -220,24 +234,13 @@ def test_link_loss_sets_error_and_calls_on_error_once(fault):
         assert errors == [imu.error]
         n = sum(len(c.samples) for c in chunks)
         assert abs(n - FS * 4.0) <= 2        # every sample up to the fault, none after
-        imu.stop_stream()
-    finally:
-        imu.close()
-        sim.stop()
-        lab.close()
 
 
 def test_a_talking_stream_costs_no_round_of_its_own_and_silence_is_seen_on_time():
     """The reader's 0.25 s silence watch stops the clock only when the line will be quiet: a
     host that looks once a second gets one read of the whole second per look (not four rounds a
     second), and a line silenced by a fault is called lost exactly the link timeout after it."""
-    lab = make_lab(yaw_rate_dps=0.0)
-    sim = ImuSimulator(lab.world, seed=25, hub=lab.hub)
-    chunks, errors = [], []
-    imu = Imu400(sim.start(), clock=lab.clock, link_timeout_s=0.25)
-    try:
-        imu.open()
-        imu.start_stream(chunks.append, on_error=errors.append)
+    with streaming(25, 0.25) as (lab, sim, imu, chunks, errors):
         t0, ticks0 = lab.clock.now(), lab.hub.ticks
         for _ in range(10):
             lab.clock.sleep(1.0)
@@ -255,8 +258,3 @@ def test_a_talking_stream_costs_no_round_of_its_own_and_silence_is_seen_on_time(
         assert isinstance(imu.error, LinkLost) and errors == [imu.error]
         # the last read is at the fault's own instant
         assert chunks[-1].t_s == pytest.approx(t_fault, abs=1e-9)
-        imu.stop_stream()
-    finally:
-        imu.close()
-        sim.stop()
-        lab.close()

@@ -388,7 +388,7 @@ class TablePoller:
 
     def _next_read(self, now: float) -> float:
         """The first instant of the rate's grid after `now` (labkit.core.clock.next_on_grid)."""
-        return next_on_grid(now, 1.0 / self.rate_hz)
+        return next_on_grid(now, self.period_s)
 
     def _run(self):
         with self._part:
