@@ -7,7 +7,7 @@ import pytest
 
 from labkit.core.clock import GRID_OFFSET_S, LockstepClock
 from labkit.instruments.protocols import TableState
-from labkit.procedure.acquisition import SLOW_WINDOW_S, TablePoller
+from labkit.procedure.telemetry import SLOW_WINDOW_S, TablePoller
 from labkit.sim.lockstep import LockstepHub
 
 AXES = ("outer", "middle", "inner")

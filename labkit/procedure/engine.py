@@ -20,7 +20,8 @@ from labkit.core.clock import Clock, next_on_grid, wake_event
 from labkit.core.errors import LabkitError, LinkLost, SessionError, TableError, TableFault
 from labkit.core.status import EndStatus
 from labkit.instruments.protocols import Cancelled, Imu, SafeStopReport, Table
-from labkit.procedure.acquisition import ImuAcquisition, SampleMark, TablePoller
+from labkit.procedure.acquisition import ImuAcquisition, SampleMark
+from labkit.procedure.telemetry import TablePoller
 from labkit.procedure.checks import run_check
 from labkit.procedure.plan import SEGMENT_TAIL_S, Plan
 from labkit.procedure.steps import (CheckStep, ImuStep, MoveStep, RateStep, RecordStep, ServoStep,

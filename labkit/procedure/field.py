@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from labkit.core.errors import GpsError, LinkLost
-from labkit.procedure.acquisition import TablePoller
+from labkit.procedure.telemetry import TablePoller
 from labkit.procedure.engine import Engine
 from labkit.procedure.steps import GpsStep, RecordStep
 
