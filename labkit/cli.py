@@ -336,12 +336,10 @@ def _ignore(signum, frame) -> None:
 
 def cmd_run(a) -> int:
     global _HARD_EXIT
-    from labkit.procedure.field_run import split_gps_faults
     from labkit.procedure.runner import RunOptions, parse_sim_faults, run
     from labkit.ui import RunUI, print_end
 
-    gps_faults, others = split_gps_faults(a.sim_fault)
-    imu_faults, table_faults = parse_sim_faults(others)
+    faults = parse_sim_faults(a.sim_fault)
     ui = RunUI(quiet=a.quiet)
     # The run installs its own handlers and restores these: a Ctrl-C that lands after the run
     # has ended must not cut the end of the output (the status, the table, the session path).
@@ -352,9 +350,9 @@ def cmd_run(a) -> int:
             res = run(RunOptions(procedure=a.procedure, station=a.station, imu=a.imu,
                                  table=a.table, mounting=a.mounting, operator=a.operator,
                                  out_dir=a.out, speed=a.speed, seed=a.seed,
-                                 calibrate=not a.no_calibrate, sim_imu_faults=imu_faults,
-                                 sim_table_faults=table_faults, gps=a.gps,
-                                 scenario=a.scenario, sim_gps_faults=gps_faults), ui)
+                                 calibrate=not a.no_calibrate, sim_imu_faults=faults.imu,
+                                 sim_table_faults=faults.table, gps=a.gps,
+                                 scenario=a.scenario, sim_gps_faults=faults.gps), ui)
         finally:
             ui.close()
         table = res.calibration.summary_table() if res.calibration is not None else None

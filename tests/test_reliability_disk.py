@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "validation"))
 from campaign import disk  # noqa: E402
 from campaign.runs import PROCEDURES, cli  # noqa: E402
 
-from labkit.procedure import runner  # noqa: E402
+from labkit.procedure import prepare, run_session  # noqa: E402
 from labkit.sim.serve import SimConfig, start_in_process  # noqa: E402
 
 pytestmark = pytest.mark.timeout(600)
@@ -80,7 +80,7 @@ def test_session_size_estimate_bounds_a_real_session():
     t = SessionStore.open(path).imu.t_s
     plan = SimpleNamespace(worst_duration_s=float(t[-1] - t[0]), imu_rate_hz=133.0,
                            imu_mode="continuous")
-    need, real = runner.estimated_session_bytes(plan), path.stat().st_size
+    need, real = prepare.estimated_session_bytes(plan), path.stat().st_size
     assert real <= need <= 3 * real, (real, need)
 
 
@@ -178,12 +178,12 @@ def test_the_end_record_beside_a_session_fits_on_a_disk_with_no_byte_left(tmp_pa
         pytest.skip(why)
     with disk.tmpfs(tmp_path / "disk", 1 << 20) as d:
         reserved, bare = d / "a.h5", d / "b.h5"
-        runner._reserve_sidecar(reserved)
+        run_session.reserve_sidecar(reserved)
         disk.fill(d, 0)
         doc = {"status": "aborted", "reason": "disk full: writing the session failed (x)",
                "detail": "y" * 4000}
-        runner._write_sidecar(sidecar_path(bare, "end"), doc)
+        run_session.write_sidecar(sidecar_path(bare, "end"), doc)
         assert not sidecar_path(bare, "end").exists()
-        runner._write_sidecar(sidecar_path(reserved, "end"), doc)
+        run_session.write_sidecar(sidecar_path(reserved, "end"), doc)
         assert json.loads(sidecar_path(reserved, "end").read_text()) == doc
         assert not list(d.glob(".labkit/*.reserve"))

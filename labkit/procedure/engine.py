@@ -8,12 +8,9 @@ record keeps what it has); a second one skips waiting for samples still in fligh
 """
 from __future__ import annotations
 
-import time
 import traceback
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
-
-import numpy as np
 
 from labkit.core.axes import AXES
 from labkit.core.clock import Clock, next_on_grid, wake_event
@@ -131,6 +128,14 @@ class Engine:
         self._handlers: dict[type, Callable[[Any], None]] = {ServoStep: self._servo, MoveStep: self._move, RateStep: self._rate,
                           StopStep: self._stop_axes, WaitStep: self._wait, WarmupStep: self._warmup,
                           ImuStep: self._imu, RecordStep: self._record, CheckStep: self._check}
+
+    @property
+    def has_table(self) -> bool:
+        return self._table is not None
+
+    def extra_quality(self) -> dict:
+        """The data-quality figures of instruments beyond the IMU (a field run's receiver)."""
+        return {}
 
     @property
     def table(self) -> Table:

@@ -155,7 +155,7 @@ class FieldEngine(Engine):
         self._segment(step, step.label, step.segment_kind or "drive", step.duration_s,
                       step.reference)
 
-    def gps_quality(self) -> dict:
+    def extra_quality(self) -> dict:
         if self.gps is None or self.gps_recorder is None:
             return {}
         st = self.gps.stats
