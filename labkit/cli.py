@@ -303,8 +303,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("station", help="station file tools")
     st_sub = st.add_subparsers(dest="station_command", required=True, metavar="SUBCOMMAND")
-    stc = st_sub.add_parser("check", help="validate a station file and identify its instruments")
+    stc = st_sub.add_parser("check", help="validate a station file and identify its instruments",
+                            epilog="exit status: 0 every instrument identified; 1 one was not, or "
+                            "is not the station's; 2 a bad file; 3 the table is live (an axis "
+                            "closed or turning) and no labkit process owns it: `labkit stop` "
+                            "brings it to the safe state")
     stc.add_argument("file", nargs="?", help="station file (default: the built-in one)")
+
+    sp = sub.add_parser("stop", help="bring the table to its safe state (every axis off, "
+                        "interlocks open) and read it back",
+                        epilog="exit status: 0 the table is safe (read back); 2 it could not be "
+                        "reached, or a bad option; 3 the stop was not confirmed. A table in use by "
+                        "a labkit run is stopped too (the run then ends, saying why).")
+    sp.add_argument("--station", help="station file whose table to stop (default: the built-in "
+                    "one, whose simulated table has nothing to stop)")
+    sp.add_argument("--table", help="a VISA resource (overrides the station's table)")
 
     sc = sub.add_parser("schema", help="write the procedure JSON Schema (for editors)")
     sc.add_argument("-o", "--out", help="file to write (default: standard output)")
@@ -352,7 +365,8 @@ def cmd_run(a) -> int:
                                  out_dir=a.out, speed=a.speed, seed=a.seed,
                                  calibrate=not a.no_calibrate, sim_imu_faults=faults.imu,
                                  sim_table_faults=faults.table, gps=a.gps,
-                                 scenario=a.scenario, sim_gps_faults=faults.gps), ui)
+                                 scenario=a.scenario, sim_gps_faults=faults.gps,
+                                 sim_disk_faults=faults.disk), ui)
         finally:
             ui.close()
         table = res.calibration.summary_table() if res.calibration is not None else None
@@ -736,14 +750,61 @@ def cmd_registry(a) -> int:
 
 def cmd_station(a) -> int:
     from labkit.core.station import load_station, station_report
-    from labkit.procedure.identify import identify_station
+    from labkit.core.status import EXIT_TABLE_UNSAFE
+    from labkit.procedure.identify import identify_station, look_first
 
     station = load_station(a.file)
+    live = look_first(station)                  # a live table is said before anything else
+    if live.first:
+        print(live.first)
     print(station_report(station))
-    lines = identify_station(station)
+    lines = identify_station(station, skip_table=live.owned) + live.lines
     for line in lines:
         print(line)
+    if live.first:
+        return EXIT_TABLE_UNSAFE
     return 1 if any("not identified" in ln or "MISMATCH" in ln for ln in lines) else 0
+
+
+def cmd_stop(a) -> int:
+    from labkit.core.errors import TableError
+    from labkit.core.station import SIM, load_station
+    from labkit.core.status import EXIT_OK, EXIT_TABLE_UNSAFE
+    from labkit.instruments.locks import describe_holder
+    from labkit.procedure.table_look import look_at_station_table
+
+    station = load_station(a.station)
+    resource = a.table or station.table.resource
+    if resource == SIM:
+        raise LabkitError("the station's table is the built-in simulator, which lives only inside "
+                          "a run: give --table RESOURCE (a `labkit sim` table) or a station with "
+                          "a real one")
+    def progress(report, attempts, elapsed_s):
+        print(f"not confirmed yet after {elapsed_s:.1f} s ({attempts} attempts): "
+              f"{report.summary()}; trying again (Ctrl-C gives up)", flush=True)
+
+    try:
+        found = look_at_station_table(station.model_copy(update={"table": station.table.model_copy(
+            update={"resource": resource})}), resource, "stop", stop=True, force=True,
+            patience_s=None, on_attempt=progress)
+    except TableError as e:
+        raise LabkitError(f"cannot reach the table: {e}") from None
+    except KeyboardInterrupt:
+        print("TABLE NOT CONFIRMED SAFE: the stop was given up by hand; check the table before "
+              "anyone approaches it; exit status 3")
+        return EXIT_TABLE_UNSAFE
+    look = found.look
+    if found.owner is not None:
+        print(f"note: the table was in use by {describe_holder(found.owner)}; it was stopped "
+              "anyway (that run ends, saying why)")
+    print(f"before: {look.summary()}")
+    stop = look.stop
+    if stop is not None and stop.confirmed:
+        print(f"table safe: {stop.summary()} (read back, attempt {stop.attempts})")
+        return EXIT_OK
+    print(f"TABLE NOT CONFIRMED SAFE: {stop.summary() if stop is not None else 'no read-back'}; "
+          "check the table before anyone approaches it; exit status 3")
+    return EXIT_TABLE_UNSAFE
 
 
 def cmd_schema(a) -> int:
@@ -792,7 +853,7 @@ def cmd_navigate(a) -> int:
 COMMANDS = {"run": cmd_run, "check": cmd_check, "procedures": cmd_procedures, "sim": cmd_sim,
             "info": cmd_info,
             "import": cmd_import, "calibrate": cmd_calibrate, "report": cmd_report,
-            "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair,
+            "station": cmd_station, "stop": cmd_stop, "schema": cmd_schema, "repair": cmd_repair,
             "navigate": cmd_navigate, "import-gps": cmd_import_gps,
             "history": cmd_history, "registry": cmd_registry}
 
@@ -816,7 +877,7 @@ def main(argv=None) -> int:
     except LabkitError as e:
         print(f"labkit {args.command}: error: {e}", file=sys.stderr)
         _HARD_EXIT = _HARD_EXIT or getattr(e, "hdf5_write_failed", False)
-        return 2
+        return getattr(e, "exit_code", 2)   # 3: refused, and a table found live stays unsafe
     except KeyboardInterrupt:
         print(f"labkit {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -66,6 +66,7 @@ class ProtocolScript:
         self._rx = bytearray()
         self._cv = threading.Condition()
         self.errors: list[str] = []
+        self.taken = 0                       # bytes the host has read
         self._release_unasked()
 
     # -- the instrument's side ---------------------------------------------------------------
@@ -102,6 +103,7 @@ class ProtocolScript:
             n = len(self._rx) if size is None else min(size, len(self._rx))
             out = bytes(self._rx[:n])
             del self._rx[:n]
+            self.taken += n
             return out
 
     def feed(self, data: bytes) -> None:
@@ -319,7 +321,7 @@ class SimulatedBench:
         self.lab = VirtualLab()
         self.imu_sim = ImuSimulator(self.lab.world, seed=seed, hub=self.lab.hub,
                                     faults=imu_faults or ImuFaults())
-        self.table_sim = TableSimulator(self.lab.world, faults=table_faults,
+        self.table_sim = TableSimulator(self.lab.world, faults=table_faults, hub=self.lab.hub,
                                         **(table_options or {}))
         resource = self.table_sim.start()
         port = self.imu_sim.start()

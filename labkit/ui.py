@@ -134,6 +134,10 @@ class RunUI:
             self._print("SIMULATED RUN: " + ", ".join(what) + f"; {clock}; the session is "
                         "flagged simulated", "bold yellow")
 
+    def notice(self, text: str, style=None) -> None:
+        """A line outside the run's log (no stamp): what a command found before it began."""
+        self._print(text, style)
+
     def attach(self, clock, t0_s: float) -> None:
         self._clock, self._t0_run = clock, t0_s
 
@@ -264,6 +268,8 @@ def end_lines(result) -> list[tuple[str, str | None]]:
     else:
         out.append((f"TABLE NOT CONFIRMED SAFE: {result.table_state}. Check the table before "
                     f"anyone approaches it; exit status 3", "bold white on red"))
+        if getattr(result, "guardian_note", None):
+            out.append((f"note: {result.guardian_note}", "bold red"))
     if result.found_live:
         out.append((f"note: the table was found live at start ({result.found_live}) and made "
                     f"safe first", "yellow"))

@@ -31,7 +31,9 @@ def pytest_collection_modifyitems(config, items):
 
 def run_labkit(*args, timeout=240, cwd=None):
     """Run the labkit command line as a user would, in a fresh interpreter."""
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"}
+    # This checkout's labkit, whatever the interpreter has installed (a worktree, a second clone).
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200", "PYTHONPATH": path}
     return subprocess.run([sys.executable, "-m", "labkit", *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd or ROOT, env=env)
 
@@ -65,6 +67,12 @@ def sim_commands(session) -> list:
 def commands_only(lines) -> list:
     """The command lines of a simulator log, queries left out (a line with a `?` asks)."""
     return [line for _, line in lines if "?" not in line]
+
+
+def commands_since(table_sim, n: int) -> list:
+    """What a table simulator was told to do after its first n log lines, queries left out: a
+    refused run may look at a table (to say it was left live), never change it."""
+    return commands_only(list(table_sim.command_log)[n:])
 
 
 def pytest_collection_finish(session):

@@ -74,7 +74,8 @@ def test_a_wrong_expected_serial_refuses_before_the_table(tmp_path):
     assert "expected serial 4242" in err and "nothing was sent to the table" in err
     assert not list(out.glob("*.h5"))
     for log in (out / ".labkit").glob("sim-table-*.log"):
-        assert log.read_text() == ""                  # the table simulator heard nothing
+        heard = [ln.partition("\t")[2] for ln in log.read_text().splitlines()]
+        assert [ln for ln in heard if "?" not in ln] == []   # asked how it is, never told
 
 
 # ------------------------------------------------------------------------------ timing faults

@@ -153,14 +153,22 @@ def test_a_silent_imu_aborts_within_its_link_timeout(tmp_path):
         assert end.table_safe
 
 
-def test_a_refused_stop_is_retried_then_reported_unsafe(tmp_path):
+def test_a_refused_stop_is_tried_again_until_it_is_confirmed(tmp_path):
+    """Nobody gives up: with no guardian to hand the table to, the engine itself tries the stop
+    again, with a growing pause, for as long as the controller refuses (here 40 s of clock
+    time), saying so each time, and ends only once the read-back confirms it."""
     plan = plan_of("  - record: {duration_s: 5, label: level}", "  - servo: off")
-    with SimulatedBench(tmp_path, table_faults=TableFaults(refuse_stop="interlock",
-                                                           axis="inner")) as bench:
+    with SimulatedBench(tmp_path, table_faults=TableFaults(
+            refuse_stop="interlock", axis="inner", refuse_stop_until_s=40.0)) as bench:
         end = bench.run(plan)
-        assert not end.table_safe and end.safe_stop.attempts == 2
-        assert end.safe_stop.unsafe_axes() == ["inner axis mode off, interlock close"]
-        assert any("TABLE NOT CONFIRMED SAFE" in e.message for e in events(bench))
+        assert end.table_safe and end.safe_stop.attempts > 2
+        stops = [t for t, line in bench.table_sim.command_log if line == ":Int:Open 3"]
+        assert stops[-1] >= 40.0 and len(stops) == end.safe_stop.attempts
+        # each try sends the sequence twice at once; between tries the pause grows, not away
+        gaps = [b - a for a, b in zip(stops, stops[1:]) if b - a > 1e-9]
+        assert all(b >= a - 1e-9 for a, b in zip(gaps, gaps[1:])) and max(gaps) <= 5.0 + 1e-6, gaps
+        refused = [e for e in events(bench) if "TABLE NOT CONFIRMED SAFE" in e.message]
+        assert len(refused) >= len(gaps)              # said at every try that failed
 
 
 def test_a_table_found_live_is_made_safe_before_anything_else(tmp_path):

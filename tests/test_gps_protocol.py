@@ -43,16 +43,18 @@ def z12(script, **kw) -> AshtechZ12:
     return g
 
 
-def stream(gps, script, feed: bytes = b"", max_s: float = 10.0):
+def stream(gps, script, feed: bytes = b"", max_s: float = 60.0):
     """Stream until the script has nothing unread, then stop; returns the chunks."""
     chunks = []
     gps.start_stream(chunks.append)
     if feed:
         script.feed(feed)
     end = time.monotonic() + max_s
-    while script.unread and time.monotonic() < end:
+    # until every byte the port handed over has come back as a chunk (however long a busy
+    # machine makes the reader take), not for a guess at how long that is
+    while (script.unread or sum(len(c.raw) for c in chunks) < script.taken) \
+            and time.monotonic() < end:
         time.sleep(0.01)
-    time.sleep(0.05)                     # the reader's last read returns
     gps.stop_stream()
     return chunks
 

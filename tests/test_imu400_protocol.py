@@ -300,7 +300,9 @@ def test_continuous_stream_sends_C_then_G_and_hands_raw_bytes_unchanged():
     imu, unit = make(on_write=script)
     chunks = []
     imu.start_stream(chunks.append)
-    time.sleep(0.2)
+    end = time.monotonic() + 60.0         # a few bursts, however slow the machine
+    while len(chunks) < 3 and time.monotonic() < end:
+        time.sleep(0.01)
     with pytest.raises(ImuError, match="streaming"):
         imu.ping()
     imu.stop_stream()
@@ -329,7 +331,10 @@ def test_polled_stream_sends_P_then_G_at_the_clock_rate():
     got = []
     t0 = clock.now()
     imu.start_stream(got.append, mode="polled", rate_hz=20)
-    clock.sleep(3.0)
+    end = time.monotonic() + 60.0         # some polls answered, however slow the machine
+    while (len(unit.written) < 4 or sum(len(c.samples) for c in got) < 3) \
+            and time.monotonic() < end:
+        time.sleep(0.01)
     imu.stop_stream()
     elapsed = clock.now() - t0
     assert unit.written[:1] == b"P" and set(unit.written[1:]) == {ord("G")}

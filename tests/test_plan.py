@@ -267,6 +267,64 @@ def test_a_limited_axis_whose_worst_case_leaves_its_limits_is_refused_with_the_b
     assert "beyond its limit 90 deg" in e.value.message
 
 
+@pytest.mark.parametrize("sign", [1, -1])
+def test_a_limited_axis_turning_either_way_is_held_inside_its_limits(sign):
+    """The bound on the side the axis turns towards: at -1.6 deg/s the low limit, as the high
+    one at +1.6 (the same procedure, mirrored)."""
+    text = text_of(f"  - rate: {{axis: middle, rate_dps: {sign * 1.6}, allow_limited_axis: true}}",
+                   "  - warmup: {duration_s: 20}",
+                   "  - record: {duration_s: 40, label: a}  #<-", "  - stop: all")
+    with pytest.raises(ConfigError) as e:
+        compile_plan_text(text, LIMITED)
+    assert e.value.field == "steps[5]" and f"beyond its limit {sign * 90} deg" in e.value.message
+    ok = compile_plan_text(text.replace("duration_s: 40, label: a", "duration_s: 20, label: a"),
+                           LIMITED)
+    (exc,) = ok.excursions
+    a = LIMITED.axis("middle").max_accel_dps2
+    far = worst_case_reach_deg(1.6, [s.worst_s for s in ok.steps[3:7]], a)
+    reach = exc.high_deg if sign > 0 else -exc.low_deg
+    assert reach == pytest.approx(far)
+
+
+def test_the_plan_tells_the_monitor_what_each_step_allows():
+    """Each step's allowance (labkit.instruments.monitor): the ramp's rates and acceleration,
+    the record at its rate, the limited axis inside its worst case while it turns."""
+    plan = compile_plan_text(text_of(
+        "  - rate: {axis: middle, rate_dps: -1, accel_dps2: 2, allow_limited_axis: true}",
+        "  - record: {duration_s: 40, label: tilt}",
+        "  - stop: all", "  - servo: off"), LIMITED)
+    start, servo, move, imu, ramp, rec, stop, off = plan.expectations
+    assert not any(e.closed_ok for e in start.axes.values())
+    assert all(e.closed_ok and not e.closed_required for e in servo.axes.values())
+    m = ramp.axes["middle"]
+    assert (m.rate_lo_dps, m.rate_hi_dps, m.accel_max_dps2) == (-1.0, 0.0, 2.0)
+    (exc,) = plan.excursions
+    assert (m.pos_lo_deg, m.pos_hi_deg) == (exc.low_deg, exc.high_deg)
+    r = rec.axes["middle"]
+    assert (r.rate_lo_dps, r.rate_hi_dps, r.accel_max_dps2) == (-1.0, -1.0, 0.0)
+    assert r.closed_required and rec.axes["outer"].rate_hi_dps == 0.0
+    assert stop.axes["middle"].rate_lo_dps == -1.0 and stop.axes["middle"].rate_hi_dps == 0.0
+    assert off.axes["middle"].closed_ok and not off.axes["middle"].closed_required
+    assert plan.expectation(rec.index) is rec and plan.expectation(-1) is start
+    assert m.brake_dps2 == 366.693 and rec.axes["outer"].brake_dps2 == 0.0   # the station's
+
+
+def test_the_monitor_stops_a_limited_axis_that_could_not_stop_inside():
+    """Braked at a from rate v, an axis comes to rest v^2 / 2a further on: at 80 deg, turning
+    at 20 deg/s toward a 90 deg limit, braking at 10 deg/s^2 it rests at 100 deg (stop now),
+    at 100 deg/s^2 at 82 deg (nothing to say); turning away, nothing either."""
+    from labkit.instruments.monitor import AxisExpect, AxisRead, StepExpect, check
+
+    def said(brake, rate, at=80.0):
+        e = StepExpect(0, "step", {"middle": AxisExpect(True, False, -30, 30, 0.0, -90.0, 90.0,
+                                                        brake_dps2=brake)})
+        return check(e, 1.0, {"middle": AxisRead(at, rate, "close")})
+
+    assert said(10.0, 20.0) and "cannot stop before 100.000 deg" in said(10.0, 20.0)[0]
+    assert said(100.0, 20.0) == [] and said(10.0, -20.0) == []
+    assert said(10.0, -20.0, at=-80.0) and said(0.0, 20.0) == []
+
+
 # ------------------------------------------------------------------------------ errors
 
 BAD_PLANS = [

@@ -36,12 +36,15 @@ def bench():
 
 
 def _run_refused(bench, out, tmp_path):
+    """Refused with one line; the real table only looked at (queries: a live one would be made
+    safe), nothing commanded, and the IMU sent nothing at all."""
     n_cmd, n_imu = len(bench.table_sim.command_log), bench.imu_sim.bytes_received
     rc, stdout, err, raised = cli(["run", FAULT_PROCEDURE, "--imu", bench.imu_port,
                                       "--table", bench.table_resource, "--out", out])
     assert rc == 2 and not raised and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1, err
-    assert len(bench.table_sim.command_log) == n_cmd, "a command reached the table"
+    commands = [ln for _, ln in bench.table_sim.command_log[n_cmd:] if "?" not in ln]
+    assert commands == [], f"a command reached the table: {commands}"
     assert bench.imu_sim.bytes_received == n_imu, "a byte reached the IMU"
     return err
 
@@ -111,17 +114,24 @@ def test_disk_full_is_exit_1_with_the_reason_and_the_table_safe_on_the_console(f
     name, r, tools = full
     assert r.rc == 1 and "Traceback" not in r.console + r.stdout, _detail(r, tools)
     e = r.end_lines
-    assert e[0].startswith("status: aborted (disk full: writing the session failed ("), e
+    if name.startswith("tmpfs"):       # seen filling: the record ends before a write fails
+        assert e[0].startswith("status: aborted (disk almost full: "), e
+        assert not any(ln.startswith("error:") for ln in e), e
+    else:                              # a file-size limit the free space does not show
+        assert e[0].startswith("status: aborted (disk full: writing the session failed ("), e
+        assert any(ln.startswith("error: disk full") for ln in e), e
     assert e[1] == "table safe: all axes off, interlocks open (read back)", e
     assert e[2].startswith("data quality: "), e
-    assert any(ln.startswith("error: disk full") for ln in e), e
     assert r.session is not None and e[-1].endswith(r.session.name), e
 
 
 def test_disk_full_reason_is_recorded_in_the_session_or_beside_it(full):
     name, r, tools = full
     side = r.sidecars.get("end.json")
-    in_session = tools["status"] == "aborted" and tools["reason"].startswith("disk full")
+    in_session = tools["status"] == "aborted" and tools["reason"].startswith("disk")
+    if name.startswith("tmpfs"):       # closed in the file, with room to spare
+        assert in_session and side is None, _detail(r, tools)
+        assert "already closed" in tools["repair"] or tools["repair_rc"] == 0, tools["repair"]
     if not in_session:
         import json
         assert side is not None, _detail(r, tools)
@@ -133,10 +143,21 @@ def test_disk_full_reason_is_recorded_in_the_session_or_beside_it(full):
     assert not any(k.endswith(".reserve") for k in r.sidecars), r.sidecars
 
 
-# Not with the sidecars on the full disk: the simulators' log would share it, and it is the
-# witness of when the table was stopped.
-@pytest.mark.parametrize("full", ["tmpfs", "rlimit"], indirect=True)
-def test_disk_full_detected_and_the_table_safe_within_1_s_of_the_first_failed_write(full):
+@pytest.mark.parametrize("full", ["tmpfs"], indirect=True)
+def test_a_disk_that_fills_gives_a_safe_closed_session_within_2_s(full):
+    """The requirement: from the disk filling (another program, at an instant of the
+    simulators' clock) to the table safe and the session closed, at most 2 s."""
+    name, r, tools = full
+    t = disk.fill_check(r, tools)
+    assert t["known"], _detail(r, tools)
+    assert t["found"] and t["readback"] and t["after"] == [], t
+    assert t["commands_between"] == [], t
+    assert t["stop_after_fill_s"] <= disk.CLOSED_WITHIN_S, t
+    assert t["closed_after_fill_s"] <= disk.CLOSED_WITHIN_S, t
+
+
+@pytest.mark.parametrize("full", ["rlimit"], indirect=True)
+def test_a_failed_write_is_detected_and_the_table_safe_within_1_s_of_it(full):
     name, r, tools = full
     t = disk.time_check(r, tools["end"] if tools["end"].get("write_failed_at_s") is not None
                         else _sidecar_doc(r), tools["repaired_copy"])
@@ -155,8 +176,9 @@ def _sidecar_doc(r) -> dict:
 def test_info_repair_and_calibrate_agree_on_what_the_file_holds(full):
     name, r, tools = full
     m = re.search(r"the file holds the (\d+) IMU samples", "\n".join(r.end_lines))
-    assert m, r.end_lines
-    said = int(m.group(1))
+    said = int(m.group(1)) if m else tools["store_samples"]
+    if not name.startswith("tmpfs"):   # a failed write says what is on disk
+        assert m, r.end_lines
     assert tools["repair_rc"] == 0 and tools["info_rc"] == 0, _detail(r, tools)
     assert tools["repair_samples"] == tools["info_samples"] == tools["store_samples"] == said, \
         _detail(r, tools)

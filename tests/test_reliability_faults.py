@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, commands_since
 
 sys.path.insert(0, str(ROOT / "validation"))
 from campaign.corruption import FAULT_PROCEDURE, cut_short_run  # noqa: E402
@@ -48,7 +48,7 @@ def test_sim_fault_is_refused_with_a_real_instrument(tmp_path, bench):
         assert rc == 2 and not raised, err
         assert "simulators only" in err and "real instrument" in err
     time.sleep(0.05)
-    assert len(bench.table_sim.command_log) == n_cmd and bench.imu_sim.bytes_received == n_imu
+    assert commands_since(bench.table_sim, n_cmd) == [] and bench.imu_sim.bytes_received == n_imu
     assert not list(tmp_path.glob("*.h5"))
 
 
@@ -64,3 +64,15 @@ def test_bad_sim_fault_is_one_clear_line(tmp_path, item, what):
     assert rc == 2 and not raised
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "--sim-fault" in lines[0] and what in lines[0], err
+
+
+def test_the_disk_filler_fills_only_a_tmpfs(tmp_path):
+    from labkit.sim.disk import FILLABLE, file_system_type
+
+    out = tmp_path if file_system_type(tmp_path) not in FILLABLE else ROOT / ".pytest-disk-out"
+    rc, _, err, raised = cli(["run", FAULT_PROCEDURE, "--out", out,
+                              "--sim-fault", "disk.fill_at_s=1"])
+    assert rc == 2 and not raised, err
+    line = err.strip().splitlines()
+    assert len(line) == 1 and "--sim-fault" in line[0] and "tmpfs" in line[0], err
+    assert not list(out.glob("*.h5"))

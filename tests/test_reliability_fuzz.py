@@ -12,7 +12,7 @@ import textwrap
 import pytest
 from hypothesis import HealthCheck, given, settings
 
-from conftest import ROOT, run_labkit
+from conftest import ROOT, commands_since, run_labkit
 
 sys.path.insert(0, str(ROOT / "validation"))
 from campaign import fuzz as fc  # noqa: E402
@@ -101,4 +101,4 @@ def test_bad_input_through_the_command_line(tmp_path, bench, name):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     err = r.stderr.strip()
     assert len(err.splitlines()) == 1 and f"{target}:{line}: {field}:" in err, err
-    assert len(bench.table_sim.command_log) == n_cmd and bench.imu_sim.bytes_received == n_imu
+    assert commands_since(bench.table_sim, n_cmd) == [] and bench.imu_sim.bytes_received == n_imu

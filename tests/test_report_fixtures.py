@@ -34,9 +34,9 @@ def _markov_mean_sd(sigma, tau_s, t_s):
 @pytest.fixture(scope="module")
 def fixture_report(tmp_path_factory):
     files = sorted(FIXTURES.glob("*.h5"))
-    if len(files) != 6:
-        pytest.skip(f"{FIXTURES}: {len(files)} fixture sessions; make them with "
-                    "python fixtures/make_fixtures.py")
+    # The repository carries them: a missing one is a failure, not a reason to test nothing.
+    assert len(files) == 6, (f"{FIXTURES}: {len(files)} fixture sessions, 6 expected; make them "
+                             "with python fixtures/make_fixtures.py")
     work = tmp_path_factory.mktemp("fixtures")
     copies = []
     for f in files:                      # the report may add results: never to the repo's files

@@ -3,7 +3,7 @@ import textwrap
 
 import pytest
 
-from conftest import PROCEDURES, run_labkit
+from conftest import PROCEDURES, commands_since, run_labkit
 from labkit.sim.serve import SimConfig, start_in_process
 
 GOOD = (PROCEDURES / "static_133hz.yaml").read_text()
@@ -46,7 +46,7 @@ def test_bad_procedure_is_rejected_before_any_byte(tmp_path, bench, case):
     assert len(err.splitlines()) == 1, err
     assert f"{proc_file}:{line + 1}" in err, err   # +1: the name line we prepended
     assert field in err
-    assert len(bench_table_log(bench)) == sent_table
+    assert commands_since(bench.table_sim, sent_table) == []
     assert bench_imu_bytes(bench) == sent_imu
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").glob("*.h5"))
 
@@ -72,7 +72,7 @@ def test_bad_station_is_rejected_before_any_byte(tmp_path, bench):
                    bench.imu_port, "--table", bench.table_resource, "--out", tmp_path, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert f"{st}:4" in r.stderr and "max_rate_dps" in r.stderr
-    assert len(bench_table_log(bench)) == sent and bench_imu_bytes(bench) == sent_imu
+    assert commands_since(bench.table_sim, sent) == [] and bench_imu_bytes(bench) == sent_imu
 
 
 def test_speed_refused_with_a_real_instrument(tmp_path, bench):

@@ -7,7 +7,6 @@ import pytest
 from conftest import PROCEDURES, commands_only, run_labkit, session_of, sim_commands
 from labkit.core.station import default_station
 from labkit.procedure.plan import compile_plan
-from labkit.procedure.runner import TELEMETRY_HOLD_HZ_VIRTUAL, TELEMETRY_HZ_VIRTUAL
 from labkit.session.store import SessionStore
 
 NAMES = ["static_133hz", "static_20hz", "yaw_rate_6dps"]
@@ -43,14 +42,17 @@ def test_shipped_procedure_yields_valid_session(shipped_runs, name):
         assert abs(n - step.duration_s * plan.imu_rate_hz) <= 2, (g.label, n)
     assert s.quality["bad_packets"] == 0
     assert s.timing["backward"] == s.timing["gaps"] == s.timing["duplicates"] == 0
-    # Telemetry at 10 Hz of procedure time, but at the hold rate while a static segment holds
-    # the table still: there a read lands on each whole 1/hold_hz of the clock + 0.05 s.
+    # Telemetry as the requirements have it (docs/reliability.md): at least 10 Hz of procedure
+    # time while the table may move; while a static segment holds it still (virtual time), at
+    # least often enough to see a fault within 0.5 s.
     tel = s.telemetry
     rec = [g for g in s.segments if g.kind != "warmup"][-1]
     during = (tel.t_s > rec.t_start_s) & (tel.t_s < rec.t_end_s)
-    expect_hz = TELEMETRY_HOLD_HZ_VIRTUAL if rec.kind == "static" else TELEMETRY_HZ_VIRTUAL
+    need_hz = 1.0 / 0.5 if rec.kind == "static" else 10.0
     n_reads = np.count_nonzero(during)
-    assert abs(n_reads - (rec.t_end_s - rec.t_start_s) * expect_hz) <= 1, (rec.kind, n_reads)
+    assert n_reads >= (rec.t_end_s - rec.t_start_s) * need_hz - 1, (rec.kind, n_reads)
+    gaps = np.diff(tel.t_s[during])
+    assert gaps.max() <= 1.0 / need_hz + 1e-9, (rec.kind, gaps.max())
     pos, rate = tel.position_deg[during], tel.rate_dps[during]
     if name == "yaw_rate_6dps":
         assert np.abs(rate[:, 0] - 6.0).max() < 0.01
@@ -75,3 +77,18 @@ def test_the_end_of_every_run_says_what_matters(shipped_runs, name):
     assert lines[1] == "table safe: all axes off, interlocks open (read back)"
     assert lines[2].startswith("data quality: ") and "0 bad packets" in lines[2]
     assert lines[-1].endswith(".h5")
+
+
+def test_telemetry_rates_meet_the_requirement():
+    """What the runner asks of the table's telemetry, against the requirement: at least 10 Hz
+    of the clock's time while the table may move, on every clock; in virtual time, while a
+    static segment holds it still, at least twice a second (a fault seen within 0.5 s)."""
+    from labkit.core.clock import RealClock, WallClock
+    from labkit.procedure.runner import telemetry_rates
+    from labkit.testing import StepClock
+
+    for clock in (RealClock(), WallClock(speed=10.0)):
+        hz, hold = telemetry_rates(clock)
+        assert hz >= 10.0 and hold is None, (clock, hz, hold)
+    hz, hold = telemetry_rates(StepClock())
+    assert hz >= 10.0 and hold >= 2.0, (hz, hold)

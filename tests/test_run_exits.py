@@ -20,7 +20,6 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from conftest import ROOT
-from labkit.procedure.runner import TELEMETRY_HOLD_HZ_VIRTUAL
 
 sys.path.insert(0, str(ROOT / "validation"))
 from campaign import exits  # noqa: E402
@@ -78,20 +77,18 @@ def test_a_second_ctrl_c_is_recorded_and_goes_straight_to_the_safe_state(exit_ru
     assert "twice: straight to the safe state" in r.reason
 
 
-# A streaming IMU is called lost 0.25 s (the driver's link timeout) after its last byte; a
-# polled one 0.25 s after the first poll it does not answer, which comes up to one poll period
-# after the fault. The simulators hand the host their bytes at the clock's steps (0.1 s), so the
-# last byte before the fault is seen up to 0.1 s after it. A table fault is seen at the next
-# telemetry read: the exit procedure's faults come during its static record, where telemetry
-# reads at the hold rate, but for the one during a turn, at the full rate. The safe stop then goes out at once: no clock step passes while the
-# engine acts.
-TICK_S = 0.1
-HOLD_READ_S = 1.0 / TELEMETRY_HOLD_HZ_VIRTUAL
-BOUNDS_S = {"imu_silent": 0.25 + TICK_S, "imu_port_closed": 0.25 + TICK_S,
-            "imu_silent_polled": 0.05 + 0.25 + TICK_S,
-            "imu_silent_polled_2hz": 0.5 + 0.25 + TICK_S,
-            "interlock_fault": HOLD_READ_S, "velocity_trip": HOLD_READ_S,
-            "interlock_fault_turning": TICK_S}
+# The requirement (README, docs/reliability.md): the table is safe within 0.5 s of simulated
+# time of the event, for every fault, wherever on the telemetry's read grid it falls (each
+# path's instant is its own fraction of a second). The one exception is a unit polled below
+# about 4 Hz, which can only be heard to be silent at the first poll it does not answer: up to
+# one poll period (0.5 s at 2 Hz) later, then the link timeout, within the same 0.5 s
+# otherwise.
+REQUIRED_S = 0.5
+BOUNDS_S = {"imu_silent": REQUIRED_S, "imu_port_closed": REQUIRED_S,
+            "imu_silent_polled": REQUIRED_S,
+            "imu_silent_polled_2hz": 1.0 / 2.0 + REQUIRED_S,
+            "interlock_fault": REQUIRED_S, "velocity_trip": REQUIRED_S,
+            "interlock_fault_turning": REQUIRED_S, "interlock_fault_polled_slow": REQUIRED_S}
 
 
 @pytest.mark.parametrize("name", sorted(BOUNDS_S))

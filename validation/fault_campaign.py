@@ -30,13 +30,17 @@ for p in (ROOT, ROOT / "validation"):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from campaign import bench, crash, disk, exits  # noqa: E402
+from campaign import bench, crash, disk, exits, monitor  # noqa: E402
 from campaign.corruption import corruption_run  # noqa: E402
 
 from labkit.core.station import default_station  # noqa: E402
 from labkit.procedure.plan import compile_plan  # noqa: E402
 
-PARTS = ("exits", "refused", "disk", "kills", "bench", "corruption", "fuzz")
+PARTS = ("exits", "refused", "monitor", "disk", "kills", "bench", "corruption", "fuzz")
+# The safety monitor's requirements (docs/reliability.md) that its paths are held to at x1.
+MONITOR_LIMITS_S = {"monitor_frozen_30s": 3.0, "monitor_frozen_limited_axis": 3.0,
+                    "monitor_guardian_then_run_killed": 3.0, "monitor_foreign_rate_demand": 2.0,
+                    "monitor_link_down_10s": 3.0}
 SPEED = 1.0
 
 
@@ -71,6 +75,35 @@ def refused_rows(tmp: Path, seed: int) -> list[dict]:
         rows.append({"path": name, "ok": not bad, "failed": bad, "rc": r.rc, "console": red})
         _say(f"refused stop ({mode}): exit {r.rc}; {red[:90]}  " +
              ("ok" if not bad else f"FAILED {bad}"))
+    return rows
+
+
+def monitor_rows(tmp: Path, seed: int) -> list[dict]:
+    from labkit.core.station import load_station
+
+    rows = []
+    for name, (kw, measured_from) in monitor.campaign_paths().items():
+        station = load_station(str(kw["station"])) if kw.get("station") else default_station()
+        plan = compile_plan(str(kw.get("procedure", monitor.YAW)), station)
+        r = monitor.run_path(name, tmp / name, speed=SPEED, seed=seed, **kw)
+        row = monitor.campaign_figure(name, r, plan.safe_stop_acl)
+        limit = MONITOR_LIMITS_S.get(name)
+        ok = r.rc in (1, 3) and "Traceback" not in r.console + r.stdout
+        if limit is not None:
+            ok = ok and row["to_safe_s"] is not None and row["to_safe_s"] <= limit
+        if name == "monitor_frozen_limited_axis":
+            seen = [r.guardian.get(k, {}).get("axes", {}).get("middle", {}).get("position_deg")
+                    for k in ("table_last_read", "table_after")]
+            row["middle_deg"] = seen
+            ok = ok and None not in seen and max(seen) < 90.0
+        if name == "monitor_limit_ignored":
+            cmds = [ln for _, ln in monitor.commands(r.log)]
+            i = cmds.index(":Limit 1,R,500,2") if ":Limit 1,R,500,2" in cmds else len(cmds)
+            ok = ok and not any(ln.startswith(":Dem:Rate") for ln in cmds[i:])
+        row.update(ok=bool(ok), measured_from=measured_from, limit_s=limit)
+        rows.append(row)
+        _say(f"{name:34s} exit {r.rc} {row['status']:9s} safe {_ms(row['to_safe_s']):>8s} after "
+             f"{measured_from}  " + ("ok" if ok else f"FAILED ({r.reason[:80]})"))
     return rows
 
 
@@ -132,7 +165,7 @@ def bench_rows(tmp: Path, seed: int) -> list[dict]:
         two = bench.two_runs(b, tmp / "two", env=env)
         plan = compile_plan(str(bench.HELD), default_station())
         sent = bench.second_run_sent(two.log, plan)
-        ok = two.second_rc == 2 and two.first_rc == 0 and not sent and \
+        ok = two.second_rc == 2 and two.first_rc == 1 and not sent and \
             f"pid {two.first_pid}" in two.second_stderr
         rows.append({"path": "two runs, one table", "ok": ok, "second_rc": two.second_rc,
                      "first_rc": two.first_rc, "second_sent": sent})
@@ -172,6 +205,10 @@ def table(summary: dict) -> str:
     for r in summary.get("exits", []):
         out.append(f"| {r['path']} | {r['status']} | {_ms(r['to_safe_s'])} | "
                    f"{'pass' if r['ok'] else 'FAIL: ' + '; '.join(r['failed'])} |")
+    for r in summary.get("monitor", []):
+        limit = f" (at most {r['limit_s']:g} s)" if r.get("limit_s") else ""
+        out.append(f"| {r['path']} | exit {r['rc']}, {r['status']} | {_ms(r['to_safe_s'])} from "
+                   f"{r['measured_from']}{limit} | {'pass' if r['ok'] else 'FAIL: ' + r['reason']} |")
     for r in summary.get("disk", []):
         out.append(f"| {r['path']} | {r['status']} | {_ms(r['to_safe_s'])} after the first "
                    f"failed write | {'pass' if r['ok'] else 'FAIL'} |")
@@ -205,6 +242,8 @@ def main(argv=None) -> int:
             summary["exits"] = exit_rows(tmp, a.seed + 11)
         if "refused" in parts:
             summary["refused"] = refused_rows(tmp, a.seed + 11)
+        if "monitor" in parts:
+            summary["monitor"] = monitor_rows(tmp, a.seed + 11)
         if "disk" in parts:
             summary["disk"] = disk_rows(tmp, a.seed + 8)
         if "kills" in parts and a.kills:

@@ -153,7 +153,10 @@ MAX_LINKS = 4
 _HEAD = struct.Struct("<BIdB")
 _LINK = struct.Struct("<BQQBd")
 MSG_IDLE, MSG_BUSY, MSG_TIME, MSG_HELLO, MSG_ACK, MSG_WRITTEN = 1, 2, 3, 4, 5, 6
-LINK_IDS = {"imu": 1, "gps": 2, "aux": 3}
+LINK_IDS = {"imu": 1, "gps": 2, "aux": 3, "guard": 4}
+# Links between two processes of labkit (no simulator at either end): a run and its guardian.
+# Nothing is in flight when the bytes written on it, by every process, equal the bytes read.
+PEER_LINKS = frozenset({"guard"})
 MSG_SIZE = _HEAD.size + MAX_LINKS * _LINK.size
 
 
@@ -458,10 +461,13 @@ class LockstepClock:
             p.cv.notify_all()
 
     def close(self) -> None:
-        try:
-            self._sock.close()
-        except OSError:
-            pass
+        """Leave the hub: it hears end-of-file at once (a shutdown wakes our own reader too,
+        which a close from this thread would not)."""
+        for op in (lambda: self._sock.shutdown(socket.SHUT_RDWR), self._sock.close):
+            try:
+                op()
+            except OSError:
+                pass
 
 
 def wake_event(clock) -> threading.Event:

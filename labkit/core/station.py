@@ -201,9 +201,17 @@ class TableConfig(_Model):
     @field_validator("resource")
     @classmethod
     def _resource_form(cls, resource: str):
-        if resource != SIM and "::" not in resource:
+        from labkit.core.resource_names import BadResourceName, parse
+
+        if resource == SIM:
+            return resource
+        if "::" not in resource:
             raise ValueError(f"{resource!r} is neither 'sim' nor a VISA resource string such as "
                              "'TCPIP0::192.168.0.10::9878::SOCKET' or 'GPIB0::1::INSTR'")
+        try:
+            parse(resource)
+        except BadResourceName as e:
+            raise ValueError(str(e)) from None
         return resource
 
     @field_validator("framing")

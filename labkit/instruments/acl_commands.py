@@ -206,9 +206,13 @@ def _differs(sent: float, read: float, step: float) -> bool:
 
 
 def parse_limit_readback(limits: Mapping[AxisKey, AxisLimits], replies: Iterable[str],
-                         form: LimitForm = DEFAULT_LIMIT_FORM, sent: Iterable[str] = ()) -> LimitReadback:
-    """Read-back replies (one per `limit_readback_queries` line) against the station's limits.
-    ValueError when a reply does not have the shape its query asks for."""
+                         form: LimitForm = DEFAULT_LIMIT_FORM, sent: Iterable[str] = (),
+                         overrides: Mapping[tuple, tuple] | None = None) -> LimitReadback:
+    """Read-back replies (one per `limit_readback_queries` line) against the station's limits,
+    or, for an (axis name, mode letter) in `overrides`, against its (rate, acceleration): what
+    a step told the controller since. ValueError when a reply does not have the shape its
+    query asks for."""
+    overrides = overrides or {}
     plan, replies = _readback_plan(limits, form), list(replies)
     if len(replies) != len(plan):
         raise ValueError(f"{len(plan)} limit read-back replies expected, got {len(replies)}")
@@ -236,8 +240,9 @@ def parse_limit_readback(limits: Mapping[AxisKey, AxisLimits], replies: Iterable
                 pos[ask.what] = vals[0]
         label = f"{name} axis ({a.number})"
         for letter in form.modes:
-            for what, want, (got, step), unit in (("rate", a.max_rate_dps, rates[letter], "deg/s"),
-                                                  ("acceleration", a.max_accel_dps2, accels[letter], "deg/s^2")):
+            want_rate, want_acc = overrides.get((name, letter), (a.max_rate_dps, a.max_accel_dps2))
+            for what, want, (got, step), unit in (("rate", want_rate, rates[letter], "deg/s"),
+                                                  ("acceleration", want_acc, accels[letter], "deg/s^2")):
                 if _differs(want, got, step):
                     bad.append(f"{label} mode {letter} {what}: sent {num(want)} {unit}, "
                                f"controller holds {got:g} {unit}")

@@ -16,7 +16,7 @@ import math
 import struct
 import threading
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 from labkit.core.angles import wrap_deg
 from labkit.core.axes import AxisName, AxisLimits, check_envelope, full_envelope
@@ -116,17 +116,38 @@ class Acl3000:
         self.watchdog, self.watchdog_armed = watchdog, False
         self.watchdog_error: str | None = None
         self._kicked_at = -math.inf
+        # A link that failed is reconnected at the next line, and said so: on_link_event(text,
+        # level) hears of every loss and reconnection with its duration; after a reconnection
+        # `verify` (if set) checks the controller still holds what it was told, before that
+        # next line goes (it raises TableError when not: a restarted controller).
+        self.on_link_event: Callable[[str, str], None] | None = None
+        self.verify: Callable[[], None] | None = None
+        self.idn: str | None = None                 # the first identity it gave
+        self.reconnects = 0
+        self._broken_since: float | None = None     # clock time the link failed (None: up)
+        self._unproved_since: float | None = None   # reconnected for a stop, not answered yet
+        # Why the controller cannot be trusted any more (a reconnection that found it changed):
+        # from then on only the safe stop goes to it.
+        self.distrusted: str | None = None
+        self._verifying = False
+        self._stopping = False                      # in safe_stop: reconnect without proof
 
     # --- link ---------------------------------------------------------------------------------
     def open(self, timeout_s: float | None = None) -> None:
         import pyvisa
+
+        from labkit.core.resource_names import BadResourceName, normalized
         t = self.timeout_s if timeout_s is None else timeout_s
         self._stale = False
+        try:
+            name = normalized(self.resource)
+        except BadResourceName as e:
+            raise TableError(str(e)) from None
         try:
             if self._rm is None:
                 self._rm = pyvisa.ResourceManager(self.visa_library)
             self._inst = self._rm.open_resource(
-                self.resource, timeout=int(t * 1000), open_timeout=int(t * 1000),
+                name, timeout=int(t * 1000), open_timeout=int(t * 1000),
                 read_termination="\n" if self.framing == "gpib" else None, write_termination="\n")
         except Exception as e:  # pyvisa-py raises bare Exceptions on refused connections
             self._inst = None
@@ -255,24 +276,105 @@ class Acl3000:
         """Write one line; the reply text (queries) or '' (commands); AclError on an error reply."""
         with self._lock:
             self._kick_if_due(line)
-            if self._stale and self._inst is not None:
-                self._stale = False
-                self.close()
+            if self.distrusted is not None and not self._stopping and not self._verifying:
+                raise TableError(self.distrusted)       # nothing but a stop goes to it now
+            if (self._stale or self._broken_since is not None) and not self._verifying:
+                self._reconnect(line, prove=not self._stopping)
+            try:
+                reply = self._exchange(line, query)
+                if self._unproved_since is not None:       # a stop's reconnection: it answers
+                    self._back(self.clock.now() - self._unproved_since)
+                    self._unproved_since = None
+                return reply
+            except LinkLost as e:
+                self._link_failed(e)
+                raise
+            except TableError as e:
+                if self._stale:           # no reply in time, or a garbled one: start afresh
+                    self._link_failed(e)
+                raise
+
+    def _exchange(self, line: str, query: bool) -> str:
+        self._write(line)
+        if self.framing == "tcp":
+            code, text = self._read_tcp(line)
+            if code != 0:
+                raise AclError(self.resource, line, code, text or self._error_text(code))
+            return text
+        if query:
+            try:
+                return self._read_gpib(line)
+            except _NoReply:
+                self._raise_queued(line)  # a refused query gets no reply: say why
+                raise
+        self._raise_queued(line)
+        return ""
+
+    # --- a link that fails, and comes back ----------------------------------------------------
+    def _link_failed(self, err: Exception) -> None:
+        if self._unproved_since is not None:        # reconnected, and failed again at once
+            self._broken_since, self._unproved_since = self._unproved_since, None
+        if self._broken_since is None:
+            self._broken_since = self.clock.now()
+            self._say(f"table link lost: {err}", "error")
+
+    def _say(self, text: str, level: str) -> None:
+        if self.on_link_event is not None:
+            try:
+                self.on_link_event(text, level)
+            except Exception:  # noqa: BLE001 - a report must never break the link
+                pass
+        else:
+            _log.warning("%s", text)
+
+    def _back(self, gap_s: float) -> None:
+        self.reconnects += 1
+        self._say(f"table link back after {gap_s:.1f} s (reconnected, reconnection "
+                  f"{self.reconnects})", "warning")
+
+    def _reconnect(self, line: str, prove: bool = True) -> None:
+        """A new connection before `line`, proved by `*IDN?` (the same controller) and, when
+        `verify` is set, by what the controller holds. LinkLost when it cannot be made;
+        TableError when another controller, or one that lost its state, answers. Not proved
+        during a safe stop (`prove` False): the stop's own lines go at once, and the first
+        that is answered says the link is back."""
+        since = self._broken_since if self._broken_since is not None else self.clock.now()
+        self._stale = False
+        self.close()
+        if not prove:
+            try:
                 self.open()
-            self._write(line)
-            if self.framing == "tcp":
-                code, text = self._read_tcp(line)
-                if code != 0:
-                    raise AclError(self.resource, line, code, text or self._error_text(code))
-                return text
-            if query:
-                try:
-                    return self._read_gpib(line)
-                except _NoReply:
-                    self._raise_queued(line)  # a refused query gets no reply: say why
-                    raise
-            self._raise_queued(line)
-            return ""
+            except TableError as e:
+                raise LinkLost(f"{self.resource}: reconnecting before {line!r} failed: {e}") from e
+            self._broken_since, self._unproved_since = None, since
+            return
+        try:
+            self.open()
+            idn = self._exchange("*IDN?", query=True)
+        except (LinkLost, TableError) as e:
+            self._broken_since = since
+            self.close()
+            raise LinkLost(f"{self.resource}: the link is down since {self.clock.now() - since:.1f} s "
+                           f"ago; reconnecting before {line!r} failed: {e}") from e
+        self._broken_since = None
+        gap = self.clock.now() - since
+        if self.idn is not None and idn != self.idn:
+            self.reconnects += 1
+            self.distrusted = (f"{self.resource}: after reconnecting another controller answers "
+                               f"({idn!r}, before {self.idn!r})")
+            self._say(f"table link back after {gap:.1f} s, but another controller answers: "
+                      f"{idn!r} (before: {self.idn!r})", "error")
+            raise TableError(self.distrusted)
+        self._back(gap)
+        if self.verify is not None:
+            self._verifying = True
+            try:
+                self.verify()
+            except TableError as e:
+                self.distrusted = str(e)        # sticky: every later line but a stop refused
+                raise
+            finally:
+                self._verifying = False
 
     def _error_text(self, code: int) -> str:
         try:
@@ -326,7 +428,10 @@ class Acl3000:
 
     # --- identity and control -----------------------------------------------------------------
     def identify(self) -> str:
-        return self._query("*IDN?")
+        idn = self._query("*IDN?")
+        if self.idn is None:
+            self.idn = idn
+        return idn
 
     def query_axes(self) -> list[int]:
         reply = self._query(":Query:System?")
@@ -468,6 +573,27 @@ class Acl3000:
         locks = {a: _INTERLOCK.get(x.upper(), x.lower()) for a, x in zip(names, parts[2 * k:])}
         return state, locks
 
+    def read_full(self) -> tuple[TableState, dict[str, str], dict[str, str]]:
+        """Position, rate, interlock and mode of every axis in one round trip (the guardian's
+        own read-back: the modes say what the controller is doing, besides what it reads)."""
+        names, nums = list(self.axes), [c.number for c in self.axes.values()]
+        line = (":Read:" + ";".join([f"Pos? {n}" for n in nums] + [f"Rate? {n}" for n in nums])
+                + ";:" + ";".join(f"Int? {n}" for n in nums)
+                + ";:" + ";".join(f"Mode? {n}" for n in nums))
+        parts = [p.strip() for p in self._query(line).split(";")]
+        k = len(nums)
+        try:
+            vals = [float(v) for v in parts[:2 * k]]
+        except ValueError:
+            vals = []
+        if len(vals) != 2 * k or len(parts) != 4 * k:
+            raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
+        state = TableState(position_deg=dict(zip(names, vals[:k])),
+                           rate_dps=dict(zip(names, vals[k:])))
+        locks = {a: _INTERLOCK.get(x.upper(), x.lower()) for a, x in zip(names, parts[2 * k:3 * k])}
+        modes = {a: _MODES.get(x.upper(), x.lower()) for a, x in zip(names, parts[3 * k:])}
+        return state, locks, modes
+
     # --- limits -------------------------------------------------------------------------------
     def _limit_letter(self, mode: str) -> str:
         m = str(mode)
@@ -512,15 +638,20 @@ class Acl3000:
                              "refusing to move: " + "; ".join(held.mismatches))
         return held
 
-    def read_limits(self) -> LimitReadback:
+    def read_limits(self, overrides: Mapping[tuple, tuple] | None = None) -> LimitReadback:
         """What the controller holds for the station's axes, in the station's limit form; its
-        `mismatches` say where that differs from the station."""
-        return self._read_limits(self.axes, ())
+        `mismatches` say where that differs from the station (or, for an (axis, mode letter) in
+        `overrides`, from the (rate, acceleration) a step set since)."""
+        return self._read_limits(self.axes, (), overrides)
 
-    def _read_limits(self, limits, sent) -> LimitReadback:
+    def _read_limits(self, limits, sent, overrides=None) -> LimitReadback:
         replies = [self._query(q) for q in limit_readback_queries(limits, self.limit_form)]
+        return self.parse_limits(limits, replies, overrides, sent)
+
+    def parse_limits(self, limits, replies, overrides=None, sent=()) -> LimitReadback:
+        """Replies to `limit_readback_queries(limits)` against what the controller should hold."""
         try:
-            return parse_limit_readback(limits, replies, self.limit_form, sent)
+            return parse_limit_readback(limits, replies, self.limit_form, sent, overrides)
         except ValueError as e:
             raise TableError(f"{self.resource}: limit read-back: {e}") from None
 
@@ -676,11 +807,13 @@ class Acl3000:
         sent: list[tuple[str, str]] = []
         states: dict = {}
         saved, reopened = self.timeout_s, False
+        verify, self.verify = self.verify, None     # the stop goes whatever the controller holds
+        self._stopping = True
         n = 0
         try:
             self.timeout_s = self.safe_timeout_s
             for n in range(1, attempts + 1):
-                if self._inst is None:
+                if self._inst is None and self._broken_since is None:
                     try:
                         self.open(self.safe_timeout_s)
                     except BaseException as e:  # noqa: BLE001 - best effort, report and go on
@@ -714,6 +847,8 @@ class Acl3000:
         finally:
             self.timeout_s = saved
             self._set_timeout(saved)
+            self.verify = verify
+            self._stopping = False
         return SafeStopReport(tuple(sent), states, n)
 
     def _set_timeout(self, t_s: float) -> None:
@@ -724,9 +859,12 @@ class Acl3000:
             pass
 
     def _reopen(self) -> bool:
-        self.close()
+        """A new connection for the safe stop (said like any reconnection; nothing verified:
+        the stop goes whatever the controller holds)."""
         try:
-            self.open(self.safe_timeout_s)
+            if self._broken_since is None and self._unproved_since is None:
+                self._broken_since = self.clock.now()
+            self._reconnect("the safe stop", prove=False)
             self._set_timeout(self.safe_timeout_s)
             return True
         except Exception:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 from labkit.procedure.signals import RunRefused
 
@@ -16,17 +17,18 @@ IMU_LINK_TIMEOUT_S = 0.25
 class RunBench:
     """What a run has opened so far (None: not yet, or not part of this run)."""
 
-    sims: object = None                 # labkit.sim.serve.SimHandle
-    clock: object = None
-    imu: object = None
-    imu_ident: object = None            # ImuIdentity
+    sims: Any = None                    # labkit.sim.serve.SimHandle
+    clock: Any = None
+    imu: Any = None
+    imu_ident: Any = None               # ImuIdentity
     unit_note: str | None = None
-    table: object = None
+    table: Any = None
     table_idn: str | None = None
-    gps: object = None
-    gps_ident: object = None
-    guardian: object = None             # labkit.procedure.guardian_link.Guardian
+    gps: Any = None
+    gps_ident: Any = None
+    guardian: Any = None                # labkit.procedure.guardian_link.Guardian
     held: list = field(default_factory=list)      # instrument locks
+    found: Any = None                   # TableLook: the table as the run found it
     imu_port: str = ""
     table_resource: str = ""
     gps_port: str = ""
@@ -42,12 +44,13 @@ def sim_config(prep, opts, seed: int, log_dir):
         return SimConfig(speed=prep.speed, seed=seed, scenario=opts.scenario or DEFAULT_SCENARIO,
                          imu_faults=opts.sim_imu_faults,
                          gps=({"faults": opts.sim_gps_faults} if opts.sim_gps_faults else None))
+    disk = {"folder": str(prep.out), **opts.sim_disk_faults} if opts.sim_disk_faults else None
     return SimConfig(
         speed=prep.speed, seed=seed, site=station.site, framing=station.table.framing,
         table_log_path=str(log_dir / f"sim-table-{os.getpid()}.log"),
         mount_misalignment_deg=tuple(getattr(station.mounting.misalignment_deg, k) for k in "xyz"),
         imu_faults=opts.sim_imu_faults, table_faults=opts.sim_table_faults,
-        imu_errors=dict(station.imu_unit(SimConfig.imu_serial).sim_errors or {}))
+        imu_errors=dict(station.imu_unit(SimConfig.imu_serial).sim_errors or {}), disk=disk)
 
 
 def addresses(bench: RunBench, prep) -> None:
@@ -89,6 +92,43 @@ def take_locks(bench: RunBench, prep, stack) -> None:
         lock = locks.acquire(kind, address + (tag if sim else ""), holder, ephemeral=sim)
         bench.held.append(lock)
         stack.callback(lock.release)
+
+
+def take_identity_lock(bench: RunBench, prep, stack):
+    """The controller's identity lock, once it has said who it is: one controller reached by
+    two addresses is one table. Busy: another run holds it (only *IDN? was sent). A controller
+    that gives no identity has only its address lock: an empty name would make every such
+    controller one table."""
+    from labkit.instruments import locks
+
+    if not (bench.table_idn or "").strip():
+        return None
+    sim = prep.station.is_simulated_table or "labkit simulator" in (bench.table_idn or "")
+    address = locks.identity_address(bench.table_idn or "")
+    if prep.station.is_simulated_table and bench.sims is not None:
+        address += f" (simulator pid {bench.sims.pid})"
+    holder = {"procedure": prep.plan.name, "out": str(prep.out.resolve())}
+    lock = locks.acquire("table-idn", address, holder, ephemeral=sim,
+                         touched="only *IDN? was sent to it")
+    bench.held.append(lock)
+    stack.callback(lock.release)
+    return lock
+
+
+def prove_link_survived(bench: RunBench) -> None:
+    """After the guardian connected: this run's own link still answers. A controller that
+    serves one connection at a time drops the older one (or refuses the newer)."""
+    from labkit.core.errors import LinkLost, TableError
+
+    try:
+        bench.table.query_axes()
+    except (LinkLost, TableError) as e:
+        raise TableError(
+            f"{bench.table_resource}: this run's connection to the controller failed as soon as "
+            f"its guardian opened a second one ({e}): the controller serves one connection at a "
+            "time. Set `table.guardian: none` in the station to run without a guardian (a killed "
+            "run then leaves the table as it is, and the next run or `labkit stop` makes it "
+            "safe)") from None
 
 
 def identified_imu(station, port, clock, spared: str):

@@ -8,6 +8,7 @@ record keeps what it has); a second one skips waiting for samples still in fligh
 """
 from __future__ import annotations
 
+import math
 import traceback
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
@@ -18,19 +19,26 @@ from labkit.core.errors import LabkitError, LinkLost, SessionError, TableError, 
 from labkit.core.status import EndStatus
 from labkit.instruments.protocols import Cancelled, Imu, SafeStopReport, Table
 from labkit.procedure.acquisition import ImuAcquisition, SampleMark
+from labkit.procedure.table_look import look
 from labkit.procedure.telemetry import TablePoller
 from labkit.procedure.checks import run_check
 from labkit.procedure.plan import SEGMENT_TAIL_S, Plan
 from labkit.procedure.steps import (CheckStep, ImuStep, MoveStep, RateStep, RecordStep, ServoStep,
                                     Step, StopStep, WaitStep, WarmupStep)
+from labkit.procedure.prepare import DISK_RESERVE_BYTES, free_bytes
 from labkit.session.writer import is_disk_full
 
 if TYPE_CHECKING:
     from labkit.procedure.field import NoTelemetry
 
 TICK_S = 1.0          # progress granularity of long waits (clock seconds)
+# A stop that is not confirmed is tried again (labkit.instruments.stopping) for this long of
+# clock time before a run with a guardian hands the table over to it; without one it goes on
+# trying for as long as it takes.
+STOP_PATIENCE_S = 5.0
+SAY_EVERY_S = 5.0     # while the stop is not confirmed: a console line this often
+DISK_WATCH_S = 1.0    # clock seconds between looks at the session disk's free space
 HOLD_MIN_S = 5.0      # a static segment at least this long reads telemetry at the hold rate
-LIVE_RATE_DPS = 1e-3  # an axis reading more than this is moving
 
 
 def _strip_path(err: BaseException, writer) -> str:
@@ -119,12 +127,28 @@ class Engine:
         self.write_failed_at_s: float | None = None
         if hasattr(writer, "on_error"):
             writer.on_error = self._write_failed
+        # Why the controller can no longer be trusted (it lost what it was told), once known.
+        self.lost_state: str | None = None
+        self.guardian: Any = None     # a table run's guardian (labkit.procedure.guardian_link)
+        self.found_before: Any = None  # the table as the run found it (procedure.table_look)
+        self.handed_over: str | None = None     # the table left to the guardian to stop
+        self.restarted: str | None = None       # what a link back during the stop showed
+        self._disk_looked_at = -math.inf
+        self.disk_low: str | None = None
+        if isinstance(self.poller, TablePoller):
+            self.poller.on_tick = self._disk_from_telemetry
+        if table is not None and hasattr(table, "verify"):
+            table.on_link_event = self._link_event
+            table.verify = self._verify_controller
         self.stop: _Stop | None = None
         self.segments: list[Segment] = []
         self.streaming = False
         self.started = False            # the first command line has been sent: we own the table
         self.shut_down = False
         self.clock_model: dict | None = None
+        # (axis, mode letter) -> (rate, acceleration): profiler limits steps have set since the
+        # start, which the controller must hold instead of the station's
+        self._limits_in_force: dict[tuple[str, str], tuple[float, float]] = {}
         self._handlers: dict[type, Callable[[Any], None]] = {ServoStep: self._servo, MoveStep: self._move, RateStep: self._rate,
                           StopStep: self._stop_axes, WaitStep: self._wait, WarmupStep: self._warmup,
                           ImuStep: self._imu, RecordStep: self._record, CheckStep: self._check}
@@ -199,13 +223,42 @@ class Engine:
         except Exception:
             pass
 
+    def _link_event(self, text: str, level: str) -> None:
+        self.event(text, level)
+
+    def _verify_controller(self) -> None:
+        """After a reconnection, before anything else goes: the controller must still hold the
+        limits it was told and every axis the plan has closed. TableError (and the run ends)
+        when not: a controller that restarted turns on its factory limits."""
+        held = self.table.read_limits(dict(self._limits_in_force))
+        problems = list(held.mismatches)
+        expect = self.poller.expect
+        if expect is not None:
+            states = self.table.axis_states()
+            problems += [f"{a} axis interlock {states[a].interlock}, the plan has it closed"
+                         for a, e in expect.axes.items()
+                         if e.closed_required and states[a].interlock != "close"]
+        if problems:
+            self.lost_state = (f"{self.table.resource}: after the reconnection the controller "
+                               "does not hold what it was told (it restarted, or lost its "
+                               "state): " + "; ".join(problems))
+            self.wake.set()
+            raise TableError(self.lost_state)
+        self.event("after the reconnection the controller holds the limits it was told and "
+                   "every axis as the plan has it (read back)")
+
     def _watch(self) -> None:
         """Raise if the run must end now; called after every wait and between steps."""
         self._note_stops()
+        if self.lost_state is not None:
+            raise TableError(self.lost_state)
+        if self.guardian is not None:
+            self.guardian.check()
         # The session first: a failing write also fails the recorder and the IMU's consumer.
         err = self.write_error or self.recorder.error or self.poller.write_error
         if err is not None:
             raise RecordingFailed(_strip_path(err, self.writer))
+        self._watch_disk()
         err = self.imu.error
         if err is not None and self.streaming:
             if isinstance(err, LinkLost):
@@ -217,6 +270,33 @@ class Engine:
             raise LinkLost(f"table link lost: {self.poller.error}")
         if self.stop is not None:
             raise StopRequested(self.stop.reason)
+
+    def _watch_disk(self) -> None:
+        """A disk that fills is found before a write fails: below the reserve the record ends
+        and the table stops, with room left to close the session. Looked at once a second of
+        clock time, by the engine and by the telemetry thread (which also runs while a motion
+        step waits in the driver); either tells the other through `disk_low`."""
+        if self.disk_low is not None:
+            raise RecordingFailed(self.disk_low)
+        now = self.clock.now()
+        path = getattr(self.writer, "path", None)
+        if path is None or now - self._disk_looked_at < DISK_WATCH_S:
+            return
+        self._disk_looked_at = now
+        free = free_bytes(path.parent)
+        if free is not None and free < DISK_RESERVE_BYTES:
+            self.disk_low = (
+                f"disk almost full: {free / 1e6:.2f} MB free in {path.parent}, below the "
+                f"{DISK_RESERVE_BYTES / 1e6:g} MB kept to close the session; the record ends "
+                "here and the table stops")
+            self.wake.set()
+            raise RecordingFailed(self.disk_low)
+
+    def _disk_from_telemetry(self) -> None:
+        try:
+            self._watch_disk()
+        except RecordingFailed:
+            pass                          # disk_low is set: the engine raises it
 
     def _sleep(self, duration_s: float, step: Step | None = None) -> None:
         start = self.clock.now()
@@ -261,6 +341,8 @@ class Engine:
                            traceback.format_exc(), found_live=end.found_live)
         finally:
             end.safe_stop = self.shutdown()
+        if self.restarted is not None:
+            end.reason += f"; {self.restarted}"
         self._note_stops()
         if end.status == EndStatus.INTERRUPTED:
             end.reason = self._stop_reason()       # a request during the step's end upgrades it
@@ -272,22 +354,40 @@ class Engine:
         """Axes present, the table found as it is, then the plan's start lines and the limits
         read back. Returns a description of a live table found (already made safe), or None."""
         self.table.check_axes()
-        found = self._found_live()
+        found = self._found_before() or self._found_live()
         self.started = True
-        self.table.send(self.plan.start_acl)
+        self._send(self.plan.start_acl)
         self._check_limits()
+        self.poller.watch(self.plan.expectation(-1))
+        if self.guardian is not None:
+            self.guardian.watch()
         self.poller.start()
         return found
 
-    def _found_live(self) -> str | None:
-        states = self.table.axis_states()
-        st = self.table.read()
-        live = [f"{a} axis interlock {states[a].interlock}, mode {states[a].mode}, "
-                f"{st.rate_dps[a]:+.3f} deg/s" for a in AXES
-                if states[a].interlock == "close" or abs(st.rate_dps[a]) > LIVE_RATE_DPS]
-        if not live:
+    def _send(self, lines) -> None:
+        """Every command line goes through here: not one while the run must end (a fault, a
+        lost link, a stop request, the guardian's word, a full disk: all that _watch sees)."""
+        self._watch()
+        self.table.send(lines)
+
+    def _found_before(self) -> str | None:
+        """A live table the run found and made safe before its session existed: recorded."""
+        look = self.found_before
+        if look is None or not look.is_live:
             return None
-        what = "; ".join(live)
+        what = look.summary()
+        self.event(f"found the table live: {what}; it was brought to the safe state first, "
+                   "before anything else was sent", "warning")
+        if look.stop is not None:
+            self._log_stop(look.stop)
+        self.started = True
+        return what
+
+    def _found_live(self) -> str | None:
+        found = look(self.table)
+        if not found.is_live:
+            return None
+        what = found.summary()
         self.event(f"found the table live: {what}; bringing it to the safe state first", "warning")
         self.started = True
         report = self.table.safe_stop(self.plan.safe_stop_acl)
@@ -300,7 +400,7 @@ class Engine:
     def _check_limits(self) -> None:
         """What the controller holds must be what the plan told it: it enforces the envelope
         whatever is sent later. A mismatch refuses the run before anything moves."""
-        held = self.table.read_limits()
+        held = self.table.read_limits(dict(self._limits_in_force))
         if held.mismatches:
             raise TableError(f"{self.table.resource}: the controller does not hold the station's "
                              "limits, refusing to move: " + "; ".join(held.mismatches))
@@ -315,8 +415,15 @@ class Engine:
         report = None
         self.poller.halt()                 # no telemetry query between the safe-stop lines
         if self.started:
+            if self.guardian is not None:
+                self.guardian.stopping()
+            reconnects = getattr(self.table, "reconnects", 0)
             report = self.table.safe_stop(self.plan.safe_stop_acl)
             self._log_stop(report)
+            if not report.confirmed:
+                report = self._keep_stopping(report)
+            if report.confirmed and getattr(self.table, "reconnects", 0) > reconnects:
+                self._held_after_stop()
         self.poller.stop()
         try:
             self.imu.stop_stream()
@@ -324,6 +431,58 @@ class Engine:
             self._note("warning", f"IMU stop: {e}")
         self.streaming = False
         self.clock_model = self.recorder.close()
+        return report
+
+    def _held_after_stop(self) -> None:
+        """The link came back during the stop: what the controller holds now says whether it
+        restarted (its factory limits back) or only the link failed."""
+        try:
+            held = self.table.read_limits(dict(self._limits_in_force))
+        except Exception as e:  # noqa: BLE001 - the table is safe; this only explains
+            self._note("warning", f"after the stop, the controller's limits could not be read: {e}")
+            return
+        if held.mismatches:
+            self.restarted = ("when the link came back the controller no longer held the limits "
+                              "it was told (it restarted, or lost its state): "
+                              + "; ".join(held.mismatches))
+            self.event(self.restarted, "error")
+
+    def _keep_stopping(self, first: SafeStopReport) -> SafeStopReport:
+        """Nobody gives up while the table may be moving: the stop again and again, with a
+        growing pause; after STOP_PATIENCE_S a living guardian takes over (it holds the locks
+        and goes on for as long as it takes), else the run itself goes on."""
+        from labkit.instruments.stopping import stop_until_confirmed
+
+        said = [-1e9]
+        g = self.guardian
+
+        def attempt(report, total, elapsed):
+            self._note("error", f"TABLE NOT CONFIRMED SAFE after {total} attempts over "
+                                f"{elapsed:.1f} s: {report.summary()}; trying again")
+            if self.clock.now() - said[0] >= SAY_EVERY_S and self.ui is not None:
+                said[0] = self.clock.now()
+                self.ui.log(f"TABLE NOT CONFIRMED SAFE after {total} attempts over "
+                            f"{elapsed:.0f} s: {report.summary()}; trying again (the table's "
+                            "lock is held meanwhile)", "error")
+
+        report = first
+        while True:
+            # A living guardian gets the table after a while; without one (or once it is gone)
+            # there is no end to trying.
+            alive = g is not None and g.alive
+            report = stop_until_confirmed(self.table, self.plan.safe_stop_acl, self.clock,
+                                          patience_s=STOP_PATIENCE_S if alive else None,
+                                          on_attempt=attempt, first=report)
+            if report.confirmed:
+                break
+            if g is not None and g.alive:
+                self.handed_over = (f"the guardian (pid {g.pid}) goes on trying to stop the "
+                                    "table, holding its lock, until the read-back confirms it")
+                g.hand_over(f"the run's own stop was not confirmed after {report.attempts} "
+                            f"attempts: {report.summary()}")
+                self._note("error", f"handed the table to its guardian: {self.handed_over}")
+                break
+        self._log_stop(report)
         return report
 
     def _log_stop(self, report: SafeStopReport) -> None:
@@ -340,6 +499,11 @@ class Engine:
     def _run_step(self, step: Step) -> None:
         self.event(f"step {step.index + 1}/{len(self.plan.steps)} (line {step.line}): "
                    f"{step.description}")
+        # What the table may do from the step's first line on; the end of the step before is
+        # the start of this one's allowance.
+        self.poller.watch(self.plan.expectation(step.index))
+        if self.guardian is not None:
+            self.guardian.step(step.index)
         if self.ui is not None:
             self.ui.start_step(step)
         try:
@@ -351,24 +515,37 @@ class Engine:
     def _servo(self, step: ServoStep) -> None:
         if not step.on:
             self.poller.servoed.difference_update(step.axes)
-        self.table.send(step.acl)
+        self._send(step.acl)
         if step.on:
             self.poller.servoed.update(step.axes)
         elif step.expected_s > 0:           # an axis was turning: see it come to rest
             self.table.wait_at_rest(step.axes, timeout_s=step.worst_s, cancel=self.wake)
 
     def _move(self, step: MoveStep) -> None:
-        self.table.send(step.acl)
+        self._send(step.acl)
         self.table.wait_in_position(step.axes, timeout_s=step.worst_s, cancel=self.wake)
 
     def _rate(self, step: RateStep) -> None:
-        self.table.send(step.acl)
+        n = step.limit_lines
+        if n:
+            # The ramp's own acceleration limit, read back before the demand: a controller that
+            # acknowledged it and kept another would ramp at that one.
+            self._send(step.acl[:n])
+            self._limits_in_force = {(a, m): (r, acc) for a, m, r, acc in step.limits_in_force}
+            replies = [self.table.query(q) for q in step.limit_queries]
+            held = self.table.parse_limits({step.axis: self.plan.station.axis(step.axis)},
+                                           replies, dict(self._limits_in_force))
+            if held.mismatches:
+                raise TableError(f"{self.table.resource}: the controller does not hold the "
+                                 f"limit of line {step.line}, not turning the {step.axis} axis: "
+                                 + "; ".join(held.mismatches))
+        self._send(step.acl[n:])
         self.table.wait_rate_steady(step.axis, step.rate_dps, timeout_s=step.worst_s,
                                     tol_dps=step.tolerance_dps, settle_s=step.settle_s,
                                     cancel=self.wake)
 
     def _stop_axes(self, step: StopStep) -> None:
-        self.table.send(step.acl)
+        self._send(step.acl)
         self.table.wait_at_rest(step.axes, timeout_s=step.worst_s, cancel=self.wake)
 
     def _wait(self, step: WaitStep) -> None:

@@ -30,9 +30,14 @@ class NoTelemetry:
     write_error = None
     n = 0
     latest = None
+    expect = None
+    on_read = None
 
     def __init__(self) -> None:
         self.servoed: set[str] = set()
+
+    def watch(self, expect) -> None:
+        pass
 
     def start(self) -> None:
         pass

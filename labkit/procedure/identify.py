@@ -1,10 +1,46 @@
-"""`labkit station check`: talk to the station's real instruments and say who answered."""
+"""`labkit station check`: talk to the station's real instruments and say who answered; and
+first of all, whether its table is live with nobody owning it."""
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 from labkit.core.errors import LabkitError
 
 
-def identify_station(station) -> list[str]:
+@dataclass
+class LiveCheck:
+    first: str | None = None             # the first line: a live table with no owner
+    lines: list = field(default_factory=list)
+    owned: bool = False                  # a living labkit process holds the table
+
+
+def look_first(station) -> LiveCheck:
+    """The table's state before anything else (nothing is commanded; a live table is recorded in
+    the lab's table log)."""
+    from labkit.instruments.locks import describe_holder
+    from labkit.procedure.table_look import look_at_station_table
+
+    if station.is_simulated_table:
+        return LiveCheck()
+    try:
+        found = look_at_station_table(station, station.table.resource, "station check",
+                                      stop=False)
+    except LabkitError:
+        return LiveCheck()                # not reachable: the identification below says so
+    out = LiveCheck(found.first_line(), owned=found.owner is not None)
+    if found.owner is not None:
+        out.lines.append(f"table on {station.table.resource}: in use by "
+                         f"{describe_holder(found.owner)}; not queried")
+    elif found.look.is_live:
+        out.lines.append(f"table state: {found.look.summary()}"
+                         + (f" (recorded in {found.log})" if found.log else ""))
+    else:
+        out.lines.append(f"table state: {found.look.summary()}")
+    return out
+
+
+def identify_station(station, skip_table: bool = False) -> list[str]:
+    """One line per instrument; `skip_table`: the table is another process's (not queried)."""
     lines = []
     if station.is_simulated_imu:
         lines.append("IMU: simulator (nothing to identify)")
@@ -23,6 +59,8 @@ def identify_station(station) -> list[str]:
             lines.append(f"IMU on {c.port}: not identified: {e}")
     if station.is_simulated_table:
         lines.append("table: simulator (nothing to identify)")
+    elif skip_table:
+        pass
     else:
         from labkit.instruments.acutrol import Acl3000
         t = station.table

@@ -27,6 +27,7 @@ class RunOptions:
     gps: str | None = None          # field procedures: 'sim' or a port; overrides the station
     scenario: str | None = None     # field procedures on simulators: the drive (name or file)
     sim_gps_faults: dict = field(default_factory=dict)     # GpsFaults keywords (simulator only)
+    sim_disk_faults: dict = field(default_factory=dict)    # the session's disk, filled at an instant
 
 
 @dataclass
@@ -61,9 +62,19 @@ class RunResult:
 SIM_FAULT_KEYS = {
     "corrupt_byte_rate": "imu", "drop_byte_rate": "imu", "link_loss_at_s": "imu",
     "close_port_at_s": "imu", "interlock_fault_at_s": "table", "velocity_trip_at_s": "table",
-    "axis": "table", "refuse_stop": "table", "reject_command": "table"}
-TEXT_FAULT_KEYS = ("axis", "refuse_stop", "reject_command")
+    "axis": "table", "refuse_stop": "table", "refuse_stop_until_s": "table",
+    "reject_command": "table", "ignore_command": "table", "foreign_command": "table",
+    "foreign_command_at_s": "table", "restart_at_s": "table", "restart_s": "table",
+    "link_down_at_s": "table", "link_down_s": "table", "link_down": "table",
+    "max_clients": "table", "extra_client": "table", "position_limits": "table"}
+TEXT_FAULT_KEYS = ("axis", "refuse_stop", "reject_command", "ignore_command", "foreign_command",
+                   "link_down", "extra_client", "position_limits")
+TEXT_FAULT_CHOICES = {"refuse_stop": ("mode", "interlock", "both"), "link_down": ("reset", "deaf"),
+                      "extra_client": ("refuse", "replace"),
+                      "position_limits": ("enforced", "unenforced")}
 GPS_FAULT_KEYS = ("corrupt_line_rate", "garbage_rate", "link_loss_at_s")
+# The session's disk, filled by another program at an instant of the simulators' clock.
+DISK_FAULT_KEYS = ("fill_at_s", "leave_bytes")
 
 
 @dataclass(frozen=True)
@@ -71,19 +82,23 @@ class SimFaults:
     imu: dict
     table: dict
     gps: dict
+    disk: dict = field(default_factory=dict)
 
 
 def parse_sim_faults(pairs) -> SimFaults:
     """`--sim-fault KEY=VALUE` items, checked. KEY is a field of ImuFaults or TableFaults,
     optionally prefixed `imu.` / `table.`, or `gps.KEY` for GpsFaults; times are seconds of the
     simulators' clock from their start."""
-    out: dict[str, dict] = {"imu": {}, "table": {}, "gps": {}}
+    out: dict[str, dict] = {"imu": {}, "table": {}, "gps": {}, "disk": {}}
     for item in pairs or ():
         key, sep, value = str(item).partition("=")
         key, value = key.strip(), value.strip()
         owner, dot, name = key.rpartition(".")
         if owner == "gps":
             out["gps"][name] = _gps_fault(item, sep, name, value)
+            continue
+        if owner == "disk":
+            out["disk"][name] = _disk_fault(item, sep, name, value)
             continue
         if not dot:
             owner = SIM_FAULT_KEYS.get(name, "")
@@ -93,6 +108,12 @@ def parse_sim_faults(pairs) -> SimFaults:
                               f"(or gps.KEY, KEY one of {', '.join(GPS_FAULT_KEYS)}), got {item!r}")
         if name in TEXT_FAULT_KEYS:
             out[owner][name] = value
+        elif name == "max_clients":
+            try:
+                out[owner][name] = int(value)
+            except ValueError:
+                raise ConfigError("--sim-fault", None, name, f"expected a whole number, got "
+                                  f"{value!r}") from None
         else:
             try:
                 out[owner][name] = float(value)
@@ -100,7 +121,22 @@ def parse_sim_faults(pairs) -> SimFaults:
                 raise ConfigError("--sim-fault", None, name, f"expected a number, got {value!r}") \
                     from None
     check_sim_faults(out["imu"], out["table"])
-    return SimFaults(out["imu"], out["table"], out["gps"])
+    if out["disk"] and "fill_at_s" not in out["disk"]:
+        raise ConfigError("--sim-fault", None, "disk", "disk.fill_at_s says when the disk fills")
+    return SimFaults(out["imu"], out["table"], out["gps"], out["disk"])
+
+
+def _disk_fault(item, sep: str, name: str, value: str) -> float:
+    if not sep or name not in DISK_FAULT_KEYS:
+        raise ConfigError("--sim-fault", None, "", f"expected disk.KEY=VALUE with KEY one of "
+                          f"{', '.join(DISK_FAULT_KEYS)}, got {item!r}")
+    try:
+        v = float(value)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0):
+        raise ConfigError("--sim-fault", None, name, f"expected a number >= 0, got {value!r}")
+    return int(v) if name == "leave_bytes" else v
 
 
 def _gps_fault(item, sep: str, name: str, value: str) -> float:
@@ -126,14 +162,26 @@ def check_sim_faults(imu: dict, table: dict) -> None:
             if v not in AXES:
                 raise ConfigError("--sim-fault", None, name,
                                   f"expected one of {', '.join(AXES)}, got {v!r}")
-        elif name == "refuse_stop":
-            if v not in ("mode", "interlock", "both"):
-                raise ConfigError("--sim-fault", None, name,
-                                  f"expected mode, interlock or both, got {v!r}")
-        elif name == "reject_command":
+        elif name in TEXT_FAULT_CHOICES:
+            if v not in TEXT_FAULT_CHOICES[name]:
+                *rest, last = TEXT_FAULT_CHOICES[name]
+                raise ConfigError("--sim-fault", None, name, f"expected {', '.join(rest)} or "
+                                  f"{last}, got {v!r}")
+        elif name in ("reject_command", "foreign_command"):
             if not (isinstance(v, str) and v.strip()[:1] in (":", "*")):
                 raise ConfigError("--sim-fault", None, name,
                                   f"expected the start of an ACL command line (':Demand:Rate 1'), "
+                                  f"got {v!r}")
+        elif name == "ignore_command":
+            import re
+            try:
+                re.compile(str(v))
+            except re.error as e:
+                raise ConfigError("--sim-fault", None, name,
+                                  f"expected a regular expression of command lines: {e}") from None
+        elif name == "max_clients":
+            if not (isinstance(v, (int, float)) and v >= 1 and float(v).is_integer()):
+                raise ConfigError("--sim-fault", None, name, f"expected a whole number >= 1, "
                                   f"got {v!r}")
         elif not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ConfigError("--sim-fault", None, name, f"expected a finite number >= 0, got {v!r}")

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 from labkit.core.angles import wrap_deg
@@ -37,6 +37,7 @@ from labkit.core.errors import ConfigError, EnvelopeError
 from labkit.core.station import Station
 from labkit.core.yamlsrc import LoadedYaml
 from labkit.instruments import acl_commands as acl
+from labkit.instruments.monitor import AxisExpect, StepExpect, tolerance_text
 from labkit.instruments.imu400_codec import COMMANDS, PACKET_LEN
 from labkit.procedure import schema as sch
 from labkit.procedure.steps import (CheckStep, GpsStep, ImuStep, MoveStep, RateStep, RecordStep,
@@ -85,6 +86,9 @@ class Plan:
     limit_queries: tuple[str, ...]     # read back after the start lines; must match
     safe_stop_acl: tuple[str, ...]     # on every exit, however the run ends
     excursions: tuple[Excursion, ...] = ()
+    # What each axis may do during each step (labkit.instruments.monitor): the run's telemetry
+    # and the guardian hold the table to it. [0] is before the first step; [k + 1] step k.
+    expectations: tuple[StepExpect, ...] = ()
     description: str = ""
     table: str = "station"             # 'none': a field procedure, no table opened
     scenario: str | None = None        # the simulated drive the `until` records were fitted to
@@ -108,6 +112,11 @@ class Plan:
     @property
     def worst_duration_s(self) -> float:
         return sum(s.worst_s for s in self.steps)
+
+    def expectation(self, step_index: int) -> StepExpect | None:
+        """What the table may do during step `step_index` (-1: before the first step)."""
+        k = step_index + 1
+        return self.expectations[k] if 0 <= k < len(self.expectations) else None
 
     def command_lines(self) -> list[str]:
         """Every ACL command line a completed run sends, in order (queries excluded)."""
@@ -361,6 +370,7 @@ class _Compiler:
             lines += acl.limit_mode_lines(lim.number, "R", lim.max_rate_dps, accel,
                                           self.station.table.limit_form)
             ax.r_accel_dps2 = accel
+        n_limit = len(lines)
         lines += acl.commands_rate(lim.number, p.rate_dps)
         self.elapse(ramp_s + RATE_SETTLE_S, worst, "ramp", skip=ax)
         if not ax.rate_mode and ax.limited and ax.position_deg is not None:   # known: see above
@@ -378,9 +388,16 @@ class _Compiler:
         desc = (f"turn {a} at {p.rate_dps:g} deg/s (ramp {ramp_s:.2f} s at {accel:g} deg/s^2"
                 f"{', station limit' if p.accel_dps2 is None else ''}; steady within "
                 f"{RATE_TOLERANCE_DPS:g} deg/s for {RATE_SETTLE_S:g} s)")
+        queries = (tuple(acl.limit_readback_queries({a: lim}, self.station.table.limit_form))
+                   if n_limit else ())
+        in_force = tuple((name, "R", self.station.axis(name).max_rate_dps, x.r_accel_dps2)
+                         for name, x in self.axes.items()
+                         if not math.isclose(x.r_accel_dps2, self.station.axis(name).max_accel_dps2))
         self.steps.append(RateStep(**self.base(desc, ramp_s + RATE_SETTLE_S, worst, lines),
                                    axis=a, rate_dps=p.rate_dps, accel_dps2=accel,
-                                   tolerance_dps=RATE_TOLERANCE_DPS, settle_s=RATE_SETTLE_S))
+                                   tolerance_dps=RATE_TOLERANCE_DPS, settle_s=RATE_SETTLE_S,
+                                   limit_lines=n_limit, limit_queries=queries,
+                                   limits_in_force=in_force))
 
     def stop(self, p: sch.StopParams) -> None:
         axes = tuple(AXES) if p.axes == "all" else tuple(dict.fromkeys(p.axes))
@@ -493,7 +510,7 @@ class _Compiler:
                                                     f"left to record {what}")
             note = f"; simulated drive {self.scenario.name!r}: {what}"
         elif p.until is not None:
-            note = (f"; on a simulated drive: until the car moves off" if p.until == "drive_start"
+            note = ("; on a simulated drive: until the car moves off" if p.until == "drive_start"
                     else "; on a simulated drive: to the drive's end")
         mode, rate = self.imu
         self.labels[p.label] = self.line
@@ -577,12 +594,15 @@ class _Compiler:
             "servo": self.servo, "position": self.position, "orient": self.orient,
             "rate": self.rate, "stop": self.stop, "wait": self.wait, "warmup": self.warmup,
             "imu": self.imu_step, "record": self.record, "check": self.check, "gps": self.gps}
+        self.expect_raw = [self._expect_raw(self._snapshot(), self._snapshot(), None)]
         for self.i, step in enumerate(self.proc.steps):
             kind = sch.step_kind(step)
             if self.field and kind in TABLE_STEPS:
                 raise self.err((kind,), f"a procedure with table: none has no table: a {kind} "
                                         "step is not allowed")
+            before = self._snapshot()
             handlers[kind](sch.step_params(step))
+            self.expect_raw.append(self._expect_raw(before, self._snapshot(), self.steps[-1]))
         if self.field:
             return self.field_plan()
         turning = [ax for ax in self.axes.values() if ax.rate_mode]
@@ -601,7 +621,55 @@ class _Compiler:
                     limit_queries=tuple(acl.limit_readback_queries(
                         self.station.axis_configs(), self.station.table.limit_form)),
                     safe_stop_acl=tuple(safe_stop_lines(self.station)),
-                    excursions=tuple(self.excursions.values()))
+                    excursions=tuple(self.excursions.values()),
+                    expectations=self._expectations())
+
+    # -- what the table may do, step by step (labkit.instruments.monitor) ---------------------
+    def _snapshot(self) -> dict:
+        return {a: (ax.servo, ax.rate_dps if ax.rate_mode else 0.0, ax.rate_mode)
+                for a, ax in self.axes.items()}
+
+    def _expect_raw(self, before: dict, after: dict, step: Step | None) -> tuple:
+        """(index, label, {axis: (closed_ok, closed_required, rate_lo, rate_hi, accel, turning)})."""
+        moved: dict[str, float] = {}        # axis -> the acceleration its profile may use
+        if isinstance(step, MoveStep):
+            moved = {a: self.station.axis(a).max_accel_dps2 for a in step.axes}
+        elif isinstance(step, RateStep):
+            moved = {step.axis: step.accel_dps2}
+        elif isinstance(step, (StopStep, ServoStep)):
+            moved = {a: self.station.axis(a).max_accel_dps2 for a in step.axes
+                     if before[a][1] != after[a][1]}
+        axes = {}
+        for a in AXES:
+            (servo_b, rate_b, turn_b), (servo_a, rate_a, turn_a) = before[a], after[a]
+            lo, hi = min(rate_b, rate_a), max(rate_b, rate_a)
+            if isinstance(step, MoveStep) and a in moved:
+                top = self.station.axis(a).max_rate_dps
+                lo, hi = -top, top
+            axes[a] = (servo_b or servo_a, servo_b and servo_a, lo, hi, moved.get(a, 0.0),
+                       turn_b or turn_a)
+        if step is None:
+            return -1, "the start", axes
+        return step.index, f"step {step.index + 1} (line {step.line}, {step.kind})", axes
+
+    def _expectations(self) -> tuple[StepExpect, ...]:
+        """The raw steps with each limited axis's reach: its limits, narrowed to its worst-case
+        excursion while it turns."""
+        out = []
+        for index, label, raw in self.expect_raw:
+            axes = {}
+            for a, (closed_ok, required, lo, hi, accel, turning) in raw.items():
+                bounds = self.station.axis(a).position_bounds()
+                reach: tuple[float | None, float | None] = (None, None)
+                if bounds is not None:
+                    e = self.excursions.get(a)
+                    reach = ((max(bounds[0], e.low_deg), min(bounds[1], e.high_deg))
+                             if (e is not None and turning) else bounds)
+                brake = self.station.axis(a).max_accel_dps2 if bounds is not None else 0.0
+                axes[a] = AxisExpect(closed_ok, required, lo, hi, accel, *reach,
+                                     brake_dps2=brake)
+            out.append(StepExpect(index, label, axes))
+        return tuple(out)
 
 
     def field_plan(self) -> Plan:
@@ -665,13 +733,19 @@ def format_plan(plan: Plan) -> str:
     for s in plan.steps:
         out.append(f"{s.index + 1:>3}. line {s.line:<4} t={fmt_duration(t):>14}  {s.kind:<8} "
                    f"{s.description}  [{s.expected_s:.2f} s, at most {s.worst_s:.2f} s]")
-        out += [f"{'':>12}ACL {c}" for c in s.acl]
+        n = getattr(s, "limit_lines", 0)
+        out += [f"{'':>12}ACL {c}" for c in s.acl[:n]]
+        out += [f"{'':>12}ACL {q}   (read back before the demand)"
+                for q in getattr(s, "limit_queries", ())]
+        out += [f"{'':>12}ACL {c}" for c in s.acl[n:]]
         out += [f"{'':>12}IMU '{COMMANDS[c].decode('ascii')}' ({c})" for c in s.imu]
         t += s.expected_s
     for e in plan.excursions:
         out.append(f"worst-case excursion of the {e.axis} axis (turning from line {e.rate_line}): "
                    f"{e.low_deg:.1f} .. {e.high_deg:.1f} deg within its limits "
                    f"{e.limit_low_deg:g} .. {e.limit_high_deg:g} deg")
+    out.append("safety monitor (the run's telemetry and the guardian, each on its own link, at "
+               "every read-back): " + tolerance_text())
     out.append("on every exit, however the run ends (safe stop, then mode and interlock read back "
                "on every axis):")
     out += [f"{'':>12}ACL {c}" for c in plan.safe_stop_acl]

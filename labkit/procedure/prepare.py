@@ -24,6 +24,10 @@ SESSION_FIXED_BYTES = 1 << 20
 TELEMETRY_ROW_BYTES = 56.0
 TELEMETRY_HZ_MAX = 12.5          # the most the table is read (wall clock; see runner)
 DEFAULT_SCENARIO = "short"
+# What a run keeps free on the session's disk: the bytes its end needs (the write cache flushed,
+# the end record) and the data of the seconds between two looks at the free space. Below it the
+# record ends; a run starts only with room for the whole session and this.
+DISK_RESERVE_BYTES = 2 << 20
 
 
 @dataclass
@@ -78,13 +82,20 @@ def estimated_session_bytes(plan) -> float:
     return SESSION_FIXED_BYTES + plan.worst_duration_s * per_s
 
 
-def check_free_space(out: Path, plan) -> None:
-    """A disk that cannot hold the whole session is known before anything moves."""
-    need = estimated_session_bytes(plan)
+def free_bytes(folder) -> int | None:
     try:
-        free = shutil.disk_usage(out).free
+        return shutil.disk_usage(folder).free
     except OSError:
-        return                                  # unknown: the writer reports a full disk itself
+        return None                             # unknown: the writer reports a full disk itself
+
+
+def check_free_space(out: Path, plan) -> None:
+    """A disk that cannot hold the whole session (and the reserve its end needs) is known
+    before anything moves."""
+    need = estimated_session_bytes(plan) + DISK_RESERVE_BYTES
+    free = free_bytes(out)
+    if free is None:
+        return
     if free < need:
         raise LabkitError(f"not enough space for the session in {out}: {free / 1e6:.1f} MB free, "
                           f"the procedure (at most {plan.worst_duration_s:.0f} s) needs about "
@@ -137,7 +148,8 @@ def prepare(opts: RunOptions, station: Station | None = None) -> Prepared:
 
     check_sim_faults(opts.sim_imu_faults, opts.sim_table_faults)
     injected = {"IMU": opts.sim_imu_faults, "table": opts.sim_table_faults,
-                "GPS receiver": opts.sim_gps_faults}
+                "GPS receiver": opts.sim_gps_faults, "disk": opts.sim_disk_faults}
+    simulated["disk"] = not plan.field and station.is_simulated_table
     for what, faults in injected.items():
         if faults and not simulated.get(what, False):
             raise ConfigError("--sim-fault", None, "",
@@ -145,6 +157,12 @@ def prepare(opts: RunOptions, station: Station | None = None) -> Prepared:
                               + ("is a real instrument" if what in simulated else
                                  "is not part of this procedure"))
     out = check_out_dir(opts.out_dir)
+    if opts.sim_disk_faults:
+        from labkit.sim.disk import refusal
+
+        why = refusal(out)
+        if why:
+            raise ConfigError("--sim-fault", None, "disk", why)
     check_free_space(out, plan)
     return Prepared(station, plan, proc, speed, out, scenario)
 

@@ -19,29 +19,65 @@ from __future__ import annotations
 
 import contextlib
 import secrets
+from typing import Any
 
 from labkit.core.errors import LabkitError
-from labkit.core.status import EndStatus
+from labkit.core.status import EXIT_TABLE_UNSAFE, EndStatus
 from labkit.procedure import bench as B
 from labkit.procedure.options import RunOptions, RunResult, parse_sim_faults  # noqa: F401
-from labkit.procedure.prepare import Prepared, prepare
+from labkit.procedure.prepare import Prepared, load_run_station, prepare
 from labkit.procedure.signals import RunRefused, SignalGuard  # noqa: F401
 
 # Table telemetry: at least the 10 Hz a session promises. In virtual time it is exact; on wall
 # clocks a little margin covers a busy host.
 TELEMETRY_HZ_VIRTUAL = 10.0
 # In virtual time every telemetry read is a lockstep round of every process, so while a static
-# segment holds the table still it is read once a second: a fault there is seen within 1 s of
-# simulated time (the controller opens the faulted axis itself at once). On wall clocks reads
-# cost nothing and the rate stays TELEMETRY_HZ_WALL throughout.
-TELEMETRY_HOLD_HZ_VIRTUAL = 1.0
+# segment holds the table still it is read twice a second, on the grid the guardian's own reads
+# and the heartbeats share: a fault there is seen within 0.5 s of simulated time (the controller
+# opens the faulted axis itself at once). On wall clocks reads cost nothing and the rate stays
+# TELEMETRY_HZ_WALL throughout.
+TELEMETRY_HOLD_HZ_VIRTUAL = 2.0
 TELEMETRY_HZ_WALL = 12.5
+
+
+def telemetry_rates(clock) -> tuple[float, float | None]:
+    """(while the table may move, while a static segment holds it: None, the same) in Hz of
+    the clock's time."""
+    if clock.virtual:
+        return TELEMETRY_HZ_VIRTUAL, TELEMETRY_HOLD_HZ_VIRTUAL
+    return TELEMETRY_HZ_WALL, None
 
 
 def run(opts: RunOptions, ui) -> RunResult:
     with SignalGuard(ui) as guard:
-        prep = prepare(opts)
+        station = load_run_station(opts)
+        try:
+            prep = prepare(opts, station)
+        except LabkitError as e:
+            if _look_after_refusal(station, ui):
+                e.exit_code = EXIT_TABLE_UNSAFE   # type: ignore[attr-defined]
+            raise
         return _Run(opts, ui, guard, prep).execute()
+
+
+def _look_after_refusal(station, ui) -> bool:
+    """A run refused before it opened anything still looks at a real table: a live one nobody
+    owns (left by a run that died with its guardian) is made safe and said first. True: such
+    a table could not be made safe."""
+    from labkit.core.errors import TableError
+    from labkit.procedure.table_look import look_at_station_table
+
+    if station.is_simulated_table:
+        return False                        # the run's own simulator: nothing left from before
+    try:
+        found = look_at_station_table(station, station.table.resource, "run (refused)",
+                                      stop=True)
+    except (TableError, LabkitError):
+        return False                        # not reachable: the refusal is all there is to say
+    line = found.first_line()
+    if line:
+        ui.notice(line, "bold red")
+    return found.live_unowned and not (found.look.stop and found.look.stop.confirmed)
 
 
 def _quiet(fn) -> None:
@@ -56,7 +92,8 @@ class _Run:
         self.opts, self.ui, self.guard, self.prep = opts, ui, guard, prep
         self.seed = opts.seed if opts.seed is not None else secrets.randbits(31)
         self.bench = B.RunBench()
-        self.writer = self.engine = None
+        self.writer: Any = None
+        self.engine: Any = None
         self.result = RunResult(None, EndStatus.FAILED.value, "did not start", prep.simulated,
                                 procedure=prep.procedure, no_table=prep.field)
 
@@ -86,30 +123,69 @@ class _Run:
         self.ui.banner(station, prep, bench.sims)
         B.take_locks(bench, prep, stack)
         guard.check()
-        if not prep.field and station.table.guardian != "none":
+        if prep.field:
+            self._open_field(stack)
+        else:
+            self._open_table_run(stack)
+        guard.check()
+
+    def _open_field(self, stack) -> None:
+        prep, bench = self.prep, self.bench
+        bench.imu, bench.imu_ident, bench.unit_note = B.identified_imu(
+            prep.station, bench.imu_port, bench.clock, "not recording")
+        stack.callback(_quiet, bench.imu.close)
+        bench.gps = B.open_gps(prep.station, bench.gps_port, bench.clock)
+        stack.callback(_quiet, bench.gps.close)
+        bench.gps_ident = bench.gps.identify()
+
+    def _open_table_run(self, stack) -> None:
+        """The table first, looked at before anything is sent (a live one with no owner is made
+        safe, even if the run then refuses for another reason), then the IMU, then the
+        guardian's own connection, and this run's link proved to have survived it."""
+        from labkit.procedure.table_look import look
+
+        prep, bench = self.prep, self.bench
+        station = prep.station
+        if station.table.guardian != "none":
             from labkit.procedure.guardian_link import Guardian
             # Its start-up overlaps the instruments' identification; it is waited for below,
             # before anything is commanded.
             bench.guardian = Guardian.spawn(station, bench.table_resource, prep.plan, prep.out,
-                                            bench.sims, bench.held)
+                                            bench.sims, bench.held, bench.clock)
             stack.callback(self._leave_guardian)
-        spared = "not recording" if prep.field else "nothing was sent to the table"
+        bench.table = B.open_table(station, bench.table_resource, bench.clock)
+        bench.table.on_link_event = lambda text, level: None   # the refusal will say it
+        stack.callback(_quiet, bench.table.close)
+        bench.table_idn = bench.table.identify()
+        lock = B.take_identity_lock(bench, prep, stack)
+        if bench.guardian is not None and lock is not None:
+            bench.guardian.hand_lock(lock)
+        bench.found = look(bench.table)
+        spared = "nothing was sent to the table but queries"
+        if bench.found.is_live:
+            self._make_found_table_safe()
+            spared = (f"the table, found live with no owner ({bench.found.summary()}), was "
+                      "brought to its safe state first")
         bench.imu, bench.imu_ident, bench.unit_note = B.identified_imu(
             station, bench.imu_port, bench.clock, spared)
         stack.callback(_quiet, bench.imu.close)
-        if prep.field:
-            bench.gps = B.open_gps(station, bench.gps_port, bench.clock)
-            stack.callback(_quiet, bench.gps.close)
-            bench.gps_ident = bench.gps.identify()
-        else:
-            if bench.guardian is not None:
-                bench.guardian.open()
-            bench.table = B.open_table(station, bench.table_resource, bench.clock)
-            stack.callback(_quiet, bench.table.close)
-            bench.table_idn = bench.table.identify()
-        guard.check()
         if bench.guardian is not None:
+            bench.guardian.open()
             bench.guardian.wait_ready()
+            B.prove_link_survived(bench)
+
+    def _make_found_table_safe(self) -> None:
+        """A live table nobody living owns (we hold its locks): safe before anything else."""
+        from labkit.core.errors import TableError
+        from labkit.procedure.table_look import make_safe, record
+
+        bench = self.bench
+        make_safe(bench.table, self.prep.plan.safe_stop_acl, bench.found, clock=bench.clock)
+        record("found live, no owner", bench.found, "run", procedure=self.prep.plan.name)
+        if not bench.found.stop.confirmed:
+            self.result.table_safe = False
+            raise TableError(f"found the table live ({bench.found.summary()}) and could not "
+                             f"make it safe: {bench.found.stop.summary()}")
 
     def _start_simulators(self, stack) -> None:
         from labkit.sim.serve import spawn_subprocess
@@ -119,7 +195,7 @@ class _Run:
         booting = spawn_subprocess(B.sim_config(self.prep, self.opts, self.seed, log_dir))
         B.preload(self.prep.field)              # while the simulators start
         self.bench.sims = booting.wait_ready()
-        stack.callback(self.bench.sims.stop)
+        stack.callback(self._leave_simulators)
 
     # -- the record -----------------------------------------------------------------------------
     def _record(self, stack) -> None:
@@ -137,24 +213,37 @@ class _Run:
         self._note_start(engine, t0_s)
         if guard.pending is not None:
             engine.request_stop(guard.pending[0], immediate=True)
+        g = bench.guardian
+        if g is not None:
+            # Heartbeats both ways from here on; each telemetry read goes to it too.
+            engine.guardian = g
+            g.on_problem = engine.wake.set
+            g.on_warning = engine.event
+            engine.poller.on_read = g.forward
+            g.start(bench.clock)
         with self.ui.live():
             end = engine.run()
         self.result = finish(self.writer, engine, end, prep)
-        if bench.guardian is not None and self.result.table_safe:
-            bench.guardian.dismiss()
+        if engine.handed_over:
+            self.result.guardian_note = engine.handed_over
+        if g is not None and self.result.table_safe:
+            g.dismiss()
             bench.guardian = None
 
     def _make_engine(self, t0_s: float):
         prep, bench, clock = self.prep, self.bench, self.bench.clock
         if prep.field:
             from labkit.procedure.field import FieldEngine
+            gps = prep.station.gps              # a field station has one (prepare.field_station)
             return FieldEngine(prep.plan, bench.imu, bench.gps, self.writer, clock, t0_s=t0_s,
-                               ui=self.ui, line_rate_bps=None if bench.sims is not None
-                               else prep.station.gps.baudrate)
+                               ui=self.ui, line_rate_bps=None if bench.sims is not None or gps is None
+                               else gps.baudrate)
         from labkit.procedure.engine import Engine
-        return Engine(prep.plan, bench.imu, bench.table, self.writer, clock, t0_s=t0_s, ui=self.ui,
-                      telemetry_hz=TELEMETRY_HZ_VIRTUAL if clock.virtual else TELEMETRY_HZ_WALL,
-                      telemetry_hold_hz=TELEMETRY_HOLD_HZ_VIRTUAL if clock.virtual else None)
+        hz, hold_hz = telemetry_rates(clock)
+        engine = Engine(prep.plan, bench.imu, bench.table, self.writer, clock, t0_s=t0_s,
+                        ui=self.ui, telemetry_hz=hz, telemetry_hold_hz=hold_hz)
+        engine.found_before = bench.found
+        return engine
 
     def _note_start(self, engine, t0_s: float) -> None:
         prep, bench = self.prep, self.bench
@@ -194,6 +283,14 @@ class _Run:
             g.dismiss()
         else:
             g.release()                   # stays, and stops the table once we are gone
+            self._guardian_stays = True
+
+    def _leave_simulators(self) -> None:
+        sims = self.bench.sims
+        if getattr(self, "_guardian_stays", False):
+            sims.release()                # the guardian's still at work on their table
+        else:
+            sims.stop()
 
     # -- after the instruments are closed -------------------------------------------------------
     def _after(self) -> None:

@@ -64,6 +64,13 @@ class RateStep(Step):
     accel_dps2: float             # the ramp's acceleration (the step's or the station's limit)
     tolerance_dps: float          # steady when within this of the demand ...
     settle_s: float               # ... for this long
+    # The first `limit_lines` of `acl` set the axis's rate-mode limit for this ramp; the engine
+    # reads them back (`limit_queries`) before the demand. `limits_in_force`: every profiler
+    # limit a step has set that differs from the station's, after this step: (axis, mode
+    # letter, rate, acceleration).
+    limit_lines: int = 0
+    limit_queries: tuple[str, ...] = ()
+    limits_in_force: tuple[tuple[str, str, float, float], ...] = ()
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -12,6 +12,7 @@ import numpy as np
 
 from labkit.core.angles import wrap_deg
 from labkit.core.clock import next_on_grid, wake_event
+from labkit.instruments.monitor import AxisRead, StepExpect, check
 
 SLOW_WINDOW_S = 5.0     # telemetry below half its rate for this long is said and recorded
 
@@ -37,6 +38,14 @@ class TablePoller:
         self.on_event = on_event            # called (from this thread) when fault/error is set
         self.servoed: set[str] = set()
         self.fault: str | None = None
+        # What the plan allows the table to do now (labkit.instruments.monitor); every read is
+        # held against it. None: not watched (before the start lines, during the safe stop).
+        self.expect: StepExpect | None = None
+        self._previous: tuple | None = None       # (t_s, reads) for the accelerations
+        # called (from this thread) with each read: (t_s, {axis: AxisRead}, the index of the
+        # step it is held to, how long its round trip took), e.g. for the guardian
+        self.on_read: Callable[[float, dict, int | None, float], None] | None = None
+        self.on_tick: Callable[[], None] | None = None      # after every read (the disk's look)
         self.error: Exception | None = None          # the table link (repeated read failures)
         self.write_error: Exception | None = None    # the session (telemetry not written)
         self.latest = None
@@ -122,6 +131,9 @@ class TablePoller:
                             self.fault = f"table {a} axis interlock fault"
                             self.servoed.discard(a)
                             self._notify()
+                    self._hold_to_plan(t_s, st, interlocks, self.clock.now() - t_read)
+                    if self.on_tick is not None:
+                        self.on_tick()
                     self._write(t_s, pos, rate)
                 except Exception as e:  # a lost link shows as repeated failures, not one hiccup
                     failures += 1
@@ -143,6 +155,29 @@ class TablePoller:
                     next_t = self._next_read(now)
                 if next_t > now:
                     self.clock.wait(self._stop, next_t - now)
+
+    def watch(self, expect: StepExpect | None) -> None:
+        """Hold every read from now on to `expect` (a new step; None: stop watching). No
+        acceleration is taken across the change: the step before allowed another."""
+        self._previous = None
+        self.expect = expect
+
+    def _hold_to_plan(self, t_s: float, st, interlocks: dict, took_s: float) -> None:
+        reads = {a: AxisRead(st.position_deg[a], st.rate_dps[a], interlocks.get(a, "?"))
+                 for a in self.axes}
+        expect, previous = self.expect, self._previous      # watch() may change them meanwhile
+        if self.on_read is not None:
+            self.on_read(t_s, reads, expect.index if expect is not None else None, took_s)
+        if expect is None or self.fault is not None:
+            return
+        # an acceleration only from a read held to the same step (never across a step change)
+        same = previous is not None and previous[0] == expect.index
+        bad = check(expect, t_s, reads, previous[1:] if same else None, took_s)
+        self._previous = (expect.index, t_s, reads, took_s)
+        if bad:
+            more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+            self.fault = f"the table is not doing what the plan commands: {bad[0]}{more}"
+            self._notify()
 
     def _write(self, t_s, pos, rate) -> None:
         """Into the session; a failure there is the session's, not the table link's (the

@@ -8,6 +8,7 @@ order nor the reply terminator is confirmed by a public source, so each variant 
 """
 from __future__ import annotations
 
+import os
 import re
 import socket
 import struct
@@ -18,9 +19,13 @@ from labkit.core.axes import AxisLimits, full_envelope
 from labkit.sim.acl_parser import ERRORS, AclParseError, Unit, parse_line
 from labkit.core.angles import wrap_deg
 from labkit.sim.kinematics import AbsoluteLimits, GimbalError, ModeLimit, ProfiledGimbal
+from labkit.sim.timed import TimedActions
 from labkit.sim.world import World
 
 DEFAULT_IDN = "ACUTRONIC,ACL3000 (labkit simulator),SIM-53M2B,1.0"
+# Each simulator serving on a socket answers with a serial of its own (the third field), as two
+# controllers would: one controller reached two ways is one identity, two simulators are two.
+SIM_IDN = "ACUTRONIC,ACL3000 (labkit simulator),SIM-53M2B-{pid}-{port},1.0"
 _MODE_WORD = {"off": "Off", "position": "Position", "rate": "Rate", "synthesis": "Synthesis", "abort": "Abort"}
 _INTERLOCK_WORD = {"close": "Close", "open": "Open", "fault": "Fault"}
 _NO_LIMIT = 1.0e38          # what :Limit:Absolute? reports for a continuous axis
@@ -50,9 +55,46 @@ class TableFaults:
     # A controller that refuses to stop: 'mode' answers :Mode:Off of a moving axis with an
     # execution error, 'interlock' refuses :Interlock:Open, 'both' refuses both (on `axis`).
     refuse_stop: str | None = None
+    refuse_stop_until_s: float | None = None     # the refusal ends then (None: never)
     # A controller that refuses one command mid-procedure: every command line (not a query)
     # starting with this text (case and spacing ignored) gets an execution error.
     reject_command: str | None = None
+    # A controller that acknowledges and ignores: every command line matching this regular
+    # expression (whole line, case ignored) is answered OK and not executed.
+    ignore_command: str | None = None
+    # Another client of the controller: this line is executed at that instant, as if sent on a
+    # second connection (the command log marks it `other-client`).
+    foreign_command: str | None = None
+    foreign_command_at_s: float | None = None
+    # The controller restarts: every connection is reset, new ones are refused for restart_s,
+    # every axis stops (off, interlock open) and the limits go back to the factory's.
+    restart_at_s: float | None = None
+    restart_s: float = 2.0
+    # The link goes down for link_down_s: 'reset' (connections reset, new ones refused) or
+    # 'deaf' (connections stay, nothing is answered; lines sent meanwhile are lost).
+    link_down_at_s: float | None = None
+    link_down_s: float = 10.0
+    link_down: str = "reset"
+    # How many clients the controller serves at once (None: any number), and what it does with
+    # one more: 'refuse' (reset at once) or 'replace' (the oldest is reset, the new one served).
+    max_clients: int | None = None
+    extra_client: str = "refuse"
+    # A controller that takes and reads back High/Low position limits but does not enforce
+    # them (nothing in the references says how the ACL3000 clamps): 'enforced' | 'unenforced'.
+    position_limits: str = "enforced"
+
+    def __post_init__(self):
+        if self.link_down not in ("reset", "deaf"):
+            raise ValueError(f"link_down must be reset or deaf, got {self.link_down!r}")
+        if self.extra_client not in ("refuse", "replace"):
+            raise ValueError(f"extra_client must be refuse or replace, got {self.extra_client!r}")
+        if self.position_limits not in ("enforced", "unenforced"):
+            raise ValueError(f"position_limits must be enforced or unenforced, got "
+                             f"{self.position_limits!r}")
+        if (self.foreign_command is None) != (self.foreign_command_at_s is None):
+            raise ValueError("foreign_command and foreign_command_at_s go together")
+        if self.max_clients is not None and self.max_clients < 1:
+            raise ValueError(f"max_clients must be at least 1, got {self.max_clients!r}")
 
 
 @dataclass(frozen=True)
@@ -112,7 +154,12 @@ class AclController:
             self.gimbals[f.axis].schedule_fault(f.velocity_trip_at_s, "velocity trip")
         # Test option: command lines acknowledged OK and not executed (a controller that
         # silently ignores them), as regular expressions matched against the whole line.
-        self.ignored = [re.compile(p, re.IGNORECASE) for p in ignored_commands]
+        self.unenforced: dict[tuple[str, str], float] = {}
+        ignored = tuple(ignored_commands) + ((f.ignore_command,) if f.ignore_command else ())
+        self.ignored = [re.compile(p, re.IGNORECASE) for p in ignored]
+        if f.restart_at_s is not None:
+            for g in self.gimbals.values():
+                g.schedule_stop(f.restart_at_s, "controller restart", cancellable=False)
         self.watchdog = watchdog
         self.watchdog_deadline_s: float | None = None    # armed until then, unless kicked
         self.watchdog_expired_at_s: float | None = None
@@ -258,10 +305,26 @@ class AclController:
                 g.demand_oscillator(amp, f_hz, ph, t)
         return None
 
-    def _refused(self, g: ProfiledGimbal, what: str) -> bool:
+    def _refused(self, g: ProfiledGimbal, what: str, t: float) -> bool:
         f = self.faults
         return (f.refuse_stop in (what, "both") and g.name == f.axis
-                and not (what == "mode" and g.mode == "off"))
+                and not (what == "mode" and g.mode == "off")
+                and not (f.refuse_stop_until_s is not None and t >= f.refuse_stop_until_s))
+
+    def factory_reset(self, t: float) -> None:
+        """What a restart leaves: factory limits, no soft limits, no lockout, empty queues (the
+        axes were stopped at the restart's instant)."""
+        with self._lock:
+            for g in self.gimbals.values():
+                g.update(t)
+                a = g.absolute
+                for letter in g.limits:
+                    g.set_limit(letter, ModeLimit(a.rate_dps, a.accel_dps2, a.jerk_dps3), t)
+                g.position_min_deg, g.position_max_deg = a.position_min_deg, a.position_max_deg
+                g.vtrip_dps = a.vtrip_dps
+            self.lockout, self.format = False, "Float"
+            self.errors.clear()
+            self.esr = self.ese = self.sre = 0
 
     def _mode(self, u: Unit, t: float):
         if u.query:
@@ -270,7 +333,7 @@ class AclController:
         if mode == "arate":
             raise ExecError(-221, "absolute-rate mode is not simulated")
         for g in self._targets(u.args[0]):
-            if mode == "off" and self._refused(g, "mode"):
+            if mode == "off" and self._refused(g, "mode", t):
                 raise ExecError(-200, f"{g.name} axis: mode change refused (injected fault)")
             g.set_mode(mode, t)
         return None
@@ -284,7 +347,7 @@ class AclController:
                 g.reset_faults(t)
             return None
         for g in self._targets(u.args[0]):
-            if leaf == "Open" and self._refused(g, "interlock"):
+            if leaf == "Open" and self._refused(g, "interlock", t):
                 raise ExecError(-200, f"{g.name} axis: interlock open refused (injected fault)")
             g.close_interlock(t) if leaf == "Close" else g.open_interlock(t)
         return None
@@ -337,6 +400,7 @@ class AclController:
         if u.query:  # HighPosition, LowPosition, Vtrip
             g = self._one(a[0])
             v = {"HighPosition": g.position_max_deg, "LowPosition": g.position_min_deg, "Vtrip": g.vtrip_dps}[leaf]
+            v = self.unenforced.get((g.name, leaf), v)
             return f"{_NO_LIMIT:.1E}" if v is None else _f(v)
         for g in self._targets(a[0]):
             x, v = g.absolute, a[1]
@@ -351,6 +415,9 @@ class AclController:
             if not continuous and not x.position_min_deg <= v <= x.position_max_deg:
                 raise ExecError(-222, f"{g.name} axis: {v} deg outside the factory range "
                                       f"[{x.position_min_deg}, {x.position_max_deg}]")
+            if self.faults.position_limits == "unenforced":
+                self.unenforced[(g.name, leaf)] = float(v)      # read back, never applied
+                continue
             g.set_soft_limits(t_s=t, **({"high_deg": v} if leaf == "HighPosition" else {"low_deg": v}))
         return None
 
@@ -393,15 +460,21 @@ class AclController:
 
 
 class TableSimulator:
-    """ACL3000 simulator on 127.0.0.1; installs one ProfiledGimbal per axis into the world."""
+    """ACL3000 simulator on 127.0.0.1; installs one ProfiledGimbal per axis into the world.
+
+    Link faults (TableFaults: a restart, a link down, a controller serving few clients) act on
+    the sockets at their instants of the world's clock (`hub`: the lockstep hub in virtual
+    time, so they come at exact instants whatever the machine's load)."""
 
     def __init__(self, world: World, *, framing: str = "tcp", host: str = "127.0.0.1", port: int = 0,
-                 axes: dict[str, AxisLimits] | None = None, idn: str = DEFAULT_IDN,
-                 faults: TableFaults = TableFaults(), log_path: str | None = None,
+                 axes: dict[str, AxisLimits] | None = None, idn: str | None = None,
+                 faults: TableFaults | None = None, log_path: str | None = None,
                  byteorder: str = "little", terminator: str | None = None,
-                 ignored_commands: tuple[str, ...] = (), watchdog: WatchdogEmulation | None = None):
+                 ignored_commands: tuple[str, ...] = (), watchdog: WatchdogEmulation | None = None,
+                 hub=None):
         """terminator: tcp none (default) | nul_counted | nul_uncounted | cr | lf | crlf;
-        gpib lf (default) | crlf | nul_lf | lf_nul. byteorder: of the tcp header words."""
+        gpib lf (default) | crlf | nul_lf | lf_nul. byteorder: of the tcp header words.
+        idn: None answers SIM_IDN, with a serial of this simulator's own."""
         if framing not in ("tcp", "gpib"):
             raise ValueError(f"framing must be 'tcp' or 'gpib', got {framing!r}")
         ends = TCP_TERMINATORS if framing == "tcp" else GPIB_TERMINATORS
@@ -414,8 +487,10 @@ class TableSimulator:
         if host not in ("127.0.0.1", "localhost"):
             raise ValueError(f"the simulator binds the loopback interface only, not {host!r}")
         self.world, self.framing, self.host, self.port = world, framing, "127.0.0.1", port
-        self.controller = AclController(world, axes, idn, faults, ignored_commands=ignored_commands,
-                                        watchdog=watchdog)
+        self.faults = faults = faults if faults is not None else TableFaults()
+        self._idn = idn
+        self.controller = AclController(world, axes, idn or DEFAULT_IDN, faults,
+                                        ignored_commands=ignored_commands, watchdog=watchdog)
         self.log_path, self.resource = log_path, ""
         self.log_error: str | None = None
         self.command_log: list[tuple[float, str]] = []
@@ -424,19 +499,18 @@ class TableSimulator:
         self._log_file = None
         self._server: socket.socket | None = None
         self._clients: list[socket.socket] = []
+        self._clients_lock = threading.Lock()
         self._threads: list[threading.Thread] = []
         self._stopping = threading.Event()
+        self._down = 0                     # link faults in force: connections refused or ignored
+        self._deaf = 0
+        self._actions = TimedActions(world.clock, hub, "table")
 
     def gimbal(self, axis: str) -> ProfiledGimbal:
         return self.controller.gimbals[axis]
 
     def start(self) -> str:
-        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        srv.bind((self.host, self.port))
-        srv.listen(4)
-        srv.settimeout(0.2)
-        self._server, self.port = srv, srv.getsockname()[1]
+        self._listen()
         if self.log_path:
             self._log_file = open(self.log_path, "a", encoding="utf-8")
         self._stopping.clear()
@@ -444,18 +518,86 @@ class TableSimulator:
         th.start()
         self._threads.append(th)
         self.resource = f"TCPIP0::127.0.0.1::{self.port}::SOCKET"
+        if self._idn is None:
+            self.controller.idn = SIM_IDN.format(pid=os.getpid(), port=self.port)
+        self._schedule_faults()
         return self.resource
 
-    def stop(self) -> None:
-        self._stopping.set()
-        if self._server is not None:
+    def _listen(self) -> None:
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((self.host, self.port))
+        srv.listen(4)
+        srv.settimeout(0.2)
+        self._server, self.port = srv, srv.getsockname()[1]
+
+    def _unlisten(self) -> None:
+        srv, self._server = self._server, None
+        if srv is not None:
             try:
-                self._server.shutdown(socket.SHUT_RDWR)   # wakes the accept at once (Linux)
+                srv.shutdown(socket.SHUT_RDWR)   # wakes the accept at once (Linux)
             except OSError:
                 pass
-            self._server.close()
-            self._server = None
-        for c in list(self._clients):
+            srv.close()
+
+    # --- link faults, at their instants -------------------------------------------------------
+    def _schedule_faults(self) -> None:
+        f, act = self.faults, self._actions
+        if f.restart_at_s is not None:
+            act.at(f.restart_at_s, self._restart)
+            act.at(f.restart_at_s + f.restart_s, lambda t: self._link_up("restart over"))
+        if f.link_down_at_s is not None:
+            act.at(f.link_down_at_s, self._link_down)
+            act.at(f.link_down_at_s + f.link_down_s, lambda t: self._link_up("link back"))
+        if f.foreign_command_at_s is not None:
+            act.at(f.foreign_command_at_s, self._foreign)
+        act.start()
+
+    def _restart(self, t: float) -> None:
+        self._log(t, "restart (every connection reset, the axes stopped)", "event")
+        self._down += 1
+        self._reset_everyone()
+        self.controller.factory_reset(t)
+
+    def _link_down(self, t: float) -> None:
+        self._log(t, f"link down ({self.faults.link_down})", "event")
+        if self.faults.link_down == "deaf":
+            self._deaf += 1
+            return
+        self._down += 1
+        self._reset_everyone()
+
+    def _link_up(self, what: str) -> None:
+        t = self.world.clock.now()
+        self._log(t, what, "event")
+        if self._deaf and what == "link back" and self.faults.link_down == "deaf":
+            self._deaf -= 1
+            return
+        self._down = max(0, self._down - 1)
+        if not self._down and self._server is None and not self._stopping.is_set():
+            self._listen()
+
+    def _foreign(self, t: float) -> None:
+        line = self.faults.foreign_command
+        _, code, text = self.controller.execute(line)
+        self._log(t, line, "other-client" + ("" if code == 0 else f" refused {code}: {text}"))
+
+    def _reset_everyone(self) -> None:
+        """Every connection reset (RST), and none taken while the fault lasts."""
+        self._unlisten()
+        with self._clients_lock:
+            clients, self._clients = list(self._clients), []
+        for c in clients:
+            _reset(c)
+
+    # --- serving ------------------------------------------------------------------------------
+    def stop(self) -> None:
+        self._stopping.set()
+        self._actions.stop()
+        self._unlisten()
+        with self._clients_lock:
+            clients, self._clients = list(self._clients), []
+        for c in clients:
             try:
                 c.shutdown(socket.SHUT_RDWR)
             except OSError:
@@ -464,7 +606,6 @@ class TableSimulator:
         for th in self._threads:
             th.join(timeout=2.0)
         self._threads.clear()
-        self._clients.clear()
         self._close_log()
 
     def _close_log(self) -> None:
@@ -484,21 +625,39 @@ class TableSimulator:
 
     def _accept(self):
         while not self._stopping.is_set():
+            srv = self._server
+            if srv is None:                       # refusing connections for now
+                self._stopping.wait(0.02)
+                continue
             try:
-                conn, _ = self._server.accept()
+                conn, _ = srv.accept()
             except socket.timeout:
                 continue
             except OSError:
-                return
+                continue                          # closed for a link fault, or stopping
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._clients.append(conn)
+            if not self._admit(conn):
+                continue
             th = threading.Thread(target=self._serve, args=(conn,), name="acl3000-sim-client", daemon=True)
             th.start()
             self._threads.append(th)
 
+    def _admit(self, conn: socket.socket) -> bool:
+        """A controller serving few clients: the new one reset, or the oldest."""
+        f = self.faults
+        with self._clients_lock:
+            if f.max_clients is not None and len(self._clients) >= f.max_clients:
+                if f.extra_client == "refuse":
+                    _reset(conn)
+                    return False
+                oldest = self._clients.pop(0)
+                _reset(oldest)
+            self._clients.append(conn)
+        return True
+
     def _serve(self, conn: socket.socket):
         buf = b""
-        with conn:
+        try:
             while not self._stopping.is_set():
                 try:
                     data = conn.recv(65536)
@@ -513,26 +672,39 @@ class TableSimulator:
                         pass
                 buf += data
                 *lines, buf = buf.split(b"\n")
+                if self._deaf:             # a link that carries nothing: the lines are lost
+                    continue
                 out = b"".join(self._reply(raw.rstrip(b"\r").decode("ascii", "replace")) for raw in lines)
                 if out:
                     try:
                         conn.sendall(out)
                     except OSError:
                         return
+        finally:
+            with self._clients_lock:
+                if conn in self._clients:
+                    self._clients.remove(conn)
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+    def _log(self, t: float, line: str, note: str = "") -> None:
+        with self._log_lock:
+            self.command_log.append((t, line if not note else f"{line}\t{note}"))
+            if self._log_file is not None:
+                try:
+                    self._log_file.write(f"{t:.6f}\t{line}" + (f"\t{note}" if note else "") + "\n")
+                    self._log_file.flush()
+                except OSError as e:       # a full disk: the controller goes on, unlogged
+                    self.log_error = f"{self.log_path}: {e}"
+                    self._close_log()
 
     def _reply(self, line: str) -> bytes:
         if not line.strip():
             return b""
         t, code, text = self.controller.execute(line)
-        with self._log_lock:
-            self.command_log.append((t, line))
-            if self._log_file is not None:
-                try:
-                    self._log_file.write(f"{t:.6f}\t{line}\n")
-                    self._log_file.flush()
-                except OSError as e:       # a full disk: the controller goes on, unlogged
-                    self.log_error = f"{self.log_path}: {e}"
-                    self._close_log()
+        self._log(t, line)
         if self.framing == "tcp":
             counted, after = self._end
             body = text.encode("ascii", "replace") + counted
@@ -540,3 +712,15 @@ class TableSimulator:
         if code != 0 or text == "OK":   # gpib: only a good line with queries gets an answer
             return b""
         return text.encode("ascii", "replace") + self._end
+
+
+def _reset(conn: socket.socket) -> None:
+    """Close with a reset (RST), as a controller that drops the connection does. A thread of
+    ours blocked reading it is woken (SHUT_RD sends nothing); the reset goes out once the last
+    reference is gone."""
+    for op in (lambda: conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)),
+               lambda: conn.shutdown(socket.SHUT_RD), conn.close):
+        try:
+            op()
+        except OSError:
+            pass

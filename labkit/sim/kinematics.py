@@ -286,11 +286,12 @@ class ProfiledGimbal:
             self._events.append((float(t_s), reason, "fault"))
             self._events.sort()
 
-    def schedule_stop(self, t_s: float, reason: str):
+    def schedule_stop(self, t_s: float, reason: str, cancellable: bool = True):
         """At t_s the axis goes to OFF and its interlock opens (the abort profile brakes it),
-        unless cancel_stops() comes first; applied lazily like a fault, so exact at any t."""
+        unless cancel_stops() comes first (not for a stop that is not `cancellable`: a
+        controller restart); applied lazily like a fault, so exact at any t."""
         with self._lock:
-            self._events.append((float(t_s), reason, "stop"))
+            self._events.append((float(t_s), reason, "stop" if cancellable else "halt"))
             self._events.sort()
 
     def cancel_stops(self):
@@ -377,7 +378,7 @@ class ProfiledGimbal:
     def _apply_events(self, upto: float):
         while self._events and self._events[0][0] <= upto:
             t_ev, reason, kind = self._events.pop(0)
-            if kind == "stop":
+            if kind in ("stop", "halt"):
                 if self.interlock == "close":
                     self._t_last = max(self._t_last, t_ev)
                     # OFF then interlock open in the same frame: what remains is the abort

@@ -10,23 +10,32 @@ A simulator whose instrument speaks unasked at instants of its own (a GPS receiv
 declares the next one (`set_event`): the hub stops there too, so the output leaves at its exact
 instant however coarse the processes' own deadlines are.
 The data of a run therefore depend on the seed and the plan only, never on machine load.
+
+A process that stops answering because it is stopped (SIGSTOP, a debugger: its state in /proc
+is T) is frozen: time goes on without it, as the world does for a frozen program, and its
+links count no more until it runs again, when it is told the time it missed. A process that
+leaves (a kill -9 among others) is dropped, and so are the links only it read: the processes
+left (a run's guardian) go on in virtual time.
 """
 from __future__ import annotations
 
 import os
 import select
 import socket
+import struct
 import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 
 from labkit.core.clock import (MSG_ACK, MSG_BUSY, MSG_HELLO, MSG_IDLE, MSG_SIZE, MSG_TIME,
-                               MSG_WRITTEN, pack, recv_exact, unpack)
+                               MSG_WRITTEN, PEER_LINKS, pack, recv_exact, unpack)
 
 # All idle but bytes unaccounted for this long (wall seconds): a bookkeeping fault. Time moves
 # on (a run must not hang on it) and the stall is counted, so tests can insist there were none.
 STALL_WALL_S = 5.0
+# A process the hub has waited on this long (wall seconds) is looked at: stopped, or just slow.
+FREEZE_LOOK_WALL_S = 0.2
 
 
 @dataclass
@@ -37,6 +46,28 @@ class _Agent:
     deadline: float = float("inf")
     # link -> (tx, rx, closed, earliest silence watch) as the host counts
     links: dict = field(default_factory=dict)
+    pid: int | None = None                        # the process (SO_PEERCRED)
+    frozen: bool = False                          # stopped: time goes on without it
+
+
+def _peer_pid(conn: socket.socket) -> int | None:
+    try:
+        pid, _, _ = struct.unpack("3i", conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                        struct.calcsize("3i")))
+        return pid
+    except (OSError, AttributeError, struct.error):
+        return None
+
+
+def _stopped(pid: int | None) -> bool:
+    """The process is stopped (SIGSTOP, SIGTSTP, a tracer): state T or t in /proc."""
+    if pid is None:
+        return False
+    try:
+        stat = open(f"/proc/{pid}/stat", encoding="ascii", errors="replace").read()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[-1].split()[0] in ("T", "t")
 
 
 class HubClock:
@@ -76,6 +107,8 @@ class LockstepHub:
         self._stop = threading.Event()
         self._r, self._w = os.pipe()               # wakes the loop when a simulator counts bytes
         self._unbalanced_since: float | None = None
+        self._waiting_since: float | None = None    # wall time the hub began waiting on someone
+        self._orphans: set = set()                 # links whose reading process is gone
         self._emit_pending = False
         self._thread = threading.Thread(target=self._loop, name="lockstep-hub", daemon=True)
         self._thread.start()
@@ -126,7 +159,7 @@ class LockstepHub:
         try:
             while not self._stop.is_set():
                 socks = [self._srv] + [a.sock for a in self._agents.values()]
-                r, _, _ = select.select(socks + [self._r], [], [], 0.5)
+                r, _, _ = select.select(socks + [self._r], [], [], self._select_s())
                 for s in r:
                     if s is self._srv:
                         self._accept()
@@ -139,10 +172,16 @@ class LockstepHub:
             if not self._stop.is_set():
                 raise
 
+    def _select_s(self) -> float:
+        """Look again soon while waiting on someone (it may be stopped) or someone is frozen."""
+        busy = self._waiting_since is not None or any(a.frozen for a in self._agents.values())
+        return 0.05 if busy else 0.5
+
     def _accept(self) -> None:
         conn, _ = self._srv.accept()
         with self._lock:
-            self._agents[conn.fileno()] = _Agent(conn)
+            # It hears the present tick in its hello: nothing older is owed to it.
+            self._agents[conn.fileno()] = _Agent(conn, acked=self.ticks, pid=_peer_pid(conn))
             conn.sendall(pack(MSG_HELLO, self.ticks, self.t))
 
     def _receive(self, s: socket.socket) -> None:
@@ -168,20 +207,36 @@ class LockstepHub:
 
     def _drop(self, s: socket.socket) -> None:
         with self._lock:
-            self._agents.pop(s.fileno(), None)
+            gone = self._agents.pop(s.fileno(), None)
+            if gone is not None:
+                self._orphans |= (set(gone.links) - self._read_links()) | (set(gone.links) & PEER_LINKS)
             self._emit_if_acked()
         try:
             s.close()
         except OSError:
             pass
 
+    def _live(self) -> list:
+        return [a for a in self._agents.values() if not a.frozen]
+
+    def _read_links(self) -> set:
+        return {link for a in self._live() for link in a.links}
+
     def _balanced(self) -> bool:
         host: dict[str, list] = {}
-        for a in self._agents.values():
+        for a in self._live():
             for link, (tx, rx, closed, _) in a.links.items():
                 h = host.setdefault(link, [0, 0, False])
                 h[0], h[1], h[2] = h[0] + tx, h[1] + rx, h[2] or closed
-        for link in set(host) | set(self._sim):
+        # A link whose only reader is gone (or frozen) carries bytes nobody will read; a link
+        # between two processes one of which is gone or frozen, too.
+        away = {link for a in self._agents.values() if a.frozen for link in a.links} | self._orphans
+        for link in PEER_LINKS & set(host):
+            if link not in away:
+                h_tx, h_rx, closed = host[link]
+                if not closed and h_tx != h_rx:
+                    return False             # closed: what is left on it is never read
+        for link in (set(host) | set(self._sim)) - (away - set(host)) - PEER_LINKS:
             h_tx, h_rx, closed = host.get(link, (0, 0, False))
             s_tx, s_rx, pending = self._sim.get(link, (0, 0, 0))
             if h_tx != s_rx:
@@ -191,7 +246,7 @@ class LockstepHub:
         return True
 
     def _emit_if_acked(self) -> None:
-        if self._emit_pending and all(a.acked == self.ticks for a in self._agents.values()):
+        if self._emit_pending and all(a.acked == self.ticks for a in self._live()):
             self._emit_pending = False
             t = self.t_released = self.t
             self._lock.release()
@@ -205,23 +260,64 @@ class LockstepHub:
                 self._lock.acquire()
             # What each link carries once t is produced, the bytes still waiting for room in
             # the line included: a process reads all of it at t.
-            msg = pack(MSG_WRITTEN, self.ticks, t,
-                       {k: (c[0] + c[2], 0, False) for k, c in self._sim.items()})
-            for a in self._agents.values():
+            msg = self._written_msg()
+            for a in self._live():
                 try:
                     a.sock.sendall(msg)
+                except OSError:
+                    pass
+
+    def _written_msg(self) -> bytes:
+        return pack(MSG_WRITTEN, self.ticks, self.t_released,
+                    {k: (c[0] + c[2], 0, False) for k, c in self._sim.items()})
+
+    def _time_msg(self) -> bytes:
+        # With the time, each link's foreseen next byte: a process wakes a silence watch only
+        # if none is due by then (what on_advance(t) is about to write).
+        return pack(MSG_TIME, self.ticks, self.t,
+                    {k: (0, 0, False, v) for k, v in self._next_byte.items()})
+
+    def _look_for_frozen(self, waited_on: list) -> None:
+        """The processes the hub waits on that are stopped are frozen; the frozen that run
+        again are told the present time (and what the simulators wrote for it) and count
+        again from their acknowledgement."""
+        now = time.monotonic()
+        if waited_on:
+            self._waiting_since = self._waiting_since or now
+        else:
+            self._waiting_since = None
+        if self._waiting_since is not None and now - self._waiting_since >= FREEZE_LOOK_WALL_S:
+            for a in waited_on:
+                if _stopped(a.pid):
+                    a.frozen, a.idle = True, False
+            self._waiting_since = None
+        for a in self._agents.values():
+            if a.frozen and not _stopped(a.pid):
+                a.frozen, a.idle = False, False
+                try:
+                    a.sock.sendall(self._time_msg())
+                    if not self._emit_pending:
+                        a.sock.sendall(self._written_msg())
                 except OSError:
                     pass
 
     def _maybe_advance(self) -> None:
         with self._lock:
             if self._emit_pending:
+                self._look_for_frozen([a for a in self._live() if a.acked != self.ticks])
+                self._emit_if_acked()
                 return
-            agents = list(self._agents.values())
-            if not agents or not all(a.idle for a in agents):
+            agents = self._live()
+            busy = [a for a in agents if not a.idle]
+            balanced = not busy and self._balanced()
+            # Waiting on a process that works, or on bytes one has not read: it may be stopped.
+            self._look_for_frozen(busy or ([] if balanced else agents))
+            if any(a.frozen for a in agents):
+                return                       # looked at again at once, without them
+            if not agents or busy:
                 self._unbalanced_since = None
                 return
-            if not self._balanced():
+            if not balanced:
                 now = time.monotonic()
                 self._unbalanced_since = self._unbalanced_since or now
                 if now - self._unbalanced_since < STALL_WALL_S:
@@ -241,10 +337,7 @@ class LockstepHub:
             self._emit_pending = True
             for a in agents:
                 a.idle = False
-            # With the time, each link's foreseen next byte: a process wakes a silence watch
-            # only if none is due by then (what on_advance(t) is about to write).
-            msg = pack(MSG_TIME, self.ticks, self.t,
-                       {k: (0, 0, False, v) for k, v in self._next_byte.items()})
+            msg = self._time_msg()
             for a in agents:
                 try:
                     a.sock.sendall(msg)

@@ -54,6 +54,8 @@ class SimConfig:
     # A drive (labkit.sim.scenario: built-in name or file): the vehicle world drives the IMU and
     # the GPS simulators (started with defaults if `gps` is None), and no table is simulated.
     scenario: str | None = None
+    # Another program fills the session's disk: {"folder", "fill_at_s", "leave_bytes"}.
+    disk: dict | None = None
 
 
 @dataclass
@@ -95,6 +97,16 @@ class SimHandle:
     def pid(self) -> int:
         """The simulators' process (this one when they run on threads here)."""
         return self._proc.pid if self._proc is not None else os.getpid()
+
+    def release(self) -> None:
+        """Let go of a child process's simulators without waiting: another holder of their
+        stdin (a guardian still stopping the table) keeps them until it is done."""
+        if self._proc is not None:
+            proc, self._proc = self._proc, None
+            try:
+                proc.stdin.close()
+            except OSError:
+                pass
 
     def stop(self) -> None:
         if self._stop is not None:
@@ -149,7 +161,7 @@ def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
     world = World(clock=clock, site=cfg.site,
                   mount_misalignment_rad=tuple(np.deg2rad(cfg.mount_misalignment_deg)))
     table = TableSimulator(world, framing=cfg.framing, faults=TableFaults(**cfg.table_faults),
-                           log_path=cfg.table_log_path)
+                           log_path=cfg.table_log_path, hub=hub)
     resource = table.start()
     from labkit.sim.imu_errors import ImuErrorModel
 
@@ -158,8 +170,12 @@ def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
                        errors=ImuErrorModel.from_mapping(cfg.imu_errors or {}))
     port = imu.start()
     gps = _start_gps(world, cfg.gps, hub) if cfg.gps is not None else None
+    filler = _fill_disk_later(cfg.disk, clock, hub) if cfg.disk else None
 
     def stop():
+        if filler is not None:
+            filler.stop()
+            remove_filler(cfg.disk["folder"])
         if gps is not None:
             gps.stop()
         imu.stop()
@@ -207,6 +223,23 @@ def _start_drive(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
              "drive": drive.truth()}
     return SimHandle(port, None, clock_info, truth, None, stop, imu_sim=imu,
                      gps_port=gps.path, gps_sim=gps, hub=hub)
+
+
+def remove_filler(folder) -> None:
+    from labkit.sim.disk import remove
+
+    remove(folder)
+
+
+def _fill_disk_later(disk: dict, clock, hub):
+    from labkit.sim.disk import fill
+    from labkit.sim.timed import TimedActions
+
+    actions = TimedActions(clock, hub, "disk")
+    actions.at(float(disk["fill_at_s"]),
+               lambda t: fill(disk["folder"], int(disk.get("leave_bytes", 256 << 10))))
+    actions.start()
+    return actions
 
 
 def _start_gps(world, options: dict, hub=None):

@@ -8,6 +8,7 @@ run against addresses runs on the wall clock), with the table's command log kept
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -18,7 +19,8 @@ from pathlib import Path
 from campaign.runs import PROCEDURES, ROOT, LiveRun, labkit_env, read_sim_log, session_in
 
 SHORT = PROCEDURES / "exit_short.yaml"
-HELD = PROCEDURES / "exit_held.yaml"          # 12 s of record: the second run comes meanwhile
+HELD = PROCEDURES / "exit_held.yaml"          # a long record, ended by Ctrl-C once the second
+                                              # run has come and gone, however slow a machine
 YAW = PROCEDURES / "exit_yaw_6dps.yaml"
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record '"
 
@@ -69,14 +71,18 @@ class Bench:
 
 def second_run_sent(log, plan) -> list[str]:
     """What in a log from the first run's start the first run (and its guardian) did not send:
-    its command lines are exactly its plan's, it identifies the table twice (itself and its
-    guardian) and checks its axes once; anything beyond that came from the second run."""
+    its command lines are its plan's up to its record, then its safe stop (Ctrl-C ended it
+    there); it identifies the table twice (itself and its guardian) and asks its axes twice
+    (once to prove its link outlived the guardian's connection, once before its start lines);
+    anything beyond that came from the second run."""
     lines = [ln for _, ln in log]
     extra = []
-    commands = [ln for ln in lines if "?" not in ln]
-    if commands != plan.command_lines():
+    commands = [ln for ln in lines if "?" not in ln and "\t" not in ln]
+    before_record = list(plan.start_acl) + [c for s in plan.steps[:[s.kind for s in plan.steps]
+                                                                   .index("record")] for c in s.acl]
+    if commands != before_record + list(plan.safe_stop_acl):
         extra += [f"commands differ from the first run's plan: {len(commands)} lines"]
-    for line, n in (("*IDN?", 2), (":Query:System?", 1)):
+    for line, n in (("*IDN?", 2), (":Query:System?", 2)):
         if lines.count(line) != n:
             extra.append(f"{line} x{lines.count(line)}")
     return extra
@@ -93,17 +99,29 @@ class TwoRuns:
     log: list = field(default_factory=list)                # from the first run's start
 
 
-def two_runs(bench: Bench, work: Path, env: dict | None = None) -> TwoRuns:
-    """A second run started while the first records against the same table."""
+def alias(resource: str) -> str:
+    """The same controller written another way: the host by name, no board number, the class
+    in lower case (`TCPIP0::127.0.0.1::P::SOCKET` -> `TCPIP::localhost::P::socket`)."""
+    head, host, port, cls = resource.split("::")
+    return f"TCPIP::{'localhost' if host == '127.0.0.1' else host}::{port}::{cls.lower()}"
+
+
+def two_runs(bench: Bench, work: Path, env: dict | None = None,
+             second_by_alias: bool = False) -> TwoRuns:
+    """A second run started while the first records against the same table (`second_by_alias`:
+    the second reaches it by another name)."""
     work = Path(work)
     n_start = len(bench.log())
     first = LiveRun("run", HELD, *bench.args(), "--out", work / "first", "--no-calibrate",
                     env=env)
+    second_args = (["--imu", bench.imu_port, "--table", alias(bench.table_resource)]
+                   if second_by_alias else bench.args())
     try:
         first.wait_for(RECORD_LINE, 120)
-        second = LiveRun("run", SHORT, *bench.args(), "--out", work / "second", "--no-calibrate",
+        second = LiveRun("run", SHORT, *second_args, "--out", work / "second", "--no-calibrate",
                          env=env)
         second_rc = second.finish(120)
+        first.send(signal.SIGINT)
         first_rc = first.finish(120)
     finally:
         first.kill()
@@ -156,3 +174,73 @@ def station_without_guardian(path: Path) -> Path:
     assert "guardian: none" in text
     path.write_text(text, encoding="utf-8")
     return path
+
+
+@dataclass
+class BothKilled:
+    log_at_kill: int
+    check_rc: int
+    check_out: str
+    stop_rc: int
+    stop_out: str
+    after_rc: int
+    after_out: str
+    log: list = field(default_factory=list)
+
+
+def station_for(bench: Bench, path: Path) -> Path:
+    """A station file whose instruments are these simulators, reached by address."""
+    from importlib import resources
+
+    text = resources.files("labkit").joinpath("data", "default_station.yaml").read_text("utf-8")
+    text = text.replace("  port: sim ", f"  port: {bench.imu_port} ", 1)
+    text = text.replace("  resource: sim ", f"  resource: {bench.table_resource} ", 1)
+    assert bench.table_resource in text and bench.imu_port in text
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def both_killed(bench: Bench, work: Path, env: dict | None = None) -> BothKilled:
+    """kill -9 of a run and its guardian together while the outer axis turns (an OOM kill or
+    a cgroup kill of the login session): then `labkit station check`, `labkit stop`, and
+    `labkit station check` again."""
+    from campaign.runs import run_labkit
+
+    work = Path(work)
+    run = LiveRun("run", YAW, *bench.args(), "--out", work / "killed", "--no-calibrate", env=env)
+    try:
+        run.wait_for(RECORD_LINE, 120)
+        time.sleep(1.0)
+        kids = [k for k in _children(run.proc.pid) if "guardian" in _cmdline(k)]
+        run.proc.send_signal(signal.SIGKILL)
+        for k in kids:
+            os.kill(k, signal.SIGKILL)
+        run.finish(30)
+    finally:
+        run.kill()
+    time.sleep(0.5)
+    n_at_kill = len(bench.log())
+    station = station_for(bench, work / "station.yaml")
+    check = run_labkit("station", "check", station, env=env)
+    stop = run_labkit("stop", "--station", station, env=env)
+    after = run_labkit("station", "check", station, env=env)
+    return BothKilled(n_at_kill, check.returncode, check.stdout + check.stderr, stop.returncode,
+                      stop.stdout + stop.stderr, after.returncode, after.stdout + after.stderr,
+                      bench.log())
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
+    except OSError:
+        return ""

@@ -150,8 +150,10 @@ def kill_checks(r: KillTrial, lost_max_s: float) -> dict[str, bool]:
         and abs(r.rate_at_kill_dps - 6.0) < 0.01,
         "guardian sidecar: confirmed": bool(r.guardian.get("confirmed")),
         "safe-stop lines after the kill": bool(r.stop.get("found")),
-        "then the read-back, nothing after": bool(r.stop.get("readback"))
-        and r.stop.get("after") == [],
+        # after the read-back the guardian reads the table once more for its record: queries
+        # only, never a command
+        "then the read-back, nothing commanded after": bool(r.stop.get("readback"))
+        and all("?" in ln for ln in r.stop.get("after", ["x"])),
         "no command between the kill and the stop": r.stop.get("commands_between") == [],
         "the run itself sent no stop": not r.run_stopped_table,
         "labkit info reads it, says unclosed": r.readable,

@@ -1,35 +1,36 @@
 """A disk that fills during the record. Two ways to make one:
 
-- `tmpfs`: the sessions folder is a small tmpfs (mounting one needs root, or CAP_SYS_ADMIN); once
-  the record has started the harness fills what is left with a file of its own, as another
-  program on the same disk would: the next write fails with ENOSPC, a real full disk. The
-  simulators' command log is kept on another disk (`.labkit` is a link to it) so that it
-  survives as the witness, or, with `sidecars_on_full_disk`, on the full disk too, where the end
-  record beside the session can only go into the bytes the run set aside for it.
+- `tmpfs`: the sessions folder is a small tmpfs (mounting one needs root, or CAP_SYS_ADMIN); at
+  FILL_AT_S of the simulators' clock, during the record, another program fills what is left but
+  LEFT_FREE_BYTES (`--sim-fault disk.fill_at_s=...`: the simulated world's own event, so in
+  virtual time it comes at the same simulated instant whatever the machine's load). The run
+  sees the free space fall below its reserve and ends the record, the session closed in the
+  file. The simulators' command log is kept on another disk (`.labkit` is a link to it) so that
+  it survives as the witness, or, with `sidecars_on_full_disk`, on the full disk too.
 - `rlimit`: RLIMIT_FSIZE on the run (inherited by its simulators): a write past the limit fails
-  with EFBIG, which needs no privilege; the free-space check sees the real disk.
+  with EFBIG, which needs no privilege and which the free space does not show: the run finds it
+  at the failed write, and the file keeps exactly what was written.
 """
 from __future__ import annotations
 
 import contextlib
-import errno
 import os
 import resource
 import shutil
 import subprocess
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from campaign.exits import RECORD_LINE
 from campaign.runs import (PROCEDURES, LiveRun, clocks_of, end_lines, read_sim_log, run_labkit,
                            session_in, sim_logs_in)
 
 PROCEDURE = PROCEDURES / "exit_static.yaml"
-TMPFS_BYTES = 16 << 20            # above the run's own free-space estimate (about 10.6 MB)
-LEFT_FREE_BYTES = 384 << 10       # what the filler leaves: the first chunks (~250 kB) and ~20 s
+TMPFS_BYTES = 16 << 20            # above the run's own estimate (about 10.6 MB) and its reserve
+LEFT_FREE_BYTES = 1 << 20         # what the filler leaves: below the run's 2 MB reserve
+FILL_AT_S = 12.0                  # simulators' clock: 11 s into the record
 RLIMIT_BYTES = 600_000            # a session passes this some 30 s into the record
 DETECT_WINDOW_S = 1.0             # from the first failed write to the safe state
+CLOSED_WITHIN_S = 2.0             # from the disk filling to a safe, closed session
 
 
 def tmpfs_unavailable(probe_dir: Path) -> str | None:
@@ -57,24 +58,7 @@ def tmpfs(path: Path, size_bytes: int):
         subprocess.run(["umount", "-l", str(path)], capture_output=True)
 
 
-def fill(folder: Path, leave_bytes: int) -> Path:
-    """A file that takes all but `leave_bytes` of the folder's file system. The run records
-    into it meanwhile, so the disk may fill before the filler is done: it then gives back
-    `leave_bytes`, as if it had stopped there."""
-    free = shutil.disk_usage(folder).free
-    filler = folder / "filler.bin"
-    with open(filler, "wb", buffering=0) as f:
-        left = max(free - leave_bytes, 0)
-        block = b"\0" * (1 << 20)
-        try:
-            while left > 0:
-                n = f.write(block[:min(left, len(block))])
-                left -= n
-        except OSError as e:
-            if e.errno != errno.ENOSPC:
-                raise
-            os.ftruncate(f.fileno(), max(f.tell() - leave_bytes, 0))
-    return filler
+from labkit.sim.disk import fill  # noqa: E402,F401  (the world's filler, for the harness too)
 
 
 @dataclass
@@ -111,13 +95,9 @@ def run_disk_full(work: Path, how: str = "tmpfs", *, sidecars_on_full_disk: bool
         if not sidecars_on_full_disk:
             (work / "labkit-dir").mkdir()
             (out / ".labkit").symlink_to(work / "labkit-dir")
-        run = LiveRun("run", PROCEDURE, "--out", out, "--seed", seed, "--no-calibrate")
-        try:
-            run.wait_for(RECORD_LINE, timeout_s)
-            fill(disk, LEFT_FREE_BYTES)
-        except BaseException:
-            run.kill()
-            raise
+        run = LiveRun("run", PROCEDURE, "--out", out, "--seed", seed, "--no-calibrate",
+                      "--sim-fault", f"disk.fill_at_s={FILL_AT_S:g}",
+                      "--sim-fault", f"disk.leave_bytes={LEFT_FREE_BYTES}")
         rc = _finish(run, timeout_s)
         return _collect(how, run, rc, out, keep)
 
@@ -195,3 +175,25 @@ def time_check(res: DiskFullRun, session_end: dict, readable_copy: Path) -> dict
     plan = compile_plan(str(PROCEDURE), default_station())
     stop = safe_stop_after(res.log, t0 + t_fail, plan.safe_stop_acl)
     return {"known": True, "t_fail_s": t0 + t_fail, **stop}
+
+
+def fill_check(res: DiskFullRun, tools: dict) -> dict:
+    """From the disk filling (FILL_AT_S, the simulators' clock) to the safe stop's read-back,
+    and to the session's end record."""
+    from labkit.core.station import default_station
+    from labkit.procedure.plan import compile_plan
+
+    from campaign.exits import safe_stop_after
+
+    if res.session is None or not tools:
+        return {"known": False}
+    clocks = clocks_of(tools["repaired_copy"])
+    plan = compile_plan(str(PROCEDURE), default_station())
+    stop = safe_stop_after(res.log, FILL_AT_S, plan.safe_stop_acl)
+    from labkit.session.store import SessionStore
+
+    s = SessionStore.open(tools["repaired_copy"])
+    ends = [e.t_s for e in s.events if e.message.startswith("end: ")]
+    closed = clocks.from_session(ends[-1]) - FILL_AT_S if ends else float("inf")
+    return {"known": True, **stop, "stop_after_fill_s": stop.get("latency_s", float("inf")),
+            "closed_after_fill_s": closed}

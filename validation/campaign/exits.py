@@ -25,8 +25,18 @@ SAFE_WINDOW_S = 0.5          # from the event to the safe state read back
 WAIT_WINDOW_S = 0.2          # the first Ctrl-C during a long wait
 # A fault's instant on the simulators' clock. Virtual time: the record starts at 1 s (the run's
 # start-up takes no simulated time). At x1 the start-up (three interpreters, the IMU and table
-# identified) passes on the simulators' clock too, a few seconds on a loaded machine.
+# identified) passes on the simulators' clock too, a few seconds on a loaded machine. Each
+# path's fault lands at its own fraction of a second past this (fault_at_s): wherever it falls
+# on the telemetry's read grid, the bound must hold.
 FAULT_AT_S = {None: 5.0, 1.0: 15.0}
+
+
+def fault_at_s(name: str, speed: float | None) -> float:
+    """The fault's instant for one path: the base instant plus a fraction of a second drawn
+    from the path's name (the same for every run of it)."""
+    import zlib
+
+    return round(FAULT_AT_S[speed] + (zlib.crc32(name.encode()) % 1000) / 1000.0, 3)
 SIGNAL_DELAY_S = {None: 0.3, 1.0: 2.0}     # wall seconds after the record's first line
 TWICE_GAP_S = 0.25           # wall seconds from a first Ctrl-C to the second
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record 'static'"
@@ -113,6 +123,14 @@ EXIT_PATHS = {p.name: p for p in (
     ExitPath("interlock_fault_turning", "fault", "aborted", "table outer axis interlock fault",
              faults=("interlock_fault_at_s={t}", "axis=outer"), procedure="exit_turn.yaml",
              in_record=False),
+    # A fault while the record waits seconds for each sample of a slowly polled unit: the
+    # safe stop does not wait for the sample that may still come.
+    # (At 0.2 Hz a few seconds of record hold a sample or two: the record's own checks are the
+    # other paths'.)
+    ExitPath("interlock_fault_polled_slow", "fault", "aborted",
+             "table middle axis interlock fault",
+             faults=("interlock_fault_at_s={t}", "axis=middle"), procedure="exit_polled_slow.yaml",
+             in_record=False),
 )}
 
 # The controller refuses the stop: not an exit path of its own but what any of them meets.
@@ -146,7 +164,7 @@ class ExitResult:
 def sim_faults(path: ExitPath, speed: float | None) -> list[str]:
     out = []
     for item in path.faults:
-        out += ["--sim-fault", item.format(t=f"{FAULT_AT_S[speed]:g}")]
+        out += ["--sim-fault", item.format(t=f"{fault_at_s(path.name, speed):g}")]
     return out
 
 
@@ -214,7 +232,7 @@ def collect(name: str, run: LiveRun, rc: int, out: Path, speed: float | None) ->
 def event_time(path: ExitPath, res: ExitResult, run: LiveRun, clocks) -> float | None:
     """The event's instant on the simulators' clock (None: not found, a failed check)."""
     if path.trigger == "fault":
-        return FAULT_AT_S[res.speed]
+        return fault_at_s(path.name, res.speed)
     if path.trigger in ("signal", "hangup") and res.speed is not None:
         sent = run.t_hangup_mono if path.trigger == "hangup" else \
             run.t_signal_mono[path.event_signal]
@@ -316,9 +334,13 @@ def exit_checks(res: ExitResult) -> dict[str, bool]:
         polled_wall = res.speed is not None and r.get("rate_hz", 0) < IMU_NATIVE_HZ
         steps = set(r.get("counter_steps", [0]))
         c["record continuous up to the event"] = steps == {1} or (polled_wall and steps <= {1, 2})
-        # what was in flight when the event came: at most one sample and one telemetry tick
+        # what was in flight when the event came: at most one sample and one telemetry tick.
+        # A polled sample is stamped when the host reads its reply: in virtual time that is the
+        # clock's next stop after the poll (up to the 0.5 s step of a static hold), which
+        # delays its stamp, not the sample.
+        polled = r.get("rate_hz", 0) < IMU_NATIVE_HZ
         c["record kept up to the event"] = r.get("missing_before_event_s", math.inf) <= \
-            1.0 / r.get("rate_hz", math.inf) + 0.1
+            1.0 / r.get("rate_hz", math.inf) + (0.5 if polled else 0.1)
     return c
 
 
@@ -353,6 +375,15 @@ def run_refused_stop(mode: str, work: Path, *, speed: float | None = None,
             time.sleep(0.05)
         import json
         res.record = {"guardian": json.loads(side.read_text()) if side.exists() else {}}
+        # It goes on trying for as long as the controller refuses: this one for ever.
+        pid = res.record["guardian"].get("guardian_pid")
+        if pid and not res.record["guardian"].get("final"):
+            import os
+            import signal as sig
+            try:
+                os.kill(int(pid), sig.SIGKILL)
+            except OSError:
+                pass
     return res
 
 
@@ -383,7 +414,7 @@ def refused_checks(res: ExitResult) -> dict[str, bool]:
         "session: every refused line recorded": any(m.startswith("safe stop: ")
                                                     and "refused (injected fault)" in m
                                                     for m in events),
-        "the run tried the safe stop twice": stop.get("attempts") == 2,
+        "the run tried the safe stop again and again": stop.get("attempts", 0) > 2,
         "the guardian tried it again": len(stop_attempts(res.log, res.plan.safe_stop_acl)) >= 3,
         "guardian sidecar: not confirmed": guardian.get("confirmed") is False,
     }

@@ -334,7 +334,8 @@ def strategies():
 
 def check_rejected(case: BadInput, bench, work: Path) -> dict:
     """Run `labkit run` on a bad input against simulators reached by address (as real
-    instruments are); it must refuse with one line naming file, line and field, and send nothing."""
+    instruments are); it must refuse with one line naming file, line and field, and tell neither
+    instrument anything (a refused run may ask the table how it is, to say it was left live)."""
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     proc_path, st_path, out = work / "procedure.yaml", work / "station.yaml", work / "out"
@@ -346,7 +347,8 @@ def check_rejected(case: BadInput, bench, work: Path) -> dict:
         argv += ["--station", st_path]
     n_cmd, n_imu = len(bench.table_sim.command_log), bench.imu_sim.bytes_received
     rc, stdout, stderr, raised = cli(argv)
-    sent = (len(bench.table_sim.command_log) - n_cmd) + (bench.imu_sim.bytes_received - n_imu)
+    told = [ln for _, ln in list(bench.table_sim.command_log)[n_cmd:] if "?" not in ln]
+    sent = len(told) + (bench.imu_sim.bytes_received - n_imu)
     file = str(st_path if case.target == "station" else proc_path)
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     why = []
