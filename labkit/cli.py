@@ -115,6 +115,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from labkit.core import fleet
+    from labkit.watch.launch import DEFAULT_PORT as WATCH_PORT
 
     reg = _registry_options()
     p = _Parser(prog="labkit", description=(
@@ -149,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "velocity_trip_at_s, axis (table); gps.link_loss_at_s, gps.corrupt_line_rate, "
                    "gps.garbage_rate (GPS receiver). Times are simulator-clock seconds from "
                    "its start; see docs/reliability.md")
+    r.add_argument("--watch", action="store_true", help="also start the live view of this run "
+                   "(`labkit watch`, a read-only page on 127.0.0.1) in a process of its own, and "
+                   "print its address")
 
     c = sub.add_parser("check", help="validate a procedure and print its plan: every command the "
                        "run will send")
@@ -171,6 +175,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("info", help="summarise a session file")
     i.add_argument("session", help="session file (.h5)")
+
+    w = sub.add_parser("watch", help="a live, read-only view of a session in the browser, from "
+                       "the session file (127.0.0.1 only)")
+    w.add_argument("session", nargs="?", help="session file (.h5): recording now, finished, or "
+                   "left unclosed by a crash")
+    w.add_argument("--latest", action="store_true", help="the newest session in the folder (--out)")
+    w.add_argument("--next", action="store_true", help="wait for the next session that appears "
+                   "in the folder (--out), then follow it")
+    w.add_argument("--out", default="sessions", help="the sessions folder for --latest and --next")
+    w.add_argument("--port", type=int, default=WATCH_PORT, help=f"port on 127.0.0.1 (default "
+                   f"{WATCH_PORT}; 0: any free port)")
+    w.add_argument("--interval", type=_positive, default=1.0, metavar="S",
+                   help="seconds between looks at the file (default 1)")
+    w.add_argument("--writer-pid", type=int, help=argparse.SUPPRESS)
+    w.add_argument("--linger", type=float, help=argparse.SUPPRESS)
+    w.add_argument("--fd", type=int, help=argparse.SUPPRESS)
 
     im = sub.add_parser("import", help="build a session from a raw IMU byte capture")
     im.add_argument("raw", help="raw IMU400CD byte capture; settings may also come from a "
@@ -343,6 +363,11 @@ def cmd_run(a) -> int:
     gps_faults, others = split_gps_faults(a.sim_fault)
     imu_faults, table_faults = parse_sim_faults(others)
     ui = RunUI(quiet=a.quiet)
+    if a.watch:
+        from labkit.watch.launch import start_beside
+        w = start_beside(a.out)
+        print(f"watch: {w.url} (live, read-only view of this run; watcher pid {w.pid})",
+              file=sys.stderr, flush=True)
     # The run installs its own handlers and restores these: a Ctrl-C that lands after the run
     # has ended must not cut the end of the output (the status, the table, the session path).
     # (A Python handler, not SIG_IGN: children started by the run must not inherit deafness.)
@@ -464,6 +489,14 @@ def cmd_info(a) -> int:
 
     print(summarize(a.session))
     return 0
+
+
+def cmd_watch(a) -> int:
+    from labkit.watch.launch import watch
+
+    return watch(a.session, latest=a.latest, next_session=a.next, out=a.out, port=a.port,
+                 interval_s=a.interval, writer_pid=a.writer_pid, linger_s=a.linger, fd=a.fd,
+                 announce=lambda line: print(line, flush=True))
 
 
 def cmd_import(a) -> int:
@@ -792,7 +825,7 @@ def cmd_navigate(a) -> int:
 
 
 COMMANDS = {"run": cmd_run, "check": cmd_check, "procedures": cmd_procedures, "sim": cmd_sim,
-            "info": cmd_info,
+            "info": cmd_info, "watch": cmd_watch,
             "import": cmd_import, "calibrate": cmd_calibrate, "report": cmd_report,
             "station": cmd_station, "schema": cmd_schema, "repair": cmd_repair,
             "navigate": cmd_navigate, "import-gps": cmd_import_gps,

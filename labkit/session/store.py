@@ -372,23 +372,38 @@ def _pid_alive(pid: int) -> bool:
         return True
 
 
+def writer_state(status: str, heartbeat_utc_s: float, flushes: int, host: str, pid: int,
+                 flags_set: bool, flush_interval_s: float,
+                 stale_after_s: float | None = None) -> tuple[str, str]:
+    """(status, why) as a reader reports it: a file that says `running` is `unclosed` when its
+    consistency flags are clear (repaired), its writer's pid on this host is gone, or its
+    heartbeat is older than `stale_after_s` (default max(5 s, 10 flush intervals))."""
+    if status != L.RUNNING:
+        return status, ""
+    alive = flags_set
+    if alive and host == socket.gethostname() and not _pid_alive(int(pid)):
+        alive = False
+    stale = stale_after_s if stale_after_s is not None else max(5.0, 10 * flush_interval_s)
+    if alive and time.time() - float(heartbeat_utc_s) > stale:
+        alive = False
+    if alive:
+        return L.RUNNING, ""
+    last = (datetime.fromtimestamp(float(heartbeat_utc_s), timezone.utc).isoformat() if flushes
+            else "never")
+    return (L.UNCLOSED, f"never closed: its writer stopped (last flush {last}); the record up "
+                        f"to that flush is kept")
+
+
 def _status(r: _Reader, flush_interval_s: float) -> tuple[str, str, float, int]:
     s = r.get(lambda: _text(r.f[L.STATUS][()]))
     t_hb, n_hb = r.get(lambda: r.f[L.HEARTBEAT][()])
     if s != L.RUNNING:
         return s, "", float(t_hb), int(n_hb)
     a = r.f.attrs
-    alive = read_superblock(r.path).flags != 0
-    if alive and _attr(a["host"]) == socket.gethostname() and not _pid_alive(int(a["pid"])):
-        alive = False
-    stale = r.stale_after_s if r.stale_after_s is not None else max(5.0, 10 * flush_interval_s)
-    if alive and time.time() - float(t_hb) > stale:
-        alive = False
-    if alive:
-        return L.RUNNING, "", float(t_hb), int(n_hb)
-    last = datetime.fromtimestamp(float(t_hb), timezone.utc).isoformat() if n_hb else "never"
-    return (L.UNCLOSED, f"never closed: its writer stopped (last flush {last}); the record up "
-                        f"to that flush is kept", float(t_hb), int(n_hb))
+    status, why = writer_state(s, float(t_hb), int(n_hb), _attr(a["host"]), int(a["pid"]),
+                               read_superblock(r.path).flags != 0, flush_interval_s,
+                               r.stale_after_s)
+    return status, why, float(t_hb), int(n_hb)
 
 
 def _station(station_yaml: str, path) -> tuple[object, Site, str]:
@@ -588,3 +603,7 @@ def _axes_frame(head: dict, position_deg: np.ndarray, rate_dps: np.ndarray) -> p
     for i, ax in enumerate(AXES):
         df[f"{ax}_dps"] = rate_dps[:, i]
     return df
+
+
+# For readers that open a session file themselves (labkit.watch follows one as it grows).
+text_of, attr_of, sidecars_of, pid_alive = _text, _attr, _sidecars, _pid_alive
