@@ -51,7 +51,14 @@ def open_readonly(path: pathlib.Path) -> h5py.File:
     if path.stat().st_size < sb.eof:
         raise NotReady(f"{path}: its writer is extending it")
     try:
-        return h5py.File(path, "r", swmr=bool(sb.flags), locking=False)
+        try:
+            return h5py.File(path, "r", swmr=bool(sb.flags), locking=False)
+        except OSError as e:
+            if "locking flag values don't match" not in str(e):
+                raise
+            # This process itself has the file open (a writer in the same interpreter): HDF5
+            # shares that open, lock setting and all; no other process is involved.
+            return h5py.File(path, "r", swmr=bool(sb.flags))
     except OSError as e:
         raise SessionError(f"{path}: cannot read it as HDF5: {e}") from e
 
