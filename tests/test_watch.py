@@ -10,7 +10,6 @@ import sys
 import threading
 import tracemalloc
 
-import h5py
 import numpy as np
 import pytest
 
@@ -18,7 +17,7 @@ from labkit.core.errors import SessionError
 from labkit.core.station import default_station
 from labkit.session.store import SessionStore
 from labkit.watch.bins import MinMaxBins, Stride
-from labkit.watch.follow import Follower, open_readonly
+from labkit.watch.follow import Follower
 from labkit.watch.plan_view import plan_of, progress, safe_stop_view
 from watch_support import PROCEDURES, imu_rows, new_session, request, serving, sha, state
 
@@ -394,12 +393,15 @@ def test_without_the_watch_extra_one_line_says_what_to_install(tmp_path):
     assert list(tmp_path.glob("*.h5")) == []          # the run refused before it started
 
 
-def test_watch_refuses_what_it_cannot_follow_in_one_line(tmp_path, labkit_cli):
+def test_watch_refuses_what_it_cannot_follow_in_one_line(tmp_path, capsys):
+    from labkit.cli import main
+
     (tmp_path / "notes.h5").write_text("not hdf5")
     for args, said in ((["watch", str(tmp_path / "nope.h5")], "no such session file"),
                        (["watch", str(tmp_path / "notes.h5")], "not an HDF5 file"),
                        (["watch", "--latest", "--out", str(tmp_path / "empty")], "no such folder"),
                        (["watch", "--latest", "--out", str(tmp_path)], "holds no session files"),
                        (["watch"], "one of them")):
-        p = labkit_cli(*args, timeout=60)
-        assert p.returncode == 2 and said in p.stderr and "Traceback" not in p.stderr, p.stderr
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("labkit watch: error: ") and said in err and err.count("\n") == 1
