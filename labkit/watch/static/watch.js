@@ -130,6 +130,7 @@ function render() {
   if (!W.state || !W.info) return;
   const s = W.state;
   setStatus(s.status.word);
+  $("reason").textContent = s.status.ended ? `${s.status.word}: ${s.status.reason || ""}` : "";
   const err = W.error || "";
   $("error").hidden = !err;
   $("error").textContent = err;
