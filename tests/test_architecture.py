@@ -1,7 +1,7 @@
 """The floors stand the right way up: a package imports only from the floors below it.
 
-core -> instruments -> sim -> session -> nav -> calib -> procedure -> report -> registry, with the
-command line and the test doubles on top. sim and instruments meet only through the codecs (the
+core -> instruments -> sim -> session -> nav -> calib -> procedure -> report -> registry -> watch,
+with the command line and the test doubles on top. sim and instruments meet only through the codecs (the
 pure encoders a simulator needs to speak the protocol); core imports nothing of labkit outside
 itself. Read from the source (ast), so an import hidden in a function counts too.
 """
@@ -12,7 +12,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "labkit"
 FLOORS = ["core", "instruments", "sim", "session", "nav", "calib", "procedure", "report",
-          "registry"]
+          "registry", "watch"]
 TOP = {"cli", "ui", "testing", "__main__"}
 GROUND = "__init__"          # labkit/__init__.py: the version string, importing nothing
 CODECS = {"labkit.instruments.imu400_codec", "labkit.instruments.imu400_frame", "labkit.instruments.nmea_codec",
@@ -69,6 +69,24 @@ def test_core_imports_nothing_above_itself_and_drivers_never_the_simulators():
     assert core_out == []
     assert not [(s, d) for s, d in EDGES if _room(s) == "instruments" and _room(d) == "sim"]
     assert not [(s, d) for s, d in EDGES if _room(s) == "session" and _room(d) == "calib"]
+
+
+# What could touch an instrument, start a simulator or write a session: the live view reads
+# session files and compiles plans, and imports none of these (read-only by construction).
+NOT_FOR_THE_WATCHER = (
+    "labkit.instruments.acutrol", "labkit.instruments.imu400", "labkit.instruments.ashtech_z12",
+    "labkit.instruments.nmea_gps", "labkit.instruments.serial_stream",
+    "labkit.instruments.guardian", "labkit.instruments.locks", "labkit.sim.serve",
+    "labkit.sim.lockstep", "labkit.procedure.runner", "labkit.procedure.engine",
+    "labkit.procedure.field_run", "labkit.procedure.acquisition", "labkit.procedure.telemetry",
+    "labkit.session.writer", "labkit.session.repair", "labkit.session.importer",
+    "labkit.session.gps_import", "labkit.registry")
+
+
+def test_the_watcher_imports_no_driver_runner_or_writer():
+    got = [(s, d) for s, d in EDGES if _room(s) == "watch" and d.startswith(NOT_FOR_THE_WATCHER)]
+    assert got == []
+    assert ("labkit.watch.follow", "labkit.session.store") in EDGES     # it does read sessions
 
 
 def test_the_graph_is_not_empty():

@@ -123,6 +123,8 @@ def test_pip_installs_the_shipped_procedures(tmp_path):
     assert pip.returncode == 0, pip.stdout + pip.stderr
     installed = sorted(p.stem for p in (target / "labkit" / "data" / "procedures").glob("*.yaml"))
     assert installed == SHIPPED
+    static = sorted(p.name for p in (target / "labkit" / "watch" / "static").iterdir())
+    assert static == ["index.html", "watch.css", "watch.js"]      # the live page's own files
     env = {**os.environ, "PYTHONPATH": str(target)}
     cwd = tmp_path / "anywhere"
     cwd.mkdir()

@@ -405,3 +405,31 @@ def test_watch_refuses_what_it_cannot_follow_in_one_line(tmp_path, capsys):
         assert main(args) == 2
         err = capsys.readouterr().err
         assert err.startswith("labkit watch: error: ") and said in err and err.count("\n") == 1
+
+
+WATCHER_ALONE = """
+import sys, json
+from labkit.watch.server import Watch, make_app
+from labkit.watch.launch import require_extras
+require_extras()
+w = Watch(sys.argv[1]); w.look(); w.message({}); make_app(w)
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+def test_a_watcher_process_loads_no_driver_and_no_instrument_library(tmp_path):
+    """Read-only by construction, at run time too: a watcher that has followed a session and
+    built its page has not even imported pyserial, pyvisa, a driver or the simulators."""
+    w = new_session(tmp_path)
+    imu_rows(w, 0, 100)
+    w.close("completed", "done")
+    p = subprocess.run([sys.executable, "-c", WATCHER_ALONE, str(w.path)], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    loaded = set(json.loads(p.stdout))
+    assert "labkit.watch.follow" in loaded and "h5py" in loaded
+    for name in ("serial", "pyvisa", "pyvisa_py", "labkit.instruments.acutrol",
+                 "labkit.instruments.imu400", "labkit.instruments.ashtech_z12",
+                 "labkit.instruments.guardian", "labkit.sim.serve", "labkit.sim.lockstep",
+                 "labkit.procedure.engine", "labkit.procedure.runner"):
+        assert name not in loaded, name
