@@ -71,6 +71,12 @@ def watch(session=None, *, latest: bool = False, next_session: bool = False, out
     else:
         w = Watch(next_in=out, writer_pid=writer_pid, interval_s=interval_s, linger_s=linger_s)
         what = f"the next session in {out}" + (f" written by pid {writer_pid}" if writer_pid else "")
+    if writer_pid is not None:
+        # Beside a run: the run comes first whenever the two want the same core.
+        try:
+            os.nice(10)
+        except OSError:
+            pass
     sock = socket.socket(fileno=fd) if fd is not None else _bind(port, False)
     announce(f"labkit watch: {url_of(sock)} follows {what} (read-only; Ctrl-C stops)")
     serve(w, sock)
