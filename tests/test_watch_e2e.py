@@ -7,6 +7,8 @@
    last line; a zoom into the IMU plot shows every sample of the session.
 2. A run killed with kill -9 while the outer axis turns: `labkit watch` on the unclosed session
    shows every sample up to the last flush and the guardian's safe stop, and writes nothing.
+3. An hour of 133 Hz samples on screen: every trace is drawn from at most 3000 points (what
+   keeps the page responsive; benchmarks/watch_page.py times it), and a zoom gets every sample.
 
 Everything compared is run time (the session's clock), never wall time: in virtual time the
 run goes as fast as the machine allows, and a watcher that looks once a wall second sees it at
@@ -27,7 +29,8 @@ import pytest
 from conftest import ROOT
 from labkit.session.layout import sidecar_path
 from labkit.session.store import SessionStore
-from watch_support import browser, chromium_missing, page_state, save_artifact, sha
+from watch_support import (browser, chromium_missing, imu_rows, new_session, page_state,
+                           save_artifact, serving, sha)
 
 sys.path.insert(0, str(ROOT / "validation"))
 from campaign.runs import PROCEDURES, LiveRun, session_in  # noqa: E402
@@ -219,3 +222,38 @@ def test_a_killed_run_is_shown_up_to_its_last_flush(tmp_path):
     assert "never closed" in text
     assert math.isfinite(final["run_s"]) and final["run_s"] >= s.telemetry.t_s[-1]
     assert sha(session) == before                              # the watcher wrote nothing
+
+
+PLOT_POINTS_MAX = 3000          # 1500 bins of a min and a max
+
+
+def test_an_hour_at_133_hz_is_drawn_from_bounded_points_and_zooms_to_every_sample(tmp_path):
+    from labkit.watch.server import Watch
+
+    n = 3600 * 133
+    w = new_session(tmp_path, procedure="static_133hz", rate_hz=133.0)
+    for a in range(0, n, 120_000):
+        imu_rows(w, a, min(a + 120_000, n), rate_hz=133.0)
+        w.flush()
+    w.close("completed", "all steps done")
+    with serving(Watch(w.path, interval_s=0.5)) as url, browser() as b:
+        page = b.new_page(viewport={"width": 1400, "height": 2400})
+        page.goto(url)
+        page.wait_for_function(f"window.labkitWatch.state && window.labkitWatch.state.samples "
+                               f"=== {n} && !window.labkitWatch.state.catching_up && "
+                               f"window.labkitWatch.drawn && window.labkitWatch.drawn['plot-gyro']",
+                               timeout=120_000)
+        drawn = page.evaluate("['plot-gyro', 'plot-accel', 'plot-temp'].map(id => "
+                              "document.getElementById(id).data.map(t => t.x.length))")
+        extremes = page.evaluate("[Math.min(...document.getElementById('plot-gyro').data[2].y),"
+                                 " Math.max(...document.getElementById('plot-gyro').data[2].y)]")
+        page.evaluate("Plotly.relayout('plot-gyro', {'xaxis.range[0]': 1800, "
+                      "'xaxis.range[1]': 1810})")
+        page.wait_for_function("document.getElementById('plot-gyro').dataset.fullRate === "
+                               "'true'", timeout=30_000)
+        zoomed = page.evaluate("document.getElementById('plot-gyro').data[2]")
+    assert all(0 < k <= PLOT_POINTS_MAX for plot in drawn for k in plot), drawn
+    assert extremes == [0, n - 1]                  # the hour's extremes are on screen
+    k = np.arange(math.ceil(1800 * 133), math.floor(1810 * 133) + 1)
+    np.testing.assert_array_equal(zoomed["y"], k)   # gyro z = row: every sample, in order
+    np.testing.assert_allclose(zoomed["x"], k / 133.0, atol=1e-4)

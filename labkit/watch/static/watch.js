@@ -128,6 +128,7 @@ function showInfo() {
 
 function render() {
   if (!W.state || !W.info) return;
+  const started = performance.now();
   const s = W.state;
   setStatus(s.status.word);
   $("reason").textContent = s.status.ended ? `${s.status.word}: ${s.status.reason || ""}` : "";
@@ -150,6 +151,10 @@ function render() {
   }
   if (pending.has("track") || !(W.drawn && W.drawn["plot-track"])) drawTrack();
   pending = new Set();
+  W.renders = (W.renders || 0) + 1;
+  W.lastRenderMs = performance.now() - started;      // what one update costs the page
+  W.maxRenderMs = Math.max(W.maxRenderMs || 0, W.lastRenderMs);
+  if (W.renders === 1) W.firstRenderMs = W.lastRenderMs;
 }
 
 function renderProgress(p) {
