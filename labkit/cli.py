@@ -188,9 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{WATCH_PORT}; 0: any free port)")
     w.add_argument("--interval", type=_positive, default=1.0, metavar="S",
                    help="seconds between looks at the file (default 1)")
-    w.add_argument("--writer-pid", type=int, help=argparse.SUPPRESS)
-    w.add_argument("--linger", type=float, help=argparse.SUPPRESS)
-    w.add_argument("--fd", type=int, help=argparse.SUPPRESS)
+    w.add_argument("--writer-pid", type=int, metavar="PID", help="with --next: only a session "
+                   "this process writes (labkit run --watch passes its own)")
+    w.add_argument("--linger", type=_positive, metavar="S", help="once the session has ended (or "
+                   "the --writer-pid process is gone), serve S seconds more, then stop (default: "
+                   "until Ctrl-C)")
+    w.add_argument("--fd", type=int, metavar="N", help="serve on this listening socket, already "
+                   "bound (labkit run --watch hands over its own)")
 
     im = sub.add_parser("import", help="build a session from a raw IMU byte capture")
     im.add_argument("raw", help="raw IMU400CD byte capture; settings may also come from a "
