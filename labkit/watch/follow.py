@@ -327,6 +327,7 @@ class Follower:
             self.imu = MinMaxBins(len(IMU_COLUMNS), self.capacity)
             self.imu.gen = gen
             self.imu_basis = basis
+            self.latest_imu = None
             self._segment_counts.clear()
         end = min(self.imu_total, self.imu.rows + self.budget_rows)
         for a in range(self.imu.rows, end, self.block_rows):
@@ -404,11 +405,11 @@ class Follower:
             a, b = bins.rows_between(t0, t1)
             i0, i1 = bins.bins_between(t0, t1)
             basis = self.imu_basis
-        if b - a > WINDOW_READ_MAX_ROWS or (b - a > points and 2 * (i1 - i0) >= points):
-            with self.lock:
+            if b - a > WINDOW_READ_MAX_ROWS or (b - a > points and 2 * (i1 - i0) >= points):
                 t2, v2 = bins.points(i0)
                 m = 2 * (i1 - i0)
-            return {"series": series, "full_rate": bins.width == 1, "t": t2[:m].T, "v": v2[:m].T}
+                return {"series": series, "full_rate": bins.width == 1, "t": t2[:m].T,
+                        "v": v2[:m].T}
         f = open_readonly(self.path)
         try:
             if b - a <= points:
