@@ -86,7 +86,7 @@ NOT_FOR_THE_WATCHER = (
 def test_the_watcher_imports_no_driver_runner_or_writer():
     got = [(s, d) for s, d in EDGES if _room(s) == "watch" and d.startswith(NOT_FOR_THE_WATCHER)]
     assert got == []
-    assert ("labkit.watch.follow", "labkit.session.store") in EDGES     # it does read sessions
+    assert ("labkit.watch.follow", "labkit.session.peek") in EDGES      # it does read sessions
 
 
 def test_the_graph_is_not_empty():

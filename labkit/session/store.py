@@ -11,9 +11,7 @@ usable model); format 1 stored them.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import socket
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -30,6 +28,8 @@ from labkit.core.jsonconv import to_jsonable
 from labkit.core.site import LABSIM, Site
 from labkit.session import layout as L
 from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
+from labkit.session.peek import _attr, _pid_alive, _sidecars, _text  # noqa: F401
+from labkit.session.peek import is_session_file, writer_state  # noqa: F401
 from labkit.session.superblock import clear_flags, read_superblock
 from labkit.session.writer import fixed_str
 
@@ -358,42 +358,6 @@ def _imu(r: _Reader, major: str, clock_model: dict) -> ImuRecord:
                      c["accel_mps2"], c["temp_c"], basis)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:                                  # a killed child not yet reaped is a zombie: dead
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return True
-
-
-def writer_state(status: str, heartbeat_utc_s: float, flushes: int, host: str, pid: int,
-                 flags_set: bool, flush_interval_s: float,
-                 stale_after_s: float | None = None) -> tuple[str, str]:
-    """(status, why) as a reader reports it: a file that says `running` is `unclosed` when its
-    consistency flags are clear (repaired), its writer's pid on this host is gone, or its
-    heartbeat is older than `stale_after_s` (default max(5 s, 10 flush intervals))."""
-    if status != L.RUNNING:
-        return status, ""
-    alive = flags_set
-    if alive and host == socket.gethostname() and not _pid_alive(int(pid)):
-        alive = False
-    stale = stale_after_s if stale_after_s is not None else max(5.0, 10 * flush_interval_s)
-    if alive and time.time() - float(heartbeat_utc_s) > stale:
-        alive = False
-    if alive:
-        return L.RUNNING, ""
-    last = (datetime.fromtimestamp(float(heartbeat_utc_s), timezone.utc).isoformat() if flushes
-            else "never")
-    return (L.UNCLOSED, f"never closed: its writer stopped (last flush {last}); the record up "
-                        f"to that flush is kept")
-
-
 def _status(r: _Reader, flush_interval_s: float) -> tuple[str, str, float, int]:
     s = r.get(lambda: _text(r.f[L.STATUS][()]))
     t_hb, n_hb = r.get(lambda: r.f[L.HEARTBEAT][()])
@@ -444,18 +408,6 @@ def _results(r: _Reader) -> tuple:
                                f"attributes: {e}") from e
         out.append(StoredResult(name, str(_attr(item.attrs.get("created_utc", ""))), attrs, arrays))
     return tuple(out)
-
-
-def _sidecars(path: pathlib.Path) -> dict:
-    out = {}
-    for kind in ("guardian", "end"):
-        p = sidecar_path(path, kind)
-        if p.is_file():
-            try:
-                out[kind] = json.loads(p.read_text(encoding="utf-8"))
-            except (OSError, ValueError) as e:
-                out[kind] = {"unreadable": f"{p}: {e}"}
-    return out
 
 
 class SessionStore:
@@ -568,34 +520,6 @@ def open_session(path, **kw) -> Session:
     return SessionStore.open(path, **kw)
 
 
-def is_session_file(path) -> bool:
-    """A cheap look (signature and format attribute) for skipping other files in a glob."""
-    p = pathlib.Path(path)
-    if not p.is_file():
-        return False
-    try:
-        with open(p, "rb") as f:
-            if f.read(8) != b"\x89HDF\r\n\x1a\n":
-                return False
-    except OSError:
-        return False
-    return True
-
-
-def _text(v) -> str:
-    if isinstance(v, (bytes, np.bytes_)):
-        return bytes(v).rstrip(b"\0").decode("utf-8", errors="replace")
-    return str(v)
-
-
-def _attr(v):
-    if isinstance(v, (bytes, np.bytes_)):
-        return v.decode("utf-8")
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
 def _axes_frame(head: dict, position_deg: np.ndarray, rate_dps: np.ndarray) -> pd.DataFrame:
     df = pd.DataFrame(head)
     for i, ax in enumerate(AXES):
@@ -604,6 +528,3 @@ def _axes_frame(head: dict, position_deg: np.ndarray, rate_dps: np.ndarray) -> p
         df[f"{ax}_dps"] = rate_dps[:, i]
     return df
 
-
-# For readers that open a session file themselves (labkit.watch follows one as it grows).
-text_of, attr_of, sidecars_of, pid_alive = _text, _attr, _sidecars, _pid_alive

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pathlib
 
 from labkit.core.errors import SessionError
-from labkit.session.store import attr_of, is_session_file
+from labkit.session.peek import attr_of, is_session_file
 from labkit.watch.follow import NotReady, open_readonly
 
 

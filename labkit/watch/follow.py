@@ -23,7 +23,7 @@ import numpy as np
 from labkit.core.axes import AXES
 from labkit.core.errors import ConfigError, SessionError
 from labkit.session import layout as L
-from labkit.session.store import attr_of, sidecars_of, text_of, writer_state
+from labkit.session.peek import attr_of, sidecars_of, text_of, writer_state
 from labkit.session.superblock import read_superblock
 from labkit.watch.bins import MinMaxBins
 from labkit.watch.gps_view import GpsView

@@ -25,7 +25,7 @@ from starlette.responses import FileResponse, JSONResponse, Response, StreamingR
 from starlette.routing import Route
 
 from labkit.core.errors import SessionError
-from labkit.session.store import pid_alive
+from labkit.session.peek import pid_alive
 from labkit.watch.find import NextSession
 from labkit.watch.follow import Follower
 
