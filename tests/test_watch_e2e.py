@@ -35,13 +35,16 @@ from watch_support import (browser, chromium_missing, imu_rows, new_session, pag
 sys.path.insert(0, str(ROOT / "validation"))
 from campaign.runs import PROCEDURES, LiveRun, session_in  # noqa: E402
 
-pytestmark = pytest.mark.timeout(420)
+pytestmark = pytest.mark.timeout(600)
 RATE_DPS = 6.0
 # The procedure's own steadiness check accepts the outer axis within 0.01 deg/s of 6 deg/s:
 # what the page shows must meet the same bound.
 RATE_TOL_DPS = 0.01
 READ_BACK = "all axes off, interlocks open"     # the console's words for the safe table
 RUN_STAMP = re.compile(r"run\s+([0-9.]+) s\]")
+# Chromium compiles the 4.8 MB plotly.min.js before the page runs: seconds on a quiet machine,
+# much longer on a loaded one. No result depends on how long; the waits only must not give up.
+PAGE_WAIT_MS = 240_000
 
 
 @pytest.fixture(autouse=True)
@@ -85,12 +88,12 @@ def test_a_run_watched_in_the_browser(tmp_path):
             page = b.new_page(viewport={"width": 1400, "height": 2400})
             errors = []
             page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(url)
+            page.goto(url, wait_until="domcontentloaded", timeout=PAGE_WAIT_MS)
             states = _follow_page(page, lambda s: s["status"] == "running" and
-                                  (s["samples"] or 0) > 0, 180)
+                                  (s["samples"] or 0) > 0, 300)
             page.screenshot(path=str(shots / "live.png"), full_page=True)
             states += _follow_page(page, lambda s: s["status"] == "completed" and
-                                   s["safe"] == "confirmed", 240)
+                                   s["safe"] == "confirmed", 400)
             page.screenshot(path=str(shots / "finished.png"), full_page=True)
             plotted = page.evaluate("window.labkitWatch.series.table")
             zoom = _zoom_imu(page)
@@ -165,7 +168,7 @@ def _zoom_imu(page):
     page.evaluate(f"Plotly.relayout('plot-gyro', {{'xaxis.range[0]': {t0}, "
                   f"'xaxis.range[1]': {t1}}})")
     page.wait_for_function("document.getElementById('plot-gyro').dataset.fullRate === 'true'",
-                           timeout=30_000)
+                           timeout=PAGE_WAIT_MS)
     return t0, t1, page.evaluate("window.labkitWatch.windows['plot-gyro']")
 
 
@@ -203,7 +206,7 @@ def test_a_killed_run_is_shown_up_to_its_last_flush(tmp_path):
         url = re.search(r"http://\S+", w.stdout.readline()).group(0)
         with browser() as b:
             page = b.new_page(viewport={"width": 1400, "height": 2400})
-            page.goto(url)
+            page.goto(url, wait_until="domcontentloaded", timeout=PAGE_WAIT_MS)
             states = _follow_page(page, lambda x: x["status"] == "unclosed" and
                                   x["safe"] == "confirmed", 120)
             page.screenshot(path=str(png), full_page=True)
@@ -238,11 +241,11 @@ def test_an_hour_at_133_hz_is_drawn_from_bounded_points_and_zooms_to_every_sampl
     w.close("completed", "all steps done")
     with serving(Watch(w.path, interval_s=0.5)) as url, browser() as b:
         page = b.new_page(viewport={"width": 1400, "height": 2400})
-        page.goto(url)
+        page.goto(url, wait_until="domcontentloaded", timeout=PAGE_WAIT_MS)
         page.wait_for_function(f"window.labkitWatch.state && window.labkitWatch.state.samples "
                                f"=== {n} && !window.labkitWatch.state.catching_up && "
                                f"window.labkitWatch.drawn && window.labkitWatch.drawn['plot-gyro']",
-                               timeout=120_000)
+                               timeout=PAGE_WAIT_MS)
         drawn = page.evaluate("['plot-gyro', 'plot-accel', 'plot-temp'].map(id => "
                               "document.getElementById(id).data.map(t => t.x.length))")
         extremes = page.evaluate("[Math.min(...document.getElementById('plot-gyro').data[2].y),"
@@ -250,7 +253,7 @@ def test_an_hour_at_133_hz_is_drawn_from_bounded_points_and_zooms_to_every_sampl
         page.evaluate("Plotly.relayout('plot-gyro', {'xaxis.range[0]': 1800, "
                       "'xaxis.range[1]': 1810})")
         page.wait_for_function("document.getElementById('plot-gyro').dataset.fullRate === "
-                               "'true'", timeout=30_000)
+                               "'true'", timeout=PAGE_WAIT_MS)
         zoomed = page.evaluate("document.getElementById('plot-gyro').data[2]")
     assert all(0 < k <= PLOT_POINTS_MAX for plot in drawn for k in plot), drawn
     assert extremes == [0, n - 1]                  # the hour's extremes are on screen
