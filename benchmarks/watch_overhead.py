@@ -2,7 +2,8 @@
 simulators without a watcher and with one (`--watch`, with a client reading its event stream as
 a browser does), alternating, same seed, REPEATS of each.
 
-Prints each time, the medians and their ratio (with / without): the goal is below 1.05. In
+Prints each time (with the watcher's own CPU seconds), the medians and their ratio (with /
+without): the goal is below 1.05. In
 virtual time the run goes as fast as the machine allows, so the ratio is what the watcher's
 process takes from the run's on this machine (two cores here: the run and its simulators
 already use both). `--browser` reads the page with headless Chromium instead of a plain event
@@ -58,6 +59,15 @@ def _browser_client(url: str, stop: threading.Event, counts: dict) -> None:
         b.close()
 
 
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds a process has used so far (Linux /proc)."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return round((int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK"), 2)
+
+
 def one_run(procedure: str, seed: int, watch: bool, browser: bool) -> dict:
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "labkit", "run", procedure, "--out", out, "--seed", str(seed),
@@ -79,6 +89,8 @@ def one_run(procedure: str, seed: int, watch: bool, browser: bool) -> dict:
             client.start()
         stdout, stderr = p.communicate()
         wall = time.perf_counter() - t0
+        if watcher is not None:
+            counts["watcher_cpu_s"] = _cpu_s(watcher)
         stop.set()
         if client is not None:
             client.join(30)
