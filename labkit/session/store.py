@@ -11,9 +11,7 @@ usable model); format 1 stored them.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import socket
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -30,6 +28,8 @@ from labkit.core.jsonconv import to_jsonable
 from labkit.core.site import LABSIM, Site
 from labkit.session import layout as L
 from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
+from labkit.session.peek import _attr, _pid_alive, _sidecars, _text  # noqa: F401
+from labkit.session.peek import is_session_file, writer_state  # noqa: F401
 from labkit.session.superblock import clear_flags, read_superblock
 from labkit.session.writer import fixed_str
 
@@ -358,37 +358,16 @@ def _imu(r: _Reader, major: str, clock_model: dict) -> ImuRecord:
                      c["accel_mps2"], c["temp_c"], basis)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:                                  # a killed child not yet reaped is a zombie: dead
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return True
-
-
 def _status(r: _Reader, flush_interval_s: float) -> tuple[str, str, float, int]:
     s = r.get(lambda: _text(r.f[L.STATUS][()]))
     t_hb, n_hb = r.get(lambda: r.f[L.HEARTBEAT][()])
     if s != L.RUNNING:
         return s, "", float(t_hb), int(n_hb)
     a = r.f.attrs
-    alive = read_superblock(r.path).flags != 0
-    if alive and _attr(a["host"]) == socket.gethostname() and not _pid_alive(int(a["pid"])):
-        alive = False
-    stale = r.stale_after_s if r.stale_after_s is not None else max(5.0, 10 * flush_interval_s)
-    if alive and time.time() - float(t_hb) > stale:
-        alive = False
-    if alive:
-        return L.RUNNING, "", float(t_hb), int(n_hb)
-    last = datetime.fromtimestamp(float(t_hb), timezone.utc).isoformat() if n_hb else "never"
-    return (L.UNCLOSED, f"never closed: its writer stopped (last flush {last}); the record up "
-                        f"to that flush is kept", float(t_hb), int(n_hb))
+    status, why = writer_state(s, float(t_hb), int(n_hb), _attr(a["host"]), int(a["pid"]),
+                               read_superblock(r.path).flags != 0, flush_interval_s,
+                               r.stale_after_s)
+    return status, why, float(t_hb), int(n_hb)
 
 
 def _station(station_yaml: str, path) -> tuple[object, Site, str]:
@@ -429,18 +408,6 @@ def _results(r: _Reader) -> tuple:
                                f"attributes: {e}") from e
         out.append(StoredResult(name, str(_attr(item.attrs.get("created_utc", ""))), attrs, arrays))
     return tuple(out)
-
-
-def _sidecars(path: pathlib.Path) -> dict:
-    out = {}
-    for kind in ("guardian", "end"):
-        p = sidecar_path(path, kind)
-        if p.is_file():
-            try:
-                out[kind] = json.loads(p.read_text(encoding="utf-8"))
-            except (OSError, ValueError) as e:
-                out[kind] = {"unreadable": f"{p}: {e}"}
-    return out
 
 
 class SessionStore:
@@ -553,34 +520,6 @@ def open_session(path, **kw) -> Session:
     return SessionStore.open(path, **kw)
 
 
-def is_session_file(path) -> bool:
-    """A cheap look (signature and format attribute) for skipping other files in a glob."""
-    p = pathlib.Path(path)
-    if not p.is_file():
-        return False
-    try:
-        with open(p, "rb") as f:
-            if f.read(8) != b"\x89HDF\r\n\x1a\n":
-                return False
-    except OSError:
-        return False
-    return True
-
-
-def _text(v) -> str:
-    if isinstance(v, (bytes, np.bytes_)):
-        return bytes(v).rstrip(b"\0").decode("utf-8", errors="replace")
-    return str(v)
-
-
-def _attr(v):
-    if isinstance(v, (bytes, np.bytes_)):
-        return v.decode("utf-8")
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
 def _axes_frame(head: dict, position_deg: np.ndarray, rate_dps: np.ndarray) -> pd.DataFrame:
     df = pd.DataFrame(head)
     for i, ax in enumerate(AXES):
@@ -588,3 +527,4 @@ def _axes_frame(head: dict, position_deg: np.ndarray, rate_dps: np.ndarray) -> p
     for i, ax in enumerate(AXES):
         df[f"{ax}_dps"] = rate_dps[:, i]
     return df
+
