@@ -21,7 +21,7 @@ from labkit.nav import kernels
 from labkit.nav import loose_kernels as lk
 from labkit.nav.alignment import initial_state
 from labkit.nav.field import field_data_from_scenario
-from labkit.nav.loose import NavOptions, gps_arrays
+from labkit.nav.loose import NavOptions, gps_arrays, run_filter
 
 
 def _best(fn, repeats):
@@ -41,17 +41,16 @@ def main(argv=None):
     opts = NavOptions()
     q, _ = opts.noise_psd(data)
     init = initial_state(data, opts, q)
-    s = 0                                      # the whole record, parked part included
-    t = np.ascontiguousarray(data.imu.t_s[s:])
-    gyro = np.ascontiguousarray(np.radians(data.imu.rate_dps[s:]))
-    accel = np.ascontiguousarray(data.imu.accel_mps2[s:])
-    z_pos, z_vel, scale, rdiag, use_pos, use_vel, fix = gps_arrays(data, opts)
+    init.index = 0                             # the whole record, parked part included
+    t = np.ascontiguousarray(data.imu.t_s)
+    gyro = np.ascontiguousarray(np.radians(data.imu.rate_dps))
+    accel = np.ascontiguousarray(data.imu.accel_mps2)
+    gin = gps_arrays(data, opts)
+    fix = gin.fix
     tg = np.ascontiguousarray(data.gps.t_s)
 
     def nav():
-        out = lk.run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use_pos, use_vel, fix,
-                           init.x, np.zeros(3), init.P, 0.0, q, 30.0,
-                           np.asarray(data.lever_arm_m, float), 2)
+        out = run_filter(data, opts, init, gin, q)
         assert out[0] == lk.OK
 
     no_update = np.zeros(t.size, np.bool_)

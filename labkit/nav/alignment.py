@@ -30,11 +30,12 @@ class InitialState:
     t_s: float                       # time of the IMU sample the filter starts at
     index: int                       # that sample's index
     x: np.ndarray                    # (15,) SI
-    P: np.ndarray                    # (18, 18): 15 navigation states + receiver error u
+    P: np.ndarray                    # (25, 25): 15 navigation states, receiver errors, mount yaw
     heading: dict = field(default_factory=dict)
     attitude_source: str = ""
     bias_source: str = ""
     static_period_s: tuple | None = None
+    static_source: str = ""                       # what decided the static period
     notes: list = field(default_factory=list)
 
 
@@ -45,20 +46,6 @@ def _ar1_sigma_of_mean(x: np.ndarray) -> np.ndarray:
     var = (d * d).mean(0)
     rho = np.clip((d[1:] * d[:-1]).mean(0) / np.maximum(var, 1e-300), -0.5, 0.95)
     return np.sqrt(var / n * (1 + rho) / (1 - rho))
-
-
-def find_static_period(data, speed_max_mps: float = 0.2):
-    """(t0, t1) parked at the start: given, or from the first GPS epochs below speed_max."""
-    if data.static_period_s is not None:
-        return tuple(map(float, data.static_period_s))
-    g = data.gps
-    speed = np.hypot(g.vel_ned_mps[:, 0], g.vel_ned_mps[:, 1])
-    moving = np.flatnonzero(g.has_fix & (speed > speed_max_mps))
-    if moving.size == 0 or moving[0] < 10:
-        return None
-    t1 = float(g.t_s[moving[0] - 1]) - 1.0        # a second before the first moving epoch
-    t0 = max(float(data.imu.t_s[0]), float(g.t_s[0]))
-    return (t0, t1) if t1 - t0 >= 5.0 else None
 
 
 def level(accel_mean, b_a0, sigma_ba, sigma_mean, g_mps2):
@@ -78,10 +65,13 @@ def level(accel_mean, b_a0, sigma_ba, sigma_mean, g_mps2):
     return roll + ds[0], pitch + ds[1], b_a0 + ds[2:], 0.5 * (P + P.T)
 
 
-def heading_from_gps(data, t1_s, pdop_max, uere_m, straight_tol_deg=5.0, max_baseline_m=600.0):
-    """Course P1 -> P2 (rad) and its 1-sigma from the GPS fixes; None if no straight departure."""
+def heading_from_gps(data, t1_s, pdop_max, uere_m, straight_tol_deg=5.0, max_baseline_m=600.0,
+                     dops=None):
+    """Course P1 -> P2 (rad) and its 1-sigma from the GPS fixes; None if no straight departure.
+    dops: (HDOP, PDOP) per epoch as the navigator models them (default: as reported)."""
     g = data.gps
-    ok = g.has_fix & (g.pdop <= pdop_max)
+    hdop, pdop = (g.hdop, g.pdop) if dops is None else dops
+    ok = g.has_fix & (np.nan_to_num(pdop, nan=np.inf) <= pdop_max)
     parked = np.flatnonzero(ok & (g.t_s <= t1_s))
     after = np.flatnonzero(ok & (g.t_s > t1_s))
     if parked.size == 0 or after.size == 0:
@@ -115,7 +105,7 @@ def heading_from_gps(data, t1_s, pdop_max, uere_m, straight_tol_deg=5.0, max_bas
     base = float(dist[last])
     yaw = math.atan2(de[last], dn[last])
     # two positions each with horizontal error ~ uere HDOP / sqrt2 per axis, across the baseline
-    hd = float(np.nanmedian(g.hdop[after[:last + 1]]))
+    hd = float(np.nanmedian(hdop[after[:last + 1]]))
     sigma = math.sqrt(2.0) * uere_m * hd / math.sqrt(2.0) / base
     return {"yaw_rad": yaw, "sigma_rad": sigma, "baseline_m": base,
             "p2_t_s": float(g.t_s[after[last]]), "n_parked_fixes": int(parked.size)}
@@ -145,18 +135,24 @@ def bias_priors(options):
 def initial_state(data, options, noise_psd) -> InitialState:
     """The filter's start: at the end of the static period, or at the first fix if none."""
     imu, gps = data.imu, data.gps
+    from labkit.nav.gps_input import model_dops
+    from labkit.nav.static import find_static_period, static_from_given
+
     ba0, sba, bg0, sbg, bias_source = bias_priors(options)
-    static = options.static_period_s or find_static_period(data)
-    notes = []
+    period = (static_from_given(*options.static_period_s) if options.static_period_s
+              else find_static_period(data, options))
+    static = period.as_tuple() if period is not None else None
+    notes = list(period.notes) if period is not None else []
     site_lat = data.site.lat_rad
     heading = None
     if static is not None:
         t1 = static[1]
-        heading = heading_from_gps(data, t1, options.pdop_max, options.gps_uere_m)
+        hd_m, _, pd_m, _ = model_dops(gps, options)
+        heading = heading_from_gps(data, t1, options.pdop_max, options.gps_uere_m,
+                                   dops=(hd_m, pd_m))
     if options.initial_attitude_deg is not None:
         att = np.radians(np.asarray(options.initial_attitude_deg, float))
         att_sd = np.radians(np.asarray(options.initial_attitude_sigma_deg, float))
-        P_att_bias = np.zeros((3, 3))
         attitude_source = "given"
     elif static is None:
         raise LabkitError("navigate: no static period at the start to level the IMU and no "
@@ -194,7 +190,8 @@ def initial_state(data, options, noise_psd) -> InitialState:
             raise LabkitError("navigate: no GPS fix during the static period")
         vel0, vel_sd = np.zeros(3), np.full(3, 0.02)
     else:
-        fix = np.flatnonzero(gps.has_fix & (gps.pdop <= options.pdop_max))
+        _, _, pd_m, _ = model_dops(gps, options)
+        fix = np.flatnonzero(gps.has_fix & (np.nan_to_num(pd_m, nan=np.inf) <= options.pdop_max))
         if fix.size == 0:
             raise LabkitError("navigate: no usable GPS fix to start from")
         start = int(np.searchsorted(imu.t_s, gps.t_s[fix[0]]))
@@ -205,7 +202,7 @@ def initial_state(data, options, noise_psd) -> InitialState:
         P5 = np.diag([att_sd[0]**2, att_sd[1]**2, *sba**2])
         yaw_sd = att_sd[2]
         fix = fix[:1]
-        vel0, vel_sd = np.asarray(gps.vel_ned_mps[fix[-1]], float), np.full(3, 0.1)
+        vel0, vel_sd = np.nan_to_num(np.asarray(gps.vel_ned_mps[fix[-1]], float)), np.full(3, 0.1)
         notes.append("no static period: started moving from the first fix, attitude given")
     if attitude_source == "given" and static is not None:
         # levelling not used for roll/pitch: the given sigma, bias uncorrelated with them
@@ -219,23 +216,33 @@ def initial_state(data, options, noise_psd) -> InitialState:
     x[3:6] = vel0
     x[6:9] = roll, pitch, yaw
     x[9:12], x[12:15] = ba, bg
-    P = np.zeros((18, 18))
+    P = np.zeros((25, 25))
     rm, rn = earth.radii_m(x[0])
     to_state = np.array([1.0 / (rm + x[2]), 1.0 / ((rn + x[2]) * math.cos(x[0])), -1.0])
-    hd, vd = gps.hdop[j], gps.vdop[j]
-    s = options.gps_uere_m * np.array([hd / math.sqrt(2), hd / math.sqrt(2), vd])
-    w = options.gps_white_m * s / max(options.gps_uere_m, 1e-9)
+    hdop, vdop, _, _ = model_dops(gps, options)
+    hd, vd = hdop[j], vdop[j]
+    dop = np.array([hd / math.sqrt(2), hd / math.sqrt(2), vd])
+    s, f, w = (options.gps_uere_m * dop, options.gps_fast_m * dop, options.gps_white_m * dop)
     lever_sd = np.linalg.norm(data.lever_arm_m) * math.radians(1.0)   # attitude error x lever
-    # position error = s u + white (+ lever arm x attitude error) while the estimate of u is 0:
-    # its error is -u, so the two are anti-correlated by s
+    # position error = s u + f u_f + white (+ lever arm x attitude error) while the estimates of
+    # u and u_f are 0: their errors are -u, -u_f, so each is anti-correlated with it by s, f
     for i in range(3):
-        P[i, i] = (s[i]**2 + w[i]**2 + lever_sd**2) * to_state[i]**2
+        P[i, i] = (s[i]**2 + f[i]**2 + w[i]**2 + lever_sd**2) * to_state[i]**2
         P[i, 15 + i] = P[15 + i, i] = -s[i] * to_state[i]
+        P[i, 22 + i] = P[22 + i, i] = -f[i] * to_state[i]
         P[15 + i, 15 + i] = 1.0
+        P[22 + i, 22 + i] = 1.0
+        P[18 + i, 18 + i] = 1.0                      # the velocity error: stationary, unit
         P[3 + i, 3 + i] = vel_sd[i]**2
     idx = [6, 7, 9, 10, 11]
     P[np.ix_(idx, idx)] = P5
     P[8, 8] = yaw_sd**2
+    # the mount's yaw m: the IMU yaw is the car's course + m, so a heading taken from the GPS
+    # course carries -m in its error (covariance +sigma_m^2 between the two errors)
+    sm = math.radians(options.heading_mount_sigma_deg)
+    P[21, 21] = max(sm, 1e-6) ** 2
+    if attitude_source != "given":
+        P[8, 21] = P[21, 8] = sm**2
     P[12:15, 12:15] = np.diag(var_bg)
     return InitialState(float(imu.t_s[start]), start, x, P, heading or {}, attitude_source,
-                        bias_source, static, notes)
+                        bias_source, static, period.source if period is not None else "", notes)

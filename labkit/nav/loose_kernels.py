@@ -1,21 +1,41 @@
 """Compiled loop of the loosely coupled IMU/GPS filter (numba), built on labkit.nav.kernels.
 
-State: the 15 of calibration (lat, lon, h, V_NED, roll, pitch, yaw, b_a, b_g) plus u (3), the
-receiver's time-correlated position error per N, E, D as a unit first-order Gauss-Markov
-process: 18 in all, covariance P (18, 18).
+State: the 15 of calibration (lat, lon, h, V_NED, roll, pitch, yaw, b_a, b_g) plus u (10): the
+receiver's time-correlated errors as unit first-order Gauss-Markov processes, a slow position
+error N, E, D (correlation time tau[0:3]), the velocity error N, E, D (tau[3:6]; 0: none), a
+fast position error N, E, D (multipath: tau[7:10]); and the yaw of the IMU case against the
+car's axis m (u[6], rad, constant: tau[6] = inf): 25 in all, covariance P (25, 25).
 
 Prediction, per IMU interval: the 15 navigation states by kernels.predict (the calibration's
-sigma-point step through the RK4 mechanization, unchanged); u linearly, u <- phi u,
-P_uu <- phi^2 P_uu + (1 - phi^2) I (phi = exp(-dt / tau)); their cross-covariance through the
+sigma-point step through the RK4 mechanization, unchanged); u linearly, u_i <- phi_i u_i,
+P_uu <- Phi P_uu Phi + (I - Phi^2) (phi_i = exp(-dt / tau_i)); their cross-covariance through the
 sigma points' statistical linearisation of the mechanization, F = 0.5 D L^-1 (D: propagated
 plus-minus point differences, L: the Cholesky factor the points were drawn from), so that
-P_xu <- F P_xu phi. This is the unscented transform with u as a linear substructure: u never
+P_xu <- F P_xu Phi. This is the unscented transform with u as a linear substructure: u never
 enters the mechanization, so its sigma points would only carry the centre along.
 
 Update, per GPS epoch (predicted to the epoch's own instant by splitting the IMU interval):
-antenna position z = IMU position + C_b^n r + s u + white, velocity z = v + C_b^n (w_eb^b x r)
-+ white, s = uere (HDOP/sqrt2, HDOP/sqrt2, VDOP) of the fix; an extended (linearised) Kalman
-update in NED metres with Joseph's form. Position and velocity rows are used or gated per epoch.
+antenna position z = IMU position + C_b^n r + s_p u_p + s_f u_f + white, velocity
+z = v + C_b^n (w_eb^b x r) + s_v u_v + white, s the per-epoch scales (uere x DOP); an extended (linearised) Kalman update in
+NED metres with Joseph's form over the rows the epoch has and uses. The body rate in the lever
+arm's velocity (and in its Jacobian) is the caller's, w_epoch: the mean over the samples around
+the epoch. One gyro sample would do for the value, its noise counted in R; but the Jacobian of
+C_b^n (w x r) in yaw is then that noise times |r| (0.07 m/s per radian from a 20 Hz polled
+sample and a 5 m mast), and every epoch of a straight drive would "observe" the heading from it:
+information that is not there, which holds the yaw sigma still while the heading drifts.
+
+The car does not slide sideways (non-holonomic constraint): every nhc_every IMU samples the
+car's lateral velocity, (C_n^b v)_y - m (C_n^b v)_x, is measured as zero with variance nhc_r (the
+slip, and the lateral velocity a turn gives a point ahead of the rear axle). Without it the
+heading is observed only while the car accelerates or turns (and then against the tilt, which a
+20 Hz polled unit's noise lets wander); with it, whenever the car moves, to the mount's
+uncertainty.
+
+Per epoch and per group (position, velocity): an innovation gate (the group's NIS against a
+chi-square bound; a run of rejections longer than gate_max is accepted, so a filter that has
+lost the receiver listens again) and, optionally, the white noise's scale estimated from the
+innovations (R = E[y^2] - H P H^T, exponentially averaged over adapt_epochs accepted epochs,
+never below the configured noise).
 """
 from __future__ import annotations
 
@@ -32,7 +52,10 @@ from labkit.nav.kernels import FM, MP, WS_SIZE, cholesky, predict, process_noise
 # functions: their cache entries are keyed on those files too.
 njit = tracking_njit(__file__, kernels.__file__, earth.__file__)
 OM = kernels.OM
-N_X, N_U, N_S = 15, 3, 18
+N_X, N_U, N_S = 15, 10, 25
+I_MOUNT = N_X + 6           # the mount's yaw (rad): a constant, tau = inf
+I_FAST = N_X + 7            # the receiver's fast position error (multipath), N E D
+K2_MAX = 400.0            # the estimated white-noise scale stays below 20x in sigma
 OK, FAIL_PREDICT, FAIL_UPDATE, FAIL_NONFINITE = 0, 1, 2, 3
 CIRC = np.zeros(N_X, np.bool_)
 CIRC[6:9] = True
@@ -73,7 +96,7 @@ def lever_terms(x, roll, pitch, yaw, gyro, r, out):
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
 def measure(x, u, P, gyro, r, z_pos, z_vel, scale, H, y, resid):
-    """Linearised measurement of one epoch: H (6, 18), innovation y (6), and the residual
+    """Linearised measurement of one epoch: H (6, 25), innovation y (6), and the residual
     resid (6) = fix minus the filter's antenna (without the receiver-error estimate s u)."""
     lat, h = x[0], x[2]
     rm, rn = _radii(lat)
@@ -89,13 +112,15 @@ def measure(x, u, P, gyro, r, z_pos, z_vel, scale, H, y, resid):
     resid[2] = -(z_pos[2] - x[2]) - lt[2]
     for i in range(3):
         resid[3 + i] = z_vel[i] - x[3 + i] - lt[3 + i]
-        y[i] = resid[i] - scale[i] * u[i]
-        y[3 + i] = resid[3 + i]
+        y[i] = resid[i] - scale[i] * u[i] - scale[6 + i] * u[7 + i]
+        y[3 + i] = resid[3 + i] - scale[3 + i] * u[3 + i]
     H[0, 0] = rm + h
     H[1, 1] = (rn + h) * cl
     H[2, 2] = -1.0
     for i in range(3):
         H[i, 15 + i] = scale[i]
+        H[i, I_FAST + i] = scale[6 + i]
+        H[3 + i, 18 + i] = scale[3 + i]
         H[3 + i, 3 + i] = 1.0
     # attitude columns by central differences of the lever-arm terms
     d = 1e-6
@@ -130,7 +155,7 @@ def kalman_update(x, u, P, H, y, rdiag, rows, nrow, Ls, apply):
         ys[a] = y[rows[a]]
         for j in range(N_S):
             Hs[a, j] = H[rows[a], j]
-    PHt = np.dot(P, Hs.T)                      # (18, m)
+    PHt = np.dot(P, Hs.T)                      # (25, m)
     S = np.dot(Hs, PHt)
     for a in range(nrow):
         S[a, a] += rdiag[rows[a]]
@@ -189,8 +214,8 @@ def kalman_update(x, u, P, H, y, rdiag, rows, nrow, Ls, apply):
 
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
-def _predict18(x, u, P, kappa, g0, a0, g1, a1, dt, tau, q, Q, cmask, L, A, WS, dev, devw, wts,
-               P16, mu16, Pxu):
+def _predict_all(x, u, P, kappa, g0, a0, g1, a1, dt, tau, q, Q, cmask, L, A, WS, dev, devw, wts,
+               P16, mu16, Pxu, phi):
     process_noise(x, dt, N_X, q[0], q[1], q[2], q[3], Q)
     for i in range(N_X):
         for j in range(N_U):
@@ -206,18 +231,19 @@ def _predict18(x, u, P, kappa, g0, a0, g1, a1, dt, tau, q, Q, cmask, L, A, WS, d
                 s -= L[i, k] * Pxu[k, j]
             Pxu[i, j] = s / L[i, i]
     o = 0 if kappa == 0.0 else 1
-    phi = math.exp(-dt / tau)
+    for j in range(N_U):
+        phi[j] = math.exp(-dt / tau[j]) if tau[j] > 0.0 else 0.0
     for i in range(N_X):
         for j in range(N_U):
             s = 0.0
             for k in range(N_X):
                 s += (dev[o + k, i] - dev[o + N_X + k, i]) * Pxu[k, j]
-            P[i, N_X + j] = P[N_X + j, i] = 0.5 * s * phi
+            P[i, N_X + j] = P[N_X + j, i] = 0.5 * s * phi[j]
     for i in range(N_U):
-        u[i] *= phi
+        u[i] *= phi[i]
         for j in range(N_U):
-            P[N_X + i, N_X + j] *= phi * phi
-        P[N_X + i, N_X + i] += 1.0 - phi * phi
+            P[N_X + i, N_X + j] *= phi[i] * phi[j]
+        P[N_X + i, N_X + i] += 1.0 - phi[i] * phi[i]
     return True
 
 
@@ -229,7 +255,10 @@ def _finite(x, u, P):
     for i in range(N_S):
         if not math.isfinite(P[i, i]) or P[i, i] < 0.0:
             return False
-    return math.isfinite(u[0] + u[1] + u[2])
+    s = 0.0
+    for i in range(N_U):
+        s += u[i]
+    return math.isfinite(s)
 
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
@@ -251,13 +280,77 @@ def _record(t, x, u, P, row, hist_t, hist_x, hist_sd, hist_ppos):
 
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
-def run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use_pos, use_vel, has_fix,
-              x0, u0, P0, kappa, q, tau, lever, every):
+def _redraw(u, P, keep):
+    """The receiver's position error partly re-drawn: u_p <- keep u_p + sqrt(1 - keep^2) n."""
+    for a in range(3):
+        i = N_X + a
+        u[a] *= keep
+        for j in range(N_S):
+            if j != i:
+                P[i, j] *= keep
+                P[j, i] *= keep
+        P[i, i] = keep * keep * P[i, i] + 1.0 - keep * keep
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _lateral(x, u, roll, pitch, yaw):
+    """The car's lateral velocity: (C_n^b v)_y - m (C_n^b v)_x, and (C_n^b v)_x."""
+    c = np.empty((3, 3))
+    _cnb(roll, pitch, yaw, c)
+    vx = c[0, 0] * x[3] + c[0, 1] * x[4] + c[0, 2] * x[5]
+    vy = c[1, 0] * x[3] + c[1, 1] * x[4] + c[1, 2] * x[5]
+    return vy - u[6] * vx, vx
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def measure_nhc(x, u, H, y):
+    """Row 0 of H (1, 25) and y (1,) for the lateral-velocity constraint (z = 0)."""
+    for j in range(N_S):
+        H[0, j] = 0.0
+    c = np.empty((3, 3))
+    _cnb(x[6], x[7], x[8], c)
+    h, vx = _lateral(x, u, x[6], x[7], x[8])
+    y[0] = -h
+    for i in range(3):
+        H[0, 3 + i] = c[1, i] - u[6] * c[0, i]
+    d = 1e-6
+    for k in range(3):
+        a = [x[6], x[7], x[8]]
+        a[k] += d
+        hp, _ = _lateral(x, u, a[0], a[1], a[2])
+        a[k] -= 2 * d
+        hm, _ = _lateral(x, u, a[0], a[1], a[2])
+        H[0, 6 + k] = (hp - hm) / (2 * d)
+    H[0, I_MOUNT] = -vx
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _group_nis(x, u, P, H, y, r, rows, n, Ls):
+    """NIS of the n rows given (no update) and the rows' H P H^T (in r's place returned)."""
+    ok, v, sd = kalman_update(x, u, P, H, y, r, rows, n, Ls, False)
+    return ok, v, sd
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use, has_fix, w_epoch, x0, u0, P0,
+              kappa, q, tau, lever, every, gate_chi2, gate_max, adapt_epochs, nhc_every, nhc_r,
+              set_change, keep):
     """The whole drive. t (N,), gyro/accel (N, 3) SI; epochs tg (M,), z_pos (M, 3) lat, lon
-    (rad), h; z_vel (M, 3); scale (M, 3) m per unit of u; rdiag (M, 6) white variances (m^2,
-    (m/s)^2); use_pos/use_vel/has_fix (M,). q = (q_accel, q_gyro, q_accel_bias, q_gyro_bias).
-    Returns (status, index, hist_t, hist_x (rows, 18), hist_sd (rows, 18), hist_ppos (rows, 6:
-    NN NE ND EE ED DD, m^2), innov (M, 6), innov_var (M, 6), resid (M, 6), nis (M,), x, u, P).
+    (rad), h; z_vel (M, 3); scale (M, 9) per unit of u (m, m/s: slow position, velocity, fast
+    position); rdiag (M, 6) configured white
+    variances (m^2, (m/s)^2); use (M, 6) rows to update with; has_fix (M,); w_epoch (M, 3) the
+    body rate (rad/s) the lever arm's velocity is taken with at each epoch. q = (q_accel,
+    q_gyro, q_accel_bias, q_gyro_bias); tau (6,) correlation times of u (0: none).
+    gate_chi2 (4,): NIS bound for 0..3 rows of a group (0: no gate); gate_max: longest run of
+    rejected epochs per group before one is accepted; adapt_epochs: averaging length of the
+    white-noise scale estimate (0: the configured noise as it is); nhc_every: the lateral
+    constraint every this many samples (0: none), nhc_r (N,) its variance at each sample;
+    set_change (M,): the receiver's satellite set changed at this epoch, and its position error
+    keeps only `keep` of itself (u_p <- keep u_p + sqrt(1 - keep^2) n: the solution jumps).
+    Returns (status, index, hist_t, hist_x (rows, 25), hist_sd (rows, 25), hist_ppos (rows, 6:
+    NN NE ND EE ED DD, m^2), innov (M, 6), innov_var (M, 6), resid (M, 6), nis (M,),
+    rejected (M, 2), k2 (M, 2) white-noise scale (variance) in force, nhc (3,: constraints
+    applied, rejected, sum of their NIS), x, u, P).
     """
     N, M = t.shape[0], tg.shape[0]
     x, u, P = x0.copy(), u0.copy(), P0.copy()
@@ -269,10 +362,13 @@ def run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use_pos, use_vel, 
     dev, devw = np.zeros((MP, 16)), np.zeros((16, MP))
     wts, P16, mu16 = np.zeros(MP), np.zeros((16, 16)), np.zeros(16)
     Pxu = np.zeros((N_X, N_U))
+    phi = np.zeros(N_U)
     H, y, res, Ls = np.zeros((6, N_S)), np.zeros(6), np.zeros(6), np.zeros((6, 6))
+    r = np.zeros(6)
     gi, ai = np.zeros(3), np.zeros(3)
     gc, ac = np.zeros(3), np.zeros(3)
     rows = np.zeros(6, np.int64)
+    grow = np.zeros(3, np.int64)
     n_rows = (N - 1) // every + 1 + (1 if (N - 1) % every != 0 else 0)
     hist_t, hist_x = np.zeros(n_rows), np.zeros((n_rows, N_S))
     hist_sd, hist_ppos = np.zeros((n_rows, N_S)), np.zeros((n_rows, 6))
@@ -280,6 +376,14 @@ def run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use_pos, use_vel, 
     innov_var = np.full((M, 6), np.nan)
     resid = np.full((M, 6), np.nan)
     nis = np.full(M, np.nan)
+    rejected = np.zeros((M, 2), np.bool_)
+    k2_hist = np.ones((M, 2))
+    k2 = np.ones(2)
+    run = np.zeros(2, np.int64)                 # consecutive rejected epochs per group
+    m_y2, m_hph, m_r, n_ad = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
+    Hn, yn, rn_, row0 = np.zeros((1, N_S)), np.zeros(1), np.zeros(1), np.zeros(1, np.int64)
+    nhc = np.zeros(3)
+    nhc_run = 0
     j = 0
     while j < M and tg[j] <= t[0]:
         j += 1
@@ -295,46 +399,99 @@ def run_loose(t, gyro, accel, tg, z_pos, z_vel, scale, rdiag, use_pos, use_vel, 
                 gi[i] = gyro[k - 1, i] + f * (gyro[k, i] - gyro[k - 1, i])
                 ai[i] = accel[k - 1, i] + f * (accel[k, i] - accel[k - 1, i])
             if tg[j] > t_cur:
-                if not _predict18(x, u, P, kappa, gc, ac, gi, ai, tg[j] - t_cur, tau, q, Q,
-                                  cmask, L, A, WS, dev, devw, wts, P16, mu16, Pxu):
+                if not _predict_all(x, u, P, kappa, gc, ac, gi, ai, tg[j] - t_cur, tau, q, Q,
+                                  cmask, L, A, WS, dev, devw, wts, P16, mu16, Pxu, phi):
                     return (FAIL_PREDICT, k, hist_t, hist_x, hist_sd, hist_ppos, innov,
-                            innov_var, resid, nis, x, u, P)
+                            innov_var, resid, nis, rejected, k2_hist, nhc, x, u, P)
                 t_cur = tg[j]
                 for i in range(3):
                     gc[i], ac[i] = gi[i], ai[i]
+            if set_change[j] and keep < 1.0:
+                _redraw(u, P, keep)
             if has_fix[j]:
-                measure(x, u, P, gi, lever, z_pos[j], z_vel[j], scale[j], H, y, res)
+                measure(x, u, P, w_epoch[j], lever, z_pos[j], z_vel[j], scale[j], H, y, res)
                 for i in range(6):
-                    rows[i] = i
-                ok, v, sd = kalman_update(x, u, P, H, y, rdiag[j], rows, 6, Ls, False)
-                for i in range(6):
-                    innov[j, i], resid[j, i], innov_var[j, i] = y[i], res[i], sd[i]
+                    r[i] = rdiag[j, i] * k2[i // 3]
                 n = 0
-                for i in range(3):
-                    if use_pos[j]:
+                for i in range(6):
+                    if np.isfinite(y[i]):
                         rows[n] = i
                         n += 1
-                for i in range(3):
-                    if use_vel[j]:
-                        rows[n] = 3 + i
-                        n += 1
                 if n > 0:
-                    ok, v, sd = kalman_update(x, u, P, H, y, rdiag[j], rows, n, Ls, True)
+                    ok, v, sd = kalman_update(x, u, P, H, y, r, rows, n, Ls, False)
+                    for a in range(n):
+                        innov_var[j, rows[a]] = sd[a]
+                for i in range(6):
+                    innov[j, i], resid[j, i] = y[i], res[i]
+                k2_hist[j, 0], k2_hist[j, 1] = k2[0], k2[1]
+                n = 0
+                for grp in range(2):
+                    m = 0
+                    for i in range(3 * grp, 3 * grp + 3):
+                        if use[j, i] and np.isfinite(y[i]):
+                            grow[m] = i
+                            m += 1
+                    if m == 0:
+                        continue
+                    ok, v, sd = _group_nis(x, u, P, H, y, r, grow, m, Ls)
                     if not ok:
                         return (FAIL_UPDATE, k, hist_t, hist_x, hist_sd, hist_ppos, innov,
-                                innov_var, resid, nis, x, u, P)
+                                innov_var, resid, nis, rejected, k2_hist, nhc, x, u, P)
+                    if gate_chi2[m] > 0.0 and v > gate_chi2[m] and run[grp] < gate_max:
+                        rejected[j, grp] = True
+                        run[grp] += 1
+                        continue
+                    run[grp] = 0
+                    if adapt_epochs > 0.0:
+                        # R = E[y^2] - H P H^T over the group's rows, against the configured R
+                        ys, hs, rs = 0.0, 0.0, 0.0
+                        for a in range(m):
+                            ys += y[grow[a]] * y[grow[a]]
+                            hs += sd[a] - r[grow[a]]
+                            rs += rdiag[j, grow[a]]
+                        n_ad[grp] += 1.0
+                        w = max(1.0 / n_ad[grp], 1.0 / adapt_epochs)
+                        m_y2[grp] += w * (ys - m_y2[grp])
+                        m_hph[grp] += w * (hs - m_hph[grp])
+                        m_r[grp] += w * (rs - m_r[grp])
+                        if n_ad[grp] >= 20.0 and m_r[grp] > 0.0:
+                            k2[grp] = min(max((m_y2[grp] - m_hph[grp]) / m_r[grp], 1.0),
+                                          K2_MAX)
+                    for a in range(m):
+                        rows[n] = grow[a]
+                        n += 1
+                if n > 0:
+                    ok, v, sd = kalman_update(x, u, P, H, y, r, rows, n, Ls, True)
+                    if not ok:
+                        return (FAIL_UPDATE, k, hist_t, hist_x, hist_sd, hist_ppos, innov,
+                                innov_var, resid, nis, rejected, k2_hist, nhc, x, u, P)
                     nis[j] = v
             j += 1
         if t[k] > t_cur:
-            if not _predict18(x, u, P, kappa, gc, ac, gyro[k], accel[k], t[k] - t_cur, tau, q,
-                              Q, cmask, L, A, WS, dev, devw, wts, P16, mu16, Pxu):
+            if not _predict_all(x, u, P, kappa, gc, ac, gyro[k], accel[k], t[k] - t_cur, tau, q,
+                              Q, cmask, L, A, WS, dev, devw, wts, P16, mu16, Pxu, phi):
                 return (FAIL_PREDICT, k, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var,
-                        resid, nis, x, u, P)
+                        resid, nis, rejected, k2_hist, nhc, x, u, P)
+        if nhc_every > 0 and k % nhc_every == 0:
+            measure_nhc(x, u, Hn, yn)
+            rn_[0] = nhc_r[k]
+            ok, v, sd = kalman_update(x, u, P, Hn, yn, rn_, row0, 1, Ls, False)
+            if not ok:
+                return (FAIL_UPDATE, k, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var,
+                        resid, nis, rejected, k2_hist, nhc, x, u, P)
+            if gate_chi2[1] > 0.0 and v > gate_chi2[1] and nhc_run < gate_max:
+                nhc[1] += 1.0
+                nhc_run += 1
+            else:
+                nhc_run = 0
+                ok, v, sd = kalman_update(x, u, P, Hn, yn, rn_, row0, 1, Ls, True)
+                nhc[0] += 1.0
+                nhc[2] += v
         if not _finite(x, u, P):
             return (FAIL_NONFINITE, k, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var,
-                    resid, nis, x, u, P)
+                    resid, nis, rejected, k2_hist, nhc, x, u, P)
         if k % every == 0 or k == N - 1:
             _record(t[k], x, u, P, row, hist_t, hist_x, hist_sd, hist_ppos)
             row += 1
-    return (OK, N - 1, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var, resid, nis, x, u,
-            P)
+    return (OK, N - 1, hist_t, hist_x, hist_sd, hist_ppos, innov, innov_var, resid, nis,
+            rejected, k2_hist, nhc, x, u, P)

@@ -7,7 +7,6 @@ import math
 import numpy as np
 
 from labkit.core.jsonconv import to_jsonable
-from labkit.core import earth
 from labkit.nav import strapdown
 
 SETTLE_FACTOR = 1.5        # sigma has settled once back within this factor of its pre-gap level
@@ -15,11 +14,14 @@ MIN_GAP_S = 2.0            # shorter runs without a position update are not outa
 R95_2D = math.sqrt(-2.0 * math.log(0.05))   # 95 % radius of a circular 2-D Gaussian, in sigma
 
 
-def build_result(data, options, init, out, use_pos, use_vel, fix, k_polled):
+def build_result(data, options, init, out, gin, k_polled):
     from labkit.nav.loose import NavResult
 
-    (_, _, ht, hx, hsd, hpp, innov, innov_var, resid, nis, xf, uf, Pf) = out
-    rm, rn = earth.radii_m(hx[:, 0])
+    (_, _, ht, hx, hsd, hpp, innov, innov_var, resid, nis, rejected, k2, nhc, xf, uf, Pf) = out
+    g = data.gps
+    live = (g.t_s > init.t_s) & (g.t_s <= ht[-1])      # the epochs the filter went through
+    used_pos = gin.use_pos & live & ~rejected[:, 0]
+    used_vel = gin.use_vel & live & ~rejected[:, 1]
     traj = {
         "t_s": ht, "lat_deg": np.degrees(hx[:, 0]), "lon_deg": np.degrees(hx[:, 1]),
         "h_m": hx[:, 2], "vel_ned_mps": hx[:, 3:6], "roll_deg": np.degrees(hx[:, 6]),
@@ -28,18 +30,26 @@ def build_result(data, options, init, out, use_pos, use_vel, fix, k_polled):
         "pos_cov_m2": hpp, "sigma_vel_mps": hsd[:, 3:6], "sigma_att_deg": np.degrees(hsd[:, 6:9]),
         "accel_bias_mps2": hx[:, 9:12], "accel_bias_sigma_mps2": hsd[:, 9:12],
         "gyro_drift_dps": np.degrees(hx[:, 12:15]), "gyro_drift_sigma_dps": np.degrees(hsd[:, 12:15]),
-        "gps_error_state": hx[:, 15:18],
+        "gps_error_state": hx[:, [15, 16, 17, 18, 19, 20, 22, 23, 24]],
+        "mount_yaw_deg": np.degrees(hx[:, 21]), "mount_yaw_sigma_deg": np.degrees(hsd[:, 21]),
+        "gps_used": rows_with_updates(ht, g.t_s, used_pos),
     }
-    g = data.gps
-    live = g.t_s > init.t_s
-    epochs = {"t_s": g.t_s, "has_fix": fix, "pdop": g.pdop, "n_sats": g.n_sats,
-              "used_pos": use_pos & live, "used_vel": use_vel & live, "innovation": innov,
-              "innovation_sigma": np.sqrt(innov_var), "residual": resid, "nis": nis}
-    outages = find_outages(traj, epochs, init.t_s)
+    epochs = {"t_s": g.t_s, "has_fix": gin.fix, "pdop": gin.pdop, "hdop": gin.hdop,
+              "vdop": gin.vdop, "dop_source": gin.dop_source, "n_sats": g.n_sats,
+              "used_pos": used_pos, "used_vel": used_vel,
+              "rejected_pos": rejected[:, 0] & live, "rejected_vel": rejected[:, 1] & live,
+              "innovation": innov, "innovation_sigma": np.sqrt(innov_var), "residual": resid,
+              "nis": nis, "noise_scale": np.sqrt(k2)}
+    q, _ = options.noise_psd(data)
+    outages = find_outages(traj, epochs, init.t_s, q, options.gate_velocity)
     segments = make_segments(traj, outages, options.segments_s)
     for s in segments:
         s.update(segment_stats(epochs, s["t0_s"], s["t1_s"]))
     summary = summarise(data, options, init, traj, epochs, outages, xf, Pf, k_polled)
+    summary["nonholonomic"] = {"applied": int(nhc[0]), "rejected": int(nhc[1]),
+                               "nis_mean": float(nhc[2] / nhc[0]) if nhc[0] else None,
+                               "mount_yaw_deg": float(np.degrees(uf[6])),
+                               "mount_yaw_sigma_deg": float(np.degrees(math.sqrt(Pf[21, 21])))}
     res = NavResult(traj, epochs, outages, segments, summary, to_jsonable(options),
                     meta=dict(data.meta))
     if data.truth is not None:
@@ -48,10 +58,20 @@ def build_result(data, options, init, out, use_pos, use_vel, fix, k_polled):
     return res
 
 
-def find_outages(traj, epochs, t_start):
-    """Runs of epochs without a position update (no fix, or gated), with re-convergence."""
+def rows_with_updates(t_rows, t_epochs, used):
+    """Per trajectory row: a position fix was used since the row before (or at it)."""
+    k = np.searchsorted(t_rows, np.asarray(t_epochs)[used], side="left")
+    flag = np.zeros(t_rows.size, bool)
+    flag[np.clip(k, 0, t_rows.size - 1)[k < t_rows.size]] = True
+    return flag
+
+
+def find_outages(traj, epochs, t_start, q, gate_velocity=False):
+    """Runs of epochs without a position update (no fix, gated or rejected), with the error
+    budget the filter's state predicts for the gap, its own 95 % radius at the return, and the
+    measured gap: how far the first fix after it lies from the filter's prediction."""
     t = epochs["t_s"]
-    live = t > t_start
+    live = (t > t_start) & (t <= traj["t_s"][-1])
     used = epochs["used_pos"]
     idx = np.flatnonzero(live)
     out, i = [], 0
@@ -70,7 +90,9 @@ def find_outages(traj, epochs, t_start):
         end = t_ret if t_ret is not None else float(t[run[-1]])
         if end - t_last >= MIN_GAP_S:
             nofix = ~epochs["has_fix"][run]
-            kind = "no fix" if nofix.all() else ("gated" if not nofix.any() else "mixed")
+            rej = epochs["rejected_pos"][run]
+            kind = ("no fix" if nofix.all() else "rejected" if rej[~nofix].all() else
+                    "gated" if not nofix.any() and not rej.any() else "mixed")
             o = {"t_last_s": t_last, "t_return_s": t_ret, "duration_s": end - t_last,
                  "kind": kind, "max_pdop": float(np.nanmax(epochs["pdop"][run]))
                  if (~nofix).any() else None}
@@ -81,12 +103,35 @@ def find_outages(traj, epochs, t_start):
             o["sigma_h_end_m"] = float(sig_h[at[-1] if t_ret is None else
                                              np.searchsorted(traj["t_s"], t_ret) - 1]) \
                 if at.size else float("nan")
+            o["filter_r95_end_m"] = R95_2D * o["sigma_h_end_m"] / math.sqrt(2)
+            o.update(gap_budget(traj, t_last, end, q, kind == "no fix" or gate_velocity))
+            o["measured_gap_m"] = None
+            if t_ret is not None:
+                y = epochs["innovation"][idx[j], :2]
+                if np.isfinite(y).all():
+                    o["measured_gap_m"] = float(math.hypot(*y))
             o["settle_s"] = None
             if t_ret is not None:
                 o["settle_s"] = _settle_time(traj, before, t_ret)
             out.append(o)
         i = j
     return out
+
+
+def gap_budget(traj, a, b, q, coasting):
+    """The error budget of a gap from the filter's state at its start: 1-sigma per axis, the
+    95 % radius and the terms. Without any fix the filter coasts; when the velocity is kept
+    (a gated stretch) the budget is the filter's own radius."""
+    i0 = int(np.flatnonzero(traj["t_s"] <= a)[-1]) if (traj["t_s"] <= a).any() else 0
+    sp0 = math.hypot(*traj["sigma_ned_m"][i0, :2]) / math.sqrt(2)
+    sv0 = math.hypot(*traj["sigma_vel_mps"][i0, :2]) / math.sqrt(2)
+    stilt = math.radians(math.hypot(*traj["sigma_att_deg"][i0, :2]) / math.sqrt(2))
+    sba = math.hypot(*traj["accel_bias_sigma_mps2"][i0, :2]) / math.sqrt(2)
+    sbg = math.radians(math.hypot(*traj["gyro_drift_sigma_dps"][i0, :2]) / math.sqrt(2))
+    s1, terms = outage_budget(sp0, sv0, stilt, sba, sbg, q[0], q[1], b - a)
+    if not coasting:
+        return {"budget_sigma_m": None, "budget_r95_m": None, "budget_terms_m": None}
+    return {"budget_sigma_m": s1, "budget_r95_m": R95_2D * s1, "budget_terms_m": terms}
 
 
 def _settle_time(traj, before, t_ret):
@@ -172,14 +217,23 @@ def segment_stats(epochs, t0, t1):
     return d
 
 
+def _finite_stats(r):
+    """{mean, std} of the finite values of r, None if there are none (never NaN)."""
+    r = r[np.isfinite(r)]
+    return {"mean": float(r.mean()), "std": float(r.std())} if r.size else None
+
+
 def summarise(data, options, init, traj, epochs, outages, xf, Pf, k_polled):
     sd = np.sqrt(np.diag(Pf))
     used = epochs["used_pos"]
     r = epochs["residual"][used]
-    res_stats = {k: {"mean": float(r[:, i].mean()), "std": float(r[:, i].std())}
-                 if r.size else None for i, k in enumerate(("north_m", "east_m", "down_m"))}
+    res_stats = {k: _finite_stats(r[:, i]) for i, k in enumerate(("north_m", "east_m", "down_m"))}
     nis = epochs["nis"][np.isfinite(epochs["nis"])]
     sig_h = np.hypot(traj["sigma_ned_m"][:, 0], traj["sigma_ned_m"][:, 1])
+    live = epochs["t_s"] > init.t_s
+    fixes = epochs["has_fix"] & live
+    k = epochs["noise_scale"][fixes]
+    static = init.static_period_s
     return to_jsonable({
         "start_s": init.t_s, "end_s": float(traj["t_s"][-1]),
         "duration_s": float(traj["t_s"][-1] - init.t_s),
@@ -188,10 +242,22 @@ def summarise(data, options, init, traj, epochs, outages, xf, Pf, k_polled):
         "noise_scale_polled": k_polled,
         "gps_epochs": int(epochs["t_s"].size), "gps_fixes": int(epochs["has_fix"].sum()),
         "position_updates": int(used.sum()), "velocity_updates": int(epochs["used_vel"].sum()),
-        "gated_position": int((epochs["has_fix"] & ~epochs["used_pos"]
-                               & (epochs["t_s"] > init.t_s)).sum()),
+        "gated_position": int((fixes & ~used & ~epochs["rejected_pos"]).sum()),
+        "rejected_position": int(epochs["rejected_pos"].sum()),
+        "rejected_velocity": int(epochs["rejected_vel"].sum()),
+        "dops_modelled": int((fixes & (epochs["dop_source"] == 1)).sum()),
+        "dops_missing": int((fixes & (epochs["dop_source"] == 2)).sum()),
         "pdop_max": options.pdop_max, "gate_velocity": options.gate_velocity,
         "case": 1 if not math.isfinite(options.pdop_max) else 2,
+        "static": None if static is None else {
+            "t0_s": static[0], "t1_s": static[1], "duration_s": static[1] - static[0],
+            "source": init.static_source},
+        "gps_noise_scale": {
+            "estimated": bool(options.estimate_gps_noise),
+            "position_median": float(np.median(k[:, 0])) if k.size else 1.0,
+            "velocity_median": float(np.median(k[:, 1])) if k.size else 1.0,
+            "position_max": float(k[:, 0].max()) if k.size else 1.0,
+            "velocity_max": float(k[:, 1].max()) if k.size else 1.0},
         "initial": {"attitude_source": init.attitude_source, "bias_source": init.bias_source,
                     "static_period_s": init.static_period_s, "heading": init.heading,
                     "attitude_deg": np.degrees(init.x[6:9]),
@@ -257,26 +323,30 @@ def evaluate_against_truth(res, data, options):
         out["spike_rms_h_m"] = float(np.sqrt(np.mean(eh[spike_row] ** 2)))
         sp = ge.in_spike & live
         out["spike_raw_rms_h_m"] = float(np.sqrt(np.mean(raw_h[sp] ** 2)))
-    q, _ = options.noise_psd(data)
+    # heading: the yaw error on the circle against the filter's yaw sigma
+    ey = err[:, 8]
+    sy = np.radians(tr["sigma_att_deg"][:, 2])
+    out["error_yaw_deg"] = np.degrees(ey)
+    out["max_error_yaw_deg"] = float(np.degrees(np.abs(ey)).max())
+    out["inside_3sigma_yaw"] = float(np.mean(np.abs(ey) <= 3.0 * sy))
+    out["nees_yaw_mean"] = float(np.mean((ey / sy) ** 2))
+    # velocity (per-axis sigmas: the diagonal of its covariance)
+    ev = err[:, 3:6]
+    nv = (ev / np.maximum(tr["sigma_vel_mps"], 1e-9)) ** 2
+    out["nees_vel_mean"] = float(np.mean(nv.sum(1)))
+    out["inside_3sigma_vel_h"] = float(np.mean(nv[:, :2].sum(1) <= 9.0))
+    bg = np.asarray(data.truth.gyro_bias_dps, float)
+    if np.isfinite(bg).all():
+        out["final_gyro_drift_error_dps"] = tr["gyro_drift_dps"][-1] - bg
     per = []
     for o in res.outages:
         a, b = o["t_last_s"], o["t_return_s"] or float(t[-1])
         inside = (t >= a) & (t <= b)
-        i0 = int(np.flatnonzero(t <= a)[-1])
-        sp0 = math.hypot(*tr["sigma_ned_m"][i0, :2]) / math.sqrt(2)
-        sv0 = math.hypot(*tr["sigma_vel_mps"][i0, :2]) / math.sqrt(2)
-        stilt = math.radians(math.hypot(*tr["sigma_att_deg"][i0, :2]) / math.sqrt(2))
-        sba = math.hypot(*tr["accel_bias_sigma_mps2"][i0, :2]) / math.sqrt(2)
-        sbg = math.radians(math.hypot(*tr["gyro_drift_sigma_dps"][i0, :2]) / math.sqrt(2))
-        s1, terms = outage_budget(sp0, sv0, stilt, sba, sbg, q[0], q[1], b - a)
-        coasting = o["kind"] == "no fix" or options.gate_velocity
-        p = {"t_last_s": a, "t_return_s": o["t_return_s"], "duration_s": b - a,
-             "kind": o["kind"], "max_error_h_m": float(eh[inside].max()) if inside.any() else None,
-             "budget_sigma_m": s1 if coasting else None,
-             "budget_r95_m": R95_2D * s1 if coasting else None,
-             "budget_terms_m": terms if coasting else None,
-             "filter_r95_end_m": R95_2D * o["sigma_h_end_m"] / math.sqrt(2),
-             "settle_s": o["settle_s"], "back_within_5m_s": None}
+        p = {k: o[k] for k in ("t_last_s", "t_return_s", "kind", "budget_sigma_m",
+                               "budget_r95_m", "budget_terms_m", "filter_r95_end_m",
+                               "measured_gap_m", "settle_s")}
+        p.update(duration_s=b - a, back_within_5m_s=None,
+                 max_error_h_m=float(eh[inside].max()) if inside.any() else None)
         if o["t_return_s"] is not None:
             after = np.flatnonzero((t >= o["t_return_s"]) & (eh <= 5.0))
             if after.size:

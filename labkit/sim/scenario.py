@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -121,10 +121,51 @@ class PdopSpike(Window):
     jump_down_m: float = 0.0
 
 
-class GpsModel(BaseModel):
-    """Stand-alone receiver errors: see labkit.sim.gps_errors for the model."""
+class ConstellationModel(BaseModel):
+    """The second receiver (`model: constellation`): DOPs from the satellites it tracks, which
+    rise and set; errors on three time scales, partly re-drawn at each change of the satellite
+    set; time-correlated Doppler velocity. See labkit.sim.gps_errors.ConstellationGps."""
 
     model_config = _STRICT
+    sats_min: Annotated[int, Field(ge=4, le=12)] = 5
+    sats_max: Annotated[int, Field(ge=4, le=16)] = 11
+    sats_start: Annotated[int, Field(ge=4, le=16)] = 8
+    change_mean_s: Pos = 40.0            # mean time between changes of the satellite set
+    hdop_k: Pos = 2.6                    # HDOP ~ hdop_k / sqrt(n - 3) x a per-set geometry factor
+    geometry_sigma: NonNeg = 0.15        # lognormal spread of that factor
+    hdop_fraction_range: tuple[Annotated[float, Field(gt=0.2, lt=0.95)],
+                               Annotated[float, Field(gt=0.2, lt=0.95)]] = (0.45, 0.7)
+    slow_m: NonNeg = 2.0                 # slowly varying error (ionosphere, orbit, clock), per DOP
+    slow_tau_s: Pos = 300.0
+    fast_m: NonNeg = 1.0                 # multipath: tens of seconds
+    fast_tau_s: Pos = 8.0
+    white_m: NonNeg = 0.5                # receiver noise per epoch
+    change_keep: Annotated[float, Field(ge=0, le=1)] = 0.6   # correlation of the slow error
+    #                                      across a change of the satellite set (1: no jump)
+    velocity_mps: NonNeg = 0.08          # Doppler velocity error, first-order Gauss-Markov
+    velocity_tau_s: Pos = 3.0
+    velocity_white_mps: NonNeg = 0.03
+
+    @model_validator(mode="after")
+    def _order(self):
+        if not self.sats_min <= self.sats_start <= self.sats_max:
+            raise ValueError(f"need sats_min <= sats_start <= sats_max, got {self.sats_min}, "
+                             f"{self.sats_start}, {self.sats_max}")
+        lo, hi = self.hdop_fraction_range
+        if not lo <= hi:
+            raise ValueError("hdop_fraction_range: give (low, high)")
+        return self
+
+
+class GpsModel(BaseModel):
+    """Stand-alone receiver errors: see labkit.sim.gps_errors for the models."""
+
+    model_config = _STRICT
+    # gauss-markov: one first-order Gauss-Markov error per axis, DOPs on a slow sinusoid (the
+    # fields below); constellation: the second receiver (the `constellation` block). Rate,
+    # clock offset, outages and PDOP spikes are common to both.
+    model: Literal["gauss-markov", "constellation"] = "gauss-markov"
+    constellation: ConstellationModel = ConstellationModel()
     rate_hz: Annotated[float, Field(gt=0, le=20)] = 2.0
     clock_offset_s: float = 0.0          # receiver time minus host time
     uere_m: NonNeg = 1.6                 # time-correlated range error, scaled by the DOPs
@@ -180,7 +221,7 @@ class Scenario(BaseModel):
         return SpeedProfile(self.motion).duration_s
 
 
-BUILT_IN = ("short", "thesis-route")
+BUILT_IN = ("short", "short-constellation", "thesis-route")
 
 
 def _builtin_path(name: str):
