@@ -23,22 +23,46 @@ WEEK_ROLLOVER = 1024                        # a 10-bit week number wraps every 1
 GPS_EPOCH = datetime(1980, 1, 6, tzinfo=timezone.utc)
 GPS_EPOCH_POSIX_S = 315964800               # GPS_EPOCH as POSIX seconds
 
-# (first UTC day with the new offset, GPS-UTC from then on, s): every step since 1980 (IERS
-# Bulletin C). A leap second announced after 2017 goes here.
-LEAP_SECONDS = (
-    (date(1981, 7, 1), 1), (date(1982, 7, 1), 2), (date(1983, 7, 1), 3), (date(1985, 7, 1), 4),
-    (date(1988, 1, 1), 5), (date(1990, 1, 1), 6), (date(1991, 1, 1), 7), (date(1992, 7, 1), 8),
-    (date(1993, 7, 1), 9), (date(1994, 7, 1), 10), (date(1996, 1, 1), 11),
-    (date(1997, 7, 1), 12), (date(1999, 1, 1), 13), (date(2006, 1, 1), 14),
-    (date(2009, 1, 1), 15), (date(2012, 7, 1), 16), (date(2015, 7, 1), 17),
-    (date(2017, 1, 1), 18),
-)
 
+
+def _leap_table():
+    """((first UTC day with the new offset, GPS-UTC from then on), ...), the expiry date and the
+    file, from IERS's leap-second table as the astropy-iers-data package ships and maintains it
+    (TAI-UTC; GPS-UTC = TAI-UTC - 19 s). The one place labkit takes leap seconds from."""
+    import astropy_iers_data
+
+    path = astropy_iers_data.IERS_LEAP_SECOND_FILE
+    steps, expires = [], None
+    with open(path, encoding="ascii") as f:
+        for line in f:
+            text = line.strip()
+            m = re.match(r"#\s*File expires on\s+(\d+)\s+(\w+)\s+(\d{4})", text)
+            if m:
+                expires = datetime.strptime(" ".join(m.groups()), "%d %B %Y").date()
+            if not text or text.startswith("#"):
+                continue
+            _, d, mo, y, tai_utc = text.split()[:5]
+            n = int(tai_utc) - 19
+            if n > 0:
+                steps.append((date(int(y), int(mo), int(d)), n))
+    return tuple(steps), expires, path
+
+
+LEAP_SECONDS, LEAP_TABLE_EXPIRES, LEAP_TABLE_FILE = _leap_table()
 _STEP_UTC_POSIX = np.array([(d - date(1970, 1, 1)).days * SECONDS_PER_DAY for d, _ in LEAP_SECONDS],
                            float)
 _STEP_OFFSET = np.array([n for _, n in LEAP_SECONDS], float)
 # GPS seconds (since the GPS epoch) at which each inserted second begins: UTC 23:59:60.
 _STEP_GPS_S = _STEP_UTC_POSIX - GPS_EPOCH_POSIX_S + _STEP_OFFSET - 1
+
+
+def leap_table_note(today: date | None = None) -> str:
+    """One line on the table in use: its last step and its expiry (an expired table is said)."""
+    today = today or datetime.now(timezone.utc).date()
+    d, n = LEAP_SECONDS[-1]
+    when = "expired" if LEAP_TABLE_EXPIRES and today > LEAP_TABLE_EXPIRES else "valid until"
+    return (f"leap seconds: IERS table (astropy-iers-data), GPS-UTC = {n} s since {d}, "
+            f"{when} {LEAP_TABLE_EXPIRES}")
 
 
 class TimeError(LabkitError):
@@ -77,6 +101,33 @@ def utc_from_gps(week, sow_s) -> UtcTime:
     sod = np.where(in_leap, sod + 1.0, sod)
     posix = np.where(in_leap, posix + 1.0, posix)
     return UtcTime(posix, day.astype(np.int64), sod)
+
+
+def gps_seconds(day_start_posix_s, sod_s) -> np.ndarray:
+    """GPS seconds (since the GPS epoch, no leap seconds) of a UTC time of day on the day that
+    starts at day_start_posix_s; 86400 <= sod < 86401 is the inserted second 23:59:60 of a day
+    that has one. Unlike POSIX seconds these run on through a leap second, so differences of
+    them are elapsed time."""
+    day = np.asarray(day_start_posix_s, float)
+    sod = np.asarray(sod_s, float)
+    inserted = sod >= SECONDS_PER_DAY
+    label = day + np.where(inserted, SECONDS_PER_DAY - 1.0, sod)       # 23:59:59 for 23:59:60
+    gps = label - GPS_EPOCH_POSIX_S + leap_seconds_at_utc(label)
+    return gps + np.where(inserted, sod - (SECONDS_PER_DAY - 1.0), 0.0)
+
+
+def gps_seconds_at(utc_posix_s) -> np.ndarray:
+    """GPS seconds of a UTC instant given as POSIX seconds (not inside an inserted second)."""
+    utc = np.asarray(utc_posix_s, float)
+    return utc - GPS_EPOCH_POSIX_S + leap_seconds_at_utc(utc)
+
+
+def utc_parts(gps_s) -> tuple[np.ndarray, np.ndarray]:
+    """GPS seconds -> (UTC day start as POSIX seconds, seconds of that day; 86400.x during an
+    inserted 23:59:60): what a receiver prints."""
+    week = np.floor(np.asarray(gps_s, float) / SECONDS_PER_WEEK)
+    u = utc_from_gps(week, np.asarray(gps_s, float) - week * SECONDS_PER_WEEK)
+    return u.day.astype(float) * SECONDS_PER_DAY, u.sod_s
 
 
 def gps_from_utc(utc_posix_s) -> tuple[np.ndarray, np.ndarray]:

@@ -139,4 +139,5 @@ def field_data_from_scenario(scenario, seed: int | None = None, imu_rate_hz: flo
         static_period_s=static,
         truth=FieldTruth(world, e, turn_on.bias_accel_mps2.copy(), turn_on.bias_gyro_dps.copy()),
         meta={"scenario": sc.name, "seed": sc.seed if seed is None else seed,
+              "start_utc": sc.start_utc,
               "simulated": True, "gps_model": sc.gps.model_dump()})

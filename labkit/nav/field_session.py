@@ -80,7 +80,8 @@ def field_data_from_session(path) -> FieldData:
         lever = s.station.gps.lever_arm_m
     site = _start_site(gps, static, s.site)
     truth = _truth(md, g, keep) if (md.get("sim_truth") or {}).get("drive") else None
-    meta = {"session": str(s.path), "status": s.status, "simulated": bool(md.get("simulated")),
+    meta = {"session": str(s.path), "start_utc": s.meta.get("start_utc"), "status": s.status,
+            "simulated": bool(md.get("simulated")),
             "scenario": md.get("sim_scenario"), "seed": md.get("sim_seed"),
             "gps_alignment": g.alignment.to_dict(), "procedure": md.get("procedure_name")}
     return FieldData(imu=imu, gps=gps, lever_arm_m=np.asarray(lever or (0, 0, 0), float),
@@ -114,7 +115,11 @@ def _truth(md: dict, g, keep) -> FieldTruth:
     drive = drive_truth(doc)
     t0 = float(md["sim_world_t0_s"])
     start = drive.scenario.start_posix_s
-    t_world = np.asarray(g.utc_s, float)[keep] - start - float(doc["gps_clock_offset_s"])
+    from labkit.session.gps import receiver_elapsed_s
+
+    t_world = (receiver_elapsed_s(np.asarray(g.utc_s, float)[keep],
+                                  np.asarray(g.utc_sod_s, float)[keep], start)
+               - float(doc["gps_clock_offset_s"]))
     e = drive.gps.fixes(t_world)
     e = replace(e, t_s=t_world - t0)
     imu = md["sim_truth"].get("imu") or {}

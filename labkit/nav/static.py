@@ -75,7 +75,7 @@ def imu_still_until(t, rate_dps, accel_mps2) -> tuple[float, str]:
             what = ("xyz"[i % 3] + (" gyro" if i < 3 else " accelerometer"))
             return float(t[0] + k * WINDOW_S), f"the {what} variance rose x{ratio.max():.1f}"
         a1, a2, an = a1 + s1[k], a2 + s2[k], an + cnt[k]
-    return float(t[-1]), "the IMU never moved"
+    return float(t[-1]), "still to the record's end"
 
 
 def gps_moving_from(gps, t0_s: float, t1_s: float) -> float | None:
@@ -102,10 +102,10 @@ def find_static_period(data, options=None) -> StaticPeriod | None:
         return None
     t_move, why = imu_still_until(t[sel], np.asarray(imu.rate_dps)[sel],
                                   np.asarray(imu.accel_mps2)[sel])
-    t1, source = t_move - MARGIN_S, f"IMU: {why} at {t_move:.1f} s"
+    t1, source = t_move - MARGIN_S, f"the IMU ({why} at {t_move:.1f} s)"
     notes = []
     if given is not None and float(given[1]) < t1:
-        t1, source = float(given[1]), "the recorded parked segment ended"
+        t1, source = float(given[1]), "the end of the recorded parked segment"
     elif given is not None and t1 < float(given[1]) - 1e-6:
         notes.append(f"the IMU moved at {t_move:.1f} s, before the recorded parked segment's "
                      f"end at {float(given[1]):.1f} s: the IMU's end is used")
@@ -113,7 +113,7 @@ def find_static_period(data, options=None) -> StaticPeriod | None:
     if g_move is not None:
         notes.append(f"GPS speed above {GPS_MOVING_MPS} m/s at {g_move:.1f} s while the IMU "
                      "was still: the period ends there")
-        t1, source = g_move - MARGIN_S, f"GPS speed above {GPS_MOVING_MPS} m/s"
+        t1, source = g_move - MARGIN_S, f"the GPS speed (above {GPS_MOVING_MPS} m/s)"
     if t1 - t0 < MIN_USABLE_S:
         return None
     if t1 - t0 < min_s:
@@ -123,7 +123,7 @@ def find_static_period(data, options=None) -> StaticPeriod | None:
 
 
 def static_from_given(t0_s: float, t1_s: float) -> StaticPeriod:
-    return StaticPeriod(float(t0_s), float(t1_s), "given")
+    return StaticPeriod(float(t0_s), float(t1_s), "the option given")
 
 
 __all__ = ["StaticPeriod", "find_static_period", "imu_still_until", "static_from_given",

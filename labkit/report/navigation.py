@@ -43,22 +43,63 @@ def table_49(primary, other=None):
     return rows, sorted(cases)
 
 
-def write_csv(result, path):
+def write_csv(result, path, start_utc: str | None = None):
+    """trajectory.csv: a '#' line that says the time base, then one row per history instant:
+    session time, UTC, position, velocity, attitude, their sigmas, the N-E covariance, the
+    biases and whether a GPS position was used since the row before."""
+    from labkit.core.gpstime import gps_seconds_at, utc_parts
+
     tr = result.trajectory
-    cols = [("t_s", tr["t_s"]), ("lat_deg", tr["lat_deg"]), ("lon_deg", tr["lon_deg"]),
-            ("h_m", tr["h_m"])]
+    t = tr["t_s"]
+    cols = [("t_s", t)]
+    if start_utc:
+        start = _posix(start_utc)
+        day, sod = utc_parts(gps_seconds_at(start) + t)
+        cols.append(("utc", [_iso(d, x) for d, x in zip(day, sod)]))
+    cols += [("lat_deg", tr["lat_deg"]), ("lon_deg", tr["lon_deg"]), ("h_m", tr["h_m"])]
     cols += [(f"v_{a}_mps", tr["vel_ned_mps"][:, i]) for i, a in enumerate("ned")]
     cols += [(f"{a}_deg", tr[f"{a}_deg"]) for a in ("roll", "pitch", "yaw")]
     cols += [(f"sigma_{a}_m", tr["sigma_ned_m"][:, i]) for i, a in enumerate(AXES_NED)]
+    cols += [("cov_ne_m2", tr["cov_ne_m2"])]
     cols += [(f"sigma_v_{a}_mps", tr["sigma_vel_mps"][:, i]) for i, a in enumerate("ned")]
     cols += [(f"sigma_{a}_deg", tr["sigma_att_deg"][:, i])
              for i, a in enumerate(("roll", "pitch", "yaw"))]
+    cols += [(f"accel_bias_{a}_mps2", tr["accel_bias_mps2"][:, i]) for i, a in enumerate("xyz")]
+    cols += [(f"gyro_drift_{a}_dps", tr["gyro_drift_dps"][:, i]) for i, a in enumerate("xyz")]
+    cols += [("gps_used", tr["gps_used"].astype(int))]
+    fine = {"lat_deg", "lon_deg"}
+    base = (f"# t_s: seconds on the session clock, 0 = the session's start ({start_utc}); utc: "
+            "the same instant in UTC (leap seconds counted); navigated from the end of the "
+            "static period" if start_utc else
+            "# t_s: seconds on the session clock (simulated drive: world time); navigated from "
+            "the end of the static period")
     with open(path, "w", newline="", encoding="utf-8") as f:
+        f.write(base + "; gps_used: a GPS position fix was used since the row before\n")
         w = csv.writer(f)
         w.writerow([c[0] for c in cols])
-        data = np.column_stack([c[1] for c in cols])
-        for row in data:
-            w.writerow([f"{v:.9f}" if k in (1, 2) else f"{v:.6g}" for k, v in enumerate(row)])
+        for k in range(t.size):
+            w.writerow([v[k] if name == "utc" else (f"{v[k]:.9f}" if name in fine else
+                        (str(int(v[k])) if name == "gps_used" else f"{v[k]:.6g}"))
+                        for name, v in cols])
+
+
+def _posix(iso: str) -> float:
+    from labkit.core.gpstime import parse_utc
+
+    return parse_utc(iso).timestamp()
+
+
+def _iso(day_start: float, sod: float) -> str:
+    """UTC ISO 8601 to the millisecond from a day and seconds of day (23:59:60.xxx kept)."""
+    from datetime import datetime, timezone
+
+    d = datetime.fromtimestamp(day_start, timezone.utc).strftime("%Y-%m-%d")
+    ms = int(round(sod * 1000))
+    hh, rem = divmod(ms, 3_600_000)
+    mm, rem = divmod(rem, 60_000)
+    if hh >= 24:                       # 23:59:60.xxx of a day with an inserted second
+        hh, mm, rem = 23, 59, rem + 60_000 * (60 * (hh - 23) + mm - 59)
+    return f"{d}T{hh:02d}:{mm:02d}:{rem // 1000:02d}.{rem % 1000:03d}Z"
 
 
 def geojson(result, data_gps):
@@ -176,14 +217,10 @@ def write_navigation_report(result, out_dir, data=None, other=None) -> pathlib.P
     out = pathlib.Path(out_dir)
     (out / "plots").mkdir(parents=True, exist_ok=True)
     gps, site = data.gps, data.site
-    write_csv(result, out / "trajectory.csv")
+    write_csv(result, out / "trajectory.csv", result.meta.get("start_utc"))
     (out / "track.geojson").write_text(json.dumps(geojson(result, gps)), encoding="utf-8")
     rows, cases = table_49(result, other)
-    doc = to_jsonable({"summary": result.summary, "outages": result.outages,
-                       "segments": result.segments, "table_4_9": rows, "cases": cases,
-                       "options": result.options, "meta": result.meta})
-    if result.truth_eval is not None:
-        doc["truth_outages"] = to_jsonable(result.truth_eval["outages"])
+    doc = summary_document(result, other)
     (out / "summary.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
     figs = {"track": fig_track(result, gps, site), "residuals": fig_residuals(result),
             "pdop": fig_pdop(result, result.summary["pdop_max"] or math.inf),
@@ -215,41 +252,58 @@ def _load_calibration(path):
     return doc
 
 
-def navigate_scenario(scenario, seed=None, out_dir=None, pdop_max=5.0, gate_velocity=False,
-                      initial_attitude_deg=None, calibration=None):
+def summary_document(result, other=None) -> dict:
+    """What summary.json holds (and `navigate --json` prints)."""
+    rows, cases = table_49(result, other)
+    doc = to_jsonable({"title": title_of(result.meta), "summary": result.summary,
+                       "outages": result.outages, "segments": result.segments,
+                       "table_4_9": rows, "cases": cases, "options": result.options,
+                       "meta": result.meta})
+    if result.truth_eval is not None:
+        doc["truth_outages"] = to_jsonable(result.truth_eval["outages"])
+    return doc
+
+
+def title_of(meta: dict) -> str:
+    """The session's file name, or the scenario and its seed; 'field drive' if neither."""
+    if meta.get("session"):
+        return pathlib.Path(str(meta["session"])).name
+    if meta.get("scenario"):
+        seed = meta.get("seed")
+        return f"scenario {meta['scenario']}" + (f", seed {seed}" if seed is not None else "")
+    return "field drive"
+
+
+def navigate_scenario(scenario, seed=None, out_dir=None, options=None, calibration=None):
     """Simulate a drive in-process, navigate it (and the other PDOP case for table 4.9), and
     write the report if out_dir is given. Returns (summary document, index.html path | None)."""
     from labkit.nav.field import field_data_from_scenario
 
     data = field_data_from_scenario(scenario, seed=seed)
-    return navigate_data(data, f"scenario {scenario}", out_dir, pdop_max, gate_velocity,
-                         initial_attitude_deg, calibration)
+    return navigate_data(data, f"scenario {scenario}", out_dir, options, calibration)
 
 
-def navigate_session(path, out_dir=None, pdop_max=5.0, gate_velocity=False,
-                     initial_attitude_deg=None, calibration=None):
+def navigate_session(path, out_dir=None, options=None, calibration=None):
     """Navigate a recorded field session (its imu and gps groups; the truth too when it is a
     simulated drive); the same outputs as navigate_scenario."""
     from labkit.nav.field_session import field_data_from_session
 
     data = field_data_from_session(path)
-    return navigate_data(data, str(path), out_dir, pdop_max, gate_velocity,
-                         initial_attitude_deg, calibration)
+    return navigate_data(data, str(path), out_dir, options, calibration)
 
 
-def navigate_data(data, what, out_dir=None, pdop_max=5.0, gate_velocity=False,
-                  initial_attitude_deg=None, calibration=None):
+def navigate_data(data, what, out_dir=None, options=None, calibration=None):
     from dataclasses import replace
 
     from labkit.core.errors import LabkitError
     from labkit.nav.loose import NavOptions, navigate
 
-    cal = _load_calibration(calibration) if calibration else None
-    opts = NavOptions(pdop_max=pdop_max, gate_velocity=gate_velocity, calibration=cal,
-                      initial_attitude_deg=initial_attitude_deg)
+    opts = options or NavOptions()
+    if calibration:
+        opts = replace(opts, calibration=_load_calibration(calibration))
     try:
         result = navigate(data, opts)
-        other_gate = 5.0 if not math.isfinite(pdop_max) else math.inf
+        other_gate = 5.0 if not math.isfinite(opts.pdop_max) else math.inf
         other = navigate(data, replace(opts, pdop_max=other_gate))
     except LabkitError as e:
         raise LabkitError(f"{what}: {e}") from None
@@ -258,31 +312,60 @@ def navigate_data(data, what, out_dir=None, pdop_max=5.0, gate_velocity=False,
         index = write_navigation_report(result, out_dir, data=data, other=other)
         doc = json.loads((pathlib.Path(out_dir) / "summary.json").read_text(encoding="utf-8"))
     else:
-        rows, cases = table_49(result, other)
-        doc = to_jsonable({"summary": result.summary, "outages": result.outages,
-                           "segments": result.segments, "table_4_9": rows, "cases": cases,
-                           "options": result.options, "meta": result.meta})
+        doc = json.loads(json.dumps(summary_document(result, other)))
     return doc, index
 
 
 def format_summary(doc) -> str:
+    """The console's account of a navigation: what was done, what the filter found, each gap's
+    error budget beside what the fix at its return showed; against the truth when there is one.
+    The filter's own sigmas are said to be its own (they are not errors measured)."""
     s = doc["summary"]
-    lines = [f"labkit navigate: case {s['case']} (PDOP gate {s['pdop_max']}), "
-             f"{s['duration_s']:.1f} s, {s['imu_samples']} IMU samples, {s['gps_fixes']} fixes, "
-             f"{s['position_updates']} position updates ({s['gated_position']} gated)",
-             f"initial attitude ({s['initial']['attitude_source']}): "
-             + ", ".join(f"{v:.3f}" for v in s["initial"]["attitude_deg"]) + " deg",
-             f"median horizontal 1-sigma {s['sigma_h_median_m']:.2f} m, mean NIS "
-             f"{s['nis_mean']:.2f}"]
+    st = s.get("static")
+    nz = s["gps_noise_scale"]
+    lines = [f"labkit navigate {doc.get('title', '')}: case {s['case']} (PDOP gate "
+             f"{s['pdop_max']}), {s['duration_s']:.1f} s, {s['imu_samples']} IMU samples, "
+             f"{s['gps_fixes']} fixes, {s['position_updates']} position updates "
+             f"({s['gated_position']} gated, {s['rejected_position']} rejected by the "
+             f"innovation gate)"]
+    if st is not None:
+        lines.append(f"static period {st['t0_s']:.1f}-{st['t1_s']:.1f} s ({st['duration_s']:.1f} s; "
+                     f"ended by {st['source']})")
+    for note in s["initial"]["notes"]:
+        lines.append(f"note: {note}")
+    lines.append(f"initial attitude ({s['initial']['attitude_source']}): "
+                 + ", ".join(f"{v:.3f}" for v in s["initial"]["attitude_deg"]) + " deg")
+    if s["dops_modelled"] or s["dops_missing"]:
+        lines.append(f"DOPs from the model: {s['dops_modelled']} fixes without VDOP/PDOP, "
+                     f"{s['dops_missing']} without any DOP")
+    lines.append("GPS white noise " + (
+        f"scaled from the innovations: position x{nz['position_median']:.2f}, velocity "
+        f"x{nz['velocity_median']:.2f} (median; at most x{nz['position_max']:.2f}, "
+        f"x{nz['velocity_max']:.2f})" if nz["estimated"] else "as configured (not estimated)"))
+    nh = s.get("nonholonomic") or {}
+    if nh.get("applied"):
+        lines.append(f"lateral-velocity constraint: {nh['applied']} applied, {nh['rejected']} "
+                     f"rejected; mount yaw {nh['mount_yaw_deg']:+.2f} +- "
+                     f"{nh['mount_yaw_sigma_deg']:.2f} deg")
+    nis = "-" if s["nis_mean"] is None else f"{s['nis_mean']:.2f}"
+    lines.append(f"filter's own median horizontal 1-sigma {s['sigma_h_median_m']:.2f} m (its "
+                 f"uncertainty, not a measured error); mean NIS {nis}")
     t = s.get("truth")
     if t:
         lines.append(f"against truth: horizontal RMS {t['rms_h_good_m']:.2f} m where GPS is good "
                      f"(raw {t['raw_rms_h_good_m']:.2f} m), inside 3-sigma "
-                     f"{100 * t['inside_3sigma_h']:.1f} %, position NEES {t['nees_pos_mean']:.2f}")
-    lines.append(f"{'gap':<4}{'kind':<8}{'from s':>9}{'to s':>9}{'dur s':>7}{'settle s':>9}")
+                     f"{100 * t['inside_3sigma_h']:.1f} %, position NEES {t['nees_pos_mean']:.2f}; "
+                     f"heading error max {t['max_error_yaw_deg']:.2f} deg, inside 3-sigma "
+                     f"{100 * t['inside_3sigma_yaw']:.1f} %")
+    lines.append("error budget of each gap: predicted = the filter's 95 % radius at the return, "
+                 "free coast = a coast without constraints from the state at its start, "
+                 "measured = the first fix after it minus the prediction")
+    lines.append(f"{'gap':<4}{'kind':<9}{'from s':>9}{'to s':>9}{'dur s':>7}{'predicted m':>12}"
+                 f"{'free coast m':>13}{'measured m':>11}{'sigma back s':>13}")
+    f = (lambda v, w, p=1: f"{'-':>{w}}" if v is None else f"{v:>{w}.{p}f}")
     for k, o in enumerate(doc["outages"], 1):
-        ret = "-" if o["t_return_s"] is None else f"{o['t_return_s']:.1f}"
-        st = "-" if o["settle_s"] is None else f"{o['settle_s']:.1f}"
-        lines.append(f"{k:<4}{o['kind']:<8}{o['t_last_s']:>9.1f}{ret:>9}{o['duration_s']:>7.1f}"
-                     f"{st:>9}")
+        lines.append(f"{k:<4}{o['kind']:<9}{o['t_last_s']:>9.1f}{f(o['t_return_s'], 9)}"
+                     f"{o['duration_s']:>7.1f}{f(o['filter_r95_end_m'], 12)}"
+                     f"{f(o['budget_r95_m'], 13)}{f(o['measured_gap_m'], 11, 2)}"
+                     f"{f(o['settle_s'], 13)}")
     return "\n".join(lines)

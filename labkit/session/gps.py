@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 
 from labkit.core.errors import SessionError
-from labkit.core.gpstime import resolve_day
+from labkit.core.gpstime import gps_seconds, gps_seconds_at, resolve_day
 from labkit.session import layout as L
 from labkit.session.gps_align import GpsAlignment
 
@@ -75,10 +75,20 @@ def fix_utc_s(fix, start_posix_s: float, near_posix_s: float | None = None) -> f
     return float(resolve_day(fix.utc_sod_s, near))
 
 
+def receiver_elapsed_s(utc_s, sod_s, start_posix_s: float):
+    """Seconds from the session's start to a fix's UTC, through any leap second: the fix's
+    instant in GPS seconds (its day and its time of day, 23:59:60 included) minus the start's.
+    POSIX differences would put every fix after an inserted second one second early."""
+    utc, sod = np.asarray(utc_s, float), np.asarray(sod_s, float)
+    return gps_seconds(utc - sod, sod) - gps_seconds_at(start_posix_s)
+
+
 def fix_columns(fix, *, utc_s: float, start_posix_s: float, t_host_s: float,
                 line_index: int = -1) -> dict:
     """One gps/fix row (column name -> [value])."""
-    return {"utc_s": [utc_s], "utc_sod_s": [fix.utc_sod_s], "t_rx_s": [utc_s - start_posix_s],
+    t_rx = float(receiver_elapsed_s(utc_s, fix.utc_sod_s, start_posix_s)) \
+        if math.isfinite(utc_s) else math.nan
+    return {"utc_s": [utc_s], "utc_sod_s": [fix.utc_sod_s], "t_rx_s": [t_rx],
             "t_host_s": [t_host_s], "lat_deg": [fix.lat_deg], "lon_deg": [fix.lon_deg],
             "h_m": [fix.h_m], "vel_ned_mps": [list(fix.vel_ned_mps)], "pdop": [fix.pdop],
             "hdop": [fix.hdop], "vdop": [fix.vdop], "n_sats": [fix.n_sats],

@@ -26,7 +26,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from labkit.core.gpstime import SECONDS_PER_DAY
+from labkit.core.gpstime import gps_seconds_at, utc_parts
 from labkit.instruments import nmea_codec as C
 from labkit.sim.gps_truth import GpsFixTruth, GpsTruthSource, StaticAntenna
 
@@ -107,10 +107,11 @@ class GpsSimulator:
         if self.start_utc is None:
             self.start_utc = datetime.now(timezone.utc)
         self._start_posix = self.start_utc.timestamp()
+        self._start_gps = float(gps_seconds_at(self._start_posix))
         self._out = bytearray()
         self._cmd = bytearray()
         self._silent = False                 # the link is lost: nothing leaves any more
-        self._next_utc = self._first_epoch_utc(self.world.clock.now())
+        self._next_gps = self._first_epoch(self.world.clock.now())
         self._declare()
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name="gps-sim", daemon=True)
@@ -146,16 +147,25 @@ class GpsSimulator:
         self.stop()
 
     # ---------------------------------------------------------------- time
+    def receiver_gps(self, t_s: float) -> float:
+        """Receiver time (GPS seconds, no leap seconds) at world time t_s: its epochs fall on
+        whole periods of it; its UTC labels follow from it (23:59:60 in an inserted second)."""
+        return self._start_gps + t_s + self.clock_offset_s
+
+    def world_time_gps(self, gps_s: float) -> float:
+        return gps_s - self._start_gps - self.clock_offset_s
+
     def receiver_utc(self, t_s: float) -> float:
         """Receiver UTC (POSIX s) at world time t_s."""
-        return self._start_posix + t_s + self.clock_offset_s
+        day, sod = utc_parts(self.receiver_gps(t_s))
+        return float(day + sod)
 
     def world_time(self, utc_posix_s: float) -> float:
-        return utc_posix_s - self._start_posix - self.clock_offset_s
+        return self.world_time_gps(float(gps_seconds_at(utc_posix_s)))
 
-    def _first_epoch_utc(self, now: float) -> float:
+    def _first_epoch(self, now: float) -> float:
         p = self.state.period_s
-        return math.floor(self.receiver_utc(now) / p + 1e-9) * p + p
+        return math.floor(self.receiver_gps(now) / p + 1e-9) * p + p
 
     # ---------------------------------------------------------------- serving loop
     def _serve(self):
@@ -227,7 +237,7 @@ class GpsSimulator:
         if self._hub is None:
             return
         enabled = self.state.messages[self.port_letter]
-        t = self.world_time(self._next_utc) + self.latency_s if enabled else None
+        t = self.world_time_gps(self._next_gps) + self.latency_s if enabled else None
         self._hub.set_event("gps", t)
 
     def _count(self, rx: int = 0) -> None:
@@ -302,7 +312,7 @@ class GpsSimulator:
                 if not (0.5 <= per <= 999.5) or abs(steps - round(steps)) > 1e-9:
                     return C.NAK
                 st.period_s = per
-                self._next_utc = self._first_epoch_utc(now)
+                self._next_gps = self._first_epoch(now)
                 return C.ACK
             if len(f) == 5 and f[3] in PORT_LETTERS and f[4] in ("ON", "OFF"):
                 if f[2] == "ALL":
@@ -313,8 +323,8 @@ class GpsSimulator:
                     return C.ACK
             return C.NAK
         if f == ["PASHQ", "POS"]:
-            t = self.world_time(math.floor(self.receiver_utc(now) / st.period_s) * st.period_s)
-            return self._pos(self.source.fix_at(t), self.receiver_utc(t))
+            gps = math.floor(self.receiver_gps(now) / st.period_s) * st.period_s
+            return self._pos(self.source.fix_at(self.world_time_gps(gps)), gps)
         if f == ["PASHQ", "RID"] and self.rid_reply:
             # labkit's layout for the reply: receiver type, channel option, firmware, options,
             # boot version (unconfirmed on a real unit).
@@ -325,32 +335,32 @@ class GpsSimulator:
     def _epochs(self, now: float, before: bool = False):
         """Every epoch whose output is due by `now` (strictly before it with `before`)."""
         enabled = self.state.messages[self.port_letter]
-        while (due := self.world_time(self._next_utc) + self.latency_s) < now or (
+        while (due := self.world_time_gps(self._next_gps) + self.latency_s) < now or (
                 not before and due == now):
-            utc = self._next_utc
-            self._next_utc = utc + self.state.period_s
+            gps = self._next_gps
+            self._next_gps = gps + self.state.period_s
             if not enabled:
                 continue
-            t_epoch = self.world_time(utc)
+            t_epoch = self.world_time_gps(gps)
             fix = self.source.fix_at(t_epoch)
             for kind in OUTPUT_ORDER:
                 if kind in enabled:
-                    self._emit(self._message(kind, fix, utc), now, t_epoch)
+                    self._emit(self._message(kind, fix, gps), now, t_epoch)
 
-    def _pos(self, fix: GpsFixTruth, utc: float) -> bytes:
-        return C.build_pos(utc % SECONDS_PER_DAY, has_fix=fix.has_fix, lat_deg=fix.lat_deg,
+    def _pos(self, fix: GpsFixTruth, gps: float) -> bytes:
+        return C.build_pos(float(utc_parts(gps)[1]), has_fix=fix.has_fix, lat_deg=fix.lat_deg,
                            lon_deg=fix.lon_deg, h_m=fix.h_m, vel_ned_mps=fix.vel_ned_mps,
                            pdop=fix.pdop, hdop=fix.hdop, vdop=fix.vdop, n_sats=fix.n_sats,
                            solution_type=fix.solution_type, firmware=self.firmware,
                            vertical_unit=self.vertical_velocity_unit)
 
-    def _message(self, kind: str, fix: GpsFixTruth, utc: float) -> bytes:
-        sod = utc % SECONDS_PER_DAY
-        day = datetime.fromtimestamp(utc, timezone.utc).date()
+    def _message(self, kind: str, fix: GpsFixTruth, gps: float) -> bytes:
+        day_start, sod = (float(v) for v in utc_parts(gps))
+        day = datetime.fromtimestamp(day_start, timezone.utc).date()
         pos = dict(has_fix=fix.has_fix, lat_deg=fix.lat_deg, lon_deg=fix.lon_deg)
         tk = self.talker
         if kind == "POS":
-            return self._pos(fix, utc)
+            return self._pos(fix, gps)
         if kind == "GGA":
             return C.build_gga(sod, h_m=fix.h_m, n_sats=fix.n_sats, hdop=fix.hdop,
                                solution_type=fix.solution_type, geoid_sep_m=self.geoid_sep_m,
