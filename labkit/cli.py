@@ -154,7 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="labkit", description=(
         "IMU calibration on a three-axis rate table: run procedures, record sessions, "
         "calibrate, report."))
-    p.add_argument("--version", action="version", version=f"labkit {__version__}")
+    from labkit.core.gpstime import leap_table_note
+
+    p.add_argument("--version", action="version",
+                   version=f"labkit {__version__}\n{leap_table_note()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="run a procedure and record a session")

@@ -90,3 +90,8 @@ def _warm_up_kernels():
         calibrate(data)                                        # kernels.run_filter
         calibrate(data, FilterConfig(static_average_s=1.0))    # kernels.run_filter_held
         free_integration(data)                                 # kernels.integrate
+    if "labkit.nav.loose" in sys.modules:
+        from labkit.nav.field import field_data_from_scenario
+        from labkit.nav.loose import navigate
+        navigate(field_data_from_scenario(ROOT / "tests" / "scenarios" / "field_short.yaml",
+                                          seed=1))                 # loose_kernels.run_loose

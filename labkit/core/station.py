@@ -237,6 +237,12 @@ class GpsConfig(_Model):
     lever_arm_m: Annotated[list[Finite], Field(min_length=3, max_length=3)] = \
         Field(default_factory=lambda: [0.0, 0.0, 0.0])   # IMU -> antenna, IMU body x, y, z
     vertical_velocity_unit: Literal["dm/s", "m/s"] = "dm/s"   # $PASHR,POS f12 (unconfirmed)
+    # How late a line's last byte reaches the host after its first left the receiver, taken off
+    # the receive times before the alignment: auto (the line rate on a real serial device,
+    # none on a pseudo-terminal, a socket:// or rfc2217:// URL, a USB CDC-ACM receiver, which
+    # hand over whole lines), none, line-rate, or a constant in seconds.
+    line_delay: Literal["auto", "none", "line-rate"] | Annotated[
+        float, Field(ge=0, le=5, allow_inf_nan=False)] = "auto"
     command_checksum: bool = False                    # append *cc to $PASHS / $PASHQ commands
     identify_query: bool = True                       # ask $PASHQ,RID in `station check`
 
@@ -532,7 +538,10 @@ def station_report(station: Station) -> str:
                      f"{g.receiver_port}, every {g.period_s:g} s: {' '.join(g.effective_messages())}")
         lines.append(f"  lever arm IMU -> antenna ({', '.join(f'{v:g}' for v in g.lever_arm_m)}) m "
                      f"body axes; vertical velocity in {g.vertical_velocity_unit}; command "
-                     f"checksum {'on' if g.command_checksum else 'off'}")
+                     f"checksum {'on' if g.command_checksum else 'off'}; line delay "
+                     f"{g.line_delay}")
+        from labkit.core.gpstime import leap_table_note
+        lines.append(f"  {leap_table_note()}")
     return "\n".join(lines)
 
 

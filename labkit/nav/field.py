@@ -84,7 +84,9 @@ class FieldData:
         if np.shape(gps.vel_ned_mps) != (m, 3):
             raise LabkitError(f"field data: gps.vel_ned_mps needs shape ({m}, 3)")
         fix = np.asarray(gps.has_fix, bool)
-        for name in ("lat_deg", "lon_deg", "h_m", "hdop", "vdop"):
+        # a fix needs its horizontal position; a missing height, DOP or velocity component is
+        # the model's business (labkit.nav.gps_input), not an error
+        for name in ("lat_deg", "lon_deg"):
             if not np.isfinite(getattr(gps, name)[fix]).all():
                 raise LabkitError(f"field data: gps.{name} is missing at an epoch with a fix")
         if np.shape(self.lever_arm_m) != (3,):

@@ -134,7 +134,11 @@ class FieldEngine(Engine):
             st = self.gps.stats
             self.writer.set_gps_quality(st.good_lines, st.bad_lines, st.skipped_bytes, st.fixes,
                                         st.no_fix)
-            self.gps_alignment = align = self.writer.fit_gps_alignment(self.line_rate_bps)
+            # the station's gps.line_delay as the driver resolved it for its port, unless the
+            # caller gave a line rate
+            delay = None if self.line_rate_bps else getattr(self.gps, "line_delay", None)
+            self.gps_alignment = align = self.writer.fit_gps_alignment(self.line_rate_bps,
+                                                                       line_delay=delay)
             self._note("info", f"GPS: {st.fixes} epochs with a fix, {st.no_fix} without, "
                                f"{st.bad_lines} bad lines; {align.summary()}")
         except Exception as e:  # a failing session write: the end record says so

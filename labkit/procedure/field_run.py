@@ -133,8 +133,7 @@ def run_field(opts, ui, guard, prep):
         writer, t0_s = _create_field_session(opts, station, prep, ident, gps_ident, sims, seed,
                                              clock, unit_note, scenario, gps_port)
         from labkit.procedure.field import FieldEngine
-        engine = FieldEngine(plan, imu, gps, writer, clock, t0_s=t0_s, ui=ui,
-                             line_rate_bps=None if simulated else station.gps.baudrate)
+        engine = FieldEngine(plan, imu, gps, writer, clock, t0_s=t0_s, ui=ui)
         guard.engine = engine
         ui.attach(clock, t0_s)
         if unit_note:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import math
 import pathlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 
 import h5py
@@ -205,18 +205,24 @@ def _text(v) -> str:
 
 
 def alignment_from_columns(t_rx_s, t_host_s, line_nbytes=None, line_rate_bps: float | None = None,
-                           bits_per_char: int = 10) -> GpsAlignment:
+                           bits_per_char: int = 10, line_delay=None) -> GpsAlignment:
     """The alignment a record supports: the lower envelope when host times exist, else the
-    receiver's UTC alone. line_rate_bps (a real serial line's baud rate) removes each epoch's
-    first-line transmission time, nbytes * bits_per_char / baud, before the fit."""
+    receiver's UTC alone. line_delay (labkit.instruments.gps_receivers.LineDelay) takes each
+    epoch's first-line delay off before the fit; line_rate_bps is the older spelling of a
+    line-rate delay (nbytes * bits_per_char / baud). The method is recorded in the alignment."""
     from labkit.session.gps_align import fit_lower_envelope, receiver_utc_only
     t_rx, t_host = np.asarray(t_rx_s, float), np.asarray(t_host_s, float)
     if not np.any(np.isfinite(t_host) & np.isfinite(t_rx)):
         return receiver_utc_only(int(np.sum(np.isfinite(t_rx))))
-    transmit = 0.0
-    if line_rate_bps and line_nbytes is not None:
-        transmit = np.asarray(line_nbytes, float) * bits_per_char / float(line_rate_bps)
-    return fit_lower_envelope(t_rx, t_host, transmit)
+    transmit, how = 0.0, "line delay none"
+    nb = np.zeros(t_rx.shape) if line_nbytes is None else np.asarray(line_nbytes, float)
+    if line_delay is not None:
+        transmit, how = line_delay.seconds(nb), f"line delay {line_delay.describe()}"
+    elif line_rate_bps:
+        transmit = nb * bits_per_char / float(line_rate_bps)
+        how = f"line delay line-rate ({line_rate_bps:g} baud)"
+    a = fit_lower_envelope(t_rx, t_host, transmit)
+    return replace(a, note=f"{a.note}; {how}")
 
 
 __all__ = ["GpsRecord", "read_gps", "has_gps", "create_gps_objects", "fix_columns", "fix_utc_s",

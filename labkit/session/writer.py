@@ -452,10 +452,11 @@ class SessionWriter:
         self._check_gps()
         self._set_dirty(L.GPS_IDENTITY, json_bytes(identity, L.GPS_IDENTITY))
 
-    def fit_gps_alignment(self, line_rate_bps: float | None = None):
+    def fit_gps_alignment(self, line_rate_bps: float | None = None, line_delay=None):
         """Estimate the receiver-to-session alignment from the fixes so far (lower envelope of
-        host receive time minus receiver time), store it and return it. line_rate_bps: the
-        serial line's baud rate, to take each line's transmission time off (not for a pty)."""
+        host receive time minus receiver time), store it and return it. line_delay: what each
+        epoch's first line took to arrive (labkit.instruments.gps_receivers.LineDelay);
+        line_rate_bps: the older spelling of a line-rate delay."""
         from labkit.session.gps import alignment_from_columns
         with self._lock:
             self._check_gps()
@@ -467,7 +468,8 @@ class SessionWriter:
             nbytes = np.zeros(len(idx))
             known = (idx >= 0) & (idx < len(sizes))
             nbytes[known] = sizes[idx[known]]
-            align = alignment_from_columns(t_rx, t_host, nbytes, line_rate_bps)
+            align = alignment_from_columns(t_rx, t_host, nbytes, line_rate_bps,
+                                           line_delay=line_delay)
             self.set_gps_alignment(align)
             return align
 
