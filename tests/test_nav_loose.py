@@ -43,7 +43,9 @@ def test_result_shapes_and_gaps(drives):
     tr, ep = res.trajectory, res.epochs
     n = tr["t_s"].size
     assert tr["sigma_ned_m"].shape == (n, 3) and tr["vel_ned_mps"].shape == (n, 3)
-    assert np.all(np.diff(tr["t_s"]) > 0) and tr["t_s"][0] == pytest.approx(60.0, abs=0.1)
+    # the car moves off at 60 s: the static period the IMU shows ends before it, within the
+    # detector's window (2 s) and margin (1 s)
+    assert np.all(np.diff(tr["t_s"]) > 0) and 57.0 <= tr["t_s"][0] <= 60.0
     assert ep["innovation"].shape == (data.gps.t_s.size, 6)
     kinds = [(o["kind"], round(o["duration_s"])) for o in res.outages]
     assert ("no fix", 20) in [(k, d) for k, d in kinds] or ("no fix", 21) in kinds
@@ -62,8 +64,12 @@ def test_pdop_gating_keeps_velocity_and_drops_position(drives):
     live = g.t_s > res.summary["start_s"]
     high = g.has_fix & (g.pdop > 5.0) & live
     assert high.sum() > 50
-    assert not ep["used_pos"][high].any() and ep["used_vel"][high].all()
-    assert res1.epochs["used_pos"][high].all()
+    # position gated; velocity kept (but for the odd epoch the innovation gate refuses)
+    assert not ep["used_pos"][high].any()
+    assert (ep["used_vel"] | ep["rejected_vel"])[high].all()
+    assert ep["rejected_vel"][high].mean() < 0.02
+    # case 1 (no PDOP gate) offers every fix; the innovation gate may still refuse the jump
+    assert (res1.epochs["used_pos"] | res1.epochs["rejected_pos"])[high].all()
     assert res.summary["gated_position"] == int(high.sum())
     # on the PDOP-7 stretch (15 m jump) the gated error is a fraction of the fixes' own
     te = res.truth_eval

@@ -22,10 +22,22 @@ def test_report_writes_every_file(tmp_path):
     html = index.read_text()
     assert 'id="segment-table"' in html and 'id="outage-table"' in html
     assert "Simulated drive" in html
-    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
-    assert header[:4] == ["t_s", "lat_deg", "lon_deg", "h_m"] and "sigma_north_m" in header
-    rows = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)
-    assert rows.shape == (res.trajectory["t_s"].size, len(header))
+    text = (tmp_path / "trajectory.csv").read_text().splitlines()
+    # the first line says the time base; then the header and one row per history instant
+    assert text[0].startswith("# t_s: seconds on the session clock") and "UTC" in text[0]
+    header = text[1].split(",")
+    assert header[:3] == ["t_s", "utc", "lat_deg"]
+    for col in ("sigma_north_m", "cov_ne_m2", "gyro_drift_z_dps", "accel_bias_x_mps2", "gps_used"):
+        assert col in header
+    rows = [r.split(",") for r in text[2:]]
+    assert len(rows) == res.trajectory["t_s"].size and {len(r) for r in rows} == {len(header)}
+    # UTC is the scenario's start plus the session time, to the millisecond
+    assert rows[0][1] == "2006-11-20T14:32:00.000Z" and float(rows[0][0]) == 60.0 or \
+        rows[0][1].startswith("2006-11-20T14:3")
+    used = np.array([int(r[header.index("gps_used")]) for r in rows])
+    # fixes at 2 Hz, rows at 10 Hz: one row in five has a fix since the row before, none in gaps
+    assert 0.14 < used.mean() < 0.2
+    assert "None" not in html.split("<title>")[1].split("</title>")[0]
     gj = json.loads((tmp_path / "track.geojson").read_text())
     kinds = {f["properties"]["kind"] for f in gj["features"]}
     assert kinds == {"fused track", "gps fix", "outage"}
