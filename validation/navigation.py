@@ -12,9 +12,14 @@ gate). Goals (printed with PASS/FAIL; the numbers are what they are):
   4. after GPS returns: sigma settled within 5 s and error back within 5 m within 3 s in
      >= 90 % of outages;
   5. on the PDOP > 5 stretch: gated error <= 0.5 x the raw fixes' error.
-A second, shorter campaign at 133 Hz continuous shows the smaller outage budget.
+A second, shorter campaign at 133 Hz continuous shows the smaller outage budget. A third drives
+the same road with the second receiver model (`short-constellation`: satellites rising and
+setting, HDOP 0.9-2.3 where fixes are used, errors on three time scales with jumps, correlated
+Doppler), which the navigator's model was not made from, navigated with the defaults; its goal,
+per drive: heading error max <= 15 deg and >= 95 % of rows inside the filter's own 3-sigma for
+position and for heading.
 
-    python validation/navigation.py [--seeds 25] [--seeds-133 5] [--json out.json]
+    python validation/navigation.py [--seeds 25] [--seeds-133 5] [--seeds-b 25] [--json out.json]
 """
 from __future__ import annotations
 
@@ -65,6 +70,29 @@ def campaign(seeds, rate_hz, polled, label):
     return rows, outages
 
 
+def campaign_receiver_b(seeds):
+    """The second receiver, the navigator's defaults: heading and coverage per drive."""
+    print(f"\n== second receiver (short-constellation), IMU 20 Hz polled: {len(seeds)} drives ==")
+    print(f"{'seed':>5}{'rms m':>8}{'raw m':>8}{'in 3s pos %':>13}{'yaw max deg':>13}"
+          f"{'in 3s yaw %':>13}{'NEES pos/3':>12}{'NEES vel/3':>12}{'NEES yaw':>10}  goal")
+    rows = []
+    for s in seeds:
+        data = field_data_from_scenario("short-constellation", seed=s)
+        te = navigate(data).truth_eval
+        ok = (te["max_error_yaw_deg"] <= 15.0 and te["inside_3sigma_yaw"] >= 0.95
+              and te["inside_3sigma_h"] >= 0.95)
+        rows.append({"seed": s, "rms": te["rms_h_good_m"], "raw": te["raw_rms_h_good_m"],
+                     "inside_pos": te["inside_3sigma_h"], "yaw_max": te["max_error_yaw_deg"],
+                     "inside_yaw": te["inside_3sigma_yaw"], "nees_pos": te["nees_pos_mean"] / 3,
+                     "nees_vel": te["nees_vel_mean"] / 3, "nees_yaw": te["nees_yaw_mean"],
+                     "pass": ok})
+        r = rows[-1]
+        print(f"{s:>5}{r['rms']:>8.2f}{r['raw']:>8.2f}{100 * r['inside_pos']:>13.1f}"
+              f"{r['yaw_max']:>13.2f}{100 * r['inside_yaw']:>13.1f}{r['nees_pos']:>12.2f}"
+              f"{r['nees_vel']:>12.2f}{r['nees_yaw']:>10.2f}  {'PASS' if ok else 'FAIL'}")
+    return rows
+
+
 def budget_table(outages):
     """Mean budget terms per coasting outage length (metres, 1 sigma per axis)."""
     out = {}
@@ -109,8 +137,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=25)
     ap.add_argument("--seeds-133", type=int, default=5)
+    ap.add_argument("--seeds-b", type=int, default=25)
     ap.add_argument("--json", help="also write the numbers to this file")
     a = ap.parse_args(argv)
+    rows_b = campaign_receiver_b(list(range(1, a.seeds_b + 1)))
     rows, outages = campaign(list(range(1, a.seeds + 1)), 20.0, True, "IMU 20 Hz polled")
     budgets = budget_table(outages)
     rows133, out133 = campaign(list(range(101, 101 + a.seeds_133)), 133.0, False,
@@ -134,9 +164,13 @@ def main(argv=None):
           f"{np.median([r['rms'] for r in rows]):.2f} m, ratio to raw "
           f"{min(r['ratio'] for r in rows):.2f}-{max(r['ratio'] for r in rows):.2f}")
     v = verdicts(rows, outages, budgets)
+    if rows_b:
+        v["6 second receiver: yaw max <= 15 deg, >= 95 % inside 3-sigma (pos, yaw), per drive"] = \
+            all(r["pass"] for r in rows_b)
     for k, ok in v.items():
         print(f"{'PASS' if ok else 'FAIL'}  {k}")
     doc = {"drives_20hz": rows, "outages_20hz": outages, "budgets_20hz": budgets,
+           "drives_receiver_b": rows_b,
            "drives_133hz": rows133, "budgets_133hz": budgets133, "verdicts": v,
            "mean_inside_3sigma": mean_inside}
     if a.json:

@@ -70,7 +70,7 @@ class GpsImportResult:
                  f"epochs     {q['fixes']} with a fix, {q['no_fix']} without",
                  f"UTC        {self.utc_first or '-'} .. {self.utc_last or '-'}",
                  self.alignment.summary()]
-        return "\n".join(lines + [f"note       {n}" for n in self.notes])
+        return "\n".join(lines + [f"lacking    {n}" for n in self.notes])
 
 
 @dataclass
@@ -109,7 +109,42 @@ def import_gps(path, session, *, fmt: str = "auto", tz: str | None = None,
     utc = [e[3] for e in parsed.epochs if math.isfinite(e[3])]
     iso = (lambda t: datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z")
     return GpsImportResult(session, path, fmt, parsed.quality, align,
-                           iso(min(utc)) if utc else "", iso(max(utc)) if utc else "")
+                           iso(min(utc)) if utc else "", iso(max(utc)) if utc else "",
+                           what_epochs_lack([e[0] for e in parsed.epochs]))
+
+
+# (field, what it is, how the navigator goes without it)
+_LACKS = (
+    ("h_m", "height", "its vertical position row is not used"),
+    ("hdop", "HDOP", "the navigator takes its dop_default"),
+    ("vdop", "VDOP", "the navigator takes vdop_per_hdop x HDOP (no GSA or POS in the log)"),
+    ("pdop", "PDOP", "the PDOP gate uses the navigator's PDOP from HDOP and VDOP"),
+    ("vel_h", "horizontal velocity", "no velocity update (no RMC, VTG or POS)"),
+    ("vel_d", "vertical velocity", "its vertical velocity row is not used (RMC and VTG have "
+              "none; only $PASHR,POS does)"),
+    ("n_sats", "satellite count", "changes of the satellite set are seen by the DOPs only"),
+)
+
+
+def what_epochs_lack(fixes) -> list[str]:
+    """One line per field some epochs with a fix lack: how many, and what the navigator does."""
+    have = [f for f in fixes if f.has_fix]
+    if not have:
+        return []
+    def missing(f, key):
+        if key == "vel_h":
+            return not all(math.isfinite(v) for v in f.vel_ned_mps[:2])
+        if key == "vel_d":
+            return not math.isfinite(f.vel_ned_mps[2])
+        if key == "n_sats":
+            return f.n_sats < 0
+        return not math.isfinite(getattr(f, key))
+    out = []
+    for key, what, how in _LACKS:
+        n = sum(missing(f, key) for f in have)
+        if n:
+            out.append(f"{n} of {len(have)} epochs with a fix lack {what}: {how}")
+    return out
 
 
 # ---------------------------------------------------------------- session side
