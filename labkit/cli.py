@@ -14,24 +14,21 @@ from labkit import __version__
 from labkit.core.errors import LabkitError
 
 
-def _floats3(text: str) -> tuple:
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        vals = ()
-    if len(vals) != 3:
-        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
-    return vals
+def _floats_n(n: int, what: str):
+    def parse(text: str) -> tuple:
+        try:
+            vals = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            vals = ()
+        if len(vals) != n:
+            raise argparse.ArgumentTypeError(f"expected {what} comma-separated numbers, got "
+                                             f"{text!r}")
+        return vals
+    return parse
 
 
-def _floats2(text: str) -> tuple:
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        vals = ()
-    if len(vals) != 2:
-        raise argparse.ArgumentTypeError(f"expected two comma-separated numbers, got {text!r}")
-    return vals
+_floats3 = _floats_n(3, "three")
+_floats2 = _floats_n(2, "two")
 
 
 # navigate's model flags: (flag, NavOptions field, help)
@@ -157,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     from labkit.core.gpstime import leap_table_note
 
     p.add_argument("--version", action="version",
-                   version=f"labkit {__version__}\n{leap_table_note()}")
+                   version=f"labkit {__version__}; {leap_table_note()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="run a procedure and record a session")

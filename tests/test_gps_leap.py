@@ -9,7 +9,6 @@ from datetime import date, datetime, timezone
 import numpy as np
 import pytest
 
-from conftest import run_labkit
 from labkit.core import gpstime
 from labkit.instruments.nmea_codec import build_gga, build_pos, build_rmc
 from labkit.session.gps import read_gps

@@ -16,7 +16,6 @@ whose position sigma is 0.6x (NEES x2.8) lands outside.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np

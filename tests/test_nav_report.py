@@ -3,7 +3,6 @@ import json
 import math
 
 import numpy as np
-import pytest
 
 from labkit.nav.field import field_data_from_scenario
 from labkit.nav.loose import NavOptions, navigate
