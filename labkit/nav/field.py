@@ -84,7 +84,9 @@ class FieldData:
         if np.shape(gps.vel_ned_mps) != (m, 3):
             raise LabkitError(f"field data: gps.vel_ned_mps needs shape ({m}, 3)")
         fix = np.asarray(gps.has_fix, bool)
-        for name in ("lat_deg", "lon_deg", "h_m", "hdop", "vdop"):
+        # a fix needs its horizontal position; a missing height, DOP or velocity component is
+        # the model's business (labkit.nav.gps_input), not an error
+        for name in ("lat_deg", "lon_deg"):
             if not np.isfinite(getattr(gps, name)[fix]).all():
                 raise LabkitError(f"field data: gps.{name} is missing at an epoch with a fix")
         if np.shape(self.lever_arm_m) != (3,):
@@ -139,4 +141,5 @@ def field_data_from_scenario(scenario, seed: int | None = None, imu_rate_hz: flo
         static_period_s=static,
         truth=FieldTruth(world, e, turn_on.bias_accel_mps2.copy(), turn_on.bias_gyro_dps.copy()),
         meta={"scenario": sc.name, "seed": sc.seed if seed is None else seed,
+              "start_utc": sc.start_utc,
               "simulated": True, "gps_model": sc.gps.model_dump()})

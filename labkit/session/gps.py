@@ -9,14 +9,14 @@ from __future__ import annotations
 import json
 import math
 import pathlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 
 import h5py
 import numpy as np
 
 from labkit.core.errors import SessionError
-from labkit.core.gpstime import resolve_day
+from labkit.core.gpstime import gps_seconds, gps_seconds_at, resolve_day
 from labkit.session import layout as L
 from labkit.session.gps_align import GpsAlignment
 
@@ -75,10 +75,20 @@ def fix_utc_s(fix, start_posix_s: float, near_posix_s: float | None = None) -> f
     return float(resolve_day(fix.utc_sod_s, near))
 
 
+def receiver_elapsed_s(utc_s, sod_s, start_posix_s: float):
+    """Seconds from the session's start to a fix's UTC, through any leap second: the fix's
+    instant in GPS seconds (its day and its time of day, 23:59:60 included) minus the start's.
+    POSIX differences would put every fix after an inserted second one second early."""
+    utc, sod = np.asarray(utc_s, float), np.asarray(sod_s, float)
+    return gps_seconds(utc - sod, sod) - gps_seconds_at(start_posix_s)
+
+
 def fix_columns(fix, *, utc_s: float, start_posix_s: float, t_host_s: float,
                 line_index: int = -1) -> dict:
     """One gps/fix row (column name -> [value])."""
-    return {"utc_s": [utc_s], "utc_sod_s": [fix.utc_sod_s], "t_rx_s": [utc_s - start_posix_s],
+    t_rx = float(receiver_elapsed_s(utc_s, fix.utc_sod_s, start_posix_s)) \
+        if math.isfinite(utc_s) else math.nan
+    return {"utc_s": [utc_s], "utc_sod_s": [fix.utc_sod_s], "t_rx_s": [t_rx],
             "t_host_s": [t_host_s], "lat_deg": [fix.lat_deg], "lon_deg": [fix.lon_deg],
             "h_m": [fix.h_m], "vel_ned_mps": [list(fix.vel_ned_mps)], "pdop": [fix.pdop],
             "hdop": [fix.hdop], "vdop": [fix.vdop], "n_sats": [fix.n_sats],
@@ -195,18 +205,24 @@ def _text(v) -> str:
 
 
 def alignment_from_columns(t_rx_s, t_host_s, line_nbytes=None, line_rate_bps: float | None = None,
-                           bits_per_char: int = 10) -> GpsAlignment:
+                           bits_per_char: int = 10, line_delay=None) -> GpsAlignment:
     """The alignment a record supports: the lower envelope when host times exist, else the
-    receiver's UTC alone. line_rate_bps (a real serial line's baud rate) removes each epoch's
-    first-line transmission time, nbytes * bits_per_char / baud, before the fit."""
+    receiver's UTC alone. line_delay (labkit.instruments.gps_receivers.LineDelay) takes each
+    epoch's first-line delay off before the fit; line_rate_bps is the older spelling of a
+    line-rate delay (nbytes * bits_per_char / baud). The method is recorded in the alignment."""
     from labkit.session.gps_align import fit_lower_envelope, receiver_utc_only
     t_rx, t_host = np.asarray(t_rx_s, float), np.asarray(t_host_s, float)
     if not np.any(np.isfinite(t_host) & np.isfinite(t_rx)):
         return receiver_utc_only(int(np.sum(np.isfinite(t_rx))))
-    transmit = 0.0
-    if line_rate_bps and line_nbytes is not None:
-        transmit = np.asarray(line_nbytes, float) * bits_per_char / float(line_rate_bps)
-    return fit_lower_envelope(t_rx, t_host, transmit)
+    transmit, how = 0.0, "line delay none"
+    nb = np.zeros(t_rx.shape) if line_nbytes is None else np.asarray(line_nbytes, float)
+    if line_delay is not None:
+        transmit, how = line_delay.seconds(nb), f"line delay {line_delay.describe()}"
+    elif line_rate_bps:
+        transmit = nb * bits_per_char / float(line_rate_bps)
+        how = f"line delay line-rate ({line_rate_bps:g} baud)"
+    a = fit_lower_envelope(t_rx, t_host, transmit)
+    return replace(a, note=f"{a.note}; {how}")
 
 
 __all__ = ["GpsRecord", "read_gps", "has_gps", "create_gps_objects", "fix_columns", "fix_utc_s",
