@@ -234,10 +234,8 @@ class _Run:
         prep, bench, clock = self.prep, self.bench, self.bench.clock
         if prep.field:
             from labkit.procedure.field import FieldEngine
-            gps = prep.station.gps              # a field station has one (prepare.field_station)
             return FieldEngine(prep.plan, bench.imu, bench.gps, self.writer, clock, t0_s=t0_s,
-                               ui=self.ui, line_rate_bps=None if bench.sims is not None or gps is None
-                               else gps.baudrate)
+                               ui=self.ui)
         from labkit.procedure.engine import Engine
         hz, hold_hz = telemetry_rates(clock)
         engine = Engine(prep.plan, bench.imu, bench.table, self.writer, clock, t0_s=t0_s,
