@@ -32,6 +32,10 @@ class ImuUnit(BaseModel):
     temp_gain_c_per_v: Positive = 44.44
     adc_vref_v: Positive = 5.0               # voltage mode: V = counts * vref / adc (12-bit, 0-5 V)
     adc_counts: Positive = 4096.0
+    # The time counter (unconfirmed): where it rolls over, and its tick if the lab knows it
+    # (None: learnt from the stream; a polled unit whose counter wraps within two polls needs it)
+    counter_rollover: Annotated[int, Field(ge=2, le=1 << 16)] = 1 << 16
+    counter_tick_s: Positive | None = None
 
     @property
     def rate_dps_per_count(self) -> float:

@@ -29,7 +29,8 @@ import numpy as np
 import serial
 
 from labkit.core.errors import ImuError, ImuTimeout
-from labkit.instruments.protocols import ImuChunk, ImuIdentity, ImuSamples, SerialPort, StreamStats
+from labkit.instruments.protocols import (CounterSpec, ImuChunk, ImuIdentity, ImuSamples, SerialPort,
+                                         StreamStats)
 from labkit.instruments.serial_stream import SerialStream
 from labkit.core.clock import RealClock, wake_event
 from labkit.instruments.imu400_codec import (COMMANDS, PACKET_LEN, REPLIES, ImuUnit, StreamDecoder,
@@ -234,7 +235,13 @@ class Imu400(SerialStream):
             pass                             # the port is gone; self.error says why
         tail = self._decoder.flush()         # the stream has ended: decide the pending bytes
         if len(tail) and self.error is None:
-            self._deliver(ImuChunk(b"", tail, self.clock.now(), time.time()))
+            self._deliver(ImuChunk(b"", tail, self.clock.now(), time.time(),
+                                   self._decoder.last_offsets.copy(), self._decoder.fed_bytes,
+                                   self.stream_mode, self._counter_spec()))
+
+    def _counter_spec(self) -> CounterSpec:
+        return CounterSpec(getattr(self.unit, "counter_rollover", 1 << 16),
+                           getattr(self.unit, "counter_tick_s", None))
 
     # ---------------------------------------------------------------- threads
     def _reader(self, part):
@@ -280,7 +287,10 @@ class Imu400(SerialStream):
                 last_rx = now
                 self._unanswered_since = None
                 samples = self._decoder.feed(data)
-                if not self._deliver(ImuChunk(data, samples, now, t_utc)):
+                if not self._deliver(ImuChunk(data, samples, now, t_utc,
+                                              self._decoder.last_offsets.copy(),
+                                              self._decoder.fed_bytes, self.stream_mode,
+                                              self._counter_spec())):
                     return
                 continue
             if not silent:

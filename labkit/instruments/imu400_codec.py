@@ -171,6 +171,11 @@ class StreamDecoder:
     def pending_bytes(self) -> int:
         return len(self._pending)
 
+    @property
+    def fed_bytes(self) -> int:
+        """Bytes of the stream fed so far (the offset just past the last byte)."""
+        return self._base + len(self._pending)
+
 
 def warm_up() -> None:
     """Compile (or load from cache) the framing kernel before any time-critical read."""

@@ -33,6 +33,15 @@ class ImuSamples:
         return len(self.counter)
 
 
+@dataclass(frozen=True)
+class CounterSpec:
+    """The unit's time counter as its units entry knows it: where it rolls over (the 16-bit
+    field's 65536 unless said otherwise) and its tick (None: learnt from the stream)."""
+
+    rollover: int = 1 << 16
+    tick_s: float | None = None
+
+
 @dataclass
 class ImuChunk:
     """What the reader hands the recorder: the bytes as received and what they decoded to."""
@@ -41,6 +50,10 @@ class ImuChunk:
     samples: ImuSamples
     t_s: float                   # run clock when the bytes were read (receive time)
     t_utc_s: float               # host UTC at the same instant
+    offsets: np.ndarray | None = None   # each sample's packet: byte offset in the stream
+    stream_bytes: int | None = None      # bytes of the stream received up to this read's end
+    mode: str | None = None      # the stream's: 'continuous' or 'polled'
+    counter: CounterSpec = CounterSpec()
 
 
 @dataclass

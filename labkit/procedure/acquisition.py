@@ -10,20 +10,22 @@ from __future__ import annotations
 
 import math
 import queue
+from collections import deque
 import threading
 import time
 from dataclasses import dataclass
 import numpy as np
 
 from labkit.core.clock import wake_event
-from labkit.instruments.imu400_codec import extend_counter, fit_clock_model
+from labkit.instruments.imu400_clock import (FLAG_AMBIGUOUS, FLAG_CONFLICT, READ_LATENCY_MAX_S,
+                                             CounterUnwrapper, fit_clock_envelope)
+from labkit.instruments.imu400_codec import PACKET_LEN
 from labkit.instruments.protocols import ImuChunk
 from labkit.procedure.memtrace import MemoryTrace
 
 QUEUE_CHUNKS = 4096          # ~30 s of 133 Hz stream in typical reads; a full queue blocks the reader
-COUNTER_WRAP = 1 << 16
-CLOCK_BIN_S = 0.5            # one (counter, receive time) pair kept per bin: the earliest-arriving
-CLOCK_PAIRS_MAX = 1 << 16    # 9 h of 0.5 s bins (1 MB); then bins merge to 1 s, 2 s, ...
+CLOCK_BIN_S = 1.0 / 64       # one (counter, receive time) pair kept per bin: the earliest-arriving
+CLOCK_PAIRS_MAX = 1 << 16    # 17 min of 1/64 s bins (1 MB); then bins merge to 1/32 s, 1/16 s, ...
 
 
 class SampleMark:
@@ -43,6 +45,9 @@ class TimingQuality:
     duplicates: int = 0               # the same sample twice (a polled unit asked twice quickly)
     gaps: int = 0                     # an interval over 1.5 nominal periods (lost samples)
     longest_interval_s: float = 0.0
+    ambiguous_reads: int = 0          # several whole-wrap counts fitted the receive times
+    conflict_reads: int = 0           # the receive times overruled the bytes and nominal rate
+    clock: str = ""                   # how the sample times were obtained (set at the end)
 
     @property
     def faults(self) -> int:
@@ -51,7 +56,8 @@ class TimingQuality:
     def to_dict(self) -> dict:
         return {"samples": self.samples, "backward": self.backward, "duplicates": self.duplicates,
                 "gaps": self.gaps, "longest_interval_s": self.longest_interval_s,
-                "faults": self.faults}
+                "faults": self.faults, "ambiguous_reads": self.ambiguous_reads,
+                "conflict_reads": self.conflict_reads, "clock": self.clock}
 
 
 class ClockPairs:
@@ -69,6 +75,7 @@ class ClockPairs:
         self.tick_s: float | None = None       # coarse tick, known after a few seconds
         self._bin: int | None = None
         self._head = 0                          # pairs taken before the tick was known
+        self._fixed_tick = False                # the tick is given (add's tick_s)
 
     @property
     def counter(self) -> np.ndarray:
@@ -83,7 +90,8 @@ class ClockPairs:
             self._merge()
         self._c[self.n], self._t[self.n] = c, t_rx_s
         self.n += 1
-        if self.tick_s is not None and self.n >= 32 and self.n & (self.n - 1) == 0:
+        if self.tick_s is not None and not self._fixed_tick and self.n >= 32 \
+                and self.n & (self.n - 1) == 0:
             self._refine_tick()
 
     def _refine_tick(self) -> None:
@@ -119,7 +127,12 @@ class ClockPairs:
         self.bin_s = width
         self._bin = int(self._t[self.n - 1] // self.bin_s)
 
-    def add(self, c: int, t_rx_s: float) -> None:
+    def add(self, c: int, t_rx_s: float, tick_s: float | None = None) -> None:
+        """One read's last sample. tick_s: the tick as the unwrapper knows it (from the byte
+        count, far better than a few seconds of receive times), which then ranks the reads."""
+        if tick_s is not None and tick_s > 0:
+            self.tick_s = tick_s
+            self._fixed_tick = True
         if self.tick_s is None:
             self._push(c, t_rx_s)
             self._head = self.n
@@ -136,18 +149,17 @@ class ClockPairs:
             if t_rx_s - self.tick_s * c < self._t[i] - self.tick_s * self._c[i]:
                 self._c[i], self._t[i] = c, t_rx_s
 
-    def fit(self) -> dict | None:
+    def fit(self, latency_max_s: float = READ_LATENCY_MAX_S) -> dict | None:
+        """The clock under the kept pairs (fit_clock_envelope), with whether it is applied to
+        the sample times and, when it is not, why."""
         c, t = self.counter.astype(float), self.t_rx_s.copy()
         if len(c) < 2 or np.ptp(c) == 0:
             return None
-        model = fit_clock_model(c, t).to_dict()
-        model["basis"] = f"host receive time, earliest read per {self.bin_s:g} s"
-        t_model = model["offset_s"] + model["tick_s"] * c
-        dev = float(np.median(np.abs(t_model - t)))
-        # Sample times from the unit's own counter are exact in spacing; receive times carry
-        # read latency and bursts. Use the counter unless the fit is implausible (a restarted
-        # unit, a tick of the wrong sign).
-        model["applied_to_t_s"] = bool(len(c) >= 10 and model["tick_s"] > 0 and dev < 0.25)
+        fit = fit_clock_envelope(c, t, latency_max_s)
+        model = fit.to_dict()
+        model["basis"] = (f"host receive time, lower envelope of the earliest read per "
+                          f"{self.bin_s:g} s")
+        model["latency_max_s"] = float(latency_max_s)
         return model
 
 
@@ -173,6 +185,9 @@ class ImuAcquisition:
         self._marks: list[SampleMark] = []
         self._last_t_host: np.ndarray = np.empty(0)   # host times of the last read's samples
         self._pairs = ClockPairs()
+        self._unwrap: CounterUnwrapper | None = None
+        self._read_ends: deque = deque(maxlen=16)      # (stream bytes at a read's end, its time)
+        self.latency_max_s = READ_LATENCY_MAX_S
         self._c_ext: int | None = None      # extended counter of the last sample
         self._t_last_rx: float | None = None
         self._stopping = False
@@ -233,15 +248,40 @@ class ImuAcquisition:
                         if self.on_error is not None:
                             self.on_error()
 
-    def _extend(self, counter: np.ndarray, t_rx_s: float) -> np.ndarray:
-        """The unit's counter continued past its wraps; whole wraps between two reads (a long
-        silence) are resolved by the receive times once the tick is known."""
-        wraps = 0
-        tick, prev = self._pairs.tick_s, self._c_ext
-        if prev is not None and tick and self._t_last_rx is not None:
-            step = (int(counter[0]) - prev) % COUNTER_WRAP
-            wraps = max(0, int(round(((t_rx_s - self._t_last_rx) / tick - step) / COUNTER_WRAP)))
-        return extend_counter(counter, prev, wraps)
+    def _last_sample_rx(self, chunk: ImuChunk, t_rx_s: float) -> float | None:
+        """When the read's last *decoded* sample would have been received had it been the last
+        sample of its read. The framing keeps a packet back while a 0xFF inside it could open a
+        rival window, so it may come out of a later read than the one that brought its bytes,
+        and whole packets may follow it in that read, each sent one interval later (continuous;
+        a polled reply after it tells nothing: None)."""
+        ends = self._read_ends
+        if chunk.stream_bytes is not None:
+            if ends and chunk.stream_bytes < ends[-1][0]:
+                ends.clear()                          # a new stream: offsets start again
+            ends.append((chunk.stream_bytes, t_rx_s))
+        if chunk.offsets is None or chunk.stream_bytes is None or not len(chunk.offsets):
+            return t_rx_s
+        end = int(chunk.offsets[-1]) + PACKET_LEN
+        for read_end, t in ends:                      # the read that brought its last byte
+            if read_end >= end:
+                behind = (read_end - end) // PACKET_LEN
+                if behind <= 0:
+                    return t
+                return None if chunk.mode == "polled" else t - behind * self.dt_s
+        return t_rx_s
+
+    def _extend(self, chunk: ImuChunk, t_rx_s: float | None) -> tuple[np.ndarray, int]:
+        """The unit's counter continued past its wraps from every step of the read, the bytes
+        and the receive time (labkit.instruments.imu400_clock), and the read's flag."""
+        u = self._unwrap
+        continuous = chunk.mode != "polled"
+        if u is None:
+            u = self._unwrap = CounterUnwrapper(
+                self.dt_s, continuous=continuous, rollover=chunk.counter.rollover,
+                tick_s=chunk.counter.tick_s, latency_max_s=self.latency_max_s)
+        elif u.continuous != continuous or u.interval_s != self.dt_s:
+            u.new_stream(self.dt_s, continuous)
+        return u.extend(chunk.samples.counter, t_rx_s, chunk.offsets)
 
     def _record(self, chunk: ImuChunk) -> None:
         w = self.writer
@@ -250,17 +290,23 @@ class ImuAcquisition:
         s = chunk.samples
         k = len(s)
         if k:
-            c_ext = self._extend(np.asarray(s.counter), t_rx)
+            t_last = self._last_sample_rx(chunk, t_rx)
+            c_ext, flag = self._extend(chunk, t_last)
+            self.timing.ambiguous_reads += flag == FLAG_AMBIGUOUS
+            self.timing.conflict_reads += flag == FLAG_CONFLICT
             self._count_timing(c_ext, t_rx)
             self._c_ext, self._t_last_rx = int(c_ext[-1]), t_rx
-            self._pairs.add(int(c_ext[-1]), t_rx)
+            if t_last is not None:
+                self._pairs.add(int(c_ext[-1]), t_last,
+                                self._unwrap.tick_s if self._unwrap else None)
             # Receive time of each sample, back-dated at the nominal interval within one read
             # (packets that arrive together); the counter-based model replaces it on reading.
             t_host = t_rx - self.dt_s * np.arange(k - 1, -1, -1)
             last = self.last_t_s
             if last is not None and t_host[0] <= last:
                 t_host = last + (t_rx - last) * np.arange(1, k + 1) / k
-            w.append_imu(t_host, s.counter, c_ext, s.rate_dps, s.accel_mps2, s.temp_c)
+            w.append_imu(t_host, s.counter, c_ext, s.rate_dps, s.accel_mps2, s.temp_c,
+                         time_flag=np.full(k, flag, np.uint8))
             with self._lock:
                 for m in self._marks:
                     if m.index is None and t_host[-1] >= m.t_s:
@@ -284,7 +330,7 @@ class ImuAcquisition:
         d = np.diff(c_ext if prev is None else np.concatenate([[prev], c_ext]))
         q.samples += len(c_ext)
         q.duplicates += int(np.count_nonzero(d == 0))
-        tick = self._pairs.tick_s
+        tick = self._unwrap.tick_s if self._unwrap is not None else None
         if tick and len(d):
             # A counter cannot run ahead of the clock: a jump the receive times do not allow is
             # a counter that went back (a restarted unit) and wrapped round to look ahead.
@@ -306,4 +352,23 @@ class ImuAcquisition:
             time.sleep(0.005)             # the queue drains without clock time passing
             self._item.set()
         self._thread.join(timeout=1.0)
-        return self._pairs.fit()
+        model = self._pairs.fit(self.latency_max_s)
+        if model is not None:
+            u = self._unwrap
+            why = u.stats.inconsistency() if u is not None else ""
+            if why and model["applied_to_t_s"]:
+                model["applied_to_t_s"], model["refused"] = False, why
+            model["unwrap"] = {**u.stats.to_dict(), "rollover": u.rollover,
+                               "note": u.note} if u is not None else {}
+            self.timing.clock = ("unit counter through the clock model"
+                                 if model["applied_to_t_s"] else
+                                 f"host receive times (clock model refused: {model['refused']})")
+            try:
+                self.writer.set_timing(self.timing.to_dict())
+                if not model["applied_to_t_s"]:
+                    self.writer.add_event(self.last_t_s or 0.0, "warning",
+                                          f"IMU clock model refused, sample times are host "
+                                          f"receive times: {model['refused']}")
+            except Exception:  # noqa: BLE001 - a closed or failing writer: the model still returns
+                pass
+        return model

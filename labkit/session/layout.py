@@ -15,8 +15,9 @@ from labkit.core.status import END_STATUSES as END_STATUS_WORDS
 from labkit.core.status import EndStatus
 
 FORMAT_NAME = "labkit-session"
-FORMAT_VERSION = "2.0"           # major.minor; a reader accepts any minor of its own major
+FORMAT_VERSION = "2.1"           # major.minor; a reader accepts any minor of its own major
 READABLE_MAJORS = ("1", "2")      # 1.x stored a rewritten imu/t_s; 2.x derives it on reading
+# 2.1 adds imu/time_flag and stores large calibration documents as datasets (calibration/)
 
 # End status written by SessionWriter.close() (labkit.core.status.EndStatus); 'running' is
 # written at creation, 'unclosed' is the reader's word for a file whose writer never closed it.
@@ -79,7 +80,15 @@ IMU = Table("imu", 1024, (
     Column("rate_dps", "f8", 3, "deg/s", "gyro x, y, z (roll, pitch, yaw rate)"),
     Column("accel_mps2", "f8", 3, "m/s^2", "specific force x, y, z"),
     Column("temp_c", "f8", None, "degC", "temperature sensor"),
+    Column("time_flag", "u1", None, "", "how the read holding the sample was unwrapped: "
+                                         "index into TIME_FLAGS (attribute 'flags')"),
 ), "decoded IMU samples, one row per good packet")
+# imu/time_flag: 0 the bytes, the nominal rate and the receive time agree; 1 several whole-wrap
+# counts fitted the receive time and the bytes and nominal rate chose; 2 the receive time
+# overruled them. Absent in sessions of format 2.0 (read as 0).
+TIME_FLAGS = ("evidence agrees", "nominal rate chose among the wrap counts the receive time "
+              "allows", "receive time overruled the bytes and the nominal rate")
+OPTIONAL_COLUMNS = ("imu/time_flag",)
 
 TELEMETRY = Table("table", 1024, (
     Column("t_s", "f8", None, "s", "read time, run clock"),

@@ -46,6 +46,7 @@ class ImuRecord:
     accel_mps2: np.ndarray        # (N, 3)
     temp_c: np.ndarray
     time_basis: str
+    time_flag: np.ndarray | None = None   # per sample, layout.TIME_FLAGS (None: format 1)
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -309,7 +310,8 @@ def _validate(r: _Reader) -> str:
         raise SessionError(f"{r.path}: session format {version}; this labkit "
                            f"({labkit.__version__}) reads {', '.join(L.READABLE_MAJORS)}.x")
     imu_cols = ["imu/t_s", "imu/t_host_s", "imu/rate_dps", "imu/accel_mps2", "imu/temp_c",
-                "imu/counter"] if major == "1" else [f"imu/{c.name}" for c in L.IMU.columns]
+                "imu/counter"] if major == "1" else [f"imu/{c.name}" for c in L.IMU.columns
+                                                      if f"imu/{c.name}" not in L.OPTIONAL_COLUMNS]
     names = [f"{t.group}/{c.name}" for t in L.TABLES if t is not L.IMU for c in t.columns]
     names += imu_cols + [L.PROCEDURE_TEXT, L.STATION_YAML, L.STATUS, L.END, L.IDENTITY,
                          L.HEARTBEAT, L.QUALITY, L.CLOCK_MODEL]
@@ -325,7 +327,7 @@ def _validate(r: _Reader) -> str:
 
 def _lazy_imu(r: _Reader, major: str, clock_model: dict) -> LazyImu:
     names = ["t_s", "t_host_s", "rate_dps", "accel_mps2", "temp_c", "counter"] if major == "1" \
-        else [c.name for c in L.IMU.columns]
+        else [c.name for c in L.IMU.columns if f"imu/{c.name}" in r.f]
     ds = [r.f[f"imu/{c}"] for c in names]
     if r.flags_set:
         for d in ds:
@@ -354,8 +356,10 @@ def _imu(r: _Reader, major: str, clock_model: dict) -> ImuRecord:
     if clock_model.get("applied_to_t_s") and len(t):
         t = clock_model["offset_s"] + clock_model["tick_s"] * c["counter_ext"].astype(float)
         basis = "counter clock model"
+    flag = c.get("time_flag")
     return ImuRecord(t, c["t_host_s"], c["counter"], c["counter_ext"], c["rate_dps"],
-                     c["accel_mps2"], c["temp_c"], basis)
+                     c["accel_mps2"], c["temp_c"], basis,
+                     flag if flag is not None else np.zeros(len(t), np.uint8))
 
 
 def _pid_alive(pid: int) -> bool:

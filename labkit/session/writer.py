@@ -199,6 +199,7 @@ def _create_objects(f: h5py.File, procedure_text: str, station_yaml: str) -> Non
             ds = g.create_dataset(c.name, shape=shape, maxshape=(None,) + shape[1:],
                                   chunks=chunks, dtype=c.dtype)
             ds.attrs["unit"], ds.attrs["doc"] = fixed_str(c.unit), fixed_str(c.doc)
+    f["imu/time_flag"].attrs["flags"] = fixed_str(list(L.TIME_FLAGS))
     f["table"].attrs["axes"] = fixed_str(list(L.AXES))
     f["segments"].attrs["axes"] = fixed_str(list(L.AXES))
     for path, text in ((L.PROCEDURE_TEXT, procedure_text), (L.STATION_YAML, station_yaml)):
@@ -341,11 +342,15 @@ class SessionWriter:
             self._raw_total += len(buf)
             self._maybe_flush_locked()
 
-    def append_imu(self, t_host_s, counter, counter_ext, rate_dps, accel_mps2, temp_c) -> None:
-        """One row per sample: receive time, the unit's counter (raw and extended), the values."""
+    def append_imu(self, t_host_s, counter, counter_ext, rate_dps, accel_mps2, temp_c,
+                   time_flag=None) -> None:
+        """One row per sample: receive time, the unit's counter (raw and extended), the values,
+        and how the counter was extended (layout.TIME_FLAGS; default 0)."""
         t = np.atleast_1d(np.asarray(t_host_s, dtype=float))
+        flag = np.zeros(t.size, np.uint8) if time_flag is None else time_flag
         cols = {"t_host_s": t, "counter": counter, "counter_ext": counter_ext,
-                "rate_dps": rate_dps, "accel_mps2": accel_mps2, "temp_c": temp_c}
+                "rate_dps": rate_dps, "accel_mps2": accel_mps2, "temp_c": temp_c,
+                "time_flag": flag}
         self._append(L.IMU, cols)
 
     def append_telemetry(self, t_s, position_deg, rate_dps) -> None:

@@ -18,9 +18,11 @@ import numpy as np
 
 from labkit.instruments.imu400_codec import PACKET_LEN, ImuUnit, counts_from_si, encode_packets
 from labkit.sim.imu_errors import ImuErrorModel, ImuTurnOn, SensorProcess
+from labkit.sim.imu_link import Deliveries, ReadPattern
 from labkit.sim.world import World
 
 DEFAULT_TICK_S = 1.0 / 7372.8      # the real unit's tick is undocumented; the driver fits it
+DEFAULT_ROLLOVER = 1 << 16         # so is where it rolls over
 _MAX_BATCH = 20000
 _MAX_PENDING_BYTES = 4 << 20       # a host that stops reading loses the oldest bytes, like a UART
 
@@ -41,19 +43,22 @@ class PacketLog:
     counter: list = field(default_factory=list)          # the uint16 time field sent
     corrupted_bytes: list = field(default_factory=list)  # bytes of the packet altered
     dropped_bytes: list = field(default_factory=list)    # bytes of the packet lost
+    arrive_s: list = field(default_factory=list)         # when it reaches the host (read pattern)
 
-    def append(self, t_s, counter, corrupted, dropped):
+    def append(self, t_s, counter, corrupted, dropped, arrive_s=None):
         self.t_s.append(np.asarray(t_s, float))
         self.counter.append(np.asarray(counter, np.uint16))
         self.corrupted_bytes.append(np.asarray(corrupted, np.int16))
         self.dropped_bytes.append(np.asarray(dropped, np.int16))
+        self.arrive_s.append(np.asarray(t_s if arrive_s is None else arrive_s, float))
 
     def arrays(self) -> dict:
         def cat(parts, dtype):
             return np.concatenate(parts) if parts else np.empty(0, dtype)
         return {"t_s": cat(list(self.t_s), float), "counter": cat(list(self.counter), np.uint16),
                 "corrupted_bytes": cat(list(self.corrupted_bytes), np.int16),
-                "dropped_bytes": cat(list(self.dropped_bytes), np.int16)}
+                "dropped_bytes": cat(list(self.dropped_bytes), np.int16),
+                "arrive_s": cat(list(self.arrive_s), float)}
 
 
 @dataclass
@@ -65,9 +70,11 @@ class SimTruth:
     counter_step: int
     counter0: int
     t_power_on_s: float
+    counter_rollover: int
     output_rate_hz: float
     serial_number: int
     firmware: str
+    read_pattern: dict = field(default_factory=dict)
     packets: PacketLog = field(default_factory=PacketLog)
     overrun_bytes: int = 0                   # bytes dropped because the host did not read
 
@@ -78,6 +85,7 @@ class ImuSimulator:
                  firmware: str = "IMU400CD-200 labkit-sim 1.0", seed: int = 0,
                  faults: ImuFaults = ImuFaults(), output_rate_hz: float = 133.0,
                  tick_s: float = DEFAULT_TICK_S, counter_step: int = 1,
+                 counter_rollover: int = DEFAULT_ROLLOVER, read_pattern: ReadPattern = ReadPattern(),
                  power_on_at_s: float | None = None, loop_period_s: float = 0.002, hub=None):
         if not 0 <= serial_number < 2 ** 32:
             raise ValueError(f"serial number must fit in 32 bits, got {serial_number}")
@@ -85,13 +93,15 @@ class ImuSimulator:
         self._faults = faults
         self.serial_number, self.firmware = int(serial_number), firmware
         self.output_rate_hz, self.tick_s, self.counter_step = output_rate_hz, tick_s, counter_step
+        self.counter_rollover, self.read_pattern = int(counter_rollover), read_pattern
         self.bytes_received = 0
         self.power_on_at_s, self.loop_period_s = power_on_at_s, loop_period_s
-        s_turn_on, self._seed_noise, s_hit, s_xor, s_drop, s_c0 = np.random.SeedSequence(seed).spawn(6)
+        (s_turn_on, self._seed_noise, s_hit, s_xor, s_drop, s_c0,
+         self._seed_link) = np.random.SeedSequence(seed).spawn(7)
         self._rng_turn_on = np.random.default_rng(s_turn_on)
         # one stream per fault decision, consumed byte by byte: reproducible whatever the batching
         self._rng_hit, self._rng_xor, self._rng_drop = map(np.random.default_rng, (s_hit, s_xor, s_drop))
-        self._counter0 = int(np.random.default_rng(s_c0).integers(0, 65536))
+        self._counter0 = int(np.random.default_rng(s_c0).integers(0, 65536)) % self.counter_rollover
         self.path: str | None = None
         self.truth: SimTruth | None = None
         self.error: Exception | None = None
@@ -138,7 +148,11 @@ class ImuSimulator:
         turn_on = self.errors.draw_turn_on(self._rng_turn_on)
         self.truth = SimTruth(turn_on, turn_on.bias_accel_mps2.copy(), turn_on.bias_gyro_dps.copy(),
                               self.tick_s, self.counter_step, self._counter0, t_on,
-                              self.output_rate_hz, self.serial_number, self.firmware)
+                              self.counter_rollover, self.output_rate_hz, self.serial_number,
+                              self.firmware, self.read_pattern.to_dict())
+        self._link = (Deliveries(self.read_pattern, self._seed_link, t_on, self.output_rate_hz)
+                      if self.read_pattern.active else None)
+        self._held: list = []                  # (arrival, bytes) the adapter still holds
         self._sensor = SensorProcess(self.errors, turn_on, self.output_rate_hz, t_on,
                                      self._seed_noise, self.unit.rate_range_dps, self.unit.g_range,
                                      self.unit.g_mps2)
@@ -171,6 +185,7 @@ class ImuSimulator:
             self._hub.note_next_byte("imu", None)
             self._fault_event = None
             self._hub.set_event("imu-line", None)
+            self._hub.set_event("imu-read", None)
 
     def __enter__(self):
         self.start()
@@ -220,11 +235,11 @@ class ImuSimulator:
                     if now >= self.truth.t_power_on_s:   # not powered: the line is dead
                         self._advance(now)
                         if f.link_loss_at_s is not None and now >= f.link_loss_at_s:
-                            self._out.clear()          # silent from here on, commands ignored
+                            self._silence()            # silent from here on, commands ignored
                         else:
                             for c in cmds:
-                                self._command(bytes([c]))
-                    self._flush()
+                                self._command(bytes([c]), now)
+                    self._flush(now)
                     if cmds:
                         self._count(rx=len(cmds))
         except Exception as e:  # kept for tests; the pty stays open so the driver sees silence
@@ -252,21 +267,21 @@ class ImuSimulator:
             ends = [x for x in (f.link_loss_at_s, f.close_port_at_s) if x is not None and x <= t_s]
             if ends:
                 self._advance(min(ends))
-                self._flush()
+                self._flush(min(ends))
                 self._count()
                 if f.close_port_at_s is not None and f.close_port_at_s <= t_s:
                     # Closed now, the pty would discard what the host has not read yet: the
                     # bytes sent before the instant arrive, and the port closes at the next
                     # step of time (the host has read them by then).
-                    self._out.clear()
+                    self._silence()
                     self._close_due = True
                     return
                 self._advance(t_s)           # the unit keeps sampling, the line is silent
-                self._out.clear()
+                self._silence()
                 self._count()
                 return
             self._advance(t_s)
-            self._flush()
+            self._flush(t_s)
             self._count()
 
     def _count(self, rx: int = 0) -> None:
@@ -278,7 +293,10 @@ class ImuSimulator:
         """Tell the hub what the line will do by itself: its next byte, and the instant a fault
         is due to silence it. Time stops at that instant, so the host reads every byte sent
         before it then, and a silence watch counts from the line's true last byte."""
-        self._hub.note_next_byte("imu", self._next_byte_s())
+        t_next = self._next_byte_s()
+        self._hub.note_next_byte("imu", t_next)
+        if self._link is not None:           # a delivery is an instant the host reads at
+            self._hub.set_event("imu-read", t_next if t_next > self._t_advanced else None)
         f = self.faults
         due = [x for x in (f.link_loss_at_s, f.close_port_at_s)
                if x is not None and x > self._t_advanced]
@@ -288,12 +306,19 @@ class ImuSimulator:
             self._hub.set_event("imu-line", t_fault)
 
     def _next_byte_s(self) -> float:
-        """When the unit writes its next byte unasked: the next sample instant while it streams,
-        never once its line is to go dead first (a fault) or while it is polled."""
-        if self._close_due or self._master is None or self.truth is None or not self.continuous \
-                or self.faults.drop_byte_rate >= 1.0:
+        """When the unit writes its next byte unasked: the next sample instant while it streams
+        (with a read pattern: the next delivery the adapter holds or will hold), never once its
+        line is to go dead first (a fault) or while it is polled with nothing held."""
+        if self._close_due or self._master is None or self.truth is None:
             return float("inf")
-        t = self.truth.t_power_on_s + self._k_next / self.output_rate_hz
+        if self._link is not None and self._held:
+            t = self._held[0][0]
+        elif not self.continuous or self.faults.drop_byte_rate >= 1.0:
+            return float("inf")
+        elif self._link is not None:
+            t = self._link.stream_next(self._k_next)
+        else:
+            t = self.truth.t_power_on_s + self._k_next / self.output_rate_hz
         f = self.faults
         if any(x is not None and t >= x for x in (f.link_loss_at_s, f.close_port_at_s)):
             return float("inf")
@@ -311,7 +336,30 @@ class ImuSimulator:
                 return b""
             raise
 
-    def _flush(self):
+    def _silence(self) -> None:
+        """The line goes dead: what the unit and the adapter hold never arrives."""
+        self._out.clear()
+        self._held.clear()
+
+    def _send(self, data: bytes, arrive_s: float | None = None) -> None:
+        """Bytes out of the unit; with a read pattern they wait in the adapter until arrive_s
+        (None: as soon as what it holds already)."""
+        if self._link is None:
+            self._out += data
+            return
+        t = self._link.now(self.world.clock.now()) if arrive_s is None else arrive_s
+        if self._held and self._held[-1][0] == t:
+            self._held[-1] = (t, self._held[-1][1] + data)
+        else:
+            self._held.append((t, data))
+
+    def _flush(self, now: float | None = None):
+        if self._held and now is not None:
+            i = 0
+            while i < len(self._held) and self._held[i][0] <= now:
+                self._out += self._held[i][1]
+                i += 1
+            del self._held[:i]
         if not self._out or self._master is None:
             return
         try:
@@ -326,16 +374,16 @@ class ImuSimulator:
             del self._out[:extra]
             self.truth.overrun_bytes += extra
 
-    def _command(self, c: bytes):
+    def _command(self, c: bytes, now: float | None = None):
         if c == b"R":                          # reset / ping
             self.continuous = False
-            self._out += b"H"
+            self._send(b"H")
         elif c == b"r":
             self.scaled = False
-            self._out += b"R"
+            self._send(b"R")
         elif c == b"c":
             self.scaled = True
-            self._out += b"C"
+            self._send(b"C")
         elif c == b"P":
             self.continuous = False
         elif c == b"C":
@@ -345,17 +393,19 @@ class ImuSimulator:
                 self.continuous = False        # G stops the stream and returns to polled
             elif self._latest is not None:
                 t, row = self._latest
-                self._emit(np.array([t]), row[None, :])
+                arrive = None if self._link is None else self._link.reply(
+                    self.world.clock.now() if now is None else now)
+                self._emit(np.array([t]), row[None, :], arrive)
         elif c == b"S":
             sn = self.serial_number.to_bytes(4, "big")
-            self._out += b"\xff" + sn + bytes([sum(sn) & 0xFF])
+            self._send(b"\xff" + sn + bytes([sum(sn) & 0xFF]))
         elif c == b"v":
             text = self.firmware.encode("ascii")
-            self._out += b"\xff" + text + bytes([sum(text) & 0xFF])
+            self._send(b"\xff" + text + bytes([sum(text) & 0xFF]))
         elif c == b"b":
-            self._out += b"B"
+            self._send(b"B")
         elif c == b"a":
-            self._out += b"A"
+            self._send(b"A")
         # any other byte: ignored, as a unit does with line noise
 
     # ---------------------------------------------------------------- samples
@@ -373,7 +423,7 @@ class ImuSimulator:
 
     def _counter(self, t):
         ticks = np.floor((t - self.truth.t_power_on_s) / self.tick_s + 1e-9).astype(np.int64)
-        return (self._counter0 + self.counter_step * ticks) & 0xFFFF
+        return (self._counter0 + self.counter_step * ticks) % self.counter_rollover
 
     def _sample(self, t) -> np.ndarray:
         omega_rps, f_mps2 = self.world.imu_inputs(t)
@@ -394,7 +444,9 @@ class ImuSimulator:
         out[:, 7] = counter
         return out.astype(np.uint16)
 
-    def _emit(self, t, words):
+    def _emit(self, t, words, arrive_s: float | None = None):
+        """Packets for samples at t; with a read pattern they wait in the adapter until their
+        delivery (arrive_s: a poll's reply)."""
         raw = np.frombuffer(encode_packets(words), np.uint8)
         n = len(t)
         f = self.faults
@@ -409,5 +461,21 @@ class ImuSimulator:
             corrupted = hit.reshape(n, PACKET_LEN).sum(1).astype(np.int16)
             dropped = lost.reshape(n, PACKET_LEN).sum(1).astype(np.int16)
             raw = raw[~lost]
-        self.truth.packets.append(t, words[:, 7], corrupted, dropped)
-        self._out += raw.tobytes()
+        if self._link is None:
+            self.truth.packets.append(t, words[:, 7], corrupted, dropped)
+            self._out += raw.tobytes()
+            return
+        if arrive_s is None:
+            k = np.rint((np.asarray(t) - self.truth.t_power_on_s) * self.output_rate_hz)
+            arrive = self._link.stream(k.astype(np.int64))
+        else:
+            arrive = np.full(n, arrive_s)
+        self.truth.packets.append(t, words[:, 7], corrupted, dropped, arrive)
+        ends = np.cumsum(PACKET_LEN - dropped)            # each packet's bytes, drops removed
+        cut = np.flatnonzero(np.diff(arrive)) + 1          # where the delivery changes
+        data = raw.tobytes()
+        start = 0
+        for a, b in zip(np.concatenate(([0], cut)), np.concatenate((cut, [n]))):
+            stop = int(ends[b - 1])
+            self._send(data[start:stop], float(arrive[a]))
+            start = stop
