@@ -247,6 +247,26 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--export-model", metavar="FILE.yaml",
                    help="one session: write its full model as a model file a station's "
                    "imu.units entry can name (`model: FILE.yaml`)")
+    k.add_argument("--noise-model", choices=["measured", "station", "datasheet"],
+                   help="the white noise the sigmas assume: measured from the records (the "
+                   "full model's default), the station's figures for the unit (imu.units.<serial>"
+                   ".noise; the 15-state filter's default) or the data sheet's bounds (and no "
+                   "bias instability); printed beside the result and kept in the JSON")
+    k.add_argument("--arw", type=_positive, metavar="DEG_PER_RTHR", dest="arw_deg_rthr",
+                   help="angle random walk the sigmas assume (deg/sqrt(h)), replacing the "
+                   "noise model's")
+    k.add_argument("--vrw", type=_positive, metavar="MPS_PER_RTHR", dest="vrw_mps_rthr",
+                   help="velocity random walk (m/s/sqrt(h)), likewise")
+    k.add_argument("--gyro-bias-instability", type=_nonneg, metavar="DPS",
+                   dest="gyro_bias_instability_dps",
+                   help="gyro bias instability (Gauss-Markov 1-sigma, deg/s) the full model "
+                   "carries between its records, replacing the station's")
+    k.add_argument("--accel-bias-instability", type=_nonneg, metavar="MPS2",
+                   dest="accel_bias_instability_mps2",
+                   help="accelerometer bias instability (m/s^2), likewise")
+    k.add_argument("--bias-correlation-time", type=_positive, metavar="S",
+                   dest="bias_correlation_time_s",
+                   help="the bias instability's correlation time (s), likewise")
 
     rp = sub.add_parser("report", help="report across sessions and mountings", parents=[reg])
     rp.add_argument("sessions", nargs="*", help="session files or folders of them (a glob such as "
@@ -576,6 +596,12 @@ def session_inputs(command: str, paths) -> list[str]:
     return out
 
 
+def _noise_figures(a) -> tuple:
+    from labkit.calib.noise import FIGURES
+
+    return tuple((k, getattr(a, k)) for k in FIGURES if getattr(a, k, None) is not None)
+
+
 def cmd_calibrate(a) -> int:
     from labkit.calib.run import compare_integration_session
     from labkit.core import fleet
@@ -608,7 +634,8 @@ def cmd_calibrate(a) -> int:
                          store_in_file=a.store, reuse=not a.recompute, facts=url is not None,
                          tilt_sigma_deg=a.tilt_sigma, heading_sigma_deg=a.heading_sigma,
                          warm_start=warm, warm_sigma_scale=a.warm_start_scale,
-                         model=a.model, export_model=export)
+                         model=a.model, export_model=export, noise_model=a.noise_model,
+                         noise_figures=_noise_figures(a))
             for p in session_inputs("calibrate", a.sessions)]
 
     def show(o) -> None:
@@ -616,6 +643,8 @@ def cmd_calibrate(a) -> int:
             _print_failure("calibrate", o)
             return
         result = o.value["result"]
+        for w in o.value.get("warnings") or ():
+            print(f"labkit calibrate: warning: {w}", file=sys.stderr)
         record = result.get("record") or {}
         if not record.get("complete", True):
             print(f"labkit calibrate: warning: {o.item.path}: incomplete record: "

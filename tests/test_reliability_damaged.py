@@ -195,7 +195,7 @@ def test_report_on_damaged_sample_values_is_a_clear_error(good, tmp_path):
     assert rc == 2 and str(path) in err, err
 
 
-def test_damaged_stored_calibration_is_a_clear_error(good, tmp_path):
+def test_a_damaged_stored_calibration_is_skipped_with_a_clear_warning(good, tmp_path):
     path = tmp_path / "calibrated.h5"
     shutil.copy(good, path)
     rc, out, err, raised = fc.cli(["calibrate", "--store", path])   # stores calibration/<name>/
@@ -208,5 +208,7 @@ def test_damaged_stored_calibration_is_a_clear_error(good, tmp_path):
     big = max(chunks, key=lambda c: c.size)
     _zero(big.byte_offset + big.size // 2, 4)(path)
     rc, out, err, raised = fc.cli(["calibrate", path])
+    # the broken result is left out, named, and the session calibrated afresh
     assert not raised and "Traceback" not in err, err
-    assert rc == 2 and str(path) in err, err
+    assert rc == 0 and f"{path}: calibration/" in err and "unreadable stored result" in err, err
+    assert "labkit calibration" in out

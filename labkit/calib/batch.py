@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import stats as sps
 from scipy.linalg import cho_factor, solve_triangular
 
 from labkit.calib import fullmodel as fm
@@ -135,10 +136,39 @@ def fit(data: CalibInput, groups=fm.FULL_GROUPS, noise: NoiseConfig = NoiseConfi
     scale = np.linalg.norm(jw, axis=0)
     js = jw / scale
     cov = np.linalg.inv(js.T @ js) / np.outer(scale, scale)
+    cov = 0.5 * (cov + cov.T)
     sv = np.linalg.svd(js, compute_uv=False)
-    return FullModel(params=p, estimated=idx, covariance=0.5 * (cov + cov.T), method="batch",
+    test = record_test(y - fm.predict(p, mom), fm.jacobian(p, mom, idx), covs, cov, mom.labels)
+    return FullModel(params=p, estimated=idx, covariance=cov, method="batch",
                      white_psd=psd, n_segments=len(data.segments), chi2=float(r @ r),
-                     dof=int(r.size - idx.size), condition=float(sv[0] / sv[-1]))
+                     dof=int(r.size - idx.size), condition=float(sv[0] / sv[-1]),
+                     record_test=test)
+
+
+RECORD_TEST_ALPHA = 0.01          # the chance a consistent session flags any record at all
+
+
+def record_test(resid, jac, covs, cov_p, labels) -> dict:
+    """Record by record: is each record's mean consistent with the fitted model?
+
+    The residual of a least-squares fit has covariance Sigma - J C J^T (C the parameters'
+    covariance); each of a record's six residuals over its own standard deviation is N(0, 1)
+    when the model and the noise are right, so their sum of squares is about chi-square(6).
+    A record is flagged when its p-value is below RECORD_TEST_ALPHA / (number of records)."""
+    n = len(labels)
+    sigma = np.zeros((6 * n, 6 * n))
+    for c in range(6):
+        sigma[c::6, c::6] = covs[c]
+    sr = sigma - jac @ cov_p @ jac.T
+    sd = np.sqrt(np.clip(np.diag(sr), 1e-300, None)).reshape(n, 6)
+    z = np.asarray(resid).reshape(n, 6) / sd
+    chi2 = (z ** 2).sum(1)
+    p = sps.chi2.sf(chi2, 6)
+    limit = RECORD_TEST_ALPHA / max(n, 1)
+    return {"labels": list(labels), "z": z, "chi2": chi2, "dof": 6, "p_value": p,
+            "p_limit": limit, "flagged": [lab for lab, pv in zip(labels, p) if pv < limit],
+            "channels": ["accel x", "accel y", "accel z", "gyro x", "gyro y", "gyro z"],
+            "unit": "sigma (standardised residual of the record mean)"}
 
 
 def cramer_rao(p_true, data: CalibInput, groups, psd_true, noise: NoiseConfig, mounting=None,

@@ -323,7 +323,26 @@ _KERNEL_ARGS = ("t", "gyro", "accel", "z", "do_update", "x0", "P0", "r_diag", "n
                 "q_accel", "q_gyro", "q_accel_bias", "q_gyro_bias", "circ", "every")
 
 
+# Euler angles (roll, pitch, yaw) are singular at pitch +-90 deg: an IMU axis vertical. The
+# filter's attitude then cannot be propagated or compared with the reference.
+VERTICAL_PITCH_DEG = 85.0
+
+
+def vertical_records(data: CalibInput) -> list[str]:
+    """Labels of the segments whose reference pitch lies within 5 deg of +-90 deg."""
+    return [s.label for s in data.segments if abs(abs(s.attitude_deg[1]) - 90.0)
+            < 90.0 - VERTICAL_PITCH_DEG]
+
+
 def _run(data: CalibInput, config: FilterConfig):
+    vertical = vertical_records(data)
+    if vertical:
+        raise CalibInputError(
+            f"{len(vertical)} record(s) hold an IMU axis vertical (pitch 90 deg: "
+            f"{', '.join(vertical[:4])}{', ...' if len(vertical) > 4 else ''}), where the "
+            "15-state filter's Euler angles are singular; a multi-position session is "
+            "calibrated by the full model (labkit calibrate --model full), or record the "
+            "biases with the x and y axes level")
     pb = filter_problem(data, config)
     args = [pb[k] for k in _KERNEL_ARGS]
     if "hold" in pb:

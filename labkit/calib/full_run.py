@@ -10,13 +10,16 @@ every group when a record turns the outer axis at MIN_RATE_DPS or more, else the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 
 import numpy as np
 
 from labkit.calib import batch, fullmodel as fm, fullmodel_filter
+from labkit.calib.checks import check_records, summary_lines, without_refused
 from labkit.calib.data import CalibInput
+from labkit.calib.noise import NoiseAssumptions, NoiseRequest
+from labkit.calib.noise import assumptions as noise_assumptions
 from labkit.calib.fullmodel_result import FullModel
 from labkit.core.errors import LabkitError, SessionError
 from labkit.core.jsonconv import to_jsonable
@@ -60,6 +63,8 @@ class FullModelRun:
     labels: list
     residual_before: np.ndarray   # (n, 6) record mean - nominal model (accel m/s^2, gyro deg/s)
     residual_after: np.ndarray    # (n, 6) record mean - batch model
+    noise: NoiseAssumptions | None = None
+    checks: list = field(default_factory=list)    # RecordCheck per record, refused ones too
 
     def agreement(self) -> dict:
         """(batch - filter) / hypot(sigma_b, sigma_f) per estimated parameter. Both see the same
@@ -81,6 +86,10 @@ class FullModelRun:
         return to_jsonable({
             "rule": rule, "groups": list(d.groups), "condition": d.condition,
             "n_states": d.n_states,
+            "noise": self.noise.to_dict() if self.noise is not None else None,
+            "checks": [c.to_dict() for c in self.checks],
+            "refused_records": [c.label for c in self.checks if c.verdict == "refused"],
+            "sigma": "every +- and sigma is 1 sigma",
             "batch": self.batch.to_json_dict(), "filter": (self.filter.to_json_dict()
                                                             if self.filter is not None else None),
             "filter_error": self.filter_error, "agreement": self.agreement(),
@@ -149,30 +158,58 @@ def decide(data: CalibInput, mode: str = "auto", mounting=None) -> Decision:
 
 
 def fit_full(data: CalibInput, design: Design, mounting=None, with_filter: bool = True,
-             noise: batch.NoiseConfig = batch.NoiseConfig()) -> FullModelRun:
-    b = batch.fit(data, design.groups, noise, mounting)
+             noise: NoiseAssumptions | None = None, telemetry=None) -> FullModelRun:
+    """Both estimators on the records that pass their checks (labkit.calib.checks); the noise
+    (labkit.calib.noise) sets the white-noise PSD (measured, or the figures) and the bias
+    instability the batch and the filter assume."""
+    noise = noise or default_noise()
+    checks = check_records(data, noise, telemetry, mounting)
+    used = without_refused(data, checks)
+    if len(used.segments) < len(data.segments):
+        design = session_design(used, mounting)
+        refused = [c.label for c in checks if c.verdict == "refused"]
+        if design.n_states < 2 or not design.condition < AUTO_CONDITION_MAX:
+            raise fm.FullModelError(
+                f"{len(refused)} of {len(data.segments)} records refused by the data checks "
+                f"({', '.join(refused[:6])}{', ...' if len(refused) > 6 else ''}); the rest "
+                f"cannot give the model (condition {design.condition:.3g}): "
+                + "; ".join(summary_lines(checks)[:3]))
+    cfg = noise.noise_config()
+    b = batch.fit(used, design.groups, cfg, mounting, psd=noise.white_psd_si())
     f, ferr = None, None
     if with_filter:
         try:
-            f = fullmodel_filter.fit(data, design.groups, noise, mounting, psd=b.white_psd)
+            f = fullmodel_filter.fit(used, design.groups, cfg, mounting, psd=b.white_psd)
         except LabkitError as e:
             ferr = str(e)
-    mom = fm.interval_moments(data, None, mounting)
-    y = fm.interval_means(data, mom)
+    mom = fm.interval_moments(used, None, mounting)
+    y = fm.interval_means(used, mom)
     before = y - fm.predict(np.zeros(fm.N_PARAMS), mom)
     after = y - fm.predict(b.params, mom)
-    return FullModelRun(b, f, ferr, design, list(mom.labels), before, after)
+    return FullModelRun(b, f, ferr, design, list(mom.labels), before, after, noise, checks)
+
+
+def default_noise() -> NoiseAssumptions:
+    """The full model's assumptions for an input with no session: measured white noise, the
+    units entry's defaults for the bias instability."""
+    from types import SimpleNamespace
+
+    stub = SimpleNamespace(station=None, imu_serial=None, native_rate_hz=133.0, meta={},
+                           stream_mode="continuous")
+    return noise_assumptions(stub, None, "measured")
 
 
 def full_model_of_session(session, data: CalibInput, mode: str = "auto",
-                          with_filter: bool = True) -> tuple[Decision, FullModelRun | None]:
+                          with_filter: bool = True, noise: NoiseRequest | None = None
+                          ) -> tuple[Decision, FullModelRun | None]:
     """The decision and, when it applies, the fit. Errors name the session."""
     mounting = _mounting(session)
     dec = decide(data, mode, mounting)
     if not dec.applies:
         return dec, None
     try:
-        return dec, fit_full(data, dec.design, mounting, with_filter)
+        return dec, fit_full(data, dec.design, mounting, with_filter,
+                             noise_assumptions(session, noise, "measured"), session.telemetry)
     except LabkitError as e:
         raise SessionError(f"{session.path}: full model: {e}") from e
 
@@ -226,8 +263,21 @@ def model_from_doc(estimate_doc: dict) -> FullModel:
 
 def summary_table(doc: dict) -> str:
     """What `labkit calibrate` prints after the bias table."""
-    lines = [f"full model: {doc['rule']}; groups {', '.join(doc['groups'])}",
-             model_from_doc(doc["batch"]).summary_table()]
+    lines = [f"full model: {doc['rule']}; groups {', '.join(doc['groups'])}; +- is 1 sigma"]
+    if doc.get("noise"):
+        lines.append(NoiseAssumptions(**{k: v for k, v in doc["noise"].items()
+                                         if k not in ("units", "white_noise")}).line())
+    for c in doc.get("checks") or []:
+        if c["verdict"] != "ok":
+            lines.append(f"record {c['label']!r} {c['verdict']}: " + "; ".join(c["reasons"]))
+    lines.append(model_from_doc(doc["batch"]).summary_table())
+    test = doc["batch"].get("record_test")
+    if test:
+        flagged = test["flagged"]
+        lines.append(f"record residual test: {len(test['labels'])} records, "
+                     + (f"{len(flagged)} inconsistent with the model (p < "
+                        f"{test['p_limit']:.2g}): {', '.join(flagged)}" if flagged else
+                        f"all consistent with the model (smallest p {min(test['p_value']):.2g})"))
     ag = doc["agreement"]
     if ag.get("available"):
         lines.append(f"sigma-point filter agrees with the batch estimate: max |z| "
@@ -254,6 +304,7 @@ class SessionCalibration:
     full_model: dict | None
     decision: Decision
     model: FullModel | None = None    # the batch estimate, for --export-model
+    warnings: tuple = ()              # what the user should hear (stored results left out, ...)
 
     def to_json_dict(self, session_path=None) -> dict:
         d = self.result.to_json_dict(session_path)
@@ -266,7 +317,7 @@ def bias_result_from_full(run: FullModelRun, data: CalibInput, why: str):
     """A CalibResult whose biases are the full model's (batch), for a session the 15-state
     filter cannot calibrate (e.g. a record with an IMU axis vertical, where its attitude
     angles are singular)."""
-    from labkit.calib.result import CalibResult
+    from labkit.calib.result import FULL_MODEL_BIAS, CalibResult
 
     b = run.batch
     ab, sab = b.value("accel_bias"), b.sigma("accel_bias")
@@ -284,16 +335,18 @@ def bias_result_from_full(run: FullModelRun, data: CalibInput, why: str):
         n_samples=int(t.size), duration_s=float(t[-1] - t[0]) if t.size else 0.0,
         nominal_rate_hz=float(data.nominal_rate_hz), n_states=0,
         bias_covariance=b.covariance[np.ix_(cov_idx, cov_idx)],
-        record=dict((data.meta or {}).get("record") or {}),
+        record=dict((data.meta or {}).get("record") or {}), bias_kind=FULL_MODEL_BIAS,
         notes=[f"the 15-state filter cannot calibrate this session ({why}); the biases are the "
                "full model's (batch), free of the scale factors and misalignments a "
                "single-orientation bias absorbs"])
 
 
 def calibrate_with_model(path, mode: str = "auto", store: bool = False, reuse: bool = True,
-                         with_filter: bool = True, **bias_kw) -> SessionCalibration:
+                         with_filter: bool = True, noise: NoiseRequest | None = None,
+                         **bias_kw) -> SessionCalibration:
     """calibrate_session plus the full model when the rule says it applies. bias_kw: the
-    arguments of labkit.calib.run.calibrate_session (mounting sigmas, warm start)."""
+    arguments of labkit.calib.run.calibrate_session (mounting sigmas, warm start); noise: the
+    noise model and figures asked for (labkit.calib.noise), for both."""
     from labkit.calib import run
 
     session = run.open_for_calibration(path)
@@ -304,24 +357,28 @@ def calibrate_with_model(path, mode: str = "auto", store: bool = False, reuse: b
         data = run.session_input(session)
         dec = decide(data, mode, _mounting(session))
     try:
-        res = run.calibrate_session(path, store=store, reuse=reuse, **bias_kw)
+        res = run.calibrate_session(path, store=store, reuse=reuse, noise=noise, **bias_kw)
     except LabkitError as e:
         if not dec.applies:
             raise
         res, bias_error = None, str(e).replace(f"{session.path}: ", "")
     if dec.applies:
         stored = stored_full_model(session) if reuse else None
-        if stored is not None and stored.get("groups") == list(dec.design.groups):
+        wanted = to_jsonable(noise_assumptions(session, noise, "measured").to_dict())
+        if stored is not None and stored.get("groups") == list(dec.design.groups) \
+                and stored.get("noise") == wanted and "checks" in stored:
             doc = stored
             model = model_from_doc(doc["batch"])
         else:
-            _, fit = full_model_of_session(session, data, mode, with_filter)
+            _, fit = full_model_of_session(session, data, mode, with_filter, noise)
             doc, model = fit.to_json_dict(dec.reason), fit.batch
             if store:
                 store_full_model(path, doc)
         if res is None:
             res = bias_result_from_full(ModelView(model, dec.design), data, bias_error)
-    return SessionCalibration(res, doc, dec, model)
+            res.noise = dict(doc.get("noise") or {})
+            res.data_checks = list(doc.get("checks") or [])
+    return SessionCalibration(res, doc, dec, model, tuple(session.result_problems))
 
 
 @dataclass

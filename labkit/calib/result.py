@@ -9,6 +9,11 @@ import numpy as np
 from labkit.core.jsonconv import to_jsonable
 from labkit.core.units import MG_MPS2
 
+# What a bias estimate holds. A bias from one orientation (the 15-state filter) is the sensor's
+# output minus its reference, which in that orientation also holds the scale factor x g and the
+# misalignment x g; only a full model separates them.
+APPARENT_BIAS = "apparent bias (includes scale factor x g and misalignment x g)"
+FULL_MODEL_BIAS = "bias of the full model (scale factors and misalignments separated)"
 NAV_KEYS = ("north_m", "east_m", "height_m", "v_n_mps", "v_e_mps", "v_d_mps",
             "roll_deg", "pitch_deg", "yaw_deg")
 AXES = ("x", "y", "z")
@@ -71,6 +76,10 @@ class CalibResult:
     convergence: dict = field(default_factory=dict)
     record: dict = field(default_factory=dict)
     warm_start: dict | None = None
+    bias_kind: str = APPARENT_BIAS
+    noise: dict = field(default_factory=dict)       # the noise assumptions (labkit.calib.noise)
+    data_checks: list = field(default_factory=list)   # RecordCheck.to_dict() per record
+    timing: dict = field(default_factory=dict)        # how the records' sample times were got
 
     def __post_init__(self):
         # a result without the split (9 states, or stored before it) is all noise
@@ -90,6 +99,8 @@ class CalibResult:
     def to_json_dict(self, session_path=None, include_history: bool = False) -> dict:
         d = {
             "session": None if session_path is None else str(session_path),
+            "bias_kind": self.bias_kind,
+            "sigma": "every sigma is 1 sigma, in the unit of its value",
             "accel_bias": {"value": self.accel_bias_mps2, "sigma": self.accel_bias_sigma_mps2,
                            "sigma_noise": self.accel_bias_noise_sigma_mps2,
                            "sigma_mounting": self.accel_bias_mounting_sigma_mps2,
@@ -99,6 +110,13 @@ class CalibResult:
                            "sigma_mounting": self.gyro_drift_mounting_sigma_dps,
                            "limited_by": self.limited_by("gyro_drift"), "unit": "deg/s"},
             "bias_covariance": self.bias_covariance,
+            "bias_covariance_units": {
+                "order": [f"accel_bias_{a}" for a in AXES] + [f"gyro_drift_{a}" for a in AXES],
+                "unit": ["m/s^2"] * 3 + ["rad/s"] * 3,
+                "note": "element (i, j) in unit_i x unit_j"},
+            "noise": self.noise,
+            "data_checks": self.data_checks,
+            "timing": self.timing,
             "mounting": self.mounting,
             "convergence_time_s": self.convergence_time_s,
             "convergence": self.convergence,
@@ -155,7 +173,9 @@ class CalibResult:
                                            else np.zeros(3)),
             bias_covariance=None if cov is None else np.asarray(cov, float),
             mounting=dict(d.get("mounting") or {}), convergence=dict(d.get("convergence") or {}),
-            record=dict(d.get("record") or {}), warm_start=d.get("warm_start"))
+            record=dict(d.get("record") or {}), warm_start=d.get("warm_start"),
+            bias_kind=d.get("bias_kind") or APPARENT_BIAS, noise=dict(d.get("noise") or {}),
+            data_checks=list(d.get("data_checks") or []), timing=dict(d.get("timing") or {}))
 
     def summary_table(self) -> str:
         """Plain text: per axis, accel bias (m/s^2, mg), gyro drift (deg/s, deg/h) with the
@@ -163,6 +183,7 @@ class CalibResult:
         what = (f"{self.n_states} states" if self.n_states else "biases of the full model")
         lines = [f"labkit calibration: {what}, {self.n_samples} samples,"
                  f" {self.duration_s:.2f} s at {self.nominal_rate_hz:g} Hz",
+                 f"{self.bias_kind}; +- is 1 sigma",
                  f"{'axis':<5}{'accel bias m/s^2':>28}{'accel bias mg':>22}"
                  f"{'gyro drift deg/s':>26}{'gyro drift deg/h':>24}"]
         for i, ax in enumerate(AXES):
@@ -190,6 +211,15 @@ class CalibResult:
             lines.append(f"convergence: {conv}" + (f" ({why})" if why else ""))
         if self.warm_start:
             lines.append(f"warm start from {self.warm_start.get('source')}")
+        if self.noise and self.n_states:
+            n = self.noise
+            white = ("measured from the records" if n.get("model") == "measured" else
+                     f"ARW {n.get('arw_deg_rthr'):g} deg/sqrt(h), VRW {n.get('vrw_mps_rthr'):g} "
+                     f"m/s/sqrt(h) ({(n.get('sources') or {}).get('arw_deg_rthr')})")
+            lines.append(f"noise model {n.get('model')}: white noise {white}"
+                         + (f" x {n['polled_factor']:.3g} (polled)"
+                            if n.get("polled_factor", 1.0) != 1.0 else "")
+                         + "; bias taken as constant over the record (no bias instability)")
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 

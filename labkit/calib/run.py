@@ -14,7 +14,10 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from labkit.calib.checks import check_records, summary_lines, without_refused
 from labkit.calib.data import CalibInput, calib_input, procedure_mounting
+from labkit.calib.noise import NoiseAssumptions, NoiseRequest, polled_factor
+from labkit.calib.noise import assumptions as noise_assumptions
 from labkit.calib.filter import FilterConfig, calibrate, compare_integration
 from labkit.calib.result import CalibResult
 from labkit.core.errors import LabkitError, SessionError
@@ -83,25 +86,40 @@ def mounting_for_session(session, tilt_sigma_deg: float | None = None,
 
 def config_for_session(session, base: FilterConfig | None = None,
                        tilt_sigma_deg: float | None = None,
-                       heading_sigma_deg: float | None = None) -> FilterConfig:
+                       heading_sigma_deg: float | None = None,
+                       noise: NoiseAssumptions | None = None) -> FilterConfig:
     """The filter configuration that matches how the session's samples were taken.
 
-    A polled unit answers each poll with one instantaneous sample of its native-rate stream,
-    not an average since the last poll: every sample carries the native stream's noise, so the
-    white-noise density the filter must assume grows by sqrt(native rate / poll rate). (This is
-    why 20 Hz polled data calibrates worse than the 133 Hz stream.) The mounting uncertainty
-    comes from mounting_for_session."""
+    The white noise is the noise model's (labkit.calib.noise; default: the station's figures
+    for the unit, the data sheet's unless the lab gave better; a measured model is applied by
+    calibrate_loaded, which has the data). A polled unit answers each poll with one
+    instantaneous sample of its native-rate stream, not an average since the last poll: every
+    sample carries the native stream's noise, so the white-noise density the filter must
+    assume grows by sqrt(native rate / poll rate). (This is why 20 Hz polled data calibrates
+    worse than the 133 Hz stream.) The mounting uncertainty comes from mounting_for_session."""
     base = base or FilterConfig()
     tilt, heading, source = mounting_for_session(session, tilt_sigma_deg, heading_sigma_deg, base)
     base = replace(base, tilt_sigma_deg=tilt, heading_sigma_deg=heading, mounting_source=source)
     if base.static_average_s is None and is_long(session) and _all_static(session):
         base = replace(base, static_average_s=STATIC_AVERAGE_S)
-    native_hz = session.native_rate_hz
-    rate_hz = float(session.meta.get("nominal_rate_hz") or native_hz)
-    if session.stream_mode != "polled" or rate_hz >= native_hz:
+    if noise is not None and noise.model != "measured":
+        base = replace(base, arw_dps_rthz=noise.arw_deg_rthr / 60.0,
+                       vrw_mps_rthz=noise.vrw_mps_rthr / 60.0)
+    k = polled_factor(session)
+    if k == 1.0:
         return base
-    k = math.sqrt(native_hz / rate_hz)
     return replace(base, arw_dps_rthz=base.arw_dps_rthz * k, vrw_mps_rthz=base.vrw_mps_rthz * k)
+
+
+def measured_config(config: FilterConfig, checks) -> FilterConfig:
+    """The white noise measured in the records (the checks' densities, pooled in power over
+    the records and the axes of each triad) in place of the figures."""
+    d = np.array([c.measured for c in checks if c.measured is not None])
+    if not d.size or not np.all(np.isfinite(d)):
+        return config
+    vrw = float(np.sqrt(np.mean(d[:, :3] ** 2)))
+    arw = float(np.degrees(np.sqrt(np.mean(d[:, 3:] ** 2))))
+    return replace(config, vrw_mps_rthz=vrw, arw_dps_rthz=arw)
 
 
 def _prefix(n_states: int, warm: bool) -> str:
@@ -145,20 +163,29 @@ def stored_result(session, n_states: int = 15, warm: bool = False) -> CalibResul
 
 def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
                      reuse: bool = True, warm_from: CalibResult | None = None,
-                     warm_source: str | None = None, warm_sigma_scale: float = 1.0
-                     ) -> CalibResult:
+                     warm_source: str | None = None, warm_sigma_scale: float = 1.0,
+                     noise: NoiseRequest | None = None) -> CalibResult:
     """Calibrate an opened session; a stored result of the same filter configuration is reused,
     so calibrating twice gives the same numbers. With `warm_from`, the filter starts from that
-    result's estimate with its sigma x warm_sigma_scale as the prior (thesis section 4.2)."""
+    result's estimate with its sigma x warm_sigma_scale as the prior (thesis section 4.2).
+    Every record is checked first (labkit.calib.checks): a refused one is left out, a warning
+    noted; the noise model (default: the station's figures) is kept in the result."""
+    na = noise_assumptions(session, noise, "station")
     if config is None:
-        config = config_for_session(session)
+        config = config_for_session(session, noise=na)
     if warm_from is not None:
         config = FilterConfig.warm_start(warm_from, warm_sigma_scale, base=config)
+    data, checks = None, []
+    if na.model == "measured":
+        data, checks = _checked_input(session, config, na)
+        config = measured_config(config, checks)
     if reuse:
         found = stored_result(session, config.n_states, warm=warm_from is not None)
-        if found is not None and _same_config(found.config, config.to_dict()):
+        if found is not None and _same_config(found.config, config.to_dict()) \
+                and found.noise == to_jsonable(na.to_dict()):
             return found
-    data = session_input(session, config)
+    if data is None:
+        data, checks = _checked_input(session, config, na)
     if progress:
         progress(f"calibrating {session.path.name}: {len(data.t_s)} samples, "
                  f"{len(data.segments)} segment(s)")
@@ -168,6 +195,9 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
         raise
     except LabkitError as e:   # the filter names the sample; say which file it came from
         raise SessionError(f"{session.path}: {e}") from e
+    res.noise = to_jsonable(na.to_dict())
+    res.data_checks = [c.to_dict() for c in checks]
+    res.notes += summary_lines(checks)
     if warm_from is not None:
         res.warm_start = _warm_record(session, warm_from, warm_source, warm_sigma_scale)
         if res.warm_start["same_record"]:
@@ -177,6 +207,21 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
                              "good start (thesis figures 4.3, 4.5, 4.7), the zero-start result "
                              "is the calibration")
     return res
+
+
+def _checked_input(session, config: FilterConfig, noise: NoiseAssumptions):
+    """The filter's input with its records checked (labkit.calib.checks), refused ones out.
+    A long record reduced to averaged increments is not checked sample by sample."""
+    data = session_input(session, config)
+    if data.hold is not None:
+        return data, []
+    checks = check_records(data, noise, session.telemetry,
+                           getattr(session.station, "mounting", None))
+    kept = without_refused(data, checks)
+    if not kept.segments:
+        raise SessionError(f"{session.path}: every record refused by the data checks: "
+                           + "; ".join(summary_lines(checks)))
+    return kept, checks
 
 
 def _warm_record(session, previous: CalibResult, source, scale) -> dict:
@@ -225,21 +270,24 @@ def load_warm_start(source) -> CalibResult:
 def calibrate_session(path, store: bool = False, config: FilterConfig | None = None,
                       progress=None, reuse: bool = True, tilt_sigma_deg: float | None = None,
                       heading_sigma_deg: float | None = None, warm_start=None,
-                      warm_sigma_scale: float = 1.0) -> CalibResult:
+                      warm_sigma_scale: float = 1.0,
+                      noise: NoiseRequest | None = None) -> CalibResult:
     """Open a session once, calibrate it, optionally append the result to it. warm_start: a
     session path or result JSON path (load_warm_start), or a CalibResult. A long record is
     streamed from the file instead of being read whole."""
     session = open_for_calibration(path)
     if config is None:
         config = config_for_session(session, tilt_sigma_deg=tilt_sigma_deg,
-                                    heading_sigma_deg=heading_sigma_deg)
+                                    heading_sigma_deg=heading_sigma_deg,
+                                    noise=noise_assumptions(session, noise, "station"))
     warm_from, source = None, None
     if warm_start is not None:
         if isinstance(warm_start, CalibResult):
             warm_from = warm_start
         else:
             warm_from, source = load_warm_start(warm_start), str(warm_start)
-    res = calibrate_loaded(session, config, progress, reuse, warm_from, source, warm_sigma_scale)
+    res = calibrate_loaded(session, config, progress, reuse, warm_from, source, warm_sigma_scale,
+                           noise)
     if store and not _is_stored(session, res):
         store_result(path, res)
     return res

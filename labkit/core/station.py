@@ -56,17 +56,51 @@ DATASHEET_ACCEL_BIAS_MG = 12.0
 DATASHEET_GYRO_BIAS_DEG_H = 3600.0
 
 
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+# Data sheet (thesis table 2.1): random walks < 4.5 deg/sqrt(h) (gyro), < 1 m/s/sqrt(h) (accel);
+# no in-run bias instability is given.
+DATASHEET_ARW_DEG_RTHR = 4.5
+DATASHEET_VRW_MPS_RTHR = 1.0
+
+
+class UnitNoise(_Model):
+    """The unit's noise figures a calibration assumes (docs/calibration.md, "Noise model").
+
+    arw_deg_rthr / vrw_mps_rthr: white-noise densities (angle and velocity random walk); the
+      data sheet's bounds unless the unit's Allan deviation says better.
+    *_bias_instability_*, bias_correlation_time_s: the in-run bias wander as a first-order
+      Gauss-Markov process (1 sigma, time constant), which the full model carries between its
+      records. The data sheet gives none; the defaults are labkit's simulator assumption: take
+      them from an Allan analysis of the unit.
+    warn_ratio / refuse_ratio: a record whose measured white-noise density exceeds the expected
+      one by more than warn_ratio is reported; by more than refuse_ratio, it is left out of the
+      calibration with the reason."""
+
+    arw_deg_rthr: Positive = DATASHEET_ARW_DEG_RTHR
+    vrw_mps_rthr: Positive = DATASHEET_VRW_MPS_RTHR
+    gyro_bias_instability_dps: NonNegative = 0.01
+    accel_bias_instability_mps2: NonNegative = 5e-4
+    bias_correlation_time_s: Positive = 100.0
+    warn_ratio: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 2.0
+    refuse_ratio: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 5.0
+
+
 class StationUnit(ImuUnit):
     """A units entry: the unit's scaled-mode constants, and optionally
 
     model: its full error model file (labkit calibrate --export-model), relative to the station
       file; `labkit run` and `labkit import` then record compensated samples beside the raw ones.
-    sim_errors: simulators only, the simulated unit's error model (labkit.sim.imu_errors
+    noise: the noise figures its calibration assumes (UnitNoise).
+    sim_errors: simulators only, the simulated unit: its error model (labkit.sim.imu_errors
       ImuErrorModel field names: scale_factor_accel, misalignment_gyro_rad, nonlinearity_accel_fs,
-      ...), replacing the simulator's defaults; checked when a run starts the simulators."""
+      ...), its counter (counter_tick_s, counter_rollover, counter_step) and how its bytes reach
+      the host (read_samples_min/max, read_latency_min_s/max_s, usb_latency_timer_s:
+      labkit.sim.imu_link), replacing the simulator's defaults; checked when a run starts the
+      simulators."""
 
     model: Annotated[str, Field(min_length=1)] | None = None
     sim_errors: dict[str, float | list[float] | None] | None = None
+    noise: UnitNoise = Field(default_factory=UnitNoise)
 
 
 class PassLimits(_Model):

@@ -21,6 +21,8 @@ class CalibrateJob:
     warm_sigma_scale: float = 1.0
     model: str = "auto"                     # full-model rule (labkit.calib.full_run)
     export_model: str | None = None         # write the full model's file here
+    noise_model: str | None = None          # labkit.calib.noise (None: each estimator's default)
+    noise_figures: tuple = ()               # (figure, value) pairs given on the command line
 
     def __str__(self) -> str:
         return self.path
@@ -30,10 +32,13 @@ def calibrate_job(job: CalibrateJob) -> dict:
     """{"result": the --json document, "facts": SessionFacts dict or None, "exported": the
     model file written or None}."""
     from labkit.calib.full_run import calibrate_with_model
+    from labkit.calib.noise import NoiseRequest
     from labkit.registry.facts import read_session_facts
 
     where = job.where or job.path
+    noise = NoiseRequest(job.noise_model, dict(job.noise_figures))
     cal = calibrate_with_model(where, mode=job.model, store=job.store_in_file, reuse=job.reuse,
+                               noise=noise,
                                tilt_sigma_deg=job.tilt_sigma_deg,
                                heading_sigma_deg=job.heading_sigma_deg,
                                warm_start=job.warm_start, warm_sigma_scale=job.warm_sigma_scale)
@@ -42,7 +47,7 @@ def calibrate_job(job: CalibrateJob) -> dict:
         exported = export_model(cal, where, job.export_model)
     facts = read_session_facts(where).to_dict() if job.facts else None
     return {"result": cal.to_json_dict(session_path=job.path), "facts": facts,
-            "exported": exported}
+            "exported": exported, "warnings": list(cal.warnings)}
 
 
 def export_model(cal, session_path, out: str) -> str:

@@ -204,6 +204,7 @@ class Session:
     raw_nbytes: int
     raw_reads: int
     sidecars: dict = field(default_factory=dict)   # kind -> JSON doc (guardian, end)
+    result_problems: tuple = ()   # stored results left out, each with why
     flags_set: bool = False
     open_note: str = ""
 
@@ -419,20 +420,38 @@ def _station(station_yaml: str, path) -> tuple[object, Site, str]:
                            f"needs latitude_deg, longitude_deg, height_m as numbers") from e
 
 
-def _results(r: _Reader) -> tuple:
+RESULT_DOC = "config_json"        # a result's document: a dataset (2.1), an attribute before
+PARTIAL_PREFIX = ".partial-"      # a result being written; renamed to its name once whole
+
+
+def _results(r: _Reader) -> tuple[tuple, list]:
+    """The stored results, and a message for each one that cannot be read (left out)."""
     g = r.f.get(L.CALIBRATION_GROUP)
-    out = []
+    out, problems = [], []
+    where = f"{r.path}: {L.CALIBRATION_GROUP}/"
     for name in (g if g is not None else []):
-        item = g[name]
-        arrays = r.get(lambda: {k: item[k][()] for k in item if isinstance(item[k], h5py.Dataset)},
-                       what=f"{L.CALIBRATION_GROUP}/{name}")
+        if name.startswith(PARTIAL_PREFIX):
+            problems.append(f"{where}{name}: a result whose writing never finished; ignored")
+            continue
         try:
-            attrs = json.loads(_attr(item.attrs.get("config_json", "{}")))
-        except (ValueError, OSError) as e:
-            raise SessionError(f"{r.path}: corrupt session at {L.CALIBRATION_GROUP}/{name} "
-                               f"attributes: {e}") from e
-        out.append(StoredResult(name, str(_attr(item.attrs.get("created_utc", ""))), attrs, arrays))
-    return tuple(out)
+            item = g[name]
+            doc = item.get(RESULT_DOC) if isinstance(item, h5py.Group) else None
+            if isinstance(doc, h5py.Dataset):
+                text = doc[()].tobytes().decode("utf-8")
+            else:
+                text = _attr(item.attrs.get(RESULT_DOC, "{}"))
+            attrs = json.loads(text)
+            arrays = {k: item[k][()] for k in item
+                      if k != RESULT_DOC and isinstance(item[k], h5py.Dataset)}
+            created = str(_attr(item.attrs.get("created_utc", "")))
+        except (OSError, KeyError, RuntimeError, ValueError, TypeError, UnicodeDecodeError) as e:
+            problems.append(f"{where}{name}: unreadable stored result, ignored ({e})")
+            continue
+        if not isinstance(attrs, dict):
+            problems.append(f"{where}{name}: its document is not a JSON object; ignored")
+            continue
+        out.append(StoredResult(name, created, attrs, arrays))
+    return tuple(out), problems
 
 
 def _sidecars(path: pathlib.Path) -> dict:
@@ -481,6 +500,7 @@ class SessionStore:
                            for t, lv, m in zip(ev["t_s"], ev["level"], ev["message"]))
             tel = r.columns(L.TELEMETRY)
             q = r.get(lambda: r.f[L.QUALITY][()])
+            stored, problems = _results(r) if results else ((), [])
             return Session(
                 path=path, meta=meta, status=status,
                 reason=why or end.get("reason", ""), traceback=end.get("traceback"), end=end,
@@ -491,7 +511,8 @@ class SessionStore:
                 segments=segments, events=events,
                 quality={k: int(v) for k, v in zip(L.QUALITY_FIELDS, q)},
                 timing=r.json(L.TIMING) if L.TIMING in r.f else {},
-                clock_model=clock_model, results=_results(r) if results else (),
+                clock_model=clock_model, results=stored,
+                result_problems=tuple(problems),
                 raw_nbytes=int(r.f["raw/bytes"].shape[0]),
                 raw_reads=int(r.f["raw/chunk_offset"].shape[0]),
                 sidecars=_sidecars(path), flags_set=r.flags_set,
@@ -524,10 +545,13 @@ class SessionStore:
 
     @staticmethod
     def add_result(path, name: str, arrays: dict, attrs: dict) -> None:
-        """Append calibration/<name>/ (one dataset per array, attrs as JSON) to a finished
-        session. Outside SWMR: the file is reopened read-write. A session whose writer was killed
-        has its consistency flags cleared first; a session still being recorded is refused; an
-        existing name is never overwritten."""
+        """Append calibration/<name>/ to a finished session: one dataset per array, and the
+        document (attrs) as JSON in the dataset `config_json` (a full model of a 66-record
+        design is larger than an HDF5 attribute holds). It is written under a temporary name
+        and renamed once whole, so a write cut short never leaves a result that looks
+        complete. Outside SWMR: the file is reopened read-write. A session whose writer was
+        killed has its consistency flags cleared first; a session still being recorded is
+        refused; an existing name is never overwritten."""
         path = pathlib.Path(path)
         if not name or "/" in name or name.startswith("."):
             raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
@@ -536,19 +560,33 @@ class SessionStore:
             raise SessionError(f"{path}: the run is still being recorded; store results after it closes")
         if s.flags_set:
             clear_flags(path)
+        doc = json.dumps(to_jsonable(attrs), sort_keys=True).encode("utf-8")
+        tmp = PARTIAL_PREFIX + name
         try:
             with h5py.File(path, "r+") as f:
-                g = f.require_group(L.CALIBRATION_GROUP)
-                if name in g:
+                top = f.require_group(L.CALIBRATION_GROUP)
+                if name in top:
                     raise SessionError(f"{path}: result {name!r} exists; not overwriting")
-                g = g.create_group(name)
-                for k, v in arrays.items():
-                    v = np.asarray(v)
-                    opts = {"compression": "gzip", "shuffle": True} if v.ndim and v.size > 64 else {}
-                    g.create_dataset(k, data=v, **opts)
-                g.attrs["config_json"] = fixed_str(json.dumps(to_jsonable(attrs), sort_keys=True))
-                g.attrs["created_utc"] = fixed_str(datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
-                g.attrs["labkit_version"] = fixed_str(labkit.__version__)
+                if tmp in top:
+                    del top[tmp]                      # an earlier attempt cut short
+                g = top.create_group(tmp)
+                try:
+                    for k, v in arrays.items():
+                        v = np.asarray(v)
+                        opts = ({"compression": "gzip", "shuffle": True}
+                                if v.ndim and v.size > 64 else {})
+                        g.create_dataset(k, data=v, **opts)
+                    g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
+                                     **({"compression": "gzip"} if len(doc) > 4096 else {}))
+                    g.attrs["created_utc"] = fixed_str(
+                        datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+                    g.attrs["labkit_version"] = fixed_str(labkit.__version__)
+                    f.flush()
+                    top.move(tmp, name)
+                except BaseException:
+                    if tmp in top:
+                        del top[tmp]
+                    raise
         except OSError as e:
             raise SessionError(f"{path}: cannot store result {name!r}: {e}") from e
 

@@ -39,7 +39,10 @@ def summarize(path, n_events: int = 10) -> str:
                          f"{1e3 * timing.get('longest_interval_s', 0.0):.1f} ms"
                          if timing else "not recorded"),
         "clock      " + (", ".join(f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}"
-                                   for k, v in sorted(clock.items())) or "not fitted"),
+                                   for k, v in sorted(clock.items()) if k != "unwrap")
+                           or "not fitted"),
+        *(["unwrap     " + ", ".join(f"{k} {v}" for k, v in clock["unwrap"].items() if v != "")]
+          if clock.get("unwrap") else []),
         f"raw        {s.raw_nbytes} bytes in {s.raw_reads} reads",
         f"telemetry  {len(tel)} rows" + (f" ({_rate(tel.t_s):.1f} Hz)" if len(tel) > 1 else ""),
         f"segments   {len(s.segments)}",
@@ -56,6 +59,7 @@ def summarize(path, n_events: int = 10) -> str:
         lines.append(f"  {e.t_s:9.2f} s {e.level:<7} {e.message}")
     lines.append(f"results    {len(s.results)}" + "".join(f"\n  {r.name} ({r.created_utc})"
                                                           for r in s.results))
+    lines += [f"  warning: {p}" for p in s.result_problems]
     return "\n".join(lines)
 
 

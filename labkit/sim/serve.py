@@ -45,8 +45,8 @@ class SimConfig:
     imu_faults: dict = field(default_factory=dict)     # keyword arguments of ImuFaults
     table_faults: dict = field(default_factory=dict)   # keyword arguments of TableFaults
     imu_serial: int = 0x00A1B2C3
-    # The simulated unit's error model: ImuErrorModel field overrides (a station units entry's
-    # sim_errors); empty: the simulator's defaults.
+    # The simulated unit: ImuErrorModel field overrides, and its counter and read pattern
+    # (labkit.sim.imu_link.split_sim_unit; a station units entry's sim_errors); empty: defaults.
     imu_errors: dict = field(default_factory=dict)
     # None: no GPS receiver. A dict: keyword arguments of GpsSimulator (start_utc as ISO 8601
     # text, faults as GpsFaults keywords), e.g. {"messages": ["POS"], "period_s": 0.5}.
@@ -152,10 +152,12 @@ def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
                            log_path=cfg.table_log_path)
     resource = table.start()
     from labkit.sim.imu_errors import ImuErrorModel
+    from labkit.sim.imu_link import split_sim_unit
 
+    errors, bench = split_sim_unit(cfg.imu_errors or {})
     imu = ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
                        serial_number=cfg.imu_serial, hub=hub,
-                       errors=ImuErrorModel.from_mapping(cfg.imu_errors or {}))
+                       errors=ImuErrorModel.from_mapping(errors), **bench.simulator_kwargs())
     port = imu.start()
     gps = _start_gps(world, cfg.gps, hub) if cfg.gps is not None else None
 
