@@ -131,6 +131,21 @@ def test_one_true_outlier_of_three_is_the_only_one_flagged():
     assert [m["mounting_id"] for m in rep["mountings"] if m["outlier"]] == ["M6"]
 
 
+@pytest.mark.parametrize("z_target", [2.0, 2.5, 2.9, 3.1, 3.5, 4.5, 5.5, 6.0])
+def test_the_outlier_rule_flags_beyond_three_sigma_and_not_below(z_target):
+    """The rule flags a mounting whose leave-one-out z exceeds k = 3 (module docstring), at
+    any z between 2 and 6. Eight mountings at 0 and one placed so that its z against the mean
+    of the others is z_target: with equal spreads s, z = d / (s sqrt(1 + 1/8)) for a mounting d
+    away from the others (which lie exactly at 0 and so are not flagged themselves)."""
+    n_rest, spread = 8, 0.01
+    d = z_target * math.sqrt(1.0 + 1.0 / n_rest)
+    rep = repeatability(_scattered([0.0] * n_rest + [d], spread), "gyro_drift",
+                        RepeatabilityLimits())
+    assert rep["outlier_z"][2] == pytest.approx(z_target, rel=1e-9)
+    flagged = [m["mounting_id"] for m in rep["mountings"] if m["outlier"]]
+    assert flagged == ([f"M{n_rest + 1}"] if z_target > 3.0 else [])
+
+
 def test_scatter_beyond_the_prediction_is_not_one_mountings_fault():
     """Three mountings 10 spreads apart from each other: every one is far from the others, so
     none is the odd one; the spread comparison says the scatter exceeds both sigmas."""

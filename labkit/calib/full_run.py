@@ -372,12 +372,14 @@ def calibrate_with_model(path, mode: str = "auto", store: bool = False, reuse: b
         else:
             _, fit = full_model_of_session(session, data, mode, with_filter, noise)
             doc, model = fit.to_json_dict(dec.reason), fit.batch
+            doc["timing"] = run.record_timing(session, [s.label for s in data.segments])
             if store:
                 store_full_model(path, doc)
         if res is None:
             res = bias_result_from_full(ModelView(model, dec.design), data, bias_error)
             res.noise = dict(doc.get("noise") or {})
             res.data_checks = list(doc.get("checks") or [])
+            res.timing = dict(doc.get("timing") or {})
     return SessionCalibration(res, doc, dec, model, tuple(session.result_problems))
 
 

@@ -197,6 +197,7 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
         raise SessionError(f"{session.path}: {e}") from e
     res.noise = to_jsonable(na.to_dict())
     res.data_checks = [c.to_dict() for c in checks]
+    res.timing = record_timing(session, [g.label for g in data.segments])
     res.notes += summary_lines(checks)
     if warm_from is not None:
         res.warm_start = _warm_record(session, warm_from, warm_source, warm_sigma_scale)
@@ -207,6 +208,18 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
                              "good start (thesis figures 4.3, 4.5, 4.7), the zero-start result "
                              "is the calibration")
     return res
+
+
+def record_timing(session, labels) -> dict:
+    """How the sample times of the records used were obtained (Session.record_times), and the
+    unit's clock model."""
+    wanted = set(labels)
+    cm = dict(session.clock_model or {})
+    return to_jsonable({"records": [r for r in session.record_times() if r["label"] in wanted],
+                        "clock_model": {k: cm.get(k) for k in (
+                            "applied_to_t_s", "refused", "tick_s", "uncertainty_s",
+                            "latency_median_s", "latency_p95_s", "basis") if k in cm},
+                        "unit": "s"})
 
 
 def _checked_input(session, config: FilterConfig, noise: NoiseAssumptions):

@@ -41,6 +41,7 @@ _FLOOR_MEMORY_S = 60.0              # the latency floor is the least latency of 
 _FLOOR_BIN_S = 0.5
 _EARLY_FRACTION_MAX = 0.01          # reads allowed before the fitted line (clock noise)
 _LEARN_STEPS = 16                   # steps of one interval that give the first tick
+TICK_TOLERANCE = 0.02               # a unit's rate may be this far off its nominal one
 
 
 @dataclass
@@ -91,6 +92,7 @@ class CounterUnwrapper:
         self._learn_t: list[tuple[int, float]] = []   # (extended counter, receive time), polled
         self._floor: deque = deque()         # (bin, counter, receive time): least latency per bin
         self.note = ""                       # what the stream's evidence could not settle
+        self.tick_learnt_from_bytes = False
         self._floor_a = math.inf
         self._floor_tick: float | None = None  # the tick _floor_a was computed with
         self._resume = False                 # the next step spans a pause of the stream
@@ -116,6 +118,7 @@ class CounterUnwrapper:
             self._learn_steps.extend(int(s) for s in steps[(m[1:] == 1) & (steps > 0)])
             if len(self._learn_steps) >= _LEARN_STEPS:
                 self.tick_s = self.interval_s / float(np.mean(self._learn_steps))
+                self.tick_learnt_from_bytes = True
         flag = FLAG_OK
         inner = steps + self.rollover * self._inner_wraps(steps, m[1:])
         wrap = self._wrap_s()
@@ -283,7 +286,7 @@ class EnvelopeFit:
     latency_median_s: float          # receive time above the line: the typical read latency
     latency_p95_s: float
     worst_stretch_s: float           # the largest least-latency of a stretch of the record
-    uncertainty_s: float             # how far the line may sit above the true floor
+    uncertainty_s: float             # how closely the reads pin the line (see the fit)
     accepted: bool
     reason: str
 
@@ -320,7 +323,8 @@ def lower_hull_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def fit_clock_envelope(counter, t_rx_s, latency_max_s: float = READ_LATENCY_MAX_S,
-                       stretches: int | None = None) -> EnvelopeFit:
+                       stretches: int | None = None, nominal_tick_s: float | None = None,
+                       tick_tolerance: float = TICK_TOLERANCE) -> EnvelopeFit:
     """The unit's clock under the receive times of the least-latency reads.
 
     A robust line first (fit_clock_model: bisquare weights leave late reads out) finds the reads
@@ -328,10 +332,13 @@ def fit_clock_envelope(counter, t_rx_s, latency_max_s: float = READ_LATENCY_MAX_
     never precedes its sample), they are a miscounted wrap or a restarted unit, and at most 1 %
     of them are left out. Then the lower hull of the rest gives the line: of the lines under
     every read, the one highest at their mean (the maximum-likelihood line for a one-sided
-    latency). Refused when: fewer than 10 reads; a tick <= 0; too many early reads; or a
-    stretch of the record (`stretches`, default one per 200 reads, 2 to 32) whose
-    least-latency read lies more than latency_max_s above the line: latency cannot explain
-    that, a miscounted counter can."""
+    latency). Refused when: fewer than 10 reads; a tick <= 0, or one more than
+    tick_tolerance off nominal_tick_s (the tick the byte count and the nominal rate give); too
+    many early reads; or a stretch of the record (`stretches`, default one per 200 reads, 2 to
+    32) whose least-latency read lies more than latency_max_s above the line: latency cannot
+    explain that, a miscounted counter can. uncertainty_s: the median over the stretches of
+    their least-latency read's height above the line, how closely the reads pin it; the
+    sample times' error, beyond the latency floor no receive time shows, is of that order."""
     c = np.asarray(counter, float).reshape(-1)
     t = np.asarray(t_rx_s, float).reshape(-1)
     n = c.size
@@ -356,7 +363,7 @@ def fit_clock_envelope(counter, t_rx_s, latency_max_s: float = READ_LATENCY_MAX_
     least = np.array([lat[keep & (which == s)].min() for s in range(stretches)
                       if np.any(keep & (which == s))])
     worst = float(least.max()) if least.size else nan
-    unc = float(np.quantile(least, 0.95)) if least.size else nan
+    unc = float(np.median(least)) if least.size else nan
     med, p95 = float(np.median(lat[keep])), float(np.quantile(lat[keep], 0.95))
     offset = a - b * c0
     reason = ""
@@ -364,6 +371,10 @@ def fit_clock_envelope(counter, t_rx_s, latency_max_s: float = READ_LATENCY_MAX_
         reason = f"{n} reads: too few for a clock"
     elif not b > 0:
         reason = f"fitted tick {b:.3g} s is not positive"
+    elif nominal_tick_s and abs(b / nominal_tick_s - 1.0) > tick_tolerance:
+        reason = (f"the fitted tick {b:.6g} s is {100 * (b / nominal_tick_s - 1):+.2f} % off the "
+                  f"{nominal_tick_s:.6g} s the byte count and the nominal rate give: the "
+                  "counter was miscounted or the unit restarted")
     elif early.sum() > _EARLY_FRACTION_MAX * n:
         reason = (f"{int(early.sum())} of {n} reads arrive before the fitted clock says their "
                   "samples were sent: the counter was miscounted or the unit restarted")

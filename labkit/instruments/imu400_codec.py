@@ -195,19 +195,6 @@ def unwrap_counter(counter) -> np.ndarray:
     return np.concatenate(([c[0]], c[0] + np.cumsum(step)))
 
 
-def extend_counter(counter, prev_ext: int | None = None, extra_wraps: int = 0) -> np.ndarray:
-    """uint16 counter values -> int64 continuing the never-wrapping count `prev_ext` (None: start
-    at the first value). The counter only counts up: each step is taken forward mod 2^16, and the
-    first step gets `extra_wraps` whole wraps that only the elapsed time can reveal."""
-    c = np.asarray(counter).astype(np.int64) & 0xFFFF
-    if c.size == 0:
-        return c
-    head = c[0] if prev_ext is None else prev_ext & 0xFFFF
-    step = np.diff(np.concatenate(([head], c))) % 65536
-    step[0] += 65536 * extra_wraps if prev_ext is not None else 0
-    return (c[0] if prev_ext is None else prev_ext) + np.cumsum(step)
-
-
 @dataclass
 class ClockModel:
     """t_s = offset_s + tick_s * counter_unwrapped (tick_s < 0 for a counter that counts down)."""

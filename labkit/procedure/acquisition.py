@@ -149,13 +149,14 @@ class ClockPairs:
             if t_rx_s - self.tick_s * c < self._t[i] - self.tick_s * self._c[i]:
                 self._c[i], self._t[i] = c, t_rx_s
 
-    def fit(self, latency_max_s: float = READ_LATENCY_MAX_S) -> dict | None:
+    def fit(self, latency_max_s: float = READ_LATENCY_MAX_S,
+            nominal_tick_s: float | None = None) -> dict | None:
         """The clock under the kept pairs (fit_clock_envelope), with whether it is applied to
         the sample times and, when it is not, why."""
         c, t = self.counter.astype(float), self.t_rx_s.copy()
         if len(c) < 2 or np.ptp(c) == 0:
             return None
-        fit = fit_clock_envelope(c, t, latency_max_s)
+        fit = fit_clock_envelope(c, t, latency_max_s, nominal_tick_s=nominal_tick_s)
         model = fit.to_dict()
         model["basis"] = (f"host receive time, lower envelope of the earliest read per "
                           f"{self.bin_s:g} s")
@@ -352,7 +353,11 @@ class ImuAcquisition:
             time.sleep(0.005)             # the queue drains without clock time passing
             self._item.set()
         self._thread.join(timeout=1.0)
-        model = self._pairs.fit(self.latency_max_s)
+        u = self._unwrap
+        # a continuous stream's tick from its byte count is a check on the fitted one
+        by_bytes = u.tick_s if u is not None and u.continuous and u.tick_learnt_from_bytes \
+            else None
+        model = self._pairs.fit(self.latency_max_s, by_bytes)
         if model is not None:
             u = self._unwrap
             why = u.stats.inconsistency() if u is not None else ""

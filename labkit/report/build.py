@@ -417,6 +417,26 @@ def _arr(v):
     return None if v is None else np.asarray(v, float)
 
 
+def data_warnings(s: dict) -> list[str]:
+    """What the data checks said of a session's records (labkit.calib.checks), the bias
+    result's kind and its noise assumptions, and stored results that could not be read."""
+    out = []
+    cal, full = s.get("calibration") or {}, s.get("full_model") or {}
+    seen = set()
+    for c in list(cal.get("data_checks") or []) + list(full.get("checks") or []):
+        line = f"record {c['label']!r} {c['verdict']}: " + "; ".join(c["reasons"])
+        if c["verdict"] != "ok" and line not in seen:
+            seen.add(line)
+            out.append(line)
+    test = (full.get("batch") or {}).get("record_test") or {}
+    if test.get("flagged"):
+        out.append(f"record residual test: {', '.join(test['flagged'])} inconsistent with the "
+                   f"full model (p < {test['p_limit']:.2g})")
+    session = s.get("_session")
+    out += list(getattr(session, "result_problems", ()) or ())
+    return out
+
+
 def _warm_summary(s: dict) -> dict | None:
     """The stored warm-start result of a session beside its zero-start one (thesis figures
     4.3, 4.5, 4.7 in kind)."""
@@ -596,6 +616,7 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
     for s in sessions:
         res = s["_result"]
         s["calibration"] = res.to_json_dict(session_path=s["path"]) if res is not None else None
+        s["data_warnings"] = data_warnings(s)
         s["integration"] = None
         # (a result of the full model's biases, n_states 0, has no filter to integrate with)
         if res is not None and res.n_states and opts.integration and s["test_type"] == "static":

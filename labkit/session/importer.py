@@ -29,11 +29,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from labkit.core import yamlsrc
 from labkit.core.errors import SessionError
-from labkit.instruments.imu400_codec import (ImuUnit, StreamDecoder, extend_counter,
-                                             fit_clock_model)
+from labkit.instruments.imu400_clock import CounterUnwrapper
+from labkit.instruments.imu400_codec import ImuUnit, StreamDecoder, fit_clock_model
 from labkit.session.writer import SessionWriter
 
 _BLOCK_BYTES = 1 << 16
+NATIVE_RATE_HZ = 133.0              # the unit's continuous rate (data sheet) without a station
+CONTINUOUS_RATE_TOLERANCE = 0.02    # a continuous capture's rate within 2 % of the native one
 _NO_STATION = "# no station snapshot: imported capture\n"
 
 
@@ -62,6 +64,14 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
         raise SessionError(f"{raw_path}: import mode must be 'continuous' or 'polled', got {mode!r}")
     if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
         raise SessionError(f"{raw_path}: import rate must be a positive number of Hz, got {rate_hz!r}")
+    native = float(station.imu.native_rate_hz) if station is not None else NATIVE_RATE_HZ
+    if mode == "continuous" and abs(rate_hz / native - 1.0) > CONTINUOUS_RATE_TOLERANCE:
+        raise SessionError(
+            f"{raw_path}: --mode continuous at {rate_hz:g} Hz: the unit streams continuously only "
+            f"at its native {native:g} Hz ({'the station' if station is not None else 'the data sheet'}"
+            f"'s native_rate_hz); a capture at {rate_hz:g} Hz was polled: --mode polled "
+            f"--rate-hz {rate_hz:g} (each polled sample carries the native stream's noise; taken "
+            f"as continuous its sigmas would come out {math.sqrt(rate_hz / native):.2f}x too small)")
     position = _triple(table_position_deg, "table_position_deg")
     rate = _triple(table_rate_dps, "table_rate_dps")
     if start_utc is not None and start_utc.tzinfo is None:
@@ -91,7 +101,8 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
         station_yaml=station_yaml if station_yaml is not None else _NO_STATION,
         flush_interval_s=1.0, background_flush=False)
     try:
-        n, exts = _decode_into(w, raw_path, unit, float(rate_hz), block_bytes)
+        n, exts = _decode_into(w, raw_path, unit, float(rate_hz), block_bytes,
+                               mode == "continuous")
         if n == 0:
             raise SessionError(f"{raw_path}: no valid IMU400 packets in {size} bytes")
         t_end_s = (n - 1) / rate_hz
@@ -116,9 +127,14 @@ def import_raw(raw_path, out_dir, *, rate_hz: float, mode: str, table_position_d
 
 
 def _decode_into(w: SessionWriter, raw_path: pathlib.Path, unit: ImuUnit, rate_hz: float,
-                 block_bytes: int) -> tuple[int, list]:
+                 block_bytes: int, continuous: bool) -> tuple[int, list]:
+    """Decode block by block; the counter is extended from the byte gaps (continuous) and the
+    nominal rate (labkit.instruments.imu400_clock): a capture has no receive times."""
     dec = StreamDecoder(unit)
-    n, exts, last = 0, [], None
+    unwrap = CounterUnwrapper(1.0 / rate_hz, continuous=continuous,
+                              rollover=getattr(unit, "counter_rollover", 1 << 16),
+                              tick_s=getattr(unit, "counter_tick_s", None))
+    n, exts = 0, []
     with open(raw_path, "rb") as f:
         while True:
             block = f.read(block_bytes)
@@ -127,8 +143,7 @@ def _decode_into(w: SessionWriter, raw_path: pathlib.Path, unit: ImuUnit, rate_h
             s = dec.feed(block) if block else dec.flush()
             if len(s):
                 t = (n + np.arange(len(s))) / rate_hz
-                ext = extend_counter(s.counter, last)
-                last = int(ext[-1])
+                ext, _ = unwrap.extend(s.counter, None, dec.last_offsets)
                 exts.append(ext)
                 w.append_imu(t, s.counter, ext, s.rate_dps, s.accel_mps2, s.temp_c)
                 n += len(s)

@@ -243,6 +243,34 @@ class Session:
                              "level": [e.level for e in self.events],
                              "message": [e.message for e in self.events]})
 
+    def record_times(self) -> list[dict]:
+        """Per record (segment): how its sample times were obtained and how well they are
+        known (docs/session-format.md, "Sample times")."""
+        imu, cm = self.imu, self.clock_model or {}
+        t = np.asarray(imu.t_s)
+        flag = getattr(imu, "time_flag", None)
+        counter = imu.time_basis == "counter clock model"
+        if "imported" in self.meta["metadata"]:
+            how, unc = "nominal rate (a capture has no receive times)", None
+        elif counter:
+            how = ("the unit's counter through the clock model fitted under the receive times "
+                   "(late by the read latency's floor, which no receive time shows)")
+            unc = cm.get("uncertainty_s")
+        else:
+            how = ("host receive times, back-dated at the nominal interval within a read"
+                   + (f" (clock model refused: {cm['refused']})" if cm.get("refused") else ""))
+            unc = cm.get("latency_p95_s")
+        out = []
+        for g in self.segments:
+            t1 = g.t_end_s if np.isfinite(g.t_end_s) else np.inf
+            sel = (t >= g.t_start_s) & (t <= t1)
+            f = np.asarray(flag)[sel] if flag is not None and len(flag) == len(t) else None
+            out.append({"label": g.label, "kind": g.kind, "basis": imu.time_basis, "how": how,
+                        "uncertainty_s": unc, "samples": int(sel.sum()),
+                        "ambiguous_samples": int(np.count_nonzero(f == 1)) if f is not None else 0,
+                        "overruled_samples": int(np.count_nonzero(f == 2)) if f is not None else 0})
+        return out
+
     def result(self, prefix: str) -> StoredResult | None:
         """The newest stored result whose name starts with `prefix`."""
         found = sorted((r for r in self.results if r.name.startswith(prefix)), key=lambda r: r.name)

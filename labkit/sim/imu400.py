@@ -27,6 +27,14 @@ _MAX_BATCH = 20000
 _MAX_PENDING_BYTES = 4 << 20       # a host that stops reading loses the oldest bytes, like a UART
 
 
+def counter_values(t_s, t_on_s: float, tick_s: float, counter0: int, step: int = 1,
+                   rollover: int = DEFAULT_ROLLOVER) -> np.ndarray:
+    """The unit's time field at instants t_s: counter0 + step per whole tick since power-on,
+    rolling over at `rollover`."""
+    ticks = np.floor((np.asarray(t_s, float) - t_on_s) / tick_s + 1e-9).astype(np.int64)
+    return (counter0 + step * ticks) % rollover
+
+
 @dataclass(frozen=True)
 class ImuFaults:
     corrupt_byte_rate: float = 0.0           # probability that a streamed byte is altered
@@ -422,8 +430,8 @@ class ImuSimulator:
                 self._emit(t, words)
 
     def _counter(self, t):
-        ticks = np.floor((t - self.truth.t_power_on_s) / self.tick_s + 1e-9).astype(np.int64)
-        return (self._counter0 + self.counter_step * ticks) % self.counter_rollover
+        return counter_values(t, self.truth.t_power_on_s, self.tick_s, self._counter0,
+                              self.counter_step, self.counter_rollover)
 
     def _sample(self, t) -> np.ndarray:
         omega_rps, f_mps2 = self.world.imu_inputs(t)
