@@ -229,6 +229,7 @@ def bursts(tmp_path_factory):
                   pattern=ReadPattern(5, 15, 0.010, 0.080))
 
 
+@pytest.mark.e2e
 def test_over_the_real_stack_no_wrap_is_invented_and_times_hold(bursts):
     s, truth, t0 = bursts
     t_true, latency = true_times(s, truth, t0)
@@ -240,6 +241,7 @@ def test_over_the_real_stack_no_wrap_is_invented_and_times_hold(bursts):
     assert s.timing["gaps"] == 0 and s.timing["backward"] == 0
 
 
+@pytest.mark.e2e
 def test_the_session_records_how_each_sample_was_timed(bursts):
     s, truth, t0 = bursts
     flags = s.imu.time_flag
@@ -253,6 +255,7 @@ def test_the_session_records_how_each_sample_was_timed(bursts):
     assert s.timing["ambiguous_reads"] == s.clock_model["unwrap"]["ambiguous_reads"]
 
 
+@pytest.mark.e2e
 def test_one_seed_gives_the_same_deliveries(tmp_path):
     a, ta, _ = record(tmp_path / "a", 0.25, wrap_samples=7, pattern=ReadPattern(1, 20, 0, 0.1))
     b, tb, _ = record(tmp_path / "b", 0.25, wrap_samples=7, pattern=ReadPattern(1, 20, 0, 0.1))
@@ -261,6 +264,7 @@ def test_one_seed_gives_the_same_deliveries(tmp_path):
     assert np.array_equal(a.imu.t_s, b.imu.t_s)
 
 
+@pytest.mark.e2e
 def test_a_polled_unit_is_timed_from_its_counter(tmp_path):
     """20 Hz polls answered 10-30 ms late: a packet the framing holds back (a 0xFF inside it)
     comes out of the next read, and its time is that of the read that brought it."""
@@ -273,6 +277,7 @@ def test_a_polled_unit_is_timed_from_its_counter(tmp_path):
     assert np.ptp(err) < TIME_TOL_S + DT
 
 
+@pytest.mark.e2e
 def test_a_polled_counter_too_fast_to_learn_is_refused_for_the_host_times(tmp_path):
     """A wrap every 3 native samples polled at 20 Hz: each poll spans 2.2 wraps, which no
     receive time can count without the tick. The clock model is refused, the session keeps the

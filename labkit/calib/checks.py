@@ -4,8 +4,9 @@
   after the nominal model's prediction is removed (gravity and the Earth rate in the record's
   orientation, the outer axis's rate). A table that had not settled, or samples timed wrong
   (the next motion inside the record), shift an end by far more than the noise allows:
-  z = difference / its sigma (white noise at the larger of the expected and the robustly
-  measured density, plus the bias wander between the two stretches).
+  z = difference / its sigma (white noise at the larger of the expected density and the
+  session's, measured robustly over all its records, plus the bias wander between the two
+  stretches).
 - Table: the telemetry read on the host clock during the record must show the table held at the
   record's reference (positions, rates); a row that does not says the record's bounds hold a
   motion.
@@ -73,21 +74,22 @@ def _residuals(data: CalibInput, seg, idx, mounting) -> np.ndarray:
     return np.concatenate([acc, gyr], 1)
 
 
-def _block_density(t, r, block_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """(mean-square, robust) white-noise density per channel from consecutive block means:
-    Var(m_k - m_(k+1)) = 2 q / T for white noise. The robust one takes the median of the
-    squared differences (a few contaminated blocks do not move it)."""
+def _block_differences(t, r, block_s: float = 1.0) -> np.ndarray:
+    """(m, 6) differences of consecutive block means, scaled so that each is q (the white PSD)
+    on average: Var(m_k - m_(k+1)) = 2 q / T for white noise."""
     nb = int((t[-1] - t[0]) // block_s)
-    if nb < 3:
-        return np.full(6, np.nan), np.full(6, np.nan)
+    if nb < 2:
+        return np.empty((0, 6))
     k = np.minimum(((t - t[0]) // block_s).astype(int), nb - 1)
     counts = np.bincount(k, minlength=nb).astype(float)
     ok = counts > 0
     means = np.stack([np.bincount(k, weights=r[:, c], minlength=nb) for c in range(6)], 1)
     means = means[ok] / counts[ok, None]
-    d2 = np.diff(means, axis=0) ** 2 * block_s / 2.0
-    # the median of a chi-square(1) variable is 0.455 times its mean
-    return np.sqrt(d2.mean(0)), np.sqrt(np.median(d2, axis=0) / 0.4549)
+    return np.diff(means, axis=0) ** 2 * block_s / 2.0
+
+
+# the median of a chi-square(1) variable is this times its mean
+_MEDIAN_CHI2_1 = 0.4549
 
 
 def _ends_z(t, r, density, noise, t0, t1) -> np.ndarray:
@@ -150,20 +152,34 @@ def check_records(data: CalibInput, noise, telemetry=None, mounting=None) -> lis
     """One RecordCheck per segment of `data`, in time order."""
     t_all = np.asarray(data.t_s, float)
     expected = noise.expected_density_si()
-    out = []
+    out, parts = [], []
     for seg in sorted(data.segments, key=lambda s: s.t_start_s):
         idx = np.flatnonzero((t_all >= seg.t_start_s) & (t_all <= seg.t_end_s))
         chk = RecordCheck(seg.label, float(seg.t_start_s), float(seg.t_end_s), np.zeros((2, 6)),
                           np.full(6, np.nan))
         out.append(chk)
         if idx.size < 4:
+            parts.append(None)
             continue
         t = t_all[idx]
         r = _residuals(data, seg, idx, mounting)
-        mean_sq, robust = _block_density(t, r)
-        chk.density_ratio = mean_sq / expected
-        chk.measured = mean_sq
-        density = np.fmax(expected, np.nan_to_num(robust, nan=0.0))
+        d2 = _block_differences(t, r)
+        if len(d2) >= 2:
+            chk.measured = np.sqrt(d2.mean(0))
+            chk.density_ratio = chk.measured / expected
+        parts.append((seg, t, r, d2))
+    # The noise the end tests measure against: the unit's figures, or the session's own if it
+    # is noisier, measured robustly (the median over every record's blocks: a few contaminated
+    # ones, all in a minority of records, do not move it).
+    pooled = np.concatenate([p[3] for p in parts if p is not None and len(p[3])] or
+                            [np.empty((0, 6))])
+    robust = np.sqrt(np.median(pooled, axis=0) / _MEDIAN_CHI2_1) if len(pooled) >= 8 \
+        else np.zeros(6)
+    density = np.fmax(expected, robust)
+    for chk, p in zip(out, parts):
+        if p is None:
+            continue
+        seg, t, r, _ = p
         chk.ends_z = _ends_z(t, r, density, noise, float(t[0]), float(t[-1]))
         chk.table_motion = _table_motion(seg, telemetry)
         _verdict(chk, noise)

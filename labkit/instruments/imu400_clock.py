@@ -104,6 +104,14 @@ class CounterUnwrapper:
         self.off_last = None
         self._resume = True
 
+    def predict(self, ext) -> np.ndarray | None:
+        """Sample times of extended counters by the running lower envelope of the receive
+        times (emission plus the least latency seen in the last minute); None until the tick
+        and a floor are known."""
+        if self.tick_s is None or not self._floor:
+            return None
+        return self._floor_offset() + self.tick_s * np.asarray(ext, float)
+
     # -- the public step -------------------------------------------------------------------
     def extend(self, counter, t_rx_s: float | None = None, offsets=None) -> tuple[np.ndarray, int]:
         """(extended counter of every sample of this read, the read's flag). t_rx_s None (a

@@ -184,7 +184,8 @@ class ImuAcquisition:
         self._item = wake_event(clock)
         self._lock = threading.Lock()
         self._marks: list[SampleMark] = []
-        self._last_t_host: np.ndarray = np.empty(0)   # host times of the last read's samples
+        self._last_t_host: np.ndarray = np.empty(0)   # mark times of the last read's samples
+        self._last_host: float | None = None           # host time given to the last sample
         self._pairs = ClockPairs()
         self._unwrap: CounterUnwrapper | None = None
         self._read_ends: deque = deque(maxlen=16)      # (stream bytes at a read's end, its time)
@@ -303,20 +304,29 @@ class ImuAcquisition:
             # Receive time of each sample, back-dated at the nominal interval within one read
             # (packets that arrive together); the counter-based model replaces it on reading.
             t_host = t_rx - self.dt_s * np.arange(k - 1, -1, -1)
-            last = self.last_t_s
+            last = self._last_host
             if last is not None and t_host[0] <= last:
                 t_host = last + (t_rx - last) * np.arange(1, k + 1) / k
+            self._last_host = float(t_host[-1])
             w.append_imu(t_host, s.counter, c_ext, s.rate_dps, s.accel_mps2, s.temp_c,
                          time_flag=np.full(k, flag, np.uint8))
+            # Marks (a record's bounds) go by the samples' times as the unit's counter tells
+            # them so far (its running lower envelope), not by when the reads came: a read
+            # 80 ms late would otherwise move a record's bounds by ten samples.
+            t_mark = self._unwrap.predict(c_ext) if self._unwrap is not None else None
+            if t_mark is None:
+                t_mark = t_host
+            elif self.last_t_s is not None and t_mark[0] <= self.last_t_s:
+                t_mark = np.maximum(t_mark, self.last_t_s + 1e-9)   # a floor found lower
             with self._lock:
                 for m in self._marks:
-                    if m.index is None and t_host[-1] >= m.t_s:
-                        m.index = self.n_samples + int(np.searchsorted(t_host, m.t_s))
+                    if m.index is None and t_mark[-1] >= m.t_s:
+                        m.index = self.n_samples + int(np.searchsorted(t_mark, m.t_s))
                         m.done.set()
                 self._marks = [m for m in self._marks if m.index is None]
                 self.n_samples += k
-                self.last_t_s = float(t_host[-1])
-                self._last_t_host = t_host
+                self.last_t_s = float(t_mark[-1])
+                self._last_t_host = t_mark
                 self.last_temp_c = float(s.temp_c[-1])
         if self.stats is not None:
             st = self.stats()
