@@ -233,3 +233,33 @@ def test_single_orientation_session_behaves_as_before(tmp_path):
     assert refused.returncode == 2
     assert "no full model for this session" in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.e2e
+def test_a_single_position_bias_is_apparent_unless_the_units_model_is_applied(lab, tmp_path):
+    """One orientation, z down: the 15-state filter's z bias holds what the z accelerometer's
+    scale factor and quadratic term do at 1 g (the station set them), about 0.01 m/s^2 here,
+    three sigmas of a 30 s record, and says it is apparent. With the station naming the unit's
+    model (exported above), the same result also gives the bias with the model taken off:
+    the term it takes off is what the apparent bias was off by, and what is left lies within
+    its sigma of the truth."""
+    station = lab["base"] / "b" / "station.yaml"
+    run = run_labkit("run", ROOT / "tests" / "procedures" / "static_short.yaml", "--station",
+                     station, "--out", tmp_path, "--seed", 3, "--no-calibrate", "--quiet")
+    assert run.returncode == 0, run.stdout + run.stderr
+    path = session_of(run)
+    cal = run_labkit("calibrate", path, "--json")
+    assert cal.returncode == 0, cal.stderr
+    doc = json.loads(cal.stdout)
+    assert doc["bias_kind"].startswith("apparent bias (includes scale factor x g")
+    truth = SessionStore.open(path).sim_truth["sensor"]["bias_accel_mps2"][2]
+    apparent, sigma = doc["accel_bias"]["value"][2], doc["accel_bias"]["sigma"][2]
+    applied = doc["model_applied"]["accel_bias"]
+    term = applied["model_term"][2]
+    assert abs(term) > 2 * sigma
+    assert abs(apparent - truth - term) < 3.5 * sigma
+    assert abs(applied["value"][2] - truth) < 3.5 * applied["sigma"][2]
+    assert doc["model_applied"]["model_file"] == str(lab["model"].resolve())
+    text = run_labkit("calibrate", path)
+    assert "apparent bias (includes scale factor x g and misalignment x g); +- is 1 sigma" \
+        in text.stdout and "bias with the unit's full model applied" in text.stdout

@@ -80,6 +80,7 @@ class CalibResult:
     noise: dict = field(default_factory=dict)       # the noise assumptions (labkit.calib.noise)
     data_checks: list = field(default_factory=list)   # RecordCheck.to_dict() per record
     timing: dict = field(default_factory=dict)        # how the records' sample times were got
+    model_applied: dict | None = None   # the bias with the unit's full model taken off
 
     def __post_init__(self):
         # a result without the split (9 states, or stored before it) is all noise
@@ -117,6 +118,7 @@ class CalibResult:
             "noise": self.noise,
             "data_checks": self.data_checks,
             "timing": self.timing,
+            "model_applied": self.model_applied,
             "mounting": self.mounting,
             "convergence_time_s": self.convergence_time_s,
             "convergence": self.convergence,
@@ -175,7 +177,8 @@ class CalibResult:
             mounting=dict(d.get("mounting") or {}), convergence=dict(d.get("convergence") or {}),
             record=dict(d.get("record") or {}), warm_start=d.get("warm_start"),
             bias_kind=d.get("bias_kind") or APPARENT_BIAS, noise=dict(d.get("noise") or {}),
-            data_checks=list(d.get("data_checks") or []), timing=dict(d.get("timing") or {}))
+            data_checks=list(d.get("data_checks") or []), timing=dict(d.get("timing") or {}),
+            model_applied=d.get("model_applied"))
 
     def summary_table(self) -> str:
         """Plain text: per axis, accel bias (m/s^2, mg), gyro drift (deg/s, deg/h) with the
@@ -220,6 +223,13 @@ class CalibResult:
                          + (f" x {n['polled_factor']:.3g} (polled)"
                             if n.get("polled_factor", 1.0) != 1.0 else "")
                          + "; bias taken as constant over the record (no bias instability)")
+        if self.model_applied:
+            m = self.model_applied
+            lines.append(f"{m['kind']}; model {m['model_file']}:")
+            a, g = m["accel_bias"], m["gyro_drift"]
+            for i, ax in enumerate(AXES):
+                lines.append(f"  {ax}: accel {a['value'][i]:+.6f} +- {a['sigma'][i]:.6f} m/s^2, "
+                             f"gyro {g['value'][i]:+.6f} +- {g['sigma'][i]:.6f} deg/s")
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 

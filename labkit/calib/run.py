@@ -198,6 +198,7 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
     res.noise = to_jsonable(na.to_dict())
     res.data_checks = [c.to_dict() for c in checks]
     res.timing = record_timing(session, [g.label for g in data.segments])
+    _apply_unit_model(session, res, data)
     res.notes += summary_lines(checks)
     if warm_from is not None:
         res.warm_start = _warm_record(session, warm_from, warm_source, warm_sigma_scale)
@@ -208,6 +209,24 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
                              "good start (thesis figures 4.3, 4.5, 4.7), the zero-start result "
                              "is the calibration")
     return res
+
+
+def _apply_unit_model(session, res: CalibResult, data: CalibInput) -> None:
+    """A station that names a full model for this unit: the apparent bias with the model
+    taken off, beside it (labkit.calib.unit_model.model_applied)."""
+    from labkit.calib.unit_model import model_applied, unit_model
+
+    st = getattr(session, "station", None)
+    if st is None or res.n_states != 15:
+        return
+    try:
+        ref = unit_model(st, session.imu_serial)
+    except (LabkitError, OSError) as e:
+        res.notes.append(f"the station names a full model for this unit that cannot be read "
+                         f"({e}); the bias stays apparent")
+        return
+    if ref is not None:
+        res.model_applied = to_jsonable(model_applied(res, data, ref))
 
 
 def record_timing(session, labels) -> dict:

@@ -92,3 +92,51 @@ def compensate_session(path, ref: UnitModel) -> dict:
     prov = ref.provenance(session.imu_serial)
     add_compensated(path, out.rate_dps, out.accel_mps2, prov)
     return prov
+
+
+def model_applied(result, data, ref: UnitModel) -> dict:
+    """A bias result from one orientation (the 15-state filter's apparent bias) with the unit's
+    full model taken off: at the records' inputs, what the model's scale factors,
+    non-orthogonality and misalignments, quadratic terms and g-sensitivity add to the output
+    (its biases and its mounting rotation left out: the mounting is this session's, and its
+    uncertainty is already in the result's sigma) is subtracted. The sigma adds the model's own
+    uncertainty of that term (its covariance through the term's Jacobian) in quadrature."""
+    import numpy as np
+
+    from labkit.calib import fullmodel as fm
+
+    m = ref.model
+    mom = fm.interval_moments(data, None, None)
+    w = np.asarray(mom.duration_s, float) / float(np.sum(mom.duration_s))
+    keep = np.ones(fm.N_PARAMS, bool)
+    for g in ("accel_bias", "gyro_bias", "mounting"):
+        keep[fm.group_slice(g)] = False
+
+    def term(p):
+        q = np.where(keep, p, 0.0)
+        return w @ (fm.predict(q, mom) - fm.predict(np.zeros(fm.N_PARAMS), mom))
+
+    t0 = term(m.params)
+    jac = np.zeros((6, m.estimated.size))
+    for j, i in enumerate(m.estimated):
+        if not keep[i]:
+            continue
+        h = 1e-6 * fm.TYPICAL[i]
+        up, dn = m.params.copy(), m.params.copy()
+        up[i] += h
+        dn[i] -= h
+        jac[:, j] = (term(up) - term(dn)) / (2 * h)
+    sd = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", jac, m.covariance, jac), 0, None))
+    ba = np.asarray(result.accel_bias_mps2, float) - t0[:3]
+    bg = np.asarray(result.gyro_drift_dps, float) - np.degrees(t0[3:])
+    sa = np.hypot(np.asarray(result.accel_bias_sigma_mps2, float), sd[:3])
+    sg = np.hypot(np.asarray(result.gyro_drift_sigma_dps, float), np.degrees(sd[3:]))
+    return {"kind": "bias with the unit's full model applied (its scale factors, "
+                    "misalignments, non-linearity and g-sensitivity at these records' inputs "
+                    "taken off; its mounting rotation not: the mounting is this session's)",
+            "model_file": ref.path, "model_sha256": ref.sha256, "model_serial": ref.serial,
+            "accel_bias": {"value": ba, "sigma": sa, "unit": "m/s^2",
+                           "model_term": t0[:3]},
+            "gyro_drift": {"value": bg, "sigma": sg, "unit": "deg/s",
+                           "model_term": np.degrees(t0[3:])},
+            "sigma": "1 sigma: the result's and the model's in quadrature"}
