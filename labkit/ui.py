@@ -270,14 +270,21 @@ def end_lines(result) -> list[tuple[str, str | None]]:
     q = result.quality
     if q:
         loss = q.get("loss_fraction")
+        clock = q.get("timing_clock") or ""
+        amb, over = q.get("timing_ambiguous_reads", 0), q.get("timing_conflict_reads", 0)
+        times = (f"; sample times: {clock}" if clock else "") + (
+            f", {amb} reads fitting several counter wraps (the byte count and the nominal rate "
+            "chose)" if amb else "") + (f", {over} reads overruled by their receive time"
+                                        if over else "")
         out.append((f"data quality: {q.get('samples', 0)} samples, "
                     f"{q.get('recorded_in_segments', 0)} of {q.get('expected_in_segments', 0)} "
                     f"expected in records ({'n/a' if loss is None else f'{100 * loss:.2f} % lost'}), "
                     f"{q.get('bad_packets', 0)} bad packets, timing: "
                     f"{q.get('timing_backward', 0)} backward, {q.get('timing_gaps', 0)} gaps, "
                     f"{q.get('timing_duplicates', 0)} duplicates, longest interval "
-                    f"{1e3 * q.get('timing_longest_interval_s', 0.0):.1f} ms",
-                    "yellow" if q.get("timing_faults") or q.get("bad_packets") else None))
+                    f"{1e3 * q.get('timing_longest_interval_s', 0.0):.1f} ms{times}",
+                    "yellow" if q.get("timing_faults") or q.get("bad_packets")
+                    or "refused" in clock or over else None))
     if q and "gps_fixes" in q:
         a = q.get("gps_alignment") or {}
         align = (f"receiver {-a['offset_s']:+.4f} s from the session clock"
