@@ -180,6 +180,21 @@ def test_a_sidecar_gives_mode_rate_and_station_and_the_station_gives_the_rest(tm
     assert s.station.pass_limits(4242).accel_bias_mg == 5.0
 
 
+def test_a_continuous_import_at_a_rate_the_unit_does_not_stream_at_is_refused(tmp_path):
+    """The unit streams continuously at its native 133 Hz only: a 20 Hz capture was polled,
+    and taken as continuous its sigmas would be sqrt(20 / 133) = 0.39 of what they are."""
+    from conftest import run_labkit
+
+    raw, _ = _capture_file(tmp_path)
+    with pytest.raises(SessionError, match="--mode polled --rate-hz 20") as e:
+        import_raw(raw, tmp_path / "out", rate_hz=20.0, mode="continuous")
+    assert str(raw) in str(e.value) and "0.39x too small" in str(e.value)
+    r = run_labkit("import", raw, "--mode", "continuous", "--rate-hz", "20", "--out",
+                   tmp_path / "cli")
+    assert r.returncode == 2 and "streams continuously only at its native 133 Hz" in r.stderr
+    assert import_raw(raw, tmp_path / "ok", rate_hz=132.0, mode="continuous").exists()
+
+
 def test_sidecar_and_command_line_must_agree(tmp_path):
     from conftest import run_labkit
 

@@ -243,6 +243,37 @@ def test_store_and_list_calibrations(tmp_path):
     w.close("completed")
 
 
+def test_a_result_larger_than_an_attribute_is_stored_whole_or_not_at_all(tmp_path):
+    """A full model of a 66-record design is some 100 KB of JSON, more than an HDF5 attribute
+    holds: it goes into a dataset, under a temporary name renamed once whole. A write that
+    fails leaves nothing; one killed half way (a .partial- group) and one whose document is not
+    JSON are left out by readers, each with a message naming it."""
+    path, *_ = finished_session(tmp_path)
+    doc = {"full_model": {"records": {"labels": [f"rec{i:03d}" for i in range(66)],
+                                      "residual": np.arange(66 * 6 * 40.0).tolist()}}}
+    assert len(json.dumps(doc)) > 2 * 64 * 1024          # twice what an attribute holds
+    store_calibration(path, "fullmodel_big", {"params_si": np.arange(39.0)}, doc)
+    r = SessionStore.open(path)
+    assert r.results[0].attrs == doc and not r.result_problems
+    with h5py.File(path) as f:
+        assert isinstance(f["calibration/fullmodel_big/config_json"], h5py.Dataset)
+    with pytest.raises(TypeError):                 # an array HDF5 cannot hold: nothing stays
+        store_calibration(path, "broken", {"x": np.array([object()])}, doc)
+    with h5py.File(path) as f:
+        assert sorted(f["calibration"]) == ["fullmodel_big"]
+    with h5py.File(path, "r+") as f:
+        f.create_group("calibration/.partial-fullmodel_cut")        # a killed write's
+        g = f.create_group("calibration/garbled")
+        g.create_dataset("config_json", data=np.frombuffer(b'{"full_model": [1, 2', np.uint8))
+    r = SessionStore.open(path)
+    assert [x.name for x in r.results] == ["fullmodel_big"]
+    problems = " | ".join(r.result_problems)
+    assert f"{path}: calibration/.partial-fullmodel_cut: a result whose writing never " \
+        "finished" in problems
+    assert f"{path}: calibration/garbled: unreadable stored result" in problems
+    assert "warning: " in summarize(path)
+
+
 def test_repair_refuses_a_session_that_is_still_being_recorded(tmp_path):
     """A live writer's file has its consistency flags set too: clearing them under it would let
     a reader trust metadata the writer is about to change. Repair must leave it alone."""
