@@ -7,7 +7,6 @@ Two runs of 169 s of procedure time each, in virtual time (seconds of wall time 
 fixture shares them): marked slow, as the other end-to-end runs.
 """
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ from scipy import stats
 
 from labkit.calib import fullmodel as fm
 from labkit.calib.full_run import sim_truth_params
-from labkit.core.station import load_station, load_station_text
+from labkit.core.station import load_station
 from labkit.procedure.plan import compile_plan
 from labkit.procedure.orient import plan_orientations
 from labkit.session.compensated import read_compensated

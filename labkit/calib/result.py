@@ -1,7 +1,6 @@
 """CalibResult: what a calibration run produced, as plain arrays and dicts (easy to store)."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np

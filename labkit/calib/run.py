@@ -7,7 +7,6 @@ started); the newest of a kind is the session's result of that kind."""
 from __future__ import annotations
 
 import json
-import math
 import pathlib
 from dataclasses import replace
 from datetime import datetime, timezone

@@ -189,7 +189,7 @@ class CounterUnwrapper:
             return 0, FLAG_OK
         tick, roll = self.tick_s, self.rollover
         n_nom = max(0, int(round((m1 * self.interval_s / tick - s1) / roll)))
-        if t_rx_s is None or not math.isfinite(t_rx_s) or not self._floor:
+        if t_rx_s is None or not math.isfinite(t_rx_s) or not self._floor or self.c_last is None:
             return n_nom, FLAG_OK
         # u: the seconds from the previous read's last sample to this read, its own latency
         # above the floor included; this read's last sample lies between u - L and u (a little

@@ -24,7 +24,7 @@ a decision would need bytes not yet received, so chunked and bulk decoding agree
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
