@@ -178,7 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--mode", choices=["continuous", "polled"],
                     help="how the unit was read: its continuous stream, or polled one sample "
                     "at a time. Required (here or `mode:` in the sidecar): nothing in the bytes "
-                    "tells, and it sets the noise the calibration assumes")
+                    "tells, and it sets the noise the calibration assumes. The unit streams "
+                    "continuously at its native rate only (the station's, else 133 Hz): a "
+                    "continuous capture at another rate is refused")
     im.add_argument("--rate-hz", type=float,
                     help="the rate the capture was taken at (Hz); required here or in the sidecar")
     im.add_argument("--station", help="station file: the site, the unit's scaling by serial "

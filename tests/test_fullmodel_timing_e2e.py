@@ -16,24 +16,14 @@ import pytest
 
 from labkit.calib.full_run import sim_truth_params
 from labkit.session.store import SessionStore
+from labkit.testing import badly_timed_station
 from tests.conftest import ROOT, run_labkit, session_of
 
 pytestmark = pytest.mark.slow
 
 PROCEDURE = ROOT / "tests" / "procedures" / "rate_transfer_short.yaml"
 
-WRAP_SAMPLES = 3
-TICK_S = WRAP_SAMPLES / 133.0 / 65536
-STATION = f"""imu:
-  units:
-    default:
-      sim_errors:
-        counter_tick_s: {TICK_S!r}
-        read_samples_min: 5
-        read_samples_max: 15
-        read_latency_min_s: 0.010
-        read_latency_max_s: 0.080
-"""
+STATION = badly_timed_station(wrap_samples=3, samples=(5, 15), latency_s=(0.010, 0.080))
 # For one seed, 39 estimated parameters: with right sigmas each z is N(0, 1), so |z| > 4 has
 # probability 2.5e-3 among all 39, and the sample std of 39 z-scores has sd 1/sqrt(78) = 0.11:
 # 0.65 to 1.4 is more than 3 sd either way. A timing error of a record's worth (the defect:

@@ -29,20 +29,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-FS = 133.0
 WRAP_SAMPLES = 3
-TICK_S = WRAP_SAMPLES / FS / 65536
-STATION = f"""imu:
-  port: sim
-  units:
-    default:
-      sim_errors:
-        counter_tick_s: {TICK_S!r}
-        read_samples_min: 5
-        read_samples_max: 15
-        read_latency_min_s: 0.010
-        read_latency_max_s: 0.080
-"""
 Z_MAX, STD_BAND = 3.5, (0.8, 1.25)
 
 
@@ -55,9 +42,11 @@ def one_seed(seed: int, procedure: str, out: Path, env) -> dict:
     from labkit.calib import fullmodel as fm
     from labkit.calib.full_run import calibrate_with_model, sim_truth_params, stored_full_model
     from labkit.session.store import SessionStore
+    from labkit.testing import badly_timed_station
 
     station = out / "station.yaml"
-    station.write_text(STATION)
+    station.write_text(badly_timed_station(WRAP_SAMPLES, samples=(5, 15),
+                                           latency_s=(0.010, 0.080)))
     r = run(["run", procedure, "--station", station, "--seed", seed, "--out", out / f"s{seed}",
              "--no-calibrate", "--quiet"], env)
     if r.returncode != 0:

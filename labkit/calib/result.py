@@ -13,6 +13,20 @@ from labkit.core.units import MG_MPS2
 # misalignment x g; only a full model separates them.
 APPARENT_BIAS = "apparent bias (includes scale factor x g and misalignment x g)"
 FULL_MODEL_BIAS = "bias of the full model (scale factors and misalignments separated)"
+# The unit of every field of the JSON whose name or block does not say it.
+RESULT_UNITS = {
+    "bias_covariance": "see bias_covariance_units",
+    "final_state": ["rad (latitude)", "rad (longitude)", "m (height)", "m/s (v north)",
+                    "m/s (v east)", "m/s (v down)", "rad (roll)", "rad (pitch)", "rad (yaw)",
+                    "m/s^2 (accel bias x)", "m/s^2 (y)", "m/s^2 (z)", "rad/s (gyro drift x)",
+                    "rad/s (y)", "rad/s (z)"],
+    "final_covariance": "element (i, j) in the units of final_state i x final_state j",
+    "residuals": "per key, the unit its name ends in (m, m/s, deg)",
+    "final_nav_error": "per key, the unit its name ends in", "final_nav_sigma": "likewise",
+    "nis_mean": "1 (normalised innovation squared, 9 states measured)",
+    "n_samples": "samples", "n_updates": "updates", "n_states": "states",
+    "nominal_rate_hz": "Hz", "duration_s": "s", "convergence_time_s": "s",
+}
 NAV_KEYS = ("north_m", "east_m", "height_m", "v_n_mps", "v_e_mps", "v_d_mps",
             "roll_deg", "pitch_deg", "yaw_deg")
 AXES = ("x", "y", "z")
@@ -136,6 +150,7 @@ class CalibResult:
             "final_covariance": self.final_covariance,
             "config": self.config,
             "notes": list(self.notes),
+            "units": RESULT_UNITS,
         }
         if include_history:
             d["history"] = self.history
