@@ -57,7 +57,9 @@ def test_a_record_holding_the_next_motion_is_refused_for_motion(healthy, record)
     assert [c.label for c in bad] == [f"seg{record}"]
     assert bad[0].verdict == "refused"
     assert np.abs(bad[0].ends_z[1]).max() > REFUSE_Z
-    assert any(r.startswith("motion: the last 10 % of the record") for r in bad[0].reasons)
+    # refused for the motion itself (the noise the motion adds would refuse it too)
+    assert any(r.startswith("motion: the last 10 % of the record") and "timed wrong" in r
+               for r in bad[0].reasons)
 
 
 FACES = [(0, 0, 0), (0, 90, 0), (0, -90, 0), (0, 0, 90), (0, 0, -90), (0, 0, 180)]

@@ -135,14 +135,19 @@ def test_packets_lost_to_bad_checksums_leave_their_bytes_and_no_wrap_is_missed()
     assert u.stats.lost_intervals == len(np.unique(lost))
 
 
-def test_a_long_silence_is_counted_from_the_receive_times():
+@pytest.mark.parametrize("wrap_samples,latency_max_s", [(1183, None), (52, 0.1)])
+def test_a_long_silence_is_counted_from_the_receive_times(wrap_samples, latency_max_s):
     """Bytes lost whole (an overrun: the host did not read for 3 s) leave no gap to count: the
-    receive time says how many wraps the step spans (8.9 s wraps, 3 s away)."""
+    receive time alone says how many wraps the step spans. With 8.9 s wraps and the default
+    latency bound; and with 0.39 s wraps on a bench whose latency bound is known to be 0.1 s,
+    where the window the receive times leave (the bound plus a quarter of it) is narrower than
+    a wrap, so that every read's count is fixed by its receive time, the bytes only agreeing."""
     pattern = PATTERNS["bursts 5-15, 10-80 ms"]
     n = int(120 * FS)
     t_true = np.arange(n) * DT
-    raw = counter_values(t_true, 0.0, tick_for(1183), 0)
-    u = CounterUnwrapper(DT)
+    raw = counter_values(t_true, 0.0, tick_for(wrap_samples), 0)
+    u = CounterUnwrapper(DT, **({} if latency_max_s is None else
+                                {"latency_max_s": latency_max_s}))
     out, off = [], 0
     for k, t_rx in reads(pattern, n, 3):
         if 8000 <= k[0] < 8400:                  # 3 s of reads never arrive
@@ -152,7 +157,11 @@ def test_a_long_silence_is_counted_from_the_receive_times():
         out.append((k, e))
     k = np.concatenate([a for a, _ in out])
     e = np.concatenate([b for _, b in out])
-    assert np.array_equal(np.diff(e), np.diff(np.floor(t_true[k] / tick_for(1183) + 1e-9)))
+    assert np.array_equal(np.diff(e), np.diff(np.floor(t_true[k] / tick_for(wrap_samples)
+                                                       + 1e-9)))
+    if latency_max_s is not None:
+        assert u.stats.ambiguous_reads == 0
+        assert u.stats.conflict_reads >= 1         # the overrun: the bytes said one interval
 
 
 def test_a_miscounted_counter_is_refused_and_says_why():

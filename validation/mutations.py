@@ -141,7 +141,7 @@ MUTATIONS: tuple[Mutation, ...] = (
       "        base = s1 + inner_ticks",
       "        base = s1",
       (TIMING + "test_no_wrap_is_invented_and_times_hold_to_a_millisecond",
-       TIMING + "test_an_hour_of_a_counter_wrapping_every_three_samples_read_in_bursts"),
+       TIMING + "test_a_long_silence_is_counted_from_the_receive_times"),
       "the wraps between two reads from the first counter step alone: a read holding several "
       "samples arriving late adds a whole wrap (the counter runs ahead, records take in the "
       "next motion)"),
