@@ -24,7 +24,7 @@ a decision would need bytes not yet received, so chunked and bulk decoding agree
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -171,6 +171,11 @@ class StreamDecoder:
     def pending_bytes(self) -> int:
         return len(self._pending)
 
+    @property
+    def fed_bytes(self) -> int:
+        """Bytes of the stream fed so far (the offset just past the last byte)."""
+        return self._base + len(self._pending)
+
 
 def warm_up() -> None:
     """Compile (or load from cache) the framing kernel before any time-critical read."""
@@ -188,19 +193,6 @@ def unwrap_counter(counter) -> np.ndarray:
         return c
     step = (np.diff(c) + 32768) % 65536 - 32768  # shortest signed step mod 2^16
     return np.concatenate(([c[0]], c[0] + np.cumsum(step)))
-
-
-def extend_counter(counter, prev_ext: int | None = None, extra_wraps: int = 0) -> np.ndarray:
-    """uint16 counter values -> int64 continuing the never-wrapping count `prev_ext` (None: start
-    at the first value). The counter only counts up: each step is taken forward mod 2^16, and the
-    first step gets `extra_wraps` whole wraps that only the elapsed time can reveal."""
-    c = np.asarray(counter).astype(np.int64) & 0xFFFF
-    if c.size == 0:
-        return c
-    head = c[0] if prev_ext is None else prev_ext & 0xFFFF
-    step = np.diff(np.concatenate(([head], c))) % 65536
-    step[0] += 65536 * extra_wraps if prev_ext is not None else 0
-    return (c[0] if prev_ext is None else prev_ext) + np.cumsum(step)
 
 
 @dataclass

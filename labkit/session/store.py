@@ -46,6 +46,7 @@ class ImuRecord:
     accel_mps2: np.ndarray        # (N, 3)
     temp_c: np.ndarray
     time_basis: str
+    time_flag: np.ndarray | None = None   # per sample, layout.TIME_FLAGS (None: format 1)
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -203,6 +204,7 @@ class Session:
     raw_nbytes: int
     raw_reads: int
     sidecars: dict = field(default_factory=dict)   # kind -> JSON doc (guardian, end)
+    result_problems: tuple = ()   # stored results left out, each with why
     flags_set: bool = False
     open_note: str = ""
 
@@ -240,6 +242,34 @@ class Session:
         return pd.DataFrame({"t_s": [e.t_s for e in self.events],
                              "level": [e.level for e in self.events],
                              "message": [e.message for e in self.events]})
+
+    def record_times(self) -> list[dict]:
+        """Per record (segment): how its sample times were obtained and how well they are
+        known (docs/session-format.md, "Sample times")."""
+        imu, cm = self.imu, self.clock_model or {}
+        t = np.asarray(imu.t_s)
+        flag = getattr(imu, "time_flag", None)
+        counter = imu.time_basis == "counter clock model"
+        if "imported" in self.meta["metadata"]:
+            how, unc = "nominal rate (a capture has no receive times)", None
+        elif counter:
+            how = ("the unit's counter through the clock model fitted under the receive times "
+                   "(late by the read latency's floor, which no receive time shows)")
+            unc = cm.get("uncertainty_s")
+        else:
+            how = ("host receive times, back-dated at the nominal interval within a read"
+                   + (f" (clock model refused: {cm['refused']})" if cm.get("refused") else ""))
+            unc = cm.get("latency_p95_s")
+        out = []
+        for g in self.segments:
+            t1 = g.t_end_s if np.isfinite(g.t_end_s) else np.inf
+            sel = (t >= g.t_start_s) & (t <= t1)
+            f = np.asarray(flag)[sel] if flag is not None and len(flag) == len(t) else None
+            out.append({"label": g.label, "kind": g.kind, "basis": imu.time_basis, "how": how,
+                        "uncertainty_s": unc, "samples": int(sel.sum()),
+                        "ambiguous_samples": int(np.count_nonzero(f == 1)) if f is not None else 0,
+                        "overruled_samples": int(np.count_nonzero(f == 2)) if f is not None else 0})
+        return out
 
     def result(self, prefix: str) -> StoredResult | None:
         """The newest stored result whose name starts with `prefix`."""
@@ -309,7 +339,8 @@ def _validate(r: _Reader) -> str:
         raise SessionError(f"{r.path}: session format {version}; this labkit "
                            f"({labkit.__version__}) reads {', '.join(L.READABLE_MAJORS)}.x")
     imu_cols = ["imu/t_s", "imu/t_host_s", "imu/rate_dps", "imu/accel_mps2", "imu/temp_c",
-                "imu/counter"] if major == "1" else [f"imu/{c.name}" for c in L.IMU.columns]
+                "imu/counter"] if major == "1" else [f"imu/{c.name}" for c in L.IMU.columns
+                                                      if f"imu/{c.name}" not in L.OPTIONAL_COLUMNS]
     names = [f"{t.group}/{c.name}" for t in L.TABLES if t is not L.IMU for c in t.columns]
     names += imu_cols + [L.PROCEDURE_TEXT, L.STATION_YAML, L.STATUS, L.END, L.IDENTITY,
                          L.HEARTBEAT, L.QUALITY, L.CLOCK_MODEL]
@@ -325,7 +356,7 @@ def _validate(r: _Reader) -> str:
 
 def _lazy_imu(r: _Reader, major: str, clock_model: dict) -> LazyImu:
     names = ["t_s", "t_host_s", "rate_dps", "accel_mps2", "temp_c", "counter"] if major == "1" \
-        else [c.name for c in L.IMU.columns]
+        else [c.name for c in L.IMU.columns if f"imu/{c.name}" in r.f]
     ds = [r.f[f"imu/{c}"] for c in names]
     if r.flags_set:
         for d in ds:
@@ -354,8 +385,10 @@ def _imu(r: _Reader, major: str, clock_model: dict) -> ImuRecord:
     if clock_model.get("applied_to_t_s") and len(t):
         t = clock_model["offset_s"] + clock_model["tick_s"] * c["counter_ext"].astype(float)
         basis = "counter clock model"
+    flag = c.get("time_flag")
     return ImuRecord(t, c["t_host_s"], c["counter"], c["counter_ext"], c["rate_dps"],
-                     c["accel_mps2"], c["temp_c"], basis)
+                     c["accel_mps2"], c["temp_c"], basis,
+                     flag if flag is not None else np.zeros(len(t), np.uint8))
 
 
 def _status(r: _Reader, flush_interval_s: float) -> tuple[str, str, float, int]:
@@ -394,20 +427,38 @@ def _station(station_yaml: str, path) -> tuple[object, Site, str]:
                            f"needs latitude_deg, longitude_deg, height_m as numbers") from e
 
 
-def _results(r: _Reader) -> tuple:
+RESULT_DOC = "config_json"        # a result's document: a dataset (2.1), an attribute before
+PARTIAL_PREFIX = ".partial-"      # a result being written; renamed to its name once whole
+
+
+def _results(r: _Reader) -> tuple[tuple, list]:
+    """The stored results, and a message for each one that cannot be read (left out)."""
     g = r.f.get(L.CALIBRATION_GROUP)
-    out = []
+    out, problems = [], []
+    where = f"{r.path}: {L.CALIBRATION_GROUP}/"
     for name in (g if g is not None else []):
-        item = g[name]
-        arrays = r.get(lambda: {k: item[k][()] for k in item if isinstance(item[k], h5py.Dataset)},
-                       what=f"{L.CALIBRATION_GROUP}/{name}")
+        if name.startswith(PARTIAL_PREFIX):
+            problems.append(f"{where}{name}: a result whose writing never finished; ignored")
+            continue
         try:
-            attrs = json.loads(_attr(item.attrs.get("config_json", "{}")))
-        except (ValueError, OSError) as e:
-            raise SessionError(f"{r.path}: corrupt session at {L.CALIBRATION_GROUP}/{name} "
-                               f"attributes: {e}") from e
-        out.append(StoredResult(name, str(_attr(item.attrs.get("created_utc", ""))), attrs, arrays))
-    return tuple(out)
+            item = g[name]
+            doc = item.get(RESULT_DOC) if isinstance(item, h5py.Group) else None
+            if isinstance(doc, h5py.Dataset):
+                text = doc[()].tobytes().decode("utf-8")
+            else:
+                text = _attr(item.attrs.get(RESULT_DOC, "{}"))
+            attrs = json.loads(text)
+            arrays = {k: item[k][()] for k in item
+                      if k != RESULT_DOC and isinstance(item[k], h5py.Dataset)}
+            created = str(_attr(item.attrs.get("created_utc", "")))
+        except (OSError, KeyError, RuntimeError, ValueError, TypeError, UnicodeDecodeError) as e:
+            problems.append(f"{where}{name}: unreadable stored result, ignored ({e})")
+            continue
+        if not isinstance(attrs, dict):
+            problems.append(f"{where}{name}: its document is not a JSON object; ignored")
+            continue
+        out.append(StoredResult(name, created, attrs, arrays))
+    return tuple(out), problems
 
 
 class SessionStore:
@@ -444,6 +495,7 @@ class SessionStore:
                            for t, lv, m in zip(ev["t_s"], ev["level"], ev["message"]))
             tel = r.columns(L.TELEMETRY)
             q = r.get(lambda: r.f[L.QUALITY][()])
+            stored, problems = _results(r) if results else ((), [])
             return Session(
                 path=path, meta=meta, status=status,
                 reason=why or end.get("reason", ""), traceback=end.get("traceback"), end=end,
@@ -454,7 +506,8 @@ class SessionStore:
                 segments=segments, events=events,
                 quality={k: int(v) for k, v in zip(L.QUALITY_FIELDS, q)},
                 timing=r.json(L.TIMING) if L.TIMING in r.f else {},
-                clock_model=clock_model, results=_results(r) if results else (),
+                clock_model=clock_model, results=stored,
+                result_problems=tuple(problems),
                 raw_nbytes=int(r.f["raw/bytes"].shape[0]),
                 raw_reads=int(r.f["raw/chunk_offset"].shape[0]),
                 sidecars=_sidecars(path), flags_set=r.flags_set,
@@ -487,10 +540,13 @@ class SessionStore:
 
     @staticmethod
     def add_result(path, name: str, arrays: dict, attrs: dict) -> None:
-        """Append calibration/<name>/ (one dataset per array, attrs as JSON) to a finished
-        session. Outside SWMR: the file is reopened read-write. A session whose writer was killed
-        has its consistency flags cleared first; a session still being recorded is refused; an
-        existing name is never overwritten."""
+        """Append calibration/<name>/ to a finished session: one dataset per array, and the
+        document (attrs) as JSON in the dataset `config_json` (a full model of a 66-record
+        design is larger than an HDF5 attribute holds). It is written under a temporary name
+        and renamed once whole, so a write cut short never leaves a result that looks
+        complete. Outside SWMR: the file is reopened read-write. A session whose writer was
+        killed has its consistency flags cleared first; a session still being recorded is
+        refused; an existing name is never overwritten."""
         path = pathlib.Path(path)
         if not name or "/" in name or name.startswith("."):
             raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
@@ -499,19 +555,33 @@ class SessionStore:
             raise SessionError(f"{path}: the run is still being recorded; store results after it closes")
         if s.flags_set:
             clear_flags(path)
+        doc = json.dumps(to_jsonable(attrs), sort_keys=True).encode("utf-8")
+        tmp = PARTIAL_PREFIX + name
         try:
             with h5py.File(path, "r+") as f:
-                g = f.require_group(L.CALIBRATION_GROUP)
-                if name in g:
+                top = f.require_group(L.CALIBRATION_GROUP)
+                if name in top:
                     raise SessionError(f"{path}: result {name!r} exists; not overwriting")
-                g = g.create_group(name)
-                for k, v in arrays.items():
-                    v = np.asarray(v)
-                    opts = {"compression": "gzip", "shuffle": True} if v.ndim and v.size > 64 else {}
-                    g.create_dataset(k, data=v, **opts)
-                g.attrs["config_json"] = fixed_str(json.dumps(to_jsonable(attrs), sort_keys=True))
-                g.attrs["created_utc"] = fixed_str(datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
-                g.attrs["labkit_version"] = fixed_str(labkit.__version__)
+                if tmp in top:
+                    del top[tmp]                      # an earlier attempt cut short
+                g = top.create_group(tmp)
+                try:
+                    for k, v in arrays.items():
+                        v = np.asarray(v)
+                        opts = ({"compression": "gzip", "shuffle": True}
+                                if v.ndim and v.size > 64 else {})
+                        g.create_dataset(k, data=v, **opts)
+                    g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
+                                     **({"compression": "gzip"} if len(doc) > 4096 else {}))
+                    g.attrs["created_utc"] = fixed_str(
+                        datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+                    g.attrs["labkit_version"] = fixed_str(labkit.__version__)
+                    f.flush()
+                    top.move(tmp, name)
+                except BaseException:
+                    if tmp in top:
+                        del top[tmp]
+                    raise
         except OSError as e:
             raise SessionError(f"{path}: cannot store result {name!r}: {e}") from e
 
