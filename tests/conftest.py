@@ -7,6 +7,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# Every labkit process a test starts is this checkout's, whatever the interpreter has installed
+# (a second clone, a worktree).
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
 PROCEDURES = ROOT / "procedures"
 # pytest-timeout: the default in pyproject.toml (60 s) is for unit tests; a test marked e2e gets
 # E2E_TIMEOUT_S. End to end: labkit in a subprocess, a whole run on the simulated bench, a report
@@ -31,9 +35,7 @@ def pytest_collection_modifyitems(config, items):
 
 def run_labkit(*args, timeout=240, cwd=None):
     """Run the labkit command line as a user would, in a fresh interpreter."""
-    # This checkout's labkit, whatever the interpreter has installed (a worktree, a second clone).
-    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200", "PYTHONPATH": path}
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"}
     return subprocess.run([sys.executable, "-m", "labkit", *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd or ROOT, env=env)
 

@@ -144,7 +144,7 @@ def test_link_down_ten_seconds_the_table_ends_confirmed_safe_without_anyone(tmp_
     assert "handed the table over" in g.get("reason", ""), g
     stops = M.safe_stops(r.log, SAFE)
     assert stops and stops[-1] >= t_down + down_s, (stops, _detail(r))
-    assert g["attempts"] > 2, g
+    assert g["attempts_all"] > 2, g                   # tried again and again
 
 
 def test_a_lost_table_link_ends_the_run_within_half_a_second(tmp_path):
@@ -163,7 +163,7 @@ def test_a_stop_refused_for_a_while_is_tried_until_confirmed(tmp_path):
     assert r.rc == 3, _detail(r)
     assert any(ln.startswith("TABLE NOT CONFIRMED SAFE") for ln in r.end_lines), r.end_lines
     g = r.guardian
-    assert g.get("confirmed") and g.get("final") and g["attempts"] > 2, g
+    assert g.get("confirmed") and g.get("final") and g["attempts_all"] > 2, g
     stops = M.safe_stops(r.log, list(compile_plan(str(M.SHORT), default_station()).safe_stop_acl))
     assert stops and stops[-1] >= 30.0, stops
 

@@ -18,6 +18,7 @@ def receiver_for(cfg, port: str | None = None, clock=None, serial_factory=None) 
                   messages=cfg.effective_messages(),
                   vertical_velocity_unit=cfg.vertical_velocity_unit, clock=clock,
                   serial_factory=serial_factory)
+    gps: NmeaGps
     if cfg.kind == "ashtech":
         gps = AshtechZ12(port or cfg.port, receiver_port=cfg.receiver_port,
                          command_checksum=cfg.command_checksum, rid_query=cfg.identify_query,

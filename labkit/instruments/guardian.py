@@ -87,6 +87,7 @@ class Guardian:
         self.heard = _Heard(threading.Event())     # its wake made on the clock in listen()
         self.doc: dict = {}
         self._said_at = -1e9
+        self._attempts_before = 0     # attempts of the stops already confirmed
         self._previous: dict = {}          # source -> (step, t_s, read, took_s) of its last
         self._own_failures = 0
         self._done = threading.Event()
@@ -268,6 +269,8 @@ class Guardian:
                     "t_event_s": t_lost, "confirmed": False, "stops": 0}
         if self.last_read is not None:
             self.doc["table_last_read"] = _reads_doc(*self.last_read)
+        with h.lock:
+            gone_first = h.gone          # dead before this stop began: it sent nothing after
         self._stop_once(t_lost)
         handled_takeover = h.takeover
         # A frozen run keeps the world still: in virtual time the guardian need not keep its
@@ -284,7 +287,8 @@ class Guardian:
                 self._stop_once(self._join_clock(), f"the run handed the table over: {takeover}")
                 continue
             if gone:
-                self._stop_once(self._join_clock(), "the run ended without closing the run")
+                if not gone_first:
+                    self._stop_once(self._join_clock(), "the run ended without closing the run")
                 return 0
             if self.clock is not None and not self.clock.virtual:
                 r, _, _ = self._own_read()
@@ -317,6 +321,7 @@ class Guardian:
 
         report = stop_until_confirmed(self.table, self.lines, clock, on_attempt=attempt)
         self.doc["stops"] = self.doc.get("stops", 0) + 1
+        self._attempts_before += report.attempts
         self.doc["table_after"] = self._at_rest()
         self._record(report, clock.now() - t_from, report.attempts, final=True)
         self._say(f"table safe: {report.summary()} (read back, after {report.attempts} attempts)")
@@ -353,6 +358,8 @@ class Guardian:
         h = self.heard
         self.doc.update({
             "safe_stop_s": round(took_s, 4), "confirmed": report.confirmed, "attempts": attempts,
+            # every attempt of every stop (a stop made again after a handover adds its own)
+            "attempts_all": self._attempts_before + (0 if final else attempts),
             "retrying": not report.confirmed, "final": final,
             "summary": ("table safe: " if report.confirmed else "TABLE NOT CONFIRMED SAFE: ")
             + report.summary(),

@@ -118,6 +118,7 @@ def check(expect: StepExpect, t_s: float, read: dict, previous: tuple | None = N
 def _reach(e: AxisExpect, where: str, r: AxisRead, uncertainty_s: float) -> list[str]:
     """A limited axis outside the angles it may reach, or turning so that, braked now at the
     station's acceleration, it would come to rest outside them: a stop then still ends inside."""
+    assert e.pos_lo_deg is not None and e.pos_hi_deg is not None
     lo, hi = e.pos_lo_deg - POSITION_TOL_DEG, e.pos_hi_deg + POSITION_TOL_DEG
     if not lo <= r.position_deg <= hi:
         return [f"{where}: at {r.position_deg:.3f} deg, outside the {e.pos_lo_deg:g} .. "

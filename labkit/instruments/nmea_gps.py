@@ -36,6 +36,10 @@ class NmeaGps(SerialStream):
     LINK = "gps"               # the link's name to the clock
     kind = "nmea"
 
+    # When each epoch's first line left the receiver, relative to its arrival (a
+    # gps_receivers.LineDelay, resolved for the port by receiver_for; None: not known).
+    line_delay: object = None
+
     def __init__(self, port: str, *, baudrate: int = 9600, bytesize: int = 8, parity: str = "N",
                  stopbits: float = 1, timeout_s: float = 1.0, link_timeout_s: float | None = None,
                  period_s: float = 1.0, messages: Sequence[str] = ("GGA", "GSA", "RMC"),

@@ -41,7 +41,7 @@ class TablePoller:
         # What the plan allows the table to do now (labkit.instruments.monitor); every read is
         # held against it. None: not watched (before the start lines, during the safe stop).
         self.expect: StepExpect | None = None
-        self._previous: tuple | None = None       # (t_s, reads) for the accelerations
+        self._previous: tuple | None = None       # (step, t_s, reads, took_s): accelerations
         # called (from this thread) with each read: (t_s, {axis: AxisRead}, the index of the
         # step it is held to, how long its round trip took), e.g. for the guardian
         self.on_read: Callable[[float, dict, int | None, float], None] | None = None
@@ -171,8 +171,8 @@ class TablePoller:
         if expect is None or self.fault is not None:
             return
         # an acceleration only from a read held to the same step (never across a step change)
-        same = previous is not None and previous[0] == expect.index
-        bad = check(expect, t_s, reads, previous[1:] if same else None, took_s)
+        held = previous[1:] if previous is not None and previous[0] == expect.index else None
+        bad = check(expect, t_s, reads, held, took_s)
         self._previous = (expect.index, t_s, reads, took_s)
         if bad:
             more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
