@@ -302,3 +302,45 @@ def test_clock_model_ignores_late_reads():
 def test_clock_model_needs_two_counter_values():
     with pytest.raises(ImuError, match="two counter values"):
         fit_clock_model([5, 5, 5], [0.0, 1.0, 2.0])
+
+
+def test_the_python_walk_frames_exactly_as_the_compiled_kernel():
+    """A live read's few packets are framed in plain Python, a large buffer by the compiled
+    kernel: on damaged streams (bytes changed, dropped, inserted, headers injected, cut short)
+    both give the same packets, words and counts, with and without a stream's state."""
+    import random
+
+    from labkit.instruments.imu400_frame import _frame
+    from labkit.instruments.imu400_walk import frame
+
+    def compiled(buf, final, linked, bad_skip):
+        arr, cap = np.frombuffer(buf, np.uint8), len(buf) // 18 + 1
+        offsets, words = np.empty(cap, np.int64), np.empty((cap, 8), np.uint16)
+        m, *rest = _frame(arr, final, linked, bad_skip, offsets, words)
+        return offsets[:m], words[:m], [int(x) for x in rest]
+
+    rng = random.Random(3)
+    for _ in range(1500):
+        words = np.array([[rng.randrange(65536) for _ in range(8)]
+                          for _ in range(rng.randint(0, 10))], np.uint16).reshape(-1, 8)
+        buf = bytearray(encode_packets(words))
+        for _ in range(rng.randint(0, 6)):
+            if not buf:
+                break
+            i, op = rng.randrange(len(buf)), rng.random()
+            if op < 0.3:
+                buf[i] = rng.randrange(256)
+            elif op < 0.5:
+                del buf[i]
+            elif op < 0.7:
+                buf.insert(i, 0xFF)
+            else:
+                buf[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 20)))
+        buf = bytes(buf[:rng.randint(0, len(buf))] if rng.random() < 0.3 else buf)
+        for final in (False, True):
+            for linked in (False, True):
+                skip = rng.choice([0, 5, 17])
+                o1, w1, rest1 = compiled(buf, final, linked, skip)
+                o2, w2, *rest2 = frame(buf, final, linked, skip)
+                assert np.array_equal(o1, o2) and np.array_equal(w1, w2), buf.hex()
+                assert rest1 == [int(x) for x in rest2], (buf.hex(), final, linked, skip)

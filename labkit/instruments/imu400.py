@@ -90,7 +90,8 @@ class Imu400(SerialStream):
         except (serial.SerialException, ValueError, OSError) as e:
             raise ImuError(f"{self.port}: cannot open serial port ({e})") from e
         self._ser = ser
-        warm_up()                            # compile the framing kernel before any stream
+        if not getattr(self.clock, "virtual", False):
+            warm_up()       # the compiled kernel, before any stream (virtual time can wait for it)
         if self._drain(max_s=3 * self.quiet_s):   # a unit left streaming: G stops it
             self._write(COMMANDS["get"])
             self._drain()

@@ -113,7 +113,18 @@ def _as_u8(buf) -> np.ndarray:
     return np.frombuffer(buf, dtype=np.uint8)
 
 
+# A buffer up to this long is framed in plain Python (imu400_walk: a live read's few packets);
+# a longer one by the compiled kernel, loaded on first use (a file, a burst after a stall).
+WALK_MAX_BYTES = 4096
+
+
 def _frame_call(arr, final, linked, bad_skip):
+    if arr.shape[0] <= WALK_MAX_BYTES:
+        from labkit.instruments.imu400_walk import frame
+
+        offsets, words, consumed, bad, skipped, linked, bad_skip = frame(
+            arr.tobytes(), final, linked, bad_skip)
+        return offsets, words, int(consumed), int(bad), int(skipped), bool(linked), int(bad_skip)
     # The compiled kernel is loaded on first use: a simulator only encodes, and starts faster.
     from labkit.instruments.imu400_frame import _frame
 
@@ -178,8 +189,10 @@ class StreamDecoder:
 
 
 def warm_up() -> None:
-    """Compile (or load from cache) the framing kernel before any time-critical read."""
-    decode_buffer(encode_packets(np.zeros((2, _N_WORDS), np.uint16)) + b"\xff\x00", final=True)
+    """Compile (or load from cache) the framing kernel before any time-critical read: on a
+    wall clock a burst longer than WALK_MAX_BYTES must not wait for the compiler."""
+    filler = b"\x00" * (WALK_MAX_BYTES + 1)
+    decode_buffer(encode_packets(np.zeros((2, _N_WORDS), np.uint16)) + filler, final=True)
 
 
 # ---------------------------------------------------------------- the unit's clock

@@ -182,8 +182,10 @@ def open_gps(station, port, clock):
     return gps
 
 
-def preload(field_run: bool) -> None:
-    """Import what the run needs next, so it overlaps the simulators' own start-up."""
+def preload(field_run: bool, virtual: bool) -> None:
+    """Import what the run needs next, so it overlaps the simulators' own start-up. In virtual
+    time nothing waits for the framing kernel's compiler: it is loaded only if a read is large
+    enough to need it."""
     import labkit.instruments.imu400  # noqa: F401
     import labkit.procedure.engine  # noqa: F401
     import labkit.session.writer  # noqa: F401
@@ -191,4 +193,5 @@ def preload(field_run: bool) -> None:
 
     if not field_run:
         import labkit.instruments.acutrol  # noqa: F401
-    warm_up()                  # the framing kernel (numba), which the IMU's open needs first
+    if not virtual:
+        warm_up()              # the framing kernel (numba), which a burst may need at once
