@@ -21,6 +21,7 @@ from types import SimpleNamespace
 import pytest
 
 from conftest import PROCEDURES
+from test_run_e2e import check_shipped_session
 from labkit.procedure.resolve import shipped_dir
 from labkit.session.store import SessionStore
 from labkit.ui import NON_TTY_PROGRESS_S, RunUI, end_lines
@@ -76,6 +77,7 @@ def piped(tmp_path_factory):
 def test_a_shipped_procedure_runs_by_name_from_any_folder(piped):
     assert piped.proc.returncode == 0, piped.proc.stdout + piped.proc.stderr
     session = piped.cwd / piped.out[-1]
+    check_shipped_session(session, "static_20hz")       # test_run_e2e's checks, on this run
     meta = SessionStore.open(session).meta["metadata"]
     shipped = shipped_dir() / "static_20hz.yaml"
     assert Path(meta["procedure_path"]) == shipped

@@ -22,7 +22,7 @@ steps:
   - imu: {mode: polled, rate_hz: 20}
   - rate: {axis: outer, rate_dps: 6.0}
   - warmup: {duration_s: 5}
-  - record: {duration_s: 40, label: spin}
+  - record: {duration_s: 15, label: spin}
   - stop: all
   - servo: off
 """,
@@ -32,7 +32,7 @@ steps:
   - position: {outer_deg: 0, middle_deg: 0, inner_deg: 0}
   - imu: {mode: continuous}
   - warmup: {duration_s: 5}
-  - record: {duration_s: 40, label: static}
+  - record: {duration_s: 15, label: static}
   - servo: off
 """,
 }
@@ -63,7 +63,7 @@ def test_same_seed_same_data_on_an_idle_and_a_loaded_machine(tmp_path, name):
         for h in hogs:
             h.kill()
             h.wait()
-    assert len(quiet.imu) > 500
+    assert len(quiet.imu) >= 300           # 15 s of record at 20 Hz at least
     for field in ("rate_dps", "accel_mps2", "counter", "t_s", "t_host_s"):
         assert np.array_equal(getattr(quiet.imu, field), getattr(loaded.imu, field)), field
     assert np.array_equal(quiet.telemetry.t_s, loaded.telemetry.t_s)

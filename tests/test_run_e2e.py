@@ -9,7 +9,9 @@ from labkit.core.station import default_station
 from labkit.procedure.plan import compile_plan
 from labkit.session.store import SessionStore
 
-NAMES = ["static_133hz", "static_20hz", "yaw_rate_6dps"]
+# static_20hz runs once, in test_console.py (by name, from another folder, its console read
+# there too), and is checked there with `check_shipped_session`.
+NAMES = ["static_133hz", "yaw_rate_6dps"]
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +27,12 @@ def test_shipped_procedure_yields_valid_session(shipped_runs, name):
     proc = shipped_runs[name]
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
-    path = session_of(proc)
+    check_shipped_session(session_of(proc), name)
+
+
+def check_shipped_session(path, name):
+    """A shipped procedure's session: completed, safe, its segments the plan's, every sample,
+    clean timing, telemetry at the rates the requirements ask."""
     plan = compile_plan(str(PROCEDURES / f"{name}.yaml"), default_station())
     s = SessionStore.open(path)
     assert s.status == "completed" and s.meta["simulated"]
@@ -61,12 +68,7 @@ def test_shipped_procedure_yields_valid_session(shipped_runs, name):
         assert np.abs(pos[:, 1:]).max() < 1e-3 and np.abs(rate[:, 1:]).max() < 1e-3
     else:
         assert np.abs(pos).max() < 1e-3 and np.abs(rate).max() < 1e-3
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_the_simulator_received_exactly_the_plan_s_lines(shipped_runs, name):
-    path = session_of(shipped_runs[name])
-    plan = compile_plan(str(PROCEDURES / f"{name}.yaml"), default_station())
+    # the simulator received exactly the plan's lines
     assert commands_only(sim_commands(path)) == plan.command_lines()
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import socket
 import threading
 
@@ -27,15 +28,18 @@ class Wire:
         self.closed = False
         # Once both ends count (`count_on`), every byte each way is told to the clock: in virtual
         # time nothing happens while a message is on its way, so a heartbeat is heard at the
-        # instant it was sent, whatever the machine's load.
+        # instant it was sent, whatever the machine's load. A message's bytes count as read
+        # only when the next one is asked for: until then the reader is still acting on it
+        # (a heartbeat heard is a heartbeat taken into account before time goes on).
         self._clock = None
+        self._owed_rx = 0
 
     def count_on(self, clock) -> None:
         """Count from now on (None: no more). Bytes already read past the last message taken
-        were written after the other end began counting: they count as read now."""
+        were written after the other end began counting: they count as their messages are
+        taken."""
         self._clock = clock
-        if clock is not None and self._buf:
-            self._note(rx=len(self._buf))
+        self._owed_rx = 0
 
     def _note(self, tx: int = 0, rx: int = 0) -> None:
         if self._clock is not None:
@@ -65,6 +69,9 @@ class Wire:
 
     def recv(self) -> dict | None:
         """The next message (its descriptors in `take_fds()`); None: the other side is gone."""
+        if self._owed_rx:
+            self._note(rx=self._owed_rx)          # the last message has been acted on
+            self._owed_rx = 0
         while b"\n" not in self._buf:
             try:
                 data, fds, _, _ = socket.recv_fds(self.sock, 65536, MAX_FDS)
@@ -77,12 +84,25 @@ class Wire:
                 self.closed = True
                 return None
             self._buf += data
-            self._note(rx=len(data))
         line, _, self._buf = self._buf.partition(b"\n")
+        self._owed_rx = len(line) + 1
         try:
             return json.loads(line)
         except ValueError:
             return {"op": "garbled", "text": line[:200].decode("utf-8", "replace")}
+
+    def pending(self) -> bool:
+        """Whether the other side has said something not yet acted on: a message being
+        handled, one buffered, or bytes (or its end) waiting on the socket. Silence is judged
+        only without: a run that was itself frozen reads what its guardian said meanwhile
+        before it calls the guardian silent."""
+        if self._owed_rx or b"\n" in self._buf:
+            return True
+        try:
+            ready, _, _ = select.select([self.sock], [], [], 0)
+        except (OSError, ValueError):
+            return False
+        return bool(ready)
 
     def take_fds(self) -> list[int]:
         fds, self._fds = self._fds, []

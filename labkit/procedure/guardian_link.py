@@ -153,7 +153,7 @@ class Guardian:
         if self.problem is not None or last is None or self._clock is None:
             return
         now = self._clock.now()
-        if now - last >= self._timeout_s() - 1e-6:
+        if now - last >= self._timeout_s() - 1e-6 and not self.wire.pending():
             self._set_problem(GuardianLost(
                 f"the guardian (pid {self.pid}) has not answered for {now - last:.1f} s "
                 "(frozen or dead); the run stops the table itself"))

@@ -67,7 +67,8 @@ def create_session(opts, prep, bench, seed, clock):
         meta.update(_field_metadata(prep, bench, t0_s))
         start = _field_start_utc(prep, t0_s)
     else:
-        meta.update({"sim_table_log": sims.table_log_path if sims is not None else None,
+        log = sims.table_log_path if sims is not None else None
+        meta.update({"sim_table_log": str(Path(log).resolve()) if log else None,
                      "table_resource": station.table.resource,
                      "guardian": bench.guardian is not None})
         start = datetime.now(timezone.utc)

@@ -246,6 +246,9 @@ def event_time(path: ExitPath, res: ExitResult, run: LiveRun, clocks) -> float |
     return clocks.from_session(hits[0]) if hits else None
 
 
+LOG_RESOLUTION_S = 1e-6         # the table simulator's command log: seconds to six decimals
+
+
 def safe_stop_after(log, t_event_s: float, safe_lines, event_line: str | None = None) -> dict:
     """Where the safe stop begins after the event, whether the exact plan lines follow, then the
     read-back of mode and interlocks, then nothing; and any command sent in between (but the
@@ -255,11 +258,14 @@ def safe_stop_after(log, t_event_s: float, safe_lines, event_line: str | None = 
     safe = list(safe_lines)
     readback = query_axis_state([1, 2, 3])
     lines = [line for _, line in log]
-    start = next((i for i, (t, line) in enumerate(log) if t >= t_event_s - 1e-9
+    # the simulator's log keeps microseconds: a line at the event's own instant may read as
+    # up to half a microsecond before it
+    t_from = t_event_s - LOG_RESOLUTION_S
+    start = next((i for i, (t, line) in enumerate(log) if t >= t_from
                   and lines[i:i + len(safe)] == safe), None)
     if start is None:
         return {"found": False, "latency_s": math.inf, "commands_between": [], "after": []}
-    first_after = next((i for i, (t, _) in enumerate(log) if t >= t_event_s - 1e-9), start)
+    first_after = next((i for i, (t, _) in enumerate(log) if t >= t_from), start)
     between = [f"{t:.3f} {line}" for t, line in log[first_after:start] if "?" not in line]
     if event_line is not None:
         key = event_line.lower().replace(" ", "")

@@ -298,7 +298,7 @@ def campaign_figure(name: str, r: MonitorRun, safe_lines) -> dict:
         t_event = 25.0
     elif name == "monitor_link_down_10s":
         t_event = 35.0
-    after = [t for t in stops if t_event is None or t >= t_event - 1e-9]
+    after = [t for t in stops if t_event is None or t >= t_event - 1e-6]
     first = after[0] if after else None
     if name == "monitor_guardian_then_run_killed":
         first = stops[0] if stops else None        # the run's own, before its death
