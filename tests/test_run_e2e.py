@@ -94,3 +94,24 @@ def test_telemetry_rates_meet_the_requirement():
         assert hz >= 10.0 and hold is None, (clock, hz, hold)
     hz, hold = telemetry_rates(StepClock())
     assert hz >= 10.0 and hold >= 2.0, (hz, hold)
+
+
+SAMPLES_AFTER_FIRST_MINUTE = 9 * 60 * 133        # static_133hz: 30 s warm-up, 600 s record
+# A recorder that kept every sample's time, rates and specific forces (7 float64 = 56 bytes)
+# would grow by 56 B x 71,820 = 4.0 MB over those samples; the HDF5 chunk cache at its default
+# size grew by about 100 B a sample. Measured on this record: 1.2 MB (the allocator and HDF5's
+# index settling in), 2.3 MB over 20 minutes, 3 MB over three hours.
+GROWTH_BOUND_MB = 3.5
+
+
+def test_recorder_memory_is_flat_over_a_ten_minute_record(shipped_runs):
+    """The recording process's memory, as it sampled it itself into the end record, stays
+    flat after the first minute of static_133hz's 10-minute record."""
+    r = shipped_runs["static_133hz"]
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = SessionStore.open(session_of(r))
+    mem = s.end["data_quality"]["memory"]
+    assert len(s.imu) > SAMPLES_AFTER_FIRST_MINUTE
+    assert 60.0 <= mem["settled_t_s"] < 121.0 and len(mem["t_s"]) >= 10
+    assert mem["t_s"][-1] > 600.0                      # sampled to the end of the record
+    assert 0.0 <= mem["growth_after_settle_mb"] < GROWTH_BOUND_MB, mem
