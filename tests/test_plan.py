@@ -392,3 +392,17 @@ def test_bad_plans_point_at_file_line_field(tmp_path, station, text, field, mess
     err = e.value
     assert (err.file, err.line, err.field) == (str(path), marked_line(text), field), str(err)
     assert message in err.message, str(err)
+
+
+def test_the_monitor_flags_a_held_rate_that_is_not_the_plans():
+    """Another client's gentle ramp (within the noise allowance between two reads) ends at a
+    rate the plan does not command: the rate itself is what is checked, not only its change."""
+    from labkit.instruments.monitor import RATE_TOL_DPS, AxisExpect, AxisRead, StepExpect, check
+
+    e = StepExpect(5, "step 6 (record)", {"outer": AxisExpect(True, True, 6.0, 6.0, 0.0)})
+    off = 6.0 + RATE_TOL_DPS + 0.2 * 6.0        # well outside 0.5 deg/s + 2 %
+    before = (0.9, {"outer": AxisRead(10.0, off, "close")}, 0.0)
+    said = check(e, 1.0, {"outer": AxisRead(10.8, off, "close")}, before)
+    assert len(said) == 1 and f"turning at {off:+.3f} deg/s" in said[0], said
+    assert check(e, 1.0, {"outer": AxisRead(10.8, 6.2, "close")},
+                 (0.9, {"outer": AxisRead(10.0, 6.2, "close")}, 0.0)) == []

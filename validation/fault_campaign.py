@@ -54,7 +54,13 @@ def _ms(x) -> str:
 
 def exit_rows(tmp: Path, seed: int) -> list[dict]:
     rows = []
-    for name in exits.EXIT_PATHS:
+    for name, path in exits.EXIT_PATHS.items():
+        if path.virtual_only and SPEED is not None:
+            rows.append({"path": name, "ok": True, "failed": [], "status": "-", "reason":
+                         "virtual time only (tests/test_run_exits.py)", "to_safe_s": None,
+                         "window_s": path.window_s})
+            _say(f"exit {name:22s} virtual time only: tests/test_run_exits.py")
+            continue
         r = exits.run_exit(name, tmp / f"exit_{name}", speed=SPEED, seed=seed)
         checks = exits.exit_checks(r)
         bad = exits.failed(checks)
@@ -108,20 +114,34 @@ def monitor_rows(tmp: Path, seed: int) -> list[dict]:
 
 
 def disk_rows(tmp: Path, seed: int) -> list[dict]:
+    """A tmpfs filled by another program: from the filling to the table safe and the session
+    closed (at most disk.CLOSED_WITHIN_S). Without a tmpfs, a write limit: from the first
+    failed write to the safe state (at most disk.DETECT_WINDOW_S)."""
     how = "tmpfs" if disk.tmpfs_unavailable(tmp) is None else "rlimit"
     r = disk.run_disk_full(tmp / "disk", how, seed=seed)
     tools = disk.tools_agree(r.session, tmp / "disk") if r.session else {}
-    end = tools.get("end", {})
-    if end.get("write_failed_at_s") is None and "end.json" in r.sidecars:
-        end = json.loads(r.sidecars["end.json"].read_text())
-    t = disk.time_check(r, end, tools["repaired_copy"]) if tools else {"known": False}
-    ok = (r.rc == 1 and t.get("found") and t.get("latency_s", math.inf) <= disk.DETECT_WINDOW_S
-          and tools.get("repair_samples") == tools.get("info_samples")
-          and tools.get("calibrate_rc") == 0)
-    row = {"path": f"disk_full ({how})", "ok": bool(ok), "to_safe_s": t.get("latency_s"),
+    agree = (tools.get("repair_samples") == tools.get("info_samples")
+             and tools.get("calibrate_rc") == 0)
+    if how == "tmpfs":
+        t = disk.fill_check(r, tools) if tools else {"known": False}
+        to_safe, closed = t.get("stop_after_fill_s"), t.get("closed_after_fill_s")
+        ok = (r.rc == 1 and t.get("found") and agree
+              and max(to_safe or math.inf, closed or math.inf) <= disk.CLOSED_WITHIN_S)
+        since = "the disk filling"
+    else:
+        end = tools.get("end", {})
+        if end.get("write_failed_at_s") is None and "end.json" in r.sidecars:
+            end = json.loads(r.sidecars["end.json"].read_text())
+        t = disk.time_check(r, end, tools["repaired_copy"]) if tools else {"known": False}
+        to_safe, closed = t.get("latency_s"), None
+        ok = r.rc == 1 and t.get("found") and (to_safe or math.inf) <= disk.DETECT_WINDOW_S \
+            and agree
+        since = "the first failed write"
+    row = {"path": f"disk_full ({how})", "ok": bool(ok), "to_safe_s": to_safe,
+           "closed_s": closed, "measured_from": since,
            "samples_kept": tools.get("info_samples"), "status": tools.get("status"),
            "reason": tools.get("reason")}
-    _say(f"disk full ({how}): safe {_ms(row['to_safe_s'])} after the first failed write; "
+    _say(f"disk full ({how}): safe {_ms(to_safe)}, closed {_ms(closed)} after {since}; "
          f"{row['samples_kept']} samples readable; {row['reason']}  {'ok' if ok else 'FAILED'}")
     return [row]
 
@@ -210,8 +230,9 @@ def table(summary: dict) -> str:
         out.append(f"| {r['path']} | exit {r['rc']}, {r['status']} | {_ms(r['to_safe_s'])} from "
                    f"{r['measured_from']}{limit} | {'pass' if r['ok'] else 'FAIL: ' + r['reason']} |")
     for r in summary.get("disk", []):
-        out.append(f"| {r['path']} | {r['status']} | {_ms(r['to_safe_s'])} after the first "
-                   f"failed write | {'pass' if r['ok'] else 'FAIL'} |")
+        closed = f", closed {_ms(r['closed_s'])}" if r.get("closed_s") is not None else ""
+        out.append(f"| {r['path']} | {r['status']} | safe {_ms(r['to_safe_s'])}{closed} after "
+                   f"{r['measured_from']} | {'pass' if r['ok'] else 'FAIL'} |")
     k = summary.get("kills")
     if k:
         out.append(f"| kill -9 while turning, {k['trials']} trials (guardian) | unclosed | "

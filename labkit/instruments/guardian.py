@@ -195,7 +195,8 @@ class Guardian:
             return f"the run handed the table over: {takeover}"
         if gone:
             return "the labkit run process ended without closing the run"
-        if last is not None and now - last >= self._timeout_s() - 1e-6 and not self.wire.pending():
+        if last is not None and now - last >= self._timeout_s() - 1e-6 and self.wire.settled() \
+                and h.last_hb_s == last:
             return (f"the run's heartbeat stopped {now - last:.1f} s ago (the run is frozen or "
                     "dead)")
         if not watching or stopping:

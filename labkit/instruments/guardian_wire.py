@@ -13,10 +13,12 @@ import os
 import select
 import socket
 import threading
+import time
 
 MAX_FDS = 8
 LINK = "guard"                 # its name on the lockstep clock (labkit.core.clock.PEER_LINKS)
 HEARTBEAT_TIMEOUT_S = 1.0      # a side silent this long (clock time) is gone
+SETTLE_WALL_S = 0.1            # ... once its words, if any, have had this long to be read
 
 
 class Wire:
@@ -33,6 +35,7 @@ class Wire:
         # (a heartbeat heard is a heartbeat taken into account before time goes on).
         self._clock = None
         self._owed_rx = 0
+        self.taken = 0                 # messages taken so far
 
     def count_on(self, clock) -> None:
         """Count from now on (None: no more). Bytes already read past the last message taken
@@ -86,6 +89,7 @@ class Wire:
             self._buf += data
         line, _, self._buf = self._buf.partition(b"\n")
         self._owed_rx = len(line) + 1
+        self.taken += 1
         try:
             return json.loads(line)
         except ValueError:
@@ -103,6 +107,18 @@ class Wire:
         except (OSError, ValueError):
             return False
         return bool(ready)
+
+    def settled(self, wall_s: float = SETTLE_WALL_S) -> bool:
+        """Silence, not a backlog: nothing pending and no message taken over `wall_s` of the
+        host's time (a reader just woken from a freeze may hold bytes it has not yet put in
+        its buffer). In virtual time the clock waits meanwhile: the asker is busy."""
+        n, end = self.taken, time.monotonic() + wall_s
+        while True:
+            if self.pending() or self.taken != n:
+                return False
+            if time.monotonic() >= end:
+                return True
+            time.sleep(0.01)
 
     def take_fds(self) -> list[int]:
         fds, self._fds = self._fds, []

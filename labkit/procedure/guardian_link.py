@@ -153,7 +153,9 @@ class Guardian:
         if self.problem is not None or last is None or self._clock is None:
             return
         now = self._clock.now()
-        if now - last >= self._timeout_s() - 1e-6 and not self.wire.pending():
+        if now - last >= self._timeout_s() - 1e-6 and self.wire.settled():
+            if self._last_hb_s != last or self.problem is not None:
+                return                     # it spoke meanwhile (a run that was frozen)
             self._set_problem(GuardianLost(
                 f"the guardian (pid {self.pid}) has not answered for {now - last:.1f} s "
                 "(frozen or dead); the run stops the table itself"))

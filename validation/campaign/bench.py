@@ -109,12 +109,13 @@ def alias(resource: str) -> str:
 def two_runs(bench: Bench, work: Path, env: dict | None = None,
              second_by_alias: bool = False) -> TwoRuns:
     """A second run started while the first records against the same table (`second_by_alias`:
-    the second reaches it by another name)."""
+    the second reaches it by another name, with an IMU of its own, the built-in simulator, so
+    that only the table's lock can refuse it)."""
     work = Path(work)
     n_start = len(bench.log())
     first = LiveRun("run", HELD, *bench.args(), "--out", work / "first", "--no-calibrate",
                     env=env)
-    second_args = (["--imu", bench.imu_port, "--table", alias(bench.table_resource)]
+    second_args = (["--imu", "sim", "--table", alias(bench.table_resource)]
                    if second_by_alias else bench.args())
     try:
         first.wait_for(RECORD_LINE, 120)

@@ -84,6 +84,9 @@ class ExitPath:
     in_record: bool = True           # the event lands in the 'static' record
     speed: float | None = None       # the path's own speed, whatever the campaign's
     event_signal: int = 0            # the signal whose instant is the event
+    # Its event is placed by the plan's own timing (a 0.1 s window of the procedure): only the
+    # simulators' clock in virtual time puts it there; at real time the run's start-up moves it.
+    virtual_only: bool = False
 
 
 EXIT_PATHS = {p.name: p for p in (
@@ -122,7 +125,7 @@ EXIT_PATHS = {p.name: p for p in (
     # full rate, in virtual time too.
     ExitPath("interlock_fault_turning", "fault", "aborted", "table outer axis interlock fault",
              faults=("interlock_fault_at_s={t}", "axis=outer"), procedure="exit_turn.yaml",
-             in_record=False),
+             in_record=False, virtual_only=True),
     # A fault while the record waits seconds for each sample of a slowly polled unit: the
     # safe stop does not wait for the sample that may still come.
     # (At 0.2 Hz a few seconds of record hold a sample or two: the record's own checks are the
