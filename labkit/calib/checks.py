@@ -149,7 +149,14 @@ def _table_motion(seg, telemetry) -> str | None:
 
 
 def check_records(data: CalibInput, noise, telemetry=None, mounting=None) -> list[RecordCheck]:
-    """One RecordCheck per segment of `data`, in time order."""
+    """One RecordCheck per segment of `data`, in time order. Damaged samples (values near the
+    float's range) overflow to inf here: the verdict refuses the record saying so, so numpy's
+    warning would only repeat it."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _check_records(data, noise, telemetry, mounting)
+
+
+def _check_records(data: CalibInput, noise, telemetry, mounting) -> list[RecordCheck]:
     t_all = np.asarray(data.t_s, float)
     expected = noise.expected_density_si()
     out, parts = [], []
