@@ -174,7 +174,10 @@ def run_path(name: str, work: Path, *, procedure=YAW, faults=(), station=None, s
                      extra=extra)
     logs = sim_logs_in(out)
     res.log = read_sim_log(logs[-1]) if logs else []
-    res.guardian = read_guardian(out, wait_s=20.0 if rc == 3 or "guardian" in name else 2.0)
+    # A guardian still stopping (exit 3) may take a while to write its final record; one the
+    # harness killed writes none.
+    killed = "guardian_pid" in extra
+    res.guardian = read_guardian(out, wait_s=0.5 if killed else 20.0 if rc == 3 else 2.0)
     _kill_leftovers(k for k in kids if "labkit.instruments.guardian" in _cmdline(k))
     if res.guardian.get("guardian_pid") and not res.guardian.get("final"):
         _kill_leftovers([int(res.guardian["guardian_pid"])])      # still trying: for ever
