@@ -315,10 +315,11 @@ def test_continuous_stream_sends_C_then_G_and_hands_raw_bytes_unchanged():
 
 
 def test_polled_stream_sends_P_then_G_at_the_clock_rate():
-    """One G per 1/20 s of clock time, never before its instant. (How many a wall clock gets through
-    depends on the machine's load, so only the upper bound is counted here; the count in
-    virtual time is test_imu400_e2e's.)"""
-    clock = SimClock(speed=10)
+    """One G per 1/20 s of clock time, on one grid. (How many a wall clock gets through depends
+    on the machine's load, so only the upper bound is counted here; the count in virtual time is
+    test_imu400_e2e's.) At real speed: a thread's wait for the interpreter (up to its 5 ms
+    switch interval on a busy machine) is a tenth of a period, not a whole one."""
+    clock = SimClock(speed=1)
     script = StreamingScript()
     t_g = []
 
@@ -340,10 +341,11 @@ def test_polled_stream_sends_P_then_G_at_the_clock_rate():
     assert unit.written[:1] == b"P" and set(unit.written[1:]) == {ord("G")}
     n_g = len(unit.written) - 1
     assert 2 <= n_g <= 20 * elapsed + 1
-    # the polls keep to the 1/20 s grid from the first one: none before its instant (a late one
-    # is late alone: the next keeps to the grid)
-    early = np.array(t_g) - (t_g[0] + np.arange(len(t_g)) / 20)
-    assert early.min() >= -1e-3, early.min()
+    # the polls keep to one 1/20 s grid: a late one is late alone, the next keeps to the grid
+    # (a poller that timed each poll from the one before would drift by every lateness). The
+    # least late poll is the best estimate of the grid; the first may itself have been late.
+    offsets = np.array(t_g) - np.arange(len(t_g)) / 20
+    assert (offsets - offsets.min()).max() < 0.5 / 20, offsets
     assert sum(len(c.samples) for c in got) == n_g
     assert imu.stream_mode == "polled"
 
