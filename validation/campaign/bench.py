@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from campaign.runs import PROCEDURES, ROOT, LiveRun, labkit_env, read_sim_log, session_in
+from campaign.runs import children, cmdline, PROCEDURES, ROOT, LiveRun, labkit_env, read_sim_log, session_in
 
 SHORT = PROCEDURES / "exit_short.yaml"
 HELD = PROCEDURES / "exit_held.yaml"          # a long record, ended by Ctrl-C once the second
@@ -212,7 +212,7 @@ def both_killed(bench: Bench, work: Path, env: dict | None = None) -> BothKilled
     try:
         run.wait_for(RECORD_LINE, 120)
         time.sleep(1.0)
-        kids = [k for k in _children(run.proc.pid) if "guardian" in _cmdline(k)]
+        kids = [k for k in children(run.proc.pid) if "guardian" in cmdline(k)]
         run.proc.send_signal(signal.SIGKILL)
         for k in kids:
             os.kill(k, signal.SIGKILL)
@@ -230,18 +230,3 @@ def both_killed(bench: Bench, work: Path, env: dict | None = None) -> BothKilled
                       bench.log())
 
 
-def _children(pid: int) -> list[int]:
-    kids = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            kids += [int(k) for k in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return kids
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
-    except OSError:
-        return ""

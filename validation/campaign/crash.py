@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from campaign.exits import safe_stop_after
-from campaign.runs import (PROCEDURES, LiveRun, clocks_of, read_sim_log, run_labkit, session_in,
+from campaign.runs import (children, PROCEDURES, LiveRun, clocks_of, read_sim_log, run_labkit, session_in,
                            sim_log_of)
 
 PROCEDURE = PROCEDURES / "exit_yaw_6dps.yaml"
@@ -26,15 +26,6 @@ GUARDIAN_WAIT_S = 20.0
 # The IMU is polled at 20 Hz from a 7372.8 Hz counter: 368.64 ticks between samples.
 POLL_TICKS = 7372.8 / 20.0
 
-
-def _children(pid: int) -> list[int]:
-    kids = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            kids += [int(k) for k in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return kids
 
 
 def _alive(pid: int) -> bool:
@@ -83,7 +74,7 @@ def kill_trial(work: Path, rng: random.Random, *, seed: int = 1, speed: float | 
     try:
         run.wait_for(RECORD_LINE, 180)
         time.sleep(delay)
-        kids = _children(run.proc.pid)
+        kids = children(run.proc.pid)
         t_kill = time.monotonic()
         run.proc.send_signal(signal.SIGKILL)
         run.finish(30)

@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from campaign.runs import (PROCEDURES, LiveRun, clocks_of, end_lines, read_sim_log, session_in,
+from campaign.runs import (children, cmdline, PROCEDURES, LiveRun, clocks_of, end_lines, read_sim_log, session_in,
                            sim_logs_in)
 
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record '"
@@ -97,26 +97,11 @@ def safe_stops(log, safe_lines) -> list[float]:
     return [log[i][0] for i in safe_stop_indices(log, safe_lines)]
 
 
-def _children(pid: int) -> list[int]:
-    kids = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            kids += [int(k) for k in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return kids
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
-    except OSError:
-        return ""
 
 
 def guardian_of(run: LiveRun) -> int | None:
-    for k in _children(run.proc.pid):
-        if "labkit.instruments.guardian" in _cmdline(k):
+    for k in children(run.proc.pid):
+        if "labkit.instruments.guardian" in cmdline(k):
             return k
     return None
 
@@ -165,7 +150,7 @@ def run_path(name: str, work: Path, *, procedure=YAW, faults=(), station=None, s
     try:
         if action is not None:
             run.wait_for(RECORD_LINE, timeout_s)
-            kids = _children(run.proc.pid)
+            kids = children(run.proc.pid)
             extra = action(run, guardian_of(run)) or {}
         rc = run.finish(timeout_s)
     finally:
@@ -178,7 +163,7 @@ def run_path(name: str, work: Path, *, procedure=YAW, faults=(), station=None, s
     # harness killed writes none.
     killed = "guardian_pid" in extra
     res.guardian = read_guardian(out, wait_s=0.5 if killed else 20.0 if rc == 3 else 2.0)
-    _kill_leftovers(k for k in kids if "labkit.instruments.guardian" in _cmdline(k))
+    _kill_leftovers(k for k in kids if "labkit.instruments.guardian" in cmdline(k))
     if res.guardian.get("guardian_pid") and not res.guardian.get("final"):
         _kill_leftovers([int(res.guardian["guardian_pid"])])      # still trying: for ever
     if res.session is not None:

@@ -252,3 +252,21 @@ def clocks_of(session) -> Clocks:
     sim = m.get("sim_clock") or ""
     speed = None if sim == "virtual" else float(sim.split()[0].lstrip("x")) if sim else 1.0
     return Clocks(float(m["clock_t0_s"]), m.get("clock_t0_mono_s"), speed)
+
+
+def children(pid: int) -> list[int]:
+    """The child processes of `pid`, from /proc."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
+    except OSError:
+        return ""
