@@ -53,16 +53,7 @@ def _run(tmp_path, name, tag):
     return SessionStore.open(path), result
 
 
-# A known defect, open: in continuous mode, at the warm-up's end, the host sometimes reads a few
-# samples 0.75 ms of virtual time later under load (their receive times differ; their counter
-# times, values and everything else do not). Until it is found, the case may fail.
-KNOWN_READ_INSTANT_DEFECT = pytest.mark.xfail(
-    reason="continuous mode: a few receive times at a segment boundary differ under load",
-    strict=False)
-
-
-@pytest.mark.parametrize("name", ["polled", pytest.param("continuous",
-                                                         marks=KNOWN_READ_INSTANT_DEFECT)])
+@pytest.mark.parametrize("name", ["polled", "continuous"])
 def test_same_seed_same_data_on_an_idle_and_a_loaded_machine(tmp_path, name):
     quiet, quiet_cal = _run(tmp_path, name, "idle")
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(2)]

@@ -2,6 +2,7 @@
 it is back, in virtual time: a fake controller whose read-back takes longer from a given
 instant."""
 import re
+import time
 
 import pytest
 
@@ -115,3 +116,41 @@ def test_a_hold_reads_at_its_rate_on_the_shared_grid_and_its_end_reads_no_sooner
                                                for k in range(10)], moving_after
     assert not any(abs(x * 10 - round(x * 10)) < 1e-6 for x in t), t   # no tenth, no second
     assert poller.rate_hz == 10.0 and not poller.holding
+
+
+class LoggingController(SlowController):
+    def __init__(self, clock):
+        super().__init__(clock, 0.0, 0.0, 0.0)
+        self.reads_s: list[float] = []
+
+    def read_with_interlocks(self):
+        self.reads_s.append(round(self.clock.now(), 9))
+        return super().read_with_interlocks()
+
+
+@pytest.mark.parametrize("poller_looks_first", [True, False])
+def test_moving_then_holding_at_one_instant_reads_at_the_same_instant_either_order(
+        clock, poller_looks_first):
+    # A static step ending and the next static one starting at one instant: hold(False) then
+    # hold(True). Whether the telemetry thread re-plans between the two or after both is the
+    # machine's choice; the next read must not depend on it (it did: 0.05 s or 0.35 s later).
+    table = LoggingController(clock)
+    poller = TablePoller(table, Writer(), clock, 0.0, AXES, rate_hz=10.0, hold_rate_hz=2.0)
+    poller.hold(True)
+    poller.start()
+    clock.sleep(5.2)
+    if poller_looks_first:
+        poller.hold(False)
+        part = poller._part
+        while poller._reschedule or part.state != 1:     # re-planned and waiting again
+            time.sleep(0.001)
+        poller.hold(True)
+    else:
+        with clock._lock:              # the telemetry thread cannot leave its wait meanwhile
+            poller.hold(False)
+            poller.hold(True)
+    clock.sleep(1.0)
+    poller.stop()
+    after = [t for t in table.reads_s if t > 5.2]
+    # the moving grid's next instant (10 Hz, GRID_OFFSET_S), then the holding grid's (2 Hz)
+    assert after[:2] == [pytest.approx(5.2 + GRID_OFFSET_S), pytest.approx(5.5 + GRID_OFFSET_S)]

@@ -61,6 +61,7 @@ class TablePoller:
         self._rate_lock = threading.Lock()
         self._rate_changed = False
         self._reschedule = True              # the first read too waits for the grid
+        self._reschedule_at: float | None = None   # the instant hold(False) chose
         self._part = clock.participant("table-telemetry")
         self._thread = threading.Thread(target=self._run, name="table-telemetry", daemon=True)
 
@@ -91,6 +92,10 @@ class TablePoller:
             self.period_s = 1.0 / self.rate_hz
             self._rate_changed = True
         if not holding and self.hold_rate_hz < self.moving_rate_hz:
+            # The instant is chosen now, at the rate just set: the engine may hold again at
+            # this very instant (the next step is static too), before or after this thread
+            # has looked, as the machine orders them.
+            self._reschedule_at = self._next_read(self.clock.now())
             self._reschedule = True
             self._stop.set()                 # not a stop: the wait ends, the loop re-plans
 
@@ -110,7 +115,9 @@ class TablePoller:
                 if self._reschedule:
                     self._reschedule = False
                     now = self.clock.now()
-                    next_t = self._next_read(now)
+                    next_t = self._reschedule_at if self._reschedule_at is not None \
+                        else self._next_read(now)
+                    self._reschedule_at = None
                     self.clock.wait(self._stop, next_t - now)
                     continue
                 t_read = self.clock.now()
