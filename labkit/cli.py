@@ -158,7 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
                    version=f"labkit {__version__}; {leap_table_note()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    r = sub.add_parser("run", help="run a procedure and record a session")
+    from labkit.core.status import RUN_EXIT_STATUSES
+
+    r = sub.add_parser("run", help="run a procedure and record a session",
+                       epilog=RUN_EXIT_STATUSES)
     r.add_argument("procedure", help="a procedure file, or the name of one in the lab's "
                    "procedure folder or shipped with labkit (`labkit procedures` lists them)")
     r.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
@@ -168,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "port / pyserial URL (overrides the station's gps: section)")
     r.add_argument("--scenario", help="field procedures on simulators: the simulated drive, a "
                    "built-in scenario (short, thesis-route; default short) or a scenario YAML file")
-    r.add_argument("--mounting", default="M1", help="mounting id recorded in the session")
+    r.add_argument("--mounting", help="mounting id recorded in the session (default: the "
+                   "station's mounting.default_id, else M1; the run says which)")
     r.add_argument("--operator", help="operator name (default: login name)")
     r.add_argument("--out", default="sessions", help="folder for the session file")
     r.add_argument("--speed", type=_speed, help="simulators only: run the simulated clock at this "
@@ -177,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, help="simulator seed (default: random, recorded)")
     r.add_argument("--no-calibrate", action="store_true", help="do not calibrate at the end")
     r.add_argument("--quiet", action="store_true", help="no progress or log, only results")
+    r.add_argument("--json", action="store_true", help="the end summary (status, table read-back, "
+                   "data quality, calibration and verdict, session path) as one JSON document "
+                   "on stdout; the text end goes to stderr")
     r.add_argument("--sim-fault", action="append", default=[], metavar="KEY=VALUE",
                    help="test aid, simulators only (refused with a real instrument): inject a "
                    "fault, repeatable. Keys: corrupt_byte_rate, drop_byte_rate (per byte), "
@@ -445,15 +452,14 @@ def _ignore(signum, frame) -> None:
 def cmd_run(a) -> int:
     global _HARD_EXIT
     from labkit.procedure.runner import RunOptions, parse_sim_faults, run
-    from labkit.ui import RunUI, print_end
+    from labkit.ui import RunUI
 
     faults = parse_sim_faults(a.sim_fault)
-    ui = RunUI(quiet=a.quiet)
+    ui = RunUI(quiet=a.quiet, json_out=a.json)
     if a.watch:
         from labkit.watch.launch import start_beside
         w = start_beside(a.out)
-        print(f"watch: {w.url} (live, read-only view of this run; watcher pid {w.pid})",
-              file=sys.stderr, flush=True)
+        ui.notice(f"watch: {w.url} (live, read-only view of this run; watcher pid {w.pid})")
     # The run installs its own handlers and restores these: a Ctrl-C that lands after the run
     # has ended must not cut the end of the output (the status, the table, the session path).
     # (A Python handler, not SIG_IGN: children started by the run must not inherit deafness.)
@@ -469,11 +475,7 @@ def cmd_run(a) -> int:
                                  sim_disk_faults=faults.disk), ui)
         finally:
             ui.close()
-        table = res.calibration.summary_table() if res.calibration is not None else None
-        if table is not None and getattr(res, "full_model", None):
-            from labkit.calib.full_run import summary_table
-            table += "\n" + summary_table(res.full_model)
-        print_end(res, table)
+        ui.end(res)             # what the run has not said yet, and the session path last
     finally:
         for sig, old in late.items():
             signal.signal(sig, old)

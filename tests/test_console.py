@@ -2,6 +2,7 @@
 and stderr as pipes (not a terminal) and under a pseudo-terminal (bars, a real Ctrl-C)."""
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import io
@@ -9,6 +10,7 @@ import os
 import pty
 import re
 import select
+import signal
 import struct
 import subprocess
 import sys
@@ -101,8 +103,14 @@ def test_every_step_has_a_start_and_an_end_line_with_both_times(piped):
 def test_nothing_is_wrapped_at_80_columns(piped):
     move = [ln for ln in piped.err if "move outer to 0 deg, middle to 0 deg, inner to 0 deg" in ln]
     assert len(move) == 1 and len(move[0]) > 80
-    assert all(ANY_STAMPED.match(ln) or ln.startswith(("procedure ", "SIMULATED RUN"))
+    assert all(ANY_STAMPED.match(ln) or ln.startswith(("procedure ", "mounting ", "SIMULATED RUN"))
                for ln in piped.err), piped.err   # every line whole: none is a wrapped tail
+
+
+def test_a_run_without_mounting_says_it_records_the_default(piped):
+    assert piped.err[1].startswith("mounting M1: the default, as no --mounting was given")
+    meta = SessionStore.open(piped.cwd / piped.out[-1]).meta["metadata"]
+    assert meta["mounting_id"] == "M1" and meta["mounting_source"] == "default"
 
 
 def test_no_developer_formats_and_no_escape_codes_off_a_terminal(piped):
@@ -207,6 +215,80 @@ def test_a_double_ctrl_c_still_ends_with_the_table_and_the_path(tmp_path):
     assert s.status == "interrupted" and s.end["safe_stop"]["confirmed"]
     record = [g for g in s.segments if g.kind == "static"]
     assert len(record) == 1 and record[0].t_end_s - record[0].t_start_s < 600
+
+
+# ------------------------------------------------------------------------- a pipeline, Ctrl-C
+
+def wait_for_record(out_dir: Path, timeout_s: float = 120.0) -> Path:
+    """The live session, once its record step has begun (read as `labkit watch` would)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for path in out_dir.glob("*.h5"):
+            try:
+                if any(e.message.startswith("step 5/7 (line") for e in SessionStore.open(path).events):
+                    return path
+            except Exception:  # noqa: BLE001 - a file being created or flushed: look again
+                pass
+        time.sleep(0.2)
+    raise AssertionError(f"no record started in {out_dir}")
+
+
+@pytest.fixture(scope="module")
+def pipelines(tmp_path_factory):
+    """`labkit run static_20hz 2>&1 | tee run.log` and `... | head -1`, each pipeline in a
+    process group of its own as a shell's job is; once the record has begun, SIGINT to the
+    group, as Ctrl-C on a terminal sends it: tee dies of it, head has gone after its line."""
+    runs = {}
+    for name, reader in (("tee", ["tee", "run.log"]), ("head", ["head", "-1"])):
+        tmp = tmp_path_factory.mktemp(name)
+        proc = short_copy(tmp, "static_20hz", warmup_s=5, record_s=600)
+        labkit = subprocess.Popen([sys.executable, "-m", "labkit", "run", str(proc), "--seed", "8",
+                                   "--out", "s"], stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, cwd=tmp, env=env(80),
+                                  preexec_fn=os.setpgrp)
+        with open(tmp / "reader.out", "wb") as sink:
+            other = subprocess.Popen(reader, stdin=labkit.stdout, stdout=sink, cwd=tmp,
+                                     preexec_fn=lambda pg=labkit.pid: os.setpgid(0, pg))
+        labkit.stdout.close()
+        try:
+            session = wait_for_record(tmp / "s")
+            os.killpg(labkit.pid, signal.SIGINT)
+            rc = labkit.wait(timeout=240)
+            other.wait(timeout=30)
+        finally:
+            for p in (labkit, other):
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(timeout=30)
+        runs[name] = SimpleNamespace(rc=rc, reader_rc=other.returncode, tmp=tmp,
+                                     session=SessionStore.open(session))
+    return runs
+
+
+@pytest.mark.parametrize("name", ["tee", "head"])
+def test_a_pipeline_s_ctrl_c_still_ends_the_run_safely_and_closes_its_session(pipelines, name):
+    r = pipelines[name]
+    assert r.reader_rc == (-signal.SIGINT if name == "tee" else 0)   # the reader is gone
+    assert r.rc == 1
+    s = r.session
+    assert s.status == "interrupted" and s.end["reason"] == "operator interrupt (Ctrl-C)"
+    assert s.end["safe_stop"]["confirmed"] and s.sidecars == {}     # the guardian had no part
+    assert s.clock_model is not None and s.clock_model["tick_s"] > 0   # the recorder's end ran
+    said = [e.message for e in s.events]
+    lost = [m for m in said if m.startswith("console: std") and "could not be written" in m]
+    assert lost and "Broken pipe" in lost[0]
+    assert said[-4:] == ["console: status: interrupted (operator interrupt (Ctrl-C))",
+                         "console: table safe: all axes off, interlocks open (read back)",
+                         said[-2], f"console: s/{s.path.name}"]
+    assert said[-2].startswith("console: data quality: ")
+    assert any(m.startswith("console: step 5/7 record ended early after ") for m in said)
+
+
+def test_what_the_pipeline_showed_before_it_broke_is_whole(pipelines):
+    first = (pipelines["head"].tmp / "reader.out").read_text().splitlines()
+    assert len(first) == 1 and first[0].startswith("procedure static_20hz: ")
+    log = (pipelines["tee"].tmp / "run.log").read_text()
+    assert "record 'static' for 600 s" in log and "Traceback" not in log
 
 
 # ------------------------------------------------------------------------- the console itself
@@ -342,3 +424,160 @@ def test_no_session_is_said_in_the_path_s_place():
     lines = [text for text, _ in end_lines(result(path=None, table_safe=None))]
     assert lines == ["status: aborted (check failed)", "table: never commanded by this run",
                      "no session file was written"]
+
+
+# ------------------------------------------------------------------------- a console that breaks
+
+class Broken(io.StringIO):
+    """A stream whose reader has gone: every write and flush fails as `error` says."""
+
+    def __init__(self, error=BrokenPipeError(32, "Broken pipe"), after: int = 0):
+        super().__init__()
+        self.error, self.after = error, after
+
+    def write(self, text):
+        if self.after <= 0:
+            raise self.error
+        self.after -= 1
+        return super().write(text)
+
+    def flush(self):
+        if self.after <= 0:
+            raise self.error
+
+
+def events_sink():
+    rows = []
+    return rows, lambda t, level, message: rows.append((t, level, message))
+
+
+@pytest.mark.parametrize("error", [BrokenPipeError(32, "Broken pipe"),
+                                   OSError(5, "Input/output error"), ValueError("closed file")])
+def test_a_stream_that_fails_is_caught_once_and_the_rest_goes_to_the_event_log(error):
+    """rich reacts to a broken pipe with SystemExit (and /dev/null over stdout); the run's
+    console never lets it see one. What the console could not show goes to the event log, the
+    lines already there (the engine's log) once only."""
+    err, out = Broken(error, after=1), Broken(error)
+    ui = RunUI(stream=err, out=out, wall=lambda: 0.0)
+    rows, sink = events_sink()
+    ui.spill_to(sink)
+    clock = FakeClock()
+    ui.attach(clock, 0.0)
+    ui._steps_total = 7
+    ui.notice("shown")                           # the one write the stream takes
+    ui.log("segment 'static' (static): 12.0 s, 240 samples")    # an event already: not again
+    st = step()
+    ui.start_step(st)
+    clock.t = 12.0
+    ui.end_step(st, early=True)
+    ui.signal("operator interrupt (Ctrl-C)", first=True, running=True)
+    ui.end(result(status="interrupted", reason="operator interrupt (Ctrl-C)"))
+    assert err.getvalue() == "shown\n"
+    said = [m for _, _, m in rows]
+    why = "Broken pipe" if isinstance(error, BrokenPipeError) else (
+        "Input/output error" if isinstance(error, OSError) else "closed")
+    assert said[0] == (f"console: stderr could not be written ({why}) from here on; what the "
+                       "console would have shown there follows in this log")
+    assert "console: step 5/7 record ended early after 12.0 s, 2 % of its 600 s" in said
+    assert any(m.startswith("console: operator interrupt (Ctrl-C): stopping") for m in said)
+    assert not any("segment 'static'" in m for m in said)
+    tail = said[said.index(f"console: stdout could not be written ({why}) from here on; what "
+                           "the console would have shown there follows in this log"):]
+    assert tail[1:] == ["console: status: interrupted (operator interrupt (Ctrl-C))",
+                        "console: table safe: all axes off, interlocks open (read back)",
+                        "console: s.h5"]
+    assert ui.lost == {"stderr": why, "stdout": why}
+
+
+def test_a_full_disk_under_stdout_leaves_the_end_in_the_closed_session(tmp_path):
+    """`labkit run ... > file` on a disk that fills: the end block cannot be written; after the
+    session is closed, it goes into the file's event log, each line once, in order."""
+    from test_session_writer import new_writer
+
+    w = new_writer(tmp_path)
+    w.add_event(1.0, "info", "end: completed: all steps done")
+    w.close("completed", "all steps done")
+    full = open("/dev/full", "w")
+    ui = RunUI(stream=io.StringIO(), out=full, wall=lambda: 0.0)
+    ui.spill_to(lambda *row: (_ for _ in ()).throw(OSError("closed")))   # the writer's closed
+    ui.end(result(status="completed", reason="all steps done", path=w.path))
+    with contextlib.suppress(OSError):
+        full.close()                          # what is still buffered: the disk takes nothing
+    ev = SessionStore.open(w.path).events
+    assert [e.message for e in ev] == [
+        "end: completed: all steps done",
+        "console: stdout could not be written (No space left on device) from here on; what the "
+        "console would have shown there follows in this log",
+        "console: status: completed (all steps done)",
+        "console: table safe: all axes off, interlocks open (read back)", f"console: {w.path}"]
+
+
+class Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_a_bar_stays_where_its_step_was_stopped():
+    """Ctrl-C during a record: its bar, and the procedure's, show how far it got, not 100 %."""
+    clock = FakeClock()
+    ui = RunUI(stream=Terminal(), out=io.StringIO(), wall=lambda: clock.t)
+    ui.attach(clock, 0.0)
+    ui._steps_total, ui._total_s = 7, 660.0
+    with ui.live():
+        first, record = step(index=3, kind="warmup", expected_s=60.0), step()
+        ui.start_step(first)
+        clock.t = 60.0
+        ui.end_step(first)
+        ui.start_step(record)
+        clock.t = 210.0
+        ui.end_step(record, early=True)
+        tasks = {t.description.strip(): t for t in ui._progress.tasks}
+        assert tasks["5/7 record"].completed == pytest.approx(150.0)
+        assert tasks["procedure"].completed == pytest.approx(210.0)
+        assert "stopped" in tasks["5/7 record"].fields["done"]
+
+
+def test_the_mounting_is_said_first_and_whether_it_is_the_default():
+    from labkit.core.station import Station
+    from labkit.procedure.options import resolve_mounting
+
+    assert resolve_mounting(None, Station()) == ("M1", "default")
+    assert resolve_mounting(None, Station.model_validate({"mounting": {"default_id": "M7"}})) \
+        == ("M7", "station mounting.default_id")
+    assert resolve_mounting("M2", Station.model_validate({"mounting": {"default_id": "M7"}})) \
+        == ("M2", "--mounting")
+    said = {}
+    for source in ("default", "station mounting.default_id", "--mounting"):
+        stream = io.StringIO()
+        prep = SimpleNamespace(plan=SimpleNamespace(name="p", steps=[1], total_duration_s=1.0),
+                               procedure=SimpleNamespace(path="p.yaml", source="path",
+                                                         sha256="0" * 64),
+                               mounting="M7", mounting_source=source)
+        RunUI(stream=stream).banner(None, prep, None)
+        said[source] = stream.getvalue().splitlines()[1]
+    assert said["default"].startswith("mounting M7: the default, as no --mounting was given")
+    assert said["station mounting.default_id"].startswith(
+        "mounting M7: the station's default (mounting.default_id), as no --mounting was given")
+    assert said["--mounting"] == "mounting M7 (--mounting)"
+
+
+def test_run_takes_no_mounting_and_lists_its_exit_statuses():
+    from labkit.cli import build_parser
+
+    p = build_parser()
+    assert p.parse_args(["run", "static_133hz.yaml"]).mounting is None
+    run = p._subparsers._group_actions[0].choices["run"]
+    text = " ".join(run.format_help().split())
+    assert "4 completed and table safe, but the end-of-run calibration failed" in text
+    assert "3 the table is not confirmed safe" in text and "--json" in text
+
+
+def test_a_report_s_progress_line_is_not_wrapped_off_a_terminal():
+    """rich's Console.log wraps at the width (80 off a terminal) even with soft_wrap."""
+    from rich.console import Console
+
+    from labkit.report.build import _line_to
+
+    stream = io.StringIO()
+    _line_to(Console(file=stream, width=80, soft_wrap=True))("calibrating " + "x" * 150 + ".h5")
+    assert stream.getvalue().splitlines() == ["calibrating " + "x" * 150 + ".h5"]

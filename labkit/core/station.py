@@ -367,6 +367,8 @@ class Mounting(_Model):
     # estimates' sigma.
     tilt_sigma_deg: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = TILT_SIGMA_DEG
     heading_sigma_deg: Annotated[float, Field(ge=0, le=45, allow_inf_nan=False)] = HEADING_SIGMA_DEG
+    # The mounting id `labkit run` records when given no --mounting (absent: M1, said so).
+    default_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9._-]{1,32}$")] | None = None
 
 
 _REGISTRY_URL = re.compile(r"^(sqlite|postgresql|postgres)(\+[a-z0-9_]+)?://")

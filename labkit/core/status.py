@@ -24,4 +24,13 @@ EXIT_OK = 0                 # completed, table safe
 EXIT_NOT_COMPLETED = 1      # interrupted, aborted or failed; table safe
 EXIT_USAGE = 2              # a user mistake (bad file, bad option); nothing moved
 EXIT_TABLE_UNSAFE = 3       # the safe stop was refused or its read-back shows an axis not off and open
+EXIT_CALIBRATION_FAILED = 4  # completed, table safe, session closed; the end-of-run calibration failed
 EXIT_SIGNAL = 130           # the CLI itself was interrupted outside a run
+
+# The same, in words, for `labkit run --help`.
+RUN_EXIT_STATUSES = (
+    f"exit status: {EXIT_OK} completed, table safe (read back), calibrated if asked; "
+    f"{EXIT_NOT_COMPLETED} interrupted, aborted or failed, table safe; {EXIT_USAGE} a mistake or a "
+    f"refusal before anything moved; {EXIT_TABLE_UNSAFE} the table is not confirmed safe; "
+    f"{EXIT_CALIBRATION_FAILED} completed and table safe, but the end-of-run calibration failed "
+    "(the session is kept: `labkit calibrate SESSION` tries again)")

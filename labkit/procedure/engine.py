@@ -489,8 +489,9 @@ class Engine:
         for line, outcome in report.lines:
             self._note("info" if outcome == "ok" else "error", f"safe stop: {line}: {outcome}")
         if report.confirmed:
-            self._note("info", f"table safe: {report.summary()} (read back, attempt "
-                               f"{report.attempts})")
+            # On the console too, stamped: the moment the table is known safe, before the
+            # session closes and long before any calibration.
+            self.event(f"table safe: {report.summary()} (read back, attempt {report.attempts})")
         else:
             self._note("error", f"TABLE NOT CONFIRMED SAFE after {report.attempts} attempts: "
                                 f"{report.summary()}")
@@ -506,11 +507,13 @@ class Engine:
             self.guardian.step(step.index)
         if self.ui is not None:
             self.ui.start_step(step)
+        done = False
         try:
             self._handlers[type(step)](step)
+            done = True
         finally:
             if self.ui is not None:
-                self.ui.end_step(step)
+                self.ui.end_step(step, early=not done)     # a stop or a fault cut it short
 
     def _servo(self, step: ServoStep) -> None:
         if not step.on:

@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 
 from labkit.core.axes import AXES
 from labkit.core.errors import ConfigError
-from labkit.core.status import EXIT_NOT_COMPLETED, EXIT_OK, EXIT_TABLE_UNSAFE, EndStatus
+from labkit.core.status import (EXIT_CALIBRATION_FAILED, EXIT_NOT_COMPLETED, EXIT_OK,
+                                EXIT_TABLE_UNSAFE, EndStatus)
 
 
 @dataclass
@@ -16,7 +17,7 @@ class RunOptions:
     station: str | None = None
     imu: str | None = None          # 'sim' or a port; overrides the station
     table: str | None = None        # 'sim' or a VISA resource; overrides the station
-    mounting: str = "M1"
+    mounting: str | None = None     # None: the station's mounting.default_id, else DEFAULT_MOUNTING
     operator: str | None = None
     out_dir: str = "sessions"
     speed: float | None = None
@@ -50,12 +51,32 @@ class RunResult:
     no_table: bool = False                  # a field run (table: none): no table at all
     hdf5_write_failed: bool = False         # the interpreter must not tear HDF5 down (cli)
     guardian_note: str | None = None        # the guardian's part in the end, if it had one
+    mounting: str | None = None             # the mounting id recorded, and where it came from
+    mounting_source: str | None = None
+    pass_limits: object = None              # the station's PassLimits for this unit
+    limits_source: str | None = None        # whose they are, in words
 
     @property
     def exit_code(self) -> int:
         if self.table_safe is False:
             return EXIT_TABLE_UNSAFE
-        return EXIT_OK if self.status == EndStatus.COMPLETED and not self.error else EXIT_NOT_COMPLETED
+        if self.status != EndStatus.COMPLETED or self.error:
+            return EXIT_NOT_COMPLETED
+        return EXIT_CALIBRATION_FAILED if self.calibration_error else EXIT_OK
+
+
+DEFAULT_MOUNTING = "M1"
+
+
+def resolve_mounting(given: str | None, station) -> tuple[str, str]:
+    """The mounting id a run records, and where it came from: --mounting, else the station's
+    mounting.default_id, else DEFAULT_MOUNTING."""
+    if given:
+        return given, "--mounting"
+    named = getattr(station.mounting, "default_id", None)
+    if named:
+        return named, "station mounting.default_id"
+    return DEFAULT_MOUNTING, "default"
 
 
 # `--sim-fault KEY=VALUE`: the simulator a key belongs to, and the keys whose values are text.

@@ -38,6 +38,8 @@ class Prepared:
     speed: float | None             # None: virtual time
     out: Path
     scenario: object = None         # a field run's simulated drive (labkit.sim.scenario)
+    mounting: str = "M1"            # the mounting id recorded (options.resolve_mounting)
+    mounting_source: str = "--mounting"
 
     @property
     def field(self) -> bool:
@@ -164,7 +166,10 @@ def prepare(opts: RunOptions, station: Station | None = None) -> Prepared:
         if why:
             raise ConfigError("--sim-fault", None, "disk", why)
     check_free_space(out, plan)
-    return Prepared(station, plan, proc, speed, out, scenario)
+    from labkit.procedure.options import resolve_mounting
+
+    mounting, source = resolve_mounting(opts.mounting, station)
+    return Prepared(station, plan, proc, speed, out, scenario, mounting, source)
 
 
 def field_station(station: Station, opts: RunOptions) -> Station:

@@ -28,7 +28,8 @@ def run_metadata(opts, prep, sims, seed, clock, unit_note, t0_s: float) -> dict:
     return {
         "labkit_version": __version__,
         "operator": opts.operator or _user(),
-        "mounting_id": opts.mounting,
+        "mounting_id": prep.mounting,
+        "mounting_source": prep.mounting_source,
         "simulated": simulated,
         "sim_clock": ("virtual" if clock.virtual else f"x{clock.speed:g} wall") if simulated else None,
         "sim_seed": seed if simulated else None,
@@ -73,7 +74,7 @@ def create_session(opts, prep, bench, seed, clock):
                      "guardian": bench.guardian is not None})
         start = datetime.now(timezone.utc)
     writer = SessionWriter.create(prep.out, start_utc=start, procedure_name=plan.name,
-                                  imu_serial=bench.imu_ident.serial, mounting_id=opts.mounting,
+                                  imu_serial=bench.imu_ident.serial, mounting_id=prep.mounting,
                                   metadata=meta, procedure_text=plan.procedure_text,
                                   station_yaml=station.snapshot_yaml(), clock=clock,
                                   gps=prep.field)
@@ -131,9 +132,11 @@ def quality_summary(engine) -> dict:
     return q
 
 
-def finish(writer, engine, end, prep) -> RunResult:
+def finish(writer, engine, end, prep, show=None) -> RunResult:
     """Close the session with the end record; a failure to write it (a full disk) puts the end
-    record beside the file and says so in the result."""
+    record beside the file and says so in the result. `show(result)`: the console's first part
+    of the end (status, the table's read-back, data quality), called at once, before the close,
+    so that a console that cannot show it still has the session's event log to put it in."""
     from labkit.session.layout import sidecar_path
 
     stop = end.safe_stop
@@ -144,7 +147,8 @@ def finish(writer, engine, end, prep) -> RunResult:
                        table_state=(stop.summary() if stop is not None else "never commanded")
                        if table else "no table (field run)",
                        found_live=end.found_live, quality=q, procedure=prep.procedure,
-                       no_table=not table)
+                       no_table=not table, guardian_note=engine.handed_over,
+                       mounting=prep.mounting, mounting_source=prep.mounting_source)
     extra = {"safe_stop": ({"confirmed": stop.confirmed, "summary": stop.summary(),
                             "attempts": stop.attempts,
                             "states": {a: {"mode": s.mode, "interlock": s.interlock}
@@ -155,6 +159,11 @@ def finish(writer, engine, end, prep) -> RunResult:
         extra["table"] = "none"
     if engine.write_failed_at_s is not None:
         extra["write_failed_at_s"] = engine.write_failed_at_s     # session time
+    if show is not None:
+        try:
+            show(result)
+        except Exception:  # noqa: BLE001 - the console is never a reason to leave a file open
+            pass
     close_error = None
     try:
         if engine.clock_model is not None:
@@ -240,3 +249,31 @@ def write_sidecar(path: Path, doc: dict) -> None:
             path.unlink(missing_ok=True)    # not a half-written record
         except OSError:
             pass
+
+
+def append_events(session: Path, events) -> bool:
+    """(t_s, level, message) rows added to a closed session's event log: what the console could
+    not show after the session was closed (labkit.ui). False when the file would not take them."""
+    import h5py
+    import numpy as np
+
+    from labkit.session import layout as L
+
+    rows = list(events)
+    if not rows:
+        return True
+    try:
+        with h5py.File(session, "r+") as f:
+            g = f[L.EVENTS.group]
+            n = min(g[c.name].shape[0] for c in L.EVENTS.columns)
+            cols = {"t_s": np.array([float(t) for t, _, _ in rows]),
+                    "level": np.array([lv.encode() for _, lv, _ in rows],
+                                      dtype=f"S{L.LEVEL_LEN}"),
+                    "message": np.array([L.fit_text(m, L.MESSAGE_LEN) for _, _, m in rows],
+                                        dtype=f"S{L.MESSAGE_LEN}")}
+            for name, values in cols.items():
+                g[name].resize(n + len(rows), axis=0)
+                g[name][n:] = values
+        return True
+    except (OSError, KeyError, ValueError, RuntimeError):
+        return False

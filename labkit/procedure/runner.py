@@ -8,8 +8,9 @@ Order, so that a refusal costs nothing and nothing is ever left moving:
 4. the table opened and identified, the guardian started with a connection of its own (table
    runs); the GPS receiver opened and identified (field runs);
 5. the session created, the engine run under signal handlers (SIGINT, SIGTERM, SIGHUP, SIGQUIT);
-6. the session closed with the end status, the safe stop's read-back and the data quality, then
-   the guardian dismissed, the locks released, and the record calibrated.
+6. the end said at once (status, the safe stop's read-back, data quality) and the session closed
+   with it, then the guardian dismissed, the locks released, and the record calibrated, its
+   result judged against the station's pass limits.
 
 Everything a run opens is entered into one ExitStack as it is opened, so every exit path
 releases it in the reverse order: the engine's safe stop first, the session's end record next,
@@ -106,6 +107,7 @@ class _Run:
                 if self.engine is None:
                     raise                         # nothing was commanded: a plain refusal
                 self.result.error = str(e)
+        self.ui.end_part(self.result)             # an end not said yet (an error on the way out)
         self._after()
         return self.result
 
@@ -204,6 +206,7 @@ class _Run:
         prep, bench, guard = self.prep, self.bench, self.guard
         self.writer, t0_s = create_session(self.opts, prep, bench, self.seed, bench.clock)
         stack.callback(self._close_unfinished_session)
+        self.ui.spill_to(self.writer.add_event)   # what the console cannot show goes there
         if bench.guardian is not None:
             bench.guardian.tell_session(self.writer.path)
         engine = self.engine = self._make_engine(t0_s)
@@ -223,9 +226,7 @@ class _Run:
             g.start(bench.clock)
         with self.ui.live():
             end = engine.run()
-        self.result = finish(self.writer, engine, end, prep)
-        if engine.handed_over:
-            self.result.guardian_note = engine.handed_over
+        self.result = finish(self.writer, engine, end, prep, show=self.ui.end_part)
         if g is not None and self.result.table_safe:
             g.dismiss()
             bench.guardian = None
@@ -298,7 +299,11 @@ class _Run:
                                                                    bench.imu_ident.serial)
         if (self.opts.calibrate and not self.prep.field and res.status == EndStatus.COMPLETED
                 and res.table_safe and res.path is not None and not res.error):
-            res.calibration, res.calibration_error, res.full_model = _calibrate(res.path)
+            serial = bench.imu_ident.serial if bench.imu_ident is not None else None
+            res.pass_limits, res.limits_source = pass_limits(self.prep.station, serial)
+            with self.ui.calibrating(res) as progress:
+                res.calibration, res.calibration_error, res.full_model = _calibrate(res.path,
+                                                                                    progress)
 
 
 def _real_clock():
@@ -321,14 +326,33 @@ def _note_drive(engine, scenario, sims, t0_s: float) -> None:
                      "warning")
 
 
-def _calibrate(path):
+def _calibrate(path, progress=None):
+    """(result, None, full model) or (None, why it failed, None): a failed calibration is the
+    run's last error line and exit status, never a traceback after a run that went well."""
     from labkit.calib.full_run import calibrate_with_model
 
     try:
-        cal = calibrate_with_model(path, store=True)
+        cal = calibrate_with_model(path, store=True, progress=progress)
         return cal.result, None, cal.full_model
     except LabkitError as e:
-        return None, str(e), None
+        return None, _strip_session(str(e), path), None
+    except Exception as e:  # noqa: BLE001 - a defect in the calibration: said, the session kept
+        return None, f"internal error: {type(e).__name__}: {e}", None
+
+
+def _strip_session(text: str, path) -> str:
+    head = f"{path}: "
+    return text[len(head):] if text.startswith(head) else text
+
+
+def pass_limits(station, serial) -> tuple:
+    """The station's pass limits for this unit, and whose they are, in words."""
+    imu = station.imu
+    if serial is not None and serial in imu.pass_limits:
+        return imu.pass_limits[serial], f"the station's pass limits for SN {serial}"
+    if "pass_limits" in imu.model_fields_set:
+        return station.pass_limits(serial), "the station's default pass limits"
+    return station.pass_limits(serial), "the data sheet's bias bounds, the station names none"
 
 
 def _compensate(path, station, serial):
