@@ -314,7 +314,8 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
             try:
                 from labkit.calib.run import calibrate_loaded
                 s["_result"] = calibrate_loaded(s["_session"], s["_config"], reuse=False,
-                                                progress=bar.console.log if opts.progress else None)
+                                                progress=_line_to(bar.console) if opts.progress
+                                                else None)
                 old_warm = s.pop("_redo_warm", None)
                 if old_warm is not None:
                     ws = old_warm.warm_start or {}
@@ -325,6 +326,12 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
             except LabkitError as e:
                 s["calibration_error"] = str(e)
             bar.advance(task)
+
+
+def _line_to(console):
+    # Console.log lays its line out in a table that wraps at the width (80 off a terminal)
+    # whatever soft_wrap says: a plain print keeps a piped line whole.
+    return lambda text: console.print(text, markup=False, highlight=False, soft_wrap=True)
 
 
 def _full_models(sessions: list[dict], opts: ReportOptions) -> None:
