@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from labkit.calib import synth
+from labkit.testing import synth
 from labkit.core.angles import wrap_rad
 from labkit.nav import kernels, spkf
 from labkit.calib.filter import _KERNEL_ARGS, FilterConfig, filter_problem

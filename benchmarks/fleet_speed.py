@@ -30,7 +30,7 @@ import labkit
 from labkit.core import fleet
 from labkit.registry.jobs import CalibrateJob, calibrate_job
 from labkit.calib.run import calibrate_session
-from labkit.calib.synth import make_session
+from labkit.testing.synth import make_session
 from labkit.session.writer import SessionWriter
 
 GOAL = 1.8

@@ -20,7 +20,7 @@ import numpy as np
 from labkit.nav import kernels
 from labkit.nav import loose_kernels as lk
 from labkit.nav.alignment import initial_state
-from labkit.nav.field import field_data_from_scenario
+from labkit.flows.field_data import field_data_from_scenario
 from labkit.nav.loose import NavOptions, gps_arrays, run_filter
 
 

@@ -946,7 +946,7 @@ def cmd_repair(a) -> int:
 
 def cmd_navigate(a) -> int:
     from labkit.nav.config import load_nav_config, nav_options, parse_setting
-    from labkit.report.navigation import navigate_scenario, navigate_session
+    from labkit.flows.navigate import navigate_scenario, navigate_session
 
     if (a.session is None) == (a.scenario is None):
         raise LabkitError("give a session file or --scenario NAME (one of them)")

@@ -95,13 +95,13 @@ def _warm_up_kernels():
         warm_up()
     if "labkit.calib.filter" in sys.modules or "labkit.nav.kernels" in sys.modules:
         from labkit.calib.filter import FilterConfig, calibrate, free_integration
-        from labkit.calib.synth import make_session
+        from labkit.testing.synth import make_session
         data, _ = make_session(4.0, 20.0, seed=0)
         calibrate(data)                                        # kernels.run_filter
         calibrate(data, FilterConfig(static_average_s=1.0))    # kernels.run_filter_held
         free_integration(data)                                 # kernels.integrate
     if "labkit.nav.loose" in sys.modules:
-        from labkit.nav.field import field_data_from_scenario
+        from labkit.flows.field_data import field_data_from_scenario
         from labkit.nav.loose import navigate
         navigate(field_data_from_scenario(ROOT / "tests" / "scenarios" / "field_short.yaml",
                                           seed=1))                 # loose_kernels.run_loose

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from labkit.calib.fullmodel_synth import simulate, static_pieces
+from labkit.testing.fullmodel_synth import simulate, static_pieces
 from labkit.sim.imu_errors import ImuErrorModel
 
 # Six faces, four 45-degree tilts, then each axis along the outer axis at +-100 and +-150 deg/s.

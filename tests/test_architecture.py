@@ -1,6 +1,7 @@
 """The floors stand the right way up: a package imports only from the floors below it.
 
-core -> instruments -> sim -> session -> nav -> calib -> procedure -> report -> registry -> watch,
+core -> instruments -> sim -> session -> nav -> calib -> procedure -> report -> registry -> watch
+-> flows,
 with the command line and the test doubles on top. sim and instruments meet only through the codecs (the
 pure encoders a simulator needs to speak the protocol); core imports nothing of labkit outside
 itself. Read from the source (ast), so an import hidden in a function counts too.
@@ -12,7 +13,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "labkit"
 FLOORS = ["core", "instruments", "sim", "session", "nav", "calib", "procedure", "report",
-          "registry", "watch"]
+          "registry", "watch", "flows"]
 TOP = {"cli", "ui", "testing", "__main__"}
 GROUND = "__init__"          # labkit/__init__.py: the version string, importing nothing
 CODECS = {"labkit.instruments.imu400_codec", "labkit.instruments.imu400_frame", "labkit.instruments.nmea_codec",

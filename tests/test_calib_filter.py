@@ -8,7 +8,7 @@ import pytest
 
 from labkit.calib.filter import FilterConfig, calibrate, compare_integration, free_integration
 from labkit.calib.result import CalibResult, comparison_table
-from labkit.calib.synth import make_session
+from labkit.testing.synth import make_session
 
 ARW = 4.5 / 60.0          # deg/s/sqrt(Hz): the data-sheet bounds
 VRW = 1.0 / 60.0          # m/s^2/sqrt(Hz)

@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("filterpy")
 
 from labkit.calib.filter import FilterConfig, calibrate, filter_problem  # noqa: E402
-from labkit.calib.synth import make_session  # noqa: E402
+from labkit.testing.synth import make_session  # noqa: E402
 
 _BENCH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "filter_speed.py"
 _spec = importlib.util.spec_from_file_location("filter_speed", _BENCH)

@@ -8,7 +8,7 @@ import scipy.linalg
 from labkit.calib import models
 from labkit.calib.data import CalibInput, Segment
 from labkit.calib.filter import FilterConfig, calibrate
-from labkit.calib.synth import make_session
+from labkit.testing.synth import make_session
 from labkit.core.errors import ConfigError, LabkitError
 from labkit.core import earth
 

@@ -7,7 +7,7 @@ import pytest
 
 from labkit.calib.filter import FilterConfig, calibrate
 from labkit.calib.mounting import mounting_effect, skew
-from labkit.calib.synth import make_session
+from labkit.testing.synth import make_session
 from labkit.core import earth
 
 ARW, VRW = 4.5 / 60.0, 1.0 / 60.0

@@ -7,7 +7,7 @@ import pytest
 
 from labkit.calib.filter import FilterConfig
 from labkit.calib.run import calibrate_session, config_for_session, stored_result
-from labkit.calib.synth import make_session
+from labkit.testing.synth import make_session
 from labkit.core.errors import SessionError
 from labkit.session.store import SessionStore
 from labkit.session.writer import SessionWriter

@@ -9,7 +9,7 @@ import pytest
 from labkit.nav import spkf
 from labkit.calib.filter import FilterConfig, calibrate
 from labkit.calib.models import CIRCULAR
-from labkit.calib.synth import make_session
+from labkit.testing.synth import make_session
 from labkit.core.errors import LabkitError
 
 

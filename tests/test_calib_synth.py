@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from labkit.calib.synth import make_session, random_biases
+from labkit.testing.synth import make_session, random_biases
 from labkit.core import earth
 
 

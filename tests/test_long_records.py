@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import labkit.calib.run as calib_run
-from labkit.calib import synth
+from labkit.testing import synth
 from labkit.calib.data import Segment, calib_input
 from labkit.calib.filter import _KERNEL_ARGS, FilterConfig, calibrate, filter_problem
 from labkit.calib.reduce import StaticReducer, reduce_input

@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from labkit.nav.field import field_data_from_scenario
+from labkit.flows.field_data import field_data_from_scenario
 from labkit.nav.loose import NavOptions, navigate
 
 SEEDS = (3, 11, 17)

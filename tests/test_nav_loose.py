@@ -8,7 +8,7 @@ import pytest
 from labkit.core.errors import LabkitError
 from labkit.core import earth
 from labkit.nav.alignment import bias_priors, heading_from_gps, level
-from labkit.nav.field import field_data_from_scenario
+from labkit.flows.field_data import field_data_from_scenario
 from labkit.nav.loose import NavOptions, navigate
 
 

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from labkit.nav.field import field_data_from_scenario
+from labkit.flows.field_data import field_data_from_scenario
 from labkit.nav.loose import NavOptions, navigate
 from labkit.report.navigation import write_navigation_report
 

@@ -6,7 +6,7 @@ from datetime import datetime, timedelta, timezone
 
 import numpy as np
 
-from labkit.calib.synth import make_session
+from labkit.testing.synth import make_session
 from labkit.session.writer import SessionWriter
 
 SERIAL = 10597059

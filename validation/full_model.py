@@ -32,7 +32,7 @@ import numpy as np
 from labkit.calib import batch, fullmodel as fm, fullmodel_filter
 from labkit.calib.data import CalibInput
 from labkit.calib.filter import calibrate
-from labkit.calib.fullmodel_synth import Piece, simulate
+from labkit.testing.fullmodel_synth import Piece, simulate
 from labkit.core.station import default_station
 from labkit.procedure.plan import compile_plan
 from labkit.sim.imu_errors import ImuErrorModel

@@ -4,7 +4,7 @@ the IMU case turned on the table by an angle the reference does not know.
 Each mounting draws turn-on biases from the filter's prior (data-sheet bounds as 2-sigma:
 0.06 m/s^2, 0.5 deg/s), a table heading, a tilt about the IMU's x and y axes from N(0, tilt
 sigma) and a heading error about z from N(0, heading sigma); the sensors see the rotated inputs
-(labkit.calib.synth with mount_rad, World's mounting misalignment) while the calibration is told
+(labkit.testing.synth with mount_rad, World's mounting misalignment) while the calibration is told
 the table's attitude only, as on the bench. White noise at the data sheet (ARW 4.5 deg/sqrt(h),
 VRW 1 m/s/sqrt(h)).
 
@@ -33,7 +33,7 @@ import numpy as np
 from scipy import stats
 
 from labkit.calib.filter import FilterConfig, calibrate
-from labkit.calib.synth import make_session, random_biases
+from labkit.testing.synth import make_session, random_biases
 
 ARW_DPS_RTHZ = 4.5 / 60.0
 VRW_MPS_RTHZ = 1.0 / 60.0

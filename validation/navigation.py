@@ -30,7 +30,7 @@ import sys
 
 import numpy as np
 
-from labkit.nav.field import field_data_from_scenario
+from labkit.flows.field_data import field_data_from_scenario
 from labkit.nav.loose import NavOptions, navigate
 
 

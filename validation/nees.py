@@ -3,7 +3,7 @@ against the Cramer-Rao floor of a constant bias in white noise.
 
 Each mounting draws new turn-on biases from the filter's prior (data-sheet bounds as 2-sigma:
 accelerometer 0.06 m/s^2, gyro 0.5 deg/s), a new table heading and new sensor noise, simulates
-a record (labkit.calib.synth, data-sheet ARW/VRW) and calibrates it.
+a record (labkit.testing.synth, data-sheet ARW/VRW) and calibrates it.
 
 The mounting is perfect here (validation/mounting.py adds an unknown one), so the filter's own
 covariance is what is tested: the noise sigma, without the mounting term.
@@ -42,7 +42,7 @@ from scipy import stats
 
 from labkit.core import fleet
 from labkit.calib.filter import FilterConfig, calibrate
-from labkit.calib.synth import make_session, random_biases
+from labkit.testing.synth import make_session, random_biases
 
 ARW_DPS_RTHZ = 4.5 / 60.0
 VRW_MPS_RTHZ = 1.0 / 60.0

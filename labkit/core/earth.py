@@ -88,3 +88,10 @@ def euler_rate_matrix(roll_rad, pitch_rad):
     e[..., 2, 1] = sr / cp
     e[..., 2, 2] = cr / cp
     return e
+
+
+def lever_arm_offset(c_nb, lat_rad, h_m, lever_arm_m):
+    """(dlat, dlon, dh) of the point r (body axes) from the IMU: C_b^n r mapped to geodetic."""
+    r_n = np.einsum("...ji,j->...i", c_nb, np.asarray(lever_arm_m, float))
+    rm, rn = radii_m(lat_rad)
+    return r_n[..., 0] / (rm + h_m), r_n[..., 1] / ((rn + h_m) * np.cos(lat_rad)), -r_n[..., 2]

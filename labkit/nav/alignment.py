@@ -22,7 +22,7 @@ import numpy as np
 from labkit.core.angles import wrap_rad
 from labkit.core.errors import LabkitError
 from labkit.core import earth
-from labkit.sim.vehicle import lever_arm_offset
+from labkit.core.earth import lever_arm_offset
 
 
 @dataclass

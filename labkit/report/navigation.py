@@ -238,20 +238,6 @@ def write_navigation_report(result, out_dir, data=None, other=None) -> pathlib.P
     return out / "index.html"
 
 
-def _load_calibration(path):
-    from labkit.core.errors import LabkitError
-
-    try:
-        doc = json.loads(pathlib.Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise LabkitError(f"{path}: cannot read the calibration JSON: {e}") from None
-    if isinstance(doc, list):           # several sessions printed: take the first
-        doc = doc[0] if doc else {}
-    if not isinstance(doc, dict):
-        raise LabkitError(f"{path}: expected a calibration JSON object")
-    return doc
-
-
 def summary_document(result, other=None) -> dict:
     """What summary.json holds (and `navigate --json` prints)."""
     rows, cases = table_49(result, other)
@@ -272,48 +258,6 @@ def title_of(meta: dict) -> str:
         seed = meta.get("seed")
         return f"scenario {meta['scenario']}" + (f", seed {seed}" if seed is not None else "")
     return "field drive"
-
-
-def navigate_scenario(scenario, seed=None, out_dir=None, options=None, calibration=None):
-    """Simulate a drive in-process, navigate it (and the other PDOP case for table 4.9), and
-    write the report if out_dir is given. Returns (summary document, index.html path | None)."""
-    from labkit.nav.field import field_data_from_scenario
-
-    data = field_data_from_scenario(scenario, seed=seed)
-    return navigate_data(data, f"scenario {scenario}", out_dir, options, calibration)
-
-
-def navigate_session(path, out_dir=None, options=None, calibration=None):
-    """Navigate a recorded field session (its imu and gps groups; the truth too when it is a
-    simulated drive); the same outputs as navigate_scenario."""
-    from labkit.nav.field_session import field_data_from_session
-
-    data = field_data_from_session(path)
-    return navigate_data(data, str(path), out_dir, options, calibration)
-
-
-def navigate_data(data, what, out_dir=None, options=None, calibration=None):
-    from dataclasses import replace
-
-    from labkit.core.errors import LabkitError
-    from labkit.nav.loose import NavOptions, navigate
-
-    opts = options or NavOptions()
-    if calibration:
-        opts = replace(opts, calibration=_load_calibration(calibration))
-    try:
-        result = navigate(data, opts)
-        other_gate = 5.0 if not math.isfinite(opts.pdop_max) else math.inf
-        other = navigate(data, replace(opts, pdop_max=other_gate))
-    except LabkitError as e:
-        raise LabkitError(f"{what}: {e}") from None
-    index = None
-    if out_dir is not None:
-        index = write_navigation_report(result, out_dir, data=data, other=other)
-        doc = json.loads((pathlib.Path(out_dir) / "summary.json").read_text(encoding="utf-8"))
-    else:
-        doc = json.loads(json.dumps(summary_document(result, other)))
-    return doc, index
 
 
 def format_summary(doc) -> str:

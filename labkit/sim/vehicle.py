@@ -25,7 +25,7 @@ from scipy.interpolate import BPoly
 from labkit.core.clock import Clock, SimClock
 from labkit.core.site import Site
 from labkit.core import earth
-from labkit.core.earth import euler_rate_matrix, transport_rate_ned_rps
+from labkit.core.earth import euler_rate_matrix, lever_arm_offset, transport_rate_ned_rps
 from labkit.sim.scenario import Motion, Road, Scenario
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
@@ -172,13 +172,6 @@ class AntennaState:
     lon_rad: np.ndarray
     h_m: np.ndarray
     vel_ned_mps: np.ndarray
-
-
-def lever_arm_offset(c_nb, lat_rad, h_m, lever_arm_m):
-    """(dlat, dlon, dh) of the point r (body axes) from the IMU: C_b^n r mapped to geodetic."""
-    r_n = np.einsum("...ji,j->...i", c_nb, np.asarray(lever_arm_m, float))
-    rm, rn = earth.radii_m(lat_rad)
-    return r_n[..., 0] / (rm + h_m), r_n[..., 1] / ((rn + h_m) * np.cos(lat_rad)), -r_n[..., 2]
 
 
 @dataclass

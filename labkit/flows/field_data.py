@@ -1,8 +1,12 @@
-"""FieldData from a recorded field session: the IMU group (sample times from the unit's counter
-and the clock model), the gps/ group (receiver epochs placed on the session clock by the stored
-alignment), the parked record as the static period, the lever arm the run recorded; and, for a
-simulated drive, the truth rebuilt from what the session stores (labkit.sim.drive), so the
-report shows errors against it.
+"""FieldData for the navigator, from a recorded field session or from a drive simulated
+in-process.
+
+From a session: the IMU group (sample times from the unit's counter and the clock model), the
+gps/ group (receiver epochs placed on the session clock by the stored alignment), the parked
+record as the static period, the lever arm the run recorded; and, for a simulated drive, the
+truth rebuilt from what the session stores (labkit.sim.drive), so the report shows errors
+against it. From a scenario: the IMU through labkit.sim.imu_errors.SensorProcess (the very error
+chain of the IMU simulator), the GPS through labkit.sim.gps_errors, the truth attached.
 """
 from __future__ import annotations
 
@@ -13,7 +17,61 @@ import numpy as np
 
 from labkit.core.errors import LabkitError
 from labkit.core.site import Site
-from labkit.nav.field import FieldData, FieldTruth, GpsSeries, ImuSeries
+from labkit.nav.field import NATIVE_RATE_HZ, FieldData, FieldTruth, GpsSeries, ImuSeries
+from labkit.session.gps import read_gps, receiver_elapsed_s
+from labkit.session.store import SessionStore
+from labkit.sim.drive import drive_truth
+from labkit.sim.gps_errors import ScenarioGps
+from labkit.sim.imu_errors import ImuErrorModel, SensorProcess
+from labkit.sim.scenario import Scenario, load_scenario
+from labkit.sim.vehicle import VehicleWorld
+
+
+def field_data_from_scenario(scenario, seed: int | None = None, imu_rate_hz: float = 20.0,
+                             polled: bool = True, native_rate_hz: float = NATIVE_RATE_HZ,
+                             imu_errors=None, power_on_s: float = -120.0) -> FieldData:
+    """Simulate a drive: IMU samples (polled or continuous) and GPS epochs, truth attached.
+
+    The unit runs at native_rate_hz from power_on_s; a polled record keeps, at each poll, the
+    newest native sample (so each sample carries the native stream's noise); a continuous one
+    keeps them all. seed: None takes the scenario's.
+    """
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    world = VehicleWorld(sc)
+    s_turn_on, s_noise, s_gps = np.random.SeedSequence(sc.seed if seed is None else seed).spawn(3)
+    model = ImuErrorModel() if imu_errors is None else imu_errors
+    turn_on = model.draw_turn_on(np.random.default_rng(s_turn_on))
+    sensor = SensorProcess(model, turn_on, native_rate_hz, power_on_s, s_noise)
+    k0 = math.ceil(-power_on_s * native_rate_hz - 1e-9)
+    k1 = math.floor((world.duration_s - power_on_s) * native_rate_hz + 1e-9)
+    t_int = power_on_s + np.arange(k0, k1 + 1) / native_rate_hz
+    rate, accel = np.empty((t_int.size, 3)), np.empty((t_int.size, 3))
+    for a in range(0, t_int.size, 50_000):          # bounded memory for long drives
+        sl = slice(a, a + 50_000)
+        w, f = world.imu_inputs(t_int[sl])
+        rate[sl], accel[sl], _ = sensor.step(t_int[sl], np.rad2deg(w), f)
+    if polled and imu_rate_hz < native_rate_hz:
+        t_poll = np.arange(0.0, world.duration_s, 1.0 / imu_rate_hz)
+        idx = np.floor((t_poll - power_on_s) * native_rate_hz + 1e-9).astype(int) - k0
+        idx = np.unique(np.clip(idx, 0, t_int.size - 1))
+        t_int, rate, accel = t_int[idx], rate[idx], accel[idx]
+        nominal = imu_rate_hz
+    else:
+        polled, nominal = False, native_rate_hz
+    gps_src = ScenarioGps(world, s_gps)
+    e = gps_src.fixes(gps_src.epoch_times(0.0, world.duration_s))
+    gps = GpsSeries(e.t_s, e.has_fix, e.lat_deg, e.lon_deg, e.h_m, e.vel_ned_mps, e.pdop,
+                    e.hdop, e.vdop, e.n_sats)
+    parked = world.speed.parked_at_start_s
+    static = (0.0, float(parked)) if parked > 0 else None
+    return FieldData(
+        imu=ImuSeries(t_int, rate, accel, float(nominal), bool(polled), native_rate_hz),
+        gps=gps, lever_arm_m=np.asarray(sc.lever_arm_m, float), site=world.site,
+        static_period_s=static,
+        truth=FieldTruth(world, e, turn_on.bias_accel_mps2.copy(), turn_on.bias_gyro_dps.copy()),
+        meta={"scenario": sc.name, "seed": sc.seed if seed is None else seed,
+              "start_utc": sc.start_utc,
+              "simulated": True, "gps_model": sc.gps.model_dump()})
 
 
 @dataclass
@@ -51,9 +109,6 @@ def _strictly_increasing(t: np.ndarray) -> np.ndarray:
 
 
 def field_data_from_session(path) -> FieldData:
-    from labkit.session.gps import read_gps
-    from labkit.session.store import SessionStore
-
     s = SessionStore.open(path)
     md = s.meta.get("metadata", {})
     if len(s.imu) < 10:
@@ -109,14 +164,10 @@ def _truth(md: dict, g, keep) -> FieldTruth:
     """The simulated drive, on the session clock: the world shifted by the world time at the
     session's start; the receiver's epochs at their true instants (from the receiver's own UTC,
     exact in the simulation) with their injected errors."""
-    from labkit.sim.drive import drive_truth
-
     doc = md["sim_truth"]["drive"]
     drive = drive_truth(doc)
     t0 = float(md["sim_world_t0_s"])
     start = drive.scenario.start_posix_s
-    from labkit.session.gps import receiver_elapsed_s
-
     t_world = (receiver_elapsed_s(np.asarray(g.utc_s, float)[keep],
                                   np.asarray(g.utc_sod_s, float)[keep], start)
                - float(doc["gps_clock_offset_s"]))
