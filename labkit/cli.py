@@ -599,7 +599,7 @@ def cmd_import(a) -> int:
         raise LabkitError(f"{a.raw}: --rate-hz is required (or `rate_hz:` in the sidecar)")
     station = load_station(got["station"]) if got.get("station") else None
     if station is not None:
-        from labkit.calib.unit_model import check_station_units
+        from labkit.procedure.station_units import check_station_units
         check_station_units(station)
     start = parse_utc(got["start_utc"]) if got.get("start_utc") else None
     path = import_raw(a.raw, a.out, rate_hz=got["rate_hz"], mode=got["mode"],

@@ -9,7 +9,8 @@ import pytest
 from labkit.calib import fullmodel as fm
 from labkit.calib.fullmodel_result import FullModel
 from labkit.calib.model_file import save_model
-from labkit.calib.unit_model import check_station_units, unit_model
+from labkit.calib.unit_model import unit_model
+from labkit.procedure.station_units import check_station_units
 from labkit.core.errors import ConfigError
 from labkit.core.station import load_station, load_station_text
 from labkit.session.compensated import read_compensated

@@ -21,7 +21,7 @@ with P_bb the filter's own. The filter's response to a rotated record checks J
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -96,13 +96,3 @@ def mounting_effect(data: CalibInput, tilt_sigma_deg: float,
     jac = np.vstack([skew(f_b), skew(w_b)])          # db = [v x] delta
     s = np.diag(np.deg2rad([tilt_sigma_deg, tilt_sigma_deg, heading_sigma_deg]) ** 2)
     return MountingEffect(float(tilt_sigma_deg), float(heading_sigma_deg), jac, jac @ s @ jac.T)
-
-
-def rotate_record(data: CalibInput, delta_rad) -> CalibInput:
-    """The same record as an IMU turned by delta on its mount would give it (C(delta) applied to
-    every sample): what the mounting term predicts the filter's response to."""
-    from labkit.sim.world import small_rotation
-
-    m = small_rotation(delta_rad)
-    return replace(data, rate_dps=np.asarray(data.rate_dps, float) @ m.T,
-                   accel_mps2=np.asarray(data.accel_mps2, float) @ m.T)

@@ -58,27 +58,6 @@ def unit_model(station, serial: int | None) -> UnitModel | None:
     return UnitModel(unit.model, digest, file_serial, key, model)
 
 
-def check_station_units(station) -> None:
-    """Every model file and simulated error model of a station's units, before a run starts."""
-    from labkit.sim.imu_errors import ImuErrorModel
-    from labkit.sim.imu_link import split_sim_unit
-
-    for key, unit in station.imu.units.items():
-        if getattr(unit, "model", None) is not None:
-            load_model(unit.model)
-        errs = getattr(unit, "sim_errors", None)
-        if errs is not None:
-            try:
-                model_fields, _ = split_sim_unit(errs)
-                ImuErrorModel.from_mapping(model_fields)
-            except LabkitError as e:
-                msg = str(e)
-                for head in ("ImuErrorModel: ", "ImuErrorModel.", "ImuSimulator.",
-                             "ReadPattern."):
-                    msg = msg[len(head):] if msg.startswith(head) else msg
-                raise station.error(("imu", "units", key, "sim_errors"), msg) from None
-
-
 def compensate_session(path, ref: UnitModel) -> dict:
     """Compensate a closed session's raw samples with `ref` and store them beside the raw
     ones; returns the provenance written."""

@@ -116,7 +116,7 @@ def load_run_station(opts: RunOptions) -> Station:
 
 def prepare(opts: RunOptions, station: Station | None = None) -> Prepared:
     """Everything that can be checked without touching an instrument."""
-    from labkit.calib.unit_model import check_station_units
+    from labkit.procedure.station_units import check_station_units
     from labkit.procedure.plan import compile_plan
     from labkit.procedure.resolve import resolve_procedure
 
