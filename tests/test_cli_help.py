@@ -54,7 +54,8 @@ def test_help_is_printed_by_the_command():
 
 
 @pytest.mark.parametrize("args, says", [
-    (["run", "static_20hz", "--bogus"], "labkit: error: unrecognized arguments: --bogus"),
+    (["run", "static_20hz", "--bogus"], "labkit run: error: unrecognized arguments: --bogus"),
+    (["registry", "list", "--bogus"], "labkit registry list: error: unrecognized arguments"),
     (["run", "static_20hz", "--speed", "fast"], "labkit run: error: argument --speed: expected a "
                                                 "positive multiple of real time (1 = real time), got 'fast'"),
     (["run", "static_20hz", "--speed", "0"], "argument --speed: expected a positive multiple"),

@@ -70,8 +70,8 @@ def test_supersede_from_the_command_line_and_the_history_that_follows(registry_u
     assert rc == 0 and "superseded by 3" in out, err
     rc, out, err = run(capsys, "registry", "supersede", "2", "--by", "4", "--reason", "again",
                        "--registry", registry_url)
-    assert rc == 2 and err.strip() == ("labkit registry: error: supersede: calibration 2 is "
-                                       "already superseded by 3")
+    assert rc == 2 and err.strip() == ("labkit registry supersede: error: supersede: calibration "
+                                       "2 is already superseded by 3")
     rc, out, _ = run(capsys, "registry", "list", "--serial", SERIAL, "--registry", registry_url)
     assert [ln.split()[0] for ln in out.splitlines()[1:]] == ["1", "3", "4", "5", "6"]
     rc, out, _ = run(capsys, "registry", "list", "--history", "--registry", registry_url)

@@ -273,6 +273,7 @@ def _warm_record(session, previous: CalibResult, source, scale) -> dict:
 def load_warm_start(source) -> CalibResult:
     """The result a warm start begins from: a session file (its stored zero-start result, or a
     fresh calibration of it) or a JSON file as `labkit calibrate --json` prints it."""
+    from labkit.core.jsondoc import read_json_document
     from labkit.session.store import SessionStore, is_session_file
 
     path = pathlib.Path(source)
@@ -280,11 +281,7 @@ def load_warm_start(source) -> CalibResult:
         raise SessionError(f"{path}: no such session or result file for --warm-start")
     if is_session_file(path):
         return calibrate_loaded(SessionStore.open(path))
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise SessionError(f"{path}: --warm-start needs a session (.h5) or a result JSON "
-                           f"(labkit calibrate --json): {e}") from None
+    doc = read_json_document(path, "--warm-start (a session, or a result JSON of one)")
     if not isinstance(doc, dict):
         raise SessionError(f"{path}: expected one result object (labkit calibrate --json of one "
                            "session)")

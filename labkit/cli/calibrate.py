@@ -5,8 +5,8 @@ import json
 import os
 import sys
 
-from labkit.cli.common import (failure_status, print_failure, registry_options, registry_url,
-                                session_inputs)
+from labkit.cli.common import (add_command, failure_status, print_failure, registry_options,
+                               registry_url, session_inputs)
 from labkit.cli.values import positive, sigma_deg
 from labkit.core import fleet
 from labkit.core.errors import LabkitError
@@ -14,7 +14,7 @@ from labkit.core.errors import LabkitError
 
 def add_calibrate(sub) -> None:
     reg = registry_options()
-    k = sub.add_parser("calibrate", help="estimate biases and drifts of sessions", parents=[reg])
+    k = add_command(sub, "calibrate", help="estimate biases and drifts of sessions", parents=[reg])
     k.add_argument("sessions", nargs="+", help="session files or folders of them (a glob such as "
                    "sessions/* is fine: other files are skipped with a warning)")
     k.add_argument("--json", action="store_true", help="one JSON document per session")

@@ -1,10 +1,13 @@
-"""What several commands share: the registry options, the session inputs, the failure lines."""
+"""What the commands share: how a command's parser is made (the options every command takes,
+its exit status epilog), the registry options, the session inputs, the error and warning lines."""
 from __future__ import annotations
 
 import argparse
 import sys
 
+from labkit.cli import exits
 from labkit.core.errors import LabkitError
+from labkit.core.wording import os_error_text, plain
 
 # Leave without the interpreter's teardown: after a run has ended (nothing is left open), and
 # after HDF5 failed mid-write (its teardown at exit can then crash).
@@ -18,6 +21,99 @@ def skip_teardown() -> None:
 
 def teardown_skipped() -> bool:
     return _skip_teardown
+
+
+class Epilog(str):
+    """Help text printed as it is written (the exit status table), not refilled."""
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    def _fill_text(self, text, width, indent):
+        if isinstance(text, Epilog):
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
+def global_options(top: bool) -> argparse.ArgumentParser:
+    """-v, -q and --log-file, before the command or after it. Below the top, an option not
+    given leaves the value the top parser set (SUPPRESS), so `labkit -q run X` and
+    `labkit run X -q` are the same."""
+    p = argparse.ArgumentParser(add_help=False)
+    unset = (lambda v: v) if top else (lambda v: argparse.SUPPRESS)
+    g = p.add_argument_group("options of every command")
+    g.add_argument("-v", "--verbose", action="count", default=unset(0),
+                   help="more detail: labkit's log at info level on the error stream "
+                   "(-vv: debug)")
+    g.add_argument("-q", "--quiet", action="store_true", default=unset(False),
+                   help="no progress and no log lines: results, warnings and errors only")
+    g.add_argument("--log-file", metavar="FILE", default=unset(None),
+                   help="also append everything the command prints, each line with its time, "
+                   "and labkit's debug log, to FILE (the console then shows plain lines, no "
+                   "progress bars)")
+    return p
+
+
+def add_command(sub, name: str, help: str, *, description: str | None = None,
+                parents=(), **kw) -> argparse.ArgumentParser:
+    """A command's parser: its help, the options every command takes, and the exit status
+    epilog (exits.py) of its command words."""
+    p = sub.add_parser(name, help=help, description=description or help[0].upper() + help[1:] + ".",
+                       parents=[*parents, global_options(top=False)],
+                       formatter_class=HelpFormatter, **kw)
+    words = p.prog.split(" ", 1)[1]
+    p.epilog = Epilog(exits.epilog(words))
+    p.set_defaults(command_parser=p)
+    return p
+
+
+def add_group(sub, name: str, help: str, dest: str):
+    """A command of subcommands (registry, station): alone it lists them."""
+    p = add_command(sub, name, help)
+    p.set_defaults(handler=lambda a: show_help(p))
+    return p, p.add_subparsers(dest=dest, metavar="SUBCOMMAND")
+
+
+def show_help(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 0
+
+
+def prog_of(args) -> str:
+    """`labkit <command words>` of the parsed command line (the deepest command given)."""
+    parser = getattr(args, "command_parser", None)
+    return parser.prog if parser is not None else "labkit"
+
+
+def say_error(prog: str, message: str) -> None:
+    print(f"{prog}: error: {plain(str(message))}", file=sys.stderr)
+
+
+def dump_json(doc) -> str:
+    """One line of strict JSON: a number that is not finite (a record left open by a crash
+    ends at NaN) is null."""
+    import json
+    import math
+
+    def finite(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [finite(x) for x in v]
+        return v
+
+    return json.dumps(finite(doc), default=str, allow_nan=False)
+
+
+def write_output(path, text: str) -> None:
+    """Write a file the user named (-o): a missing folder, a folder in its place or a
+    read-only place is one error line naming it."""
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text)
+    except OSError as e:
+        raise LabkitError(f"cannot write {os_error_text(e) or path}") from None
 
 
 def registry_options() -> argparse.ArgumentParser:
@@ -38,7 +134,7 @@ def registry_url(a) -> str:
 
 
 def print_failure(command: str, o) -> None:
-    print(f"labkit {command}: error: {o.error}", file=sys.stderr)
+    say_error(f"labkit {command}", o.error)
     if o.detail:
         print(o.detail.rstrip(), file=sys.stderr)
 
@@ -49,7 +145,7 @@ def failure_status(outcomes) -> int:
 
 
 def warn(command: str, message: str) -> None:
-    print(f"labkit {command}: warning: {message}", file=sys.stderr)
+    print(f"labkit {command}: warning: {plain(message)}", file=sys.stderr)
 
 
 def session_inputs(command: str, paths) -> list[str]:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+from labkit.cli.common import add_command
 from labkit.cli.values import floats2, floats3, number
 from labkit.core.errors import LabkitError
 
@@ -31,7 +32,7 @@ _NAV_FLAGS = (
 
 
 def add_navigate(sub) -> None:
-    nv = sub.add_parser("navigate", help="loosely coupled IMU/GPS navigation of a drive")
+    nv = add_command(sub, "navigate", help="loosely coupled IMU/GPS navigation of a drive")
     nv.add_argument("session", nargs="?", help="a recorded field session (.h5: its imu and gps "
                     "groups; errors against the truth when it is a simulated drive)")
     nv.add_argument("--scenario",

@@ -4,17 +4,19 @@ from __future__ import annotations
 import json
 import os
 
-from labkit.cli.common import warn
+from labkit.cli.common import add_command, dump_json, warn, write_output
 from labkit.core.errors import LabkitError
 
 
 def add_check(sub) -> None:
-    c = sub.add_parser("check", help="validate a procedure and print its plan: every command the "
-                       "run will send")
+    c = add_command(sub, "check", help="validate a procedure and print its plan: every command "
+                    "the run will send")
     c.add_argument("procedure", help="a procedure file or name (as for run)")
     c.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
     c.add_argument("--scenario", help="field procedures: fit the records to this simulated drive "
                    "(built-in name or scenario file)")
+    c.add_argument("--json", action="store_true", help="the plan as one JSON document: every "
+                   "step with its procedure line, durations and the lines it sends")
     c.set_defaults(handler=cmd_check)
 
 
@@ -30,11 +32,34 @@ def cmd_check(a) -> int:
         from labkit.sim.scenario import load_scenario
         scenario = load_scenario(a.scenario)
     plan = compile_plan(str(proc.path), station, scenario)
-    print(format_plan(plan))
     note = _design_note(plan, station)
+    if a.json:
+        print(dump_json(plan_document(plan, note)))
+        return 0
+    print(format_plan(plan))
     if note:
         print(f"# {note}")
     return 0
+
+
+def plan_document(plan, design_note: str | None) -> dict:
+    """`labkit check --json`: what format_plan prints, as data."""
+    import dataclasses
+
+    st = plan.station
+    return {
+        "procedure": {"name": plan.name, "path": plan.procedure_path,
+                      "sha256": plan.procedure_sha256, "description": plan.description},
+        "station": {"name": st.site.name, "file": st.source_path,
+                    "simulated_imu": st.is_simulated_imu, "simulated_table": st.is_simulated_table},
+        "table": plan.table, "scenario": plan.scenario,
+        "imu": {"mode": plan.imu_mode, "rate_hz": plan.imu_rate_hz},
+        "start_acl": list(plan.start_acl), "limit_queries": list(plan.limit_queries),
+        "steps": [{"kind": s.kind, **dataclasses.asdict(s)} for s in plan.steps],
+        "safe_stop_acl": list(plan.safe_stop_acl),
+        "expected_s": plan.total_duration_s, "worst_s": plan.worst_duration_s,
+        "design_note": design_note,
+    }
 
 
 def _design_note(plan, station) -> str | None:
@@ -52,9 +77,12 @@ def _design_note(plan, station) -> str | None:
         return None
     return design_note(design_of(angles, rates, durations, station.site, station.mounting))
 
+
 def add_procedures(sub) -> None:
-    pr = sub.add_parser("procedures", help="list the procedures labkit finds by name")
+    pr = add_command(sub, "procedures", help="list the procedures labkit finds by name")
     pr.add_argument("--station", help="station file whose procedures_dir is searched first")
+    pr.add_argument("--json", action="store_true", help="a JSON list (name, summary, path, "
+                    "source) instead of the table")
     pr.set_defaults(handler=cmd_procedures)
 
 
@@ -67,6 +95,10 @@ def cmd_procedures(a) -> int:
     if lab and not os.path.isdir(os.path.expanduser(lab)):
         warn("procedures", f"the station's procedures_dir {lab} is not a folder")
     entries = list_procedures(lab)
+    if a.json:
+        print(json.dumps([{"name": e.name, "summary": e.summary, "path": str(e.path),
+                           "source": e.source} for e in entries]))
+        return 0
     width = max((len(e.name) for e in entries), default=0)
     for e in entries:
         print(f"{e.name:<{width}}  {e.summary}")
@@ -75,8 +107,9 @@ def cmd_procedures(a) -> int:
         print("no procedures found")
     return 0
 
+
 def add_schema(sub) -> None:
-    sc = sub.add_parser("schema", help="write the procedure JSON Schema (for editors)")
+    sc = add_command(sub, "schema", help="write the procedure JSON Schema (for editors)")
     sc.add_argument("-o", "--out", help="file to write (default: standard output)")
     sc.set_defaults(handler=cmd_schema)
 
@@ -86,8 +119,7 @@ def cmd_schema(a) -> int:
 
     text = json.dumps(json_schema(), indent=2)
     if a.out:
-        with open(a.out, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
+        write_output(a.out, text + "\n")
         print(a.out)
     else:
         print(text)

@@ -3,32 +3,32 @@ from __future__ import annotations
 
 import json
 
-from labkit.cli.common import registry_options
+from labkit.cli.common import add_command, add_group, registry_options
 from labkit.cli.values import date_text, serial_number
 
 
 def add_registry(sub) -> None:
     reg = registry_options()
-    g = sub.add_parser("registry", help="calibration registry tools")
-    g_sub = g.add_subparsers(dest="registry_command", required=True, metavar="SUBCOMMAND")
-    g_sub.add_parser("init", parents=[reg], help="create the registry (or check it is current)")
-    g_sub.add_parser("upgrade", parents=[reg], help="bring the registry's schema up to date")
-    gl = g_sub.add_parser("list", parents=[reg], help="list current calibrations")
+    _, g_sub = add_group(sub, "registry", "calibration registry tools", "registry_command")
+    add_command(g_sub, "init", parents=[reg], help="create the registry (or check it is current)")
+    add_command(g_sub, "upgrade", parents=[reg], help="bring the registry's schema up to date")
+    gl = add_command(g_sub, "list", parents=[reg], help="list current calibrations")
     gl.add_argument("--serial", type=serial_number, help="only this unit's calibrations")
     gl.add_argument("--since", type=date_text, help="only calibrations from this date on "
                     "(2026-03-01, or an ISO time)")
     gl.add_argument("--history", action="store_true", help="superseded results too")
     gl.add_argument("--json", action="store_true", help="a JSON list instead of a table")
-    gs = g_sub.add_parser("show", parents=[reg], help="one calibration in full")
+    gs = add_command(g_sub, "show", parents=[reg], help="one calibration in full")
     gs.add_argument("id", type=int, help="the calibration's id (as `labkit registry list` shows)")
     gs.add_argument("--json", action="store_true", help="a JSON document instead of text")
-    gx = g_sub.add_parser("supersede", parents=[reg], help="replace one result by another")
+    gx = add_command(g_sub, "supersede", parents=[reg], help="replace one result by another")
     gx.add_argument("id", type=int, help="the calibration that is replaced")
     gx.add_argument("--by", type=int, required=True, metavar="ID",
                     help="the calibration that replaces it")
     gx.add_argument("--reason", required=True, help="why, in words (kept in the registry)")
     gx.add_argument("--operator", help="who decided it (default: login name)")
-    g.set_defaults(handler=cmd_registry)
+    for p in g_sub.choices.values():
+        p.set_defaults(handler=cmd_registry)
 
 
 def cmd_registry(a) -> int:

@@ -5,7 +5,8 @@ import json
 import os
 import sys
 
-from labkit.cli.common import registry_options, registry_url, session_inputs
+from labkit.cli.common import (add_command, dump_json, registry_options, registry_url,
+                               say_error, session_inputs)
 from labkit.cli.values import date_text, fraction, name_limit, serial_number, sigma_deg
 from labkit.core import fleet
 from labkit.core.errors import LabkitError
@@ -13,7 +14,7 @@ from labkit.core.errors import LabkitError
 
 def add_report(sub) -> None:
     reg = registry_options()
-    rp = sub.add_parser("report", help="report across sessions and mountings", parents=[reg])
+    rp = add_command(sub, "report", help="report across sessions and mountings", parents=[reg])
     rp.add_argument("sessions", nargs="*", help="session files or folders of them (a glob such as "
                     "sessions/* is fine: other files are skipped with a warning), or --serial")
     rp.add_argument("-o", "--out", required=True, help="folder to write the report into")
@@ -67,24 +68,26 @@ def cmd_report(a) -> int:
     failed = [s for s in sessions if s.get("calibration_error")]
     for s in failed:
         err = s["calibration_error"]
-        print(f"labkit report: error: {err if s['path'] in err else s['path'] + ': ' + err}",
-              file=sys.stderr)
+        say_error("labkit report", err if s["path"] in err else f"{s['path']}: {err}")
     if a.store:
         from labkit import registry
         rid, n = registry.record_report_folder(url, a.out, index, sessions)
         print(f"registered as report {rid} ({n} calibration(s) of its sessions registered)")
     return 2 if failed else 0
 
+
 def add_history(sub) -> None:
     reg = registry_options()
-    h = sub.add_parser("history", help="one unit's calibrations over time, from the registry",
-                       parents=[reg])
+    h = add_command(sub, "history", help="one unit's calibrations over time, from the registry",
+                    parents=[reg])
     h.add_argument("serial", type=serial_number, help="the unit's serial number")
     h.add_argument("-o", "--out", help="write index.html, history.csv/json and plots here")
     h.add_argument("--limit", type=name_limit, action="append", default=[], metavar="NAME=LIMIT",
                    help="absolute pass limit on |value| of an estimate (accel_bias_x) or a "
                    "quantity (accel_bias), repeatable; default: the repeatability limits")
     h.add_argument("--store", action="store_true", help="record the history report built")
+    h.add_argument("--json", action="store_true", help="the history as one JSON document (what "
+                   "history.json holds) instead of the table")
     h.set_defaults(handler=cmd_history)
 
 
@@ -100,12 +103,15 @@ def cmd_history(a) -> int:
         if a.store:
             raise LabkitError("--store records a history report: give -o DIR")
         doc = history_doc(registry.calibrations(url, a.serial), a.serial, opts)
-    print(format_history(doc))
+    if a.json:
+        print(dump_json(doc))
+    else:
+        print(format_history(doc))
     if a.out:
-        print(doc["index"])
+        print(doc["index"], file=sys.stderr if a.json else sys.stdout)
         if a.store:
             rid = registry.record_report(url, a.out, doc["index"], [
                 {"session_path": c["session_path"], "session_sha256": c["session_sha256"],
                  "calibration_id": c["id"]} for c in doc["calibrations"]], kind="history")
-            print(f"registered as report {rid}")
+            print(f"registered as report {rid}", file=sys.stderr if a.json else sys.stdout)
     return 0

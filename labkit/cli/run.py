@@ -4,30 +4,31 @@ from __future__ import annotations
 import signal
 import sys
 
-from labkit.cli.common import skip_teardown
-from labkit.cli.values import speed
+from labkit.cli.common import add_command, skip_teardown
+from labkit.cli.values import speed, table_resource
 
 
 def add_run(sub) -> None:
-    r = sub.add_parser("run", help="run a procedure and record a session")
+    r = add_command(sub, "run", help="run a procedure and record a session")
     r.add_argument("procedure", help="a procedure file, or the name of one in the lab's "
                    "procedure folder or shipped with labkit (`labkit procedures` lists them)")
     r.add_argument("--station", help="station file (default: built-in LABSIM with simulators)")
     r.add_argument("--imu", help="'sim' or a serial port / pyserial URL (overrides the station)")
-    r.add_argument("--table", help="'sim' or a VISA resource (overrides the station)")
+    r.add_argument("--table", type=table_resource, help="'sim' or a VISA resource (overrides the station)")
     r.add_argument("--gps", help="field procedures (table: none): 'sim' or the receiver's serial "
                    "port / pyserial URL (overrides the station's gps: section)")
     r.add_argument("--scenario", help="field procedures on simulators: the simulated drive, a "
                    "built-in scenario (short, thesis-route; default short) or a scenario YAML file")
-    r.add_argument("--mounting", default="M1", help="mounting id recorded in the session")
+    r.add_argument("--mounting", default="M1", help="mounting id recorded in the session "
+                   "(default: %(default)s)")
     r.add_argument("--operator", help="operator name (default: login name)")
-    r.add_argument("--out", default="sessions", help="folder for the session file")
+    r.add_argument("-o", "--out", default="sessions", help="folder for the session file "
+                   "(default: %(default)s)")
     r.add_argument("--speed", type=speed, help="simulators only: run the simulated clock at this "
                    "multiple of real time (1 = real time). Default: virtual time, as fast as the "
                    "simulators answer, the same data for one seed on any machine")
     r.add_argument("--seed", type=int, help="simulator seed (default: random, recorded)")
     r.add_argument("--no-calibrate", action="store_true", help="do not calibrate at the end")
-    r.add_argument("--quiet", action="store_true", help="no progress or log, only results")
     r.add_argument("--sim-fault", action="append", default=[], metavar="KEY=VALUE",
                    help="test aid, simulators only (refused with a real instrument): inject a "
                    "fault, repeatable. Keys: corrupt_byte_rate, drop_byte_rate (per byte), "

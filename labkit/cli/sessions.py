@@ -3,24 +3,46 @@ from __future__ import annotations
 
 import sys
 
+from labkit.cli.common import add_command, dump_json, say_error, session_inputs
 from labkit.cli.values import floats3
 from labkit.core.errors import LabkitError
+from labkit.core.status import EXIT_USAGE
 
 
 def add_info(sub) -> None:
-    i = sub.add_parser("info", help="summarise a session file")
-    i.add_argument("session", help="session file (.h5)")
+    i = add_command(sub, "info", help="summarise session files")
+    i.add_argument("sessions", nargs="+", metavar="session", help="session files (.h5) or "
+                   "folders of them (a glob such as sessions/*_M1.h5 is fine)")
+    i.add_argument("--json", action="store_true", help="one JSON document per session, a line "
+                   "each, instead of the page")
     i.set_defaults(handler=cmd_info)
 
 
 def cmd_info(a) -> int:
-    from labkit.session.summary import summarize
+    from labkit.session.summary import summarize, summary_document
 
-    print(summarize(a.session))
-    return 0
+    paths = session_inputs("info", a.sessions)
+    failed = 0
+    for k, path in enumerate(paths):
+        try:
+            text = dump_json(summary_document(path)) if a.json else summarize(path)
+        except LabkitError as e:
+            if len(paths) == 1:
+                raise
+            say_error("labkit info", str(e))
+            failed += 1
+            continue
+        if k and not a.json:
+            print()
+        print(text, flush=True)
+    if failed and len(paths) > 1:
+        print(f"labkit info: {failed} of {len(paths)} files are not readable sessions",
+              file=sys.stderr)
+    return EXIT_USAGE if failed else 0
+
 
 def add_import(sub) -> None:
-    im = sub.add_parser("import", help="build a session from a raw IMU byte capture")
+    im = add_command(sub, "import", help="build a session from a raw IMU byte capture")
     im.add_argument("raw", help="raw IMU400CD byte capture; settings may also come from a "
                     "sidecar beside it, <capture>.yaml (keys as the options below)")
     im.add_argument("--mode", choices=["continuous", "polled"],
@@ -41,7 +63,8 @@ def add_import(sub) -> None:
                     help="table rates in deg/s (default 0,0,0)")
     im.add_argument("--label", help="label of the record segment (default: imported)")
     im.add_argument("--mounting", help="mounting id recorded in the session (default: import)")
-    im.add_argument("--out", default="sessions", help="folder for the session file")
+    im.add_argument("-o", "--out", default="sessions", help="folder for the session file "
+                    "(default: %(default)s)")
     im.add_argument("--no-table", action="store_true",
                     help="a field capture (IMU in a vehicle): no table, no segment")
     im.add_argument("--start-utc", metavar="TIME",
@@ -89,8 +112,9 @@ def _compensate_import(path, station) -> None:
         print(f"compensated samples recorded (imu_compensated/) with the model "
               f"{prov['model_file']} (sha256 {prov['model_sha256'][:12]})", file=sys.stderr)
 
+
 def add_import_gps(sub) -> None:
-    ig = sub.add_parser("import-gps", help="add a GPS receiver download to a closed session")
+    ig = add_command(sub, "import-gps", help="add a GPS receiver download to a closed session")
     ig.add_argument("file", help="$PASHR,POS / NMEA sentence log, or CSV of GPS week seconds")
     ig.add_argument("--into", required=True, metavar="SESSION", help="the session file")
     ig.add_argument("--format", choices=["auto", "log", "csv"], default="auto",
@@ -124,8 +148,9 @@ def cmd_import_gps(a) -> int:
     print(res.summary())
     return 0
 
+
 def add_repair(sub) -> None:
-    rep = sub.add_parser("repair", help="make a crashed session file readable by every tool")
+    rep = add_command(sub, "repair", help="make a crashed session file readable by every tool")
     rep.add_argument("session", help="session file (.h5)")
     rep.set_defaults(handler=cmd_repair)
 

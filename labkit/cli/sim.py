@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import time
 
+from labkit.cli.common import add_command
 from labkit.cli.values import speed
 
 
 def add_sim(sub) -> None:
-    s = sub.add_parser("sim", help="start the simulators (IMU, table, GPS) until Ctrl-C")
+    s = add_command(sub, "sim", help="start the simulators (IMU, table, GPS) until Ctrl-C")
     s.add_argument("--speed", type=speed, default=1.0,
                    help="simulated clock as a multiple of real time (default 1)")
     s.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")

@@ -1,18 +1,19 @@
 """The station's instruments: station check (identify them), stop (the table to its safe state)."""
 from __future__ import annotations
 
+from labkit.cli.common import add_command, add_group, dump_json
+from labkit.cli.values import table_resource
 from labkit.core.errors import LabkitError
 
 
 def add_station(sub) -> None:
-    st = sub.add_parser("station", help="station file tools")
-    st_sub = st.add_subparsers(dest="station_command", required=True, metavar="SUBCOMMAND")
-    stc = st_sub.add_parser("check", help="validate a station file and identify its instruments",
-                            epilog="exit status: 0 every instrument identified; 1 one was not, or "
-                            "is not the station's; 2 a bad file; 3 the table is live (an axis "
-                            "closed or turning) and no labkit process owns it: `labkit stop` "
-                            "brings it to the safe state")
-    stc.add_argument("file", nargs="?", help="station file (default: the built-in one)")
+    _, st_sub = add_group(sub, "station", "station file tools", "station_command")
+    stc = add_command(st_sub, "check", help="validate a station file and identify its instruments")
+    stc.add_argument("--station", help="station file (default: the built-in one)")
+    stc.add_argument("file", nargs="?", metavar="STATION", help="the station file, as --station "
+                     "(the older form, still accepted)")
+    stc.add_argument("--json", action="store_true", help="one JSON document: the station as "
+                     "loaded, each instrument's identification line and the verdict")
     stc.set_defaults(handler=cmd_station)
 
 
@@ -21,27 +22,37 @@ def cmd_station(a) -> int:
     from labkit.core.status import EXIT_TABLE_UNSAFE
     from labkit.procedure.identify import identify_station, look_first
 
-    station = load_station(a.file)
+    if a.file is not None and a.station is not None and a.file != a.station:
+        raise LabkitError(f"two station files: {a.file} and --station {a.station}; give one")
+    station = load_station(a.station if a.station is not None else a.file)
     live = look_first(station)                  # a live table is said before anything else
-    if live.first:
+    if live.first and not a.json:
         print(live.first)
-    print(station_report(station))
+    report = station_report(station)
+    if not a.json:
+        print(report)
     lines = identify_station(station, skip_table=live.owned) + live.lines
-    for line in lines:
-        print(line)
-    if live.first:
-        return EXIT_TABLE_UNSAFE
-    return 1 if any("not identified" in ln or "MISMATCH" in ln for ln in lines) else 0
+    status = (EXIT_TABLE_UNSAFE if live.first else
+              1 if any("not identified" in ln or "MISMATCH" in ln for ln in lines) else 0)
+    if a.json:
+        print(dump_json({"file": station.source_path, "table_live": live.first or None,
+                         "report": report.splitlines(), "identification": lines,
+                         "exit_status": status, "station": station.model_dump(mode="json")}))
+    else:
+        for line in lines:
+            print(line)
+    return status
+
 
 def add_stop(sub) -> None:
-    sp = sub.add_parser("stop", help="bring the table to its safe state (every axis off, "
-                        "interlocks open) and read it back",
-                        epilog="exit status: 0 the table is safe (read back); 2 it could not be "
-                        "reached, or a bad option; 3 the stop was not confirmed. A table in use by "
-                        "a labkit run is stopped too (the run then ends, saying why).")
+    sp = add_command(sub, "stop", help="bring the table to its safe state (every axis off, "
+                     "interlocks open) and read it back",
+                     description="Bring the table to its safe state (every axis off, interlocks "
+                     "open) and read it back. A table in use by a labkit run is stopped too (the "
+                     "run then ends, saying why).")
     sp.add_argument("--station", help="station file whose table to stop (default: the built-in "
                     "one, whose simulated table has nothing to stop)")
-    sp.add_argument("--table", help="a VISA resource (overrides the station's table)")
+    sp.add_argument("--table", type=table_resource, help="a VISA resource (overrides the station's table)")
     sp.set_defaults(handler=cmd_stop)
 
 
@@ -59,6 +70,8 @@ def cmd_stop(a) -> int:
                           "a run: give --table RESOURCE (a `labkit sim` table) or a station with "
                           "a real one")
     def progress(report, attempts, elapsed_s):
+        if a.quiet:
+            return
         print(f"not confirmed yet after {elapsed_s:.1f} s ({attempts} attempts): "
               f"{report.summary()}; trying again (Ctrl-C gives up)", flush=True)
 

@@ -93,3 +93,26 @@ def speed(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a positive multiple of real time (1 = real "
                                          f"time), got {text!r}")
     return value
+
+
+def port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port, 0 to 65535 (0: any free one), "
+                                         f"got {text!r}")
+    return value
+
+
+def table_resource(text: str) -> str:
+    """'sim' or a VISA resource name, checked before anything opens it."""
+    from labkit.core.resource_names import BadResourceName, parse
+
+    if text != "sim":
+        try:
+            parse(text)
+        except BadResourceName as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return text

@@ -1,20 +1,22 @@
 """labkit watch: the live, read-only page of a session."""
 from __future__ import annotations
 
-from labkit.cli.values import positive
+from labkit.cli.common import add_command
+from labkit.cli.values import port, positive
 from labkit.watch.launch import DEFAULT_PORT as WATCH_PORT
 
 
 def add_watch(sub) -> None:
-    w = sub.add_parser("watch", help="a live, read-only view of a session in the browser, from "
+    w = add_command(sub, "watch", help="a live, read-only view of a session in the browser, from "
                        "the session file (127.0.0.1 only)")
     w.add_argument("session", nargs="?", help="session file (.h5): recording now, finished, or "
                    "left unclosed by a crash")
     w.add_argument("--latest", action="store_true", help="the newest session in the folder (--out)")
     w.add_argument("--next", action="store_true", help="wait for the next session that appears "
                    "in the folder (--out), then follow it")
-    w.add_argument("--out", default="sessions", help="the sessions folder for --latest and --next")
-    w.add_argument("--port", type=int, default=WATCH_PORT, help=f"port on 127.0.0.1 (default "
+    w.add_argument("-o", "--out", default="sessions", help="the sessions folder for --latest and "
+                   "--next, as `labkit run -o` (default: %(default)s)")
+    w.add_argument("--port", type=port, default=WATCH_PORT, help=f"port on 127.0.0.1 (default "
                    f"{WATCH_PORT}; 0: any free port)")
     w.add_argument("--interval", type=positive, default=1.0, metavar="S",
                    help="seconds between looks at the file (default 1)")

@@ -13,7 +13,7 @@ from importlib import resources
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
+from sqlalchemy.exc import ArgumentError, DatabaseError, SQLAlchemyError
 
 from labkit.core.errors import LabkitError
 
@@ -122,7 +122,7 @@ def _open(url: str) -> tuple[Engine, tuple[str | None, str]]:
         eng = create_engine(u, pool_pre_ping=True, connect_args={"connect_timeout": 10})
     try:
         revisions = upgrade(eng)
-    except OperationalError as e:
+    except DatabaseError as e:     # OperationalError among them; a file that is no database
         eng.dispose()
         raise RegistryError(f"{shown(url)}: cannot open the registry: {_first_line(e)}") from e
     except BaseException:

@@ -239,16 +239,24 @@ def write_navigation_report(result, out_dir, data=None, other=None) -> pathlib.P
 
 
 def _load_calibration(path):
+    """The --calibration document, checked before any navigating (or simulating) begins."""
+    from labkit.calib.result import CalibResult
     from labkit.core.errors import LabkitError
+    from labkit.core.jsondoc import read_json_document
 
-    try:
-        doc = json.loads(pathlib.Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise LabkitError(f"{path}: cannot read the calibration JSON: {e}") from None
-    if isinstance(doc, list):           # several sessions printed: take the first
-        doc = doc[0] if doc else {}
+    if isinstance(path, dict):
+        return path
+    doc = read_json_document(path, "--calibration")
+    if isinstance(doc, list) and len(doc) == 1:
+        doc = doc[0]
     if not isinstance(doc, dict):
-        raise LabkitError(f"{path}: expected a calibration JSON object")
+        raise LabkitError(f"{path}: --calibration: expected one result object (labkit "
+                          "calibrate --json of one session)")
+    try:
+        CalibResult.from_json_dict(doc)
+    except (KeyError, TypeError, ValueError) as e:
+        raise LabkitError(f"{path}: --calibration: not a labkit calibration result: missing "
+                          f"or bad {e}") from None
     return doc
 
 
@@ -279,6 +287,7 @@ def navigate_scenario(scenario, seed=None, out_dir=None, options=None, calibrati
     write the report if out_dir is given. Returns (summary document, index.html path | None)."""
     from labkit.nav.field import field_data_from_scenario
 
+    calibration = _load_calibration(calibration) if calibration else None
     data = field_data_from_scenario(scenario, seed=seed)
     return navigate_data(data, f"scenario {scenario}", out_dir, options, calibration)
 
@@ -288,6 +297,7 @@ def navigate_session(path, out_dir=None, options=None, calibration=None):
     simulated drive); the same outputs as navigate_scenario."""
     from labkit.nav.field_session import field_data_from_session
 
+    calibration = _load_calibration(calibration) if calibration else None
     data = field_data_from_session(path)
     return navigate_data(data, str(path), out_dir, options, calibration)
 

@@ -63,6 +63,34 @@ def summarize(path, n_events: int = 10) -> str:
     return "\n".join(lines)
 
 
+def summary_document(path, n_events: int = 10) -> dict:
+    """What `labkit info --json` prints: the facts of summarize's page, as data."""
+    s = SessionStore.open(path, lazy_imu=True)
+    m, t = s.meta, s.imu.t_s
+    keys = ("run_id", "format", "format_version", "procedure_name", "mounting_id", "operator",
+            "labkit_version", "imu_serial", "imu_firmware", "table_idn", "nominal_rate_hz",
+            "start_utc", "end_utc", "simulated")
+    return {
+        "file": str(s.path), "open_note": s.open_note, **{k: m.get(k) for k in keys},
+        "origin": _origin(m), "status": str(s.status), "reason": s.reason or None,
+        "safe_stop": s.end.get("safe_stop"), "stream_mode": s.stream_mode,
+        "sidecars": {kind: doc.get("summary") or doc for kind, doc in s.sidecars.items()},
+        "imu_samples": len(t), "imu_rate_hz": _rate(t) if len(t) > 1 else None,
+        "time_basis": s.imu.time_basis, "quality": dict(s.quality), "timing": dict(s.timing or {}),
+        "clock_model": dict(s.clock_model or {}), "raw_bytes": s.raw_nbytes,
+        "raw_reads": s.raw_reads, "telemetry_rows": len(s.telemetry),
+        "segments": [{"step_index": g.step_index, "label": g.label, "kind": g.kind,
+                      "t_start_s": g.t_start_s, "t_end_s": g.t_end_s,
+                      "attitude_deg": list(g.attitude_deg), "rate_dps": list(g.rate_dps),
+                      "samples": _count_in(t, g)} for g in s.segments],
+        "events": len(s.events),
+        "last_events": [{"t_s": e.t_s, "level": e.level, "message": e.message}
+                        for e in s.events[-n_events:]],
+        "results": [{"name": r.name, "created_utc": r.created_utc} for r in s.results],
+        "result_problems": list(s.result_problems),
+    }
+
+
 def _count_in(t_s, seg) -> int:
     t1 = seg.t_end_s if np.isfinite(seg.t_end_s) else np.inf
     return int(np.count_nonzero((t_s >= seg.t_start_s) & (t_s <= t1)))
