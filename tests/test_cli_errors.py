@@ -124,6 +124,7 @@ def files(tmp_path_factory):
 
 
 def cli(argv) -> tuple[int, str, str]:
+    """labkit.cli.main(argv) in this process: (exit status, stdout, stderr)."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
@@ -267,3 +268,60 @@ def test_a_careless_input_is_one_error_line(files, case, command, args, names):
     errors = [ln for ln in err.splitlines() if ln.startswith(f"labkit {command}: error: ")]
     assert rc == 2 and errors, (rc, out, err)
     assert _fill(names, files) in errors[0], errors
+
+
+def test_every_subcommand_is_fed():
+    from test_cli_help import COMMANDS as ALL
+
+    fed = {f"labkit {c[1]}" for c in CASES}
+    groups = {"labkit", "labkit registry", "labkit station"}
+    assert set(ALL) - groups <= fed, set(ALL) - groups - fed
+
+
+def test_a_file_error_no_handler_foresaw_is_one_line(capsys):
+    """The one place (cli.app) turns an OSError about a file into `FILE: what is wrong`."""
+    import argparse
+
+    from labkit.cli.app import _call
+
+    def handler(_):
+        raise PermissionError(13, "Permission denied", "/lab/out/summary.json")
+
+    rc = _call(argparse.Namespace(handler=handler), "labkit report")
+    assert rc == 2
+    assert capsys.readouterr().err == ("labkit report: error: /lab/out/summary.json: not allowed "
+                                       "(read-only, or not yours to change)\n")
+
+    def bug(_):
+        raise OSError("no file named here: a bug, and its traceback is for the bug report")
+
+    with pytest.raises(OSError):
+        _call(argparse.Namespace(handler=bug), "labkit report")
+
+
+@pytest.mark.parametrize("library, plain", [
+    ("s.h5: cannot store result 'r': [Errno 13] Unable to synchronously open file (unable to "
+     "open file: name = 's.h5', errno = 13, error message = 'Permission denied', flags = 1, "
+     "o_flags = 2)", "s.h5: cannot store result 'r': cannot open the file for writing: "
+     "permission denied"),
+    ("a.yaml: cannot read the file: [Errno 2] No such file or directory: 'a.yaml'",
+     "a.yaml: cannot read the file: no such file or directory"),
+    ("cannot read: [Errno 21] Is a directory: 'x'", "cannot read: is a directory: x"),
+    ("m.json: Extra data: line 2 column 1 (char 14464)",
+     "m.json: more than one JSON document (the next begins on line 2)"),
+    ("n.json: Expecting value: line 1 column 1 (char 0)",
+     "n.json: not JSON at line 1, column 1 (expecting value)"),
+    ("g.h5: Unable to synchronously open file (file signature not found)",
+     "g.h5: cannot open the file: not an HDF5 file"),
+    ("cannot store result 'f': Unable to synchronously create attribute (object header message "
+     "is too large)", "cannot store result 'f': cannot create the attribute: too large for an "
+     "HDF5 attribute"),
+    ("r: cannot open the registry: (sqlite3.DatabaseError) file is not a database\n(Background "
+     "on this error at: https://sqlalche.me/e/21/4xp6)", "r: cannot open the registry: file is "
+     "not a database"),
+    ("nothing to change here", "nothing to change here"),
+])
+def test_library_wording_in_plain_words(library, plain):
+    from labkit.core.wording import plain as say
+
+    assert say(library) == plain

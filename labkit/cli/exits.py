@@ -47,10 +47,11 @@ COMMANDS: dict[str, tuple[tuple[int, str], ...]] = {
                       SIGNAL),
     "stop": ((EXIT_OK, "the table is safe (read back)"),
              (EXIT_USAGE, "the table could not be reached, or a mistake in the command line"),
-             (EXIT_TABLE_UNSAFE, "the stop was not confirmed: " + UNSAFE),
+             (EXIT_TABLE_UNSAFE, "the stop was not confirmed (or given up by hand): check the "
+                                 "table before anyone approaches it"),
              SIGNAL),
     "sim": ((EXIT_OK, "stopped by Ctrl-C"), USAGE),
-    "watch": ((EXIT_OK, "stopped (Ctrl-C, or the end of --linger)"), USAGE, SIGNAL),
+    "watch": ((EXIT_OK, "stopped (Ctrl-C, or the end of --linger)"), USAGE),
 }
 
 
