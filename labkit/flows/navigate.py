@@ -8,7 +8,9 @@ import math
 import pathlib
 from dataclasses import replace
 
+from labkit.calib.result import CalibResult
 from labkit.core.errors import LabkitError
+from labkit.core.jsondoc import read_json_document
 from labkit.flows.field_data import field_data_from_scenario, field_data_from_session
 from labkit.nav.loose import NavOptions, navigate
 from labkit.report.navigation import summary_document, write_navigation_report
@@ -17,6 +19,7 @@ from labkit.report.navigation import summary_document, write_navigation_report
 def navigate_scenario(scenario, seed=None, out_dir=None, options=None, calibration=None):
     """Simulate a drive in-process, navigate it (and the other PDOP case for table 4.9), and
     write the report if out_dir is given. Returns (summary document, index.html path | None)."""
+    calibration = _load_calibration(calibration) if calibration else None
     data = field_data_from_scenario(scenario, seed=seed)
     return navigate_data(data, f"scenario {scenario}", out_dir, options, calibration)
 
@@ -24,6 +27,7 @@ def navigate_scenario(scenario, seed=None, out_dir=None, options=None, calibrati
 def navigate_session(path, out_dir=None, options=None, calibration=None):
     """Navigate a recorded field session (its imu and gps groups; the truth too when it is a
     simulated drive); the same outputs as navigate_scenario."""
+    calibration = _load_calibration(calibration) if calibration else None
     data = field_data_from_session(path)
     return navigate_data(data, str(path), out_dir, options, calibration)
 
@@ -48,12 +52,18 @@ def navigate_data(data, what, out_dir=None, options=None, calibration=None):
 
 
 def _load_calibration(path):
-    try:
-        doc = json.loads(pathlib.Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise LabkitError(f"{path}: cannot read the calibration JSON: {e}") from None
-    if isinstance(doc, list):           # several sessions printed: take the first
-        doc = doc[0] if doc else {}
+    """The --calibration document, checked before any navigating (or simulating) begins."""
+    if isinstance(path, dict):
+        return path
+    doc = read_json_document(path, "--calibration")
+    if isinstance(doc, list) and len(doc) == 1:
+        doc = doc[0]
     if not isinstance(doc, dict):
-        raise LabkitError(f"{path}: expected a calibration JSON object")
+        raise LabkitError(f"{path}: --calibration: expected one result object (labkit "
+                          "calibrate --json of one session)")
+    try:
+        CalibResult.from_json_dict(doc)
+    except (KeyError, TypeError, ValueError) as e:
+        raise LabkitError(f"{path}: --calibration: not a labkit calibration result: missing "
+                          f"or bad {e}") from None
     return doc
