@@ -201,7 +201,7 @@ def sim_log_of(session) -> Path:
 
 
 def end_lines(stdout: str) -> list[str]:
-    """The lines `labkit run` prints at the end (print_end): status first, the path last."""
+    """The lines `labkit run` prints at the end (labkit.ui.end): status first, the path last."""
     lines = [ln for ln in stdout.splitlines() if ln.strip()]
     for i, ln in enumerate(lines):
         if ln.startswith("status: "):
