@@ -17,10 +17,16 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import TYPE_CHECKING, Iterable, Mapping, Sequence
+
+from labkit.instruments import acl_commands as acl
+
+if TYPE_CHECKING:
+    from labkit.core.axes import AxisLimits
+    from labkit.instruments.acutrol import Acl3000
 
 __all__ = ["Exchange", "ProtocolScript", "ScriptedSerial", "ScriptedResourceManager", "StepClock",
-           "tcp_reply", "ok_reply", "VirtualLab", "SimulatedBench"]
+           "tcp_reply", "ok_reply", "TableMoves", "VirtualLab", "SimulatedBench"]
 
 
 @dataclass(frozen=True)
@@ -273,6 +279,48 @@ class StepClock:
         pass
 
 
+class TableMoves:
+    """A test's short way to move a table the one way labkit does: the lines a plan carries,
+    formed by labkit.instruments.acl_commands, sent with the driver's `send`, axes named as the
+    station names them. Nothing here is checked against the envelope: that is the plan
+    compiler's, and a test of a refusal compiles a procedure."""
+
+    def __init__(self, table: "Acl3000"):
+        self.table = table
+
+    def _numbers(self, axes: str | Sequence[str] | None) -> list[int]:
+        names = list(self.table.axes) if axes is None else [axes] if isinstance(axes, str) else axes
+        return [self.table.axes[a].number for a in names]
+
+    def start(self) -> None:
+        """The axes asked for, then the plan's first lines: lockout, ASCII replies, latched
+        faults reset, every axis in OFF."""
+        self.table.check_axes()
+        self.table.send(acl.commands_start(self._numbers(None)))
+
+    def limits(self, limits: Mapping[str, "AxisLimits"] | None = None) -> None:
+        """The station's limits into the controller, as a plan's start lines tell it."""
+        self.table.send(acl.limit_program_lines(limits or self.table.axes, self.table.limit_form))
+
+    def servo(self, axes: str | Sequence[str] | None = None, on: bool = True) -> None:
+        self.table.send(acl.commands_servo(self._numbers(axes), on))
+
+    def move_to(self, position_deg: Mapping[str, float]) -> None:
+        self.table.send(acl.commands_move_to(
+            {self.table.axes[a].number: p for a, p in position_deg.items()}))
+
+    def rate(self, axis: str, rate_dps: float, accel_dps2: float | None = None) -> None:
+        """Rate mode, after a rate-mode acceleration limit of its own when given (as a `rate`
+        step with `accel_dps2` sends it)."""
+        lim = self.table.axes[axis]
+        lines = [] if accel_dps2 is None else acl.limit_mode_lines(
+            lim.number, "R", lim.max_rate_dps, accel_dps2, self.table.limit_form)
+        self.table.send(lines + acl.commands_rate(lim.number, rate_dps))
+
+    def stop(self, axes: str | Sequence[str] | None = None) -> None:
+        self.table.send(acl.commands_stop(self._numbers(axes)))
+
+
 class VirtualLab:
     """A simulated world in virtual time for tests: the lockstep hub (labkit.sim.lockstep), the
     world on its clock, and a LockstepClock for the drivers of this process. Simulators built on
@@ -329,7 +377,8 @@ class SimulatedBench:
         self.imu = Imu400(port, clock=clock, link_timeout_s=0.25)
         self.imu.open()
         self.table = Acl3000(resource, clock=clock, axes=self.station.axis_configs(),
-                             limit_form=self.station.table.limit_form)
+                             limit_form=self.station.table.limit_form,
+                             watchdog=self.station.table.watchdog)
         self.table.open()
         self.writer = None
         self.engine = None

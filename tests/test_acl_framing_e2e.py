@@ -6,7 +6,9 @@ import threading
 import pytest
 
 from labkit.core.errors import AclError, TableError
+from labkit.instruments import acl_commands as acl
 from labkit.instruments.acutrol import Acl3000
+from labkit.instruments.protocols import AxisState
 from labkit.sim.acutrol import GPIB_TERMINATORS, TCP_TERMINATORS, TableSimulator
 from labkit.sim.world import World
 
@@ -18,14 +20,14 @@ SteppedClock = StepClock
 def exercise(drv):
     assert "ACL3000" in drv.identify()
     assert drv.query_axes() == [1, 2, 3]
-    drv.lockout(True)                                   # a command: OK (tcp) or the queue (gpib)
+    drv.send(acl.commands_start([1, 2, 3]))             # commands: OK (tcp) or the queue (gpib)
     with pytest.raises(AclError) as e:                  # an error reply in the same framing
-        drv._command([":Int:Close 9"])
+        drv.send(acl.commands_servo([9], True))
     assert e.value.code == -224 and "not present" in e.value.text
-    drv.servo(["outer"], True)
-    assert drv.interlock_state("outer") == "close"
+    drv.send(acl.commands_servo([1], True))
+    assert drv.axis_states()["outer"] == AxisState("off", "close")
     assert drv.read().position_deg == {"outer": 0.0, "middle": 0.0, "inner": 0.0}
-    assert drv._query(":Util:Lock?;:Q:Sys?") == "ON;3,1,2,3"
+    assert drv.query(":Util:Lock?;:Q:Sys?") == "ON;3,1,2,3"
 
 
 @pytest.mark.parametrize("byteorder", ["little", "big"])

@@ -1,12 +1,14 @@
-"""Station limits the controller is told and reads back: the pure builders and parser, and
-`Acl3000.program_limits` / `read_limits` against literal bytes (labkit.testing scripts)."""
+"""Station limits the controller is told and reads back: the pure builders and parser, and the
+lines a plan's start sends through `Acl3000.send` then `read_limits` against literal bytes
+(labkit.testing scripts)."""
 import pytest
 
 from labkit.core.axes import AxisLimits
 from labkit.core.errors import AclError, TableError
 from labkit.core.station import LimitForm
-from labkit.instruments.acl_commands import (limit_program_lines, limit_readback_queries,
-                                             parse_limit_readback)
+from labkit.core.station import ALL_LIMIT_MODES
+from labkit.instruments.acl_commands import (MODES, PROFILER_MODES, limit_mode_lines, limit_program_lines,
+                                             limit_readback_queries, mode_of_reply, parse_limit_readback)
 from labkit.instruments.acutrol import Acl3000
 from labkit.sim.acl_parser import parse_line
 from labkit.testing import ProtocolScript, tcp_reply
@@ -18,6 +20,19 @@ PRO = ["P", "R", "O"]
 COMBINED = LimitForm(modes=PRO)
 LEGACY_WORDS = LimitForm(style="legacy", mode_names="words", modes=PRO)
 OK = b"\x00\x00\x00\x00\x02\x00\x00\x00OK"
+
+
+def test_one_mode_table_names_every_profiler_mode_a_station_may_list():
+    assert PROFILER_MODES == ALL_LIMIT_MODES                   # the station's letters, in order
+    words = [m.word for m in MODES]
+    replies = [r for m in MODES for r in m.replies]
+    assert len(set(words)) == len(words) and len(set(replies)) == len(replies)
+    # a mode goes out as its word and is read back from it: the same row both ways
+    for m in MODES:
+        if m.letter is not None:
+            (line,) = limit_mode_lines(1, m.letter, 10.0, 20.0, LimitForm(mode_names="words"))
+            assert line == f":Limit 1,{m.word},10,20"
+        assert all(mode_of_reply(r.title()) == mode_of_reply(r) == m.word for r in m.replies)
 
 
 def test_combined_letters_is_the_default_and_covers_every_profiler_mode():
@@ -80,15 +95,15 @@ def test_malformed_readback_is_a_value_error(replies, match):
         parse_limit_readback({"outer": STATION["outer"]}, replies, COMBINED)
 
 
-def make(pairs, form):
+def make(pairs, form, axes=STATION, framing="tcp"):
     script = ProtocolScript(pairs)
-    drv = Acl3000("TCPIP0::127.0.0.1::9878::SOCKET", axes=STATION, limit_form=form,
-                  resource_manager=script.resource_manager())
+    drv = Acl3000("TCPIP0::127.0.0.1::9878::SOCKET" if framing == "tcp" else "GPIB0::1::INSTR",
+                  framing=framing, axes=axes, limit_form=form, resource_manager=script.resource_manager())
     drv.open()
     return drv, script
 
 
-def test_program_limits_sends_then_reads_back_combined_letters():
+def test_the_limit_lines_go_out_through_send_and_read_limits_reads_them_back():
     held = "100.000000,200.000000,10000.000000"
     mid = "60.000000,100.500000,10000.000000"
     drv, script = make([
@@ -99,14 +114,15 @@ def test_program_limits_sends_then_reads_back_combined_letters():
         (b":Limit? 2,P;Limit? 2,R;Limit? 2,O;:Limit:HighPosition? 2;LowPosition? 2\n",
          tcp_reply(f"{mid};{mid};{mid};90.000000;-90.000000")),
     ], COMBINED)
-    rb = drv.program_limits(STATION)
+    drv.send(limit_program_lines(STATION, COMBINED))
+    rb = drv.read_limits()
     script.assert_done()
-    assert rb.matches and rb.sent[0] == ":Limit 1,P,100,200" and len(rb.queries) == 2
+    assert rb.matches and len(rb.queries) == 2
     assert rb.axes["middle"].modes["R"].accel_dps2 == 100.5
     assert (rb.axes["middle"].position_min_deg, rb.axes["outer"].position_max_deg) == (-90.0, None)
 
 
-def test_program_limits_legacy_words_and_a_mismatch_refuses_to_move():
+def test_read_limits_in_legacy_words_names_a_value_the_controller_did_not_take():
     one = {"outer": STATION["outer"]}
     drv, script = make([
         (b":Limit:Rate position,1,100\n", OK), (b":Limit:Acceleration position,1,200\n", OK),
@@ -114,19 +130,20 @@ def test_program_limits_legacy_words_and_a_mismatch_refuses_to_move():
         (b":Limit:Rate off,1,100\n", OK), (b":Limit:Acceleration off,1,200\n", OK),
         (b":Limit:Rate? position,1;Acceleration? position,1;Rate? rate,1;Acceleration? rate,1;"
          b"Rate? off,1;Acceleration? off,1\n", tcp_reply("100.0;200.0;500.0;200.0;100.0;200.0")),
-    ], LEGACY_WORDS)
-    with pytest.raises(TableError) as e:
-        drv.program_limits(one)
+    ], LEGACY_WORDS, axes=one)
+    drv.send(limit_program_lines(one, LEGACY_WORDS))
+    rb = drv.read_limits()
     script.assert_done()
-    assert "refusing to move" in str(e.value)
-    assert "outer axis (1) mode R rate: sent 100 deg/s, controller holds 500 deg/s" in str(e.value)
+    # the run refuses to move on it (tests/test_engine.py): here, what it names
+    assert rb.mismatches == ("outer axis (1) mode R rate: sent 100 deg/s, controller holds 500 deg/s",)
 
 
-def test_program_limits_stops_at_a_refused_line():
+def test_a_refused_limit_line_stops_the_lines_there():
+    one = {"outer": STATION["outer"]}
     drv, script = make([(b":Limit 1,P,100,200\n", tcp_reply("outer axis: rate limit 100 outside", -222))],
-                       COMBINED)
+                       COMBINED, axes=one)
     with pytest.raises(AclError, match=r":Limit 1,P,100,200.*-222"):
-        drv.program_limits({"outer": STATION["outer"]})
+        drv.send(limit_program_lines(one, COMBINED))
     script.assert_done()
 
 
@@ -136,18 +153,31 @@ def test_read_limits_asks_for_the_station_axes_in_the_station_form():
                          tcp_reply("60,100.5,0;60,100.5,0;60,100.5,0;1.0E+38;-1.0E+38"))], COMBINED)
     rb = drv.read_limits()
     script.assert_done()
-    assert rb.axes["outer"].modes["P"].rate_dps == 500 and rb.sent == ()
+    assert rb.axes["outer"].modes["P"].rate_dps == 500
     assert rb.axes["middle"].position_max_deg is None          # 1.0E+38: no limit held
     assert len(rb.mismatches) == 6 + 2                         # outer's rate and acc x3; middle's positions
 
 
-def test_gpib_program_limits_checks_the_error_queue_after_each_line():
-    script = ProtocolScript([(b":Limit 1,P,100,200\n", b""), (b":Query:Error?\n", b'0,"No error"\n'),
-                             (b":Limit 1,R,100,200\n", b""), (b":Query:Error?\n", b'0,"No error"\n'),
-                             (b":Limit 1,O,100,200\n", b""), (b":Query:Error?\n", b'0,"No error"\n'),
-                             (b":Limit? 1,P;Limit? 1,R;Limit? 1,O\n", b"100,200,0;100,200,0;100,200,0\n")])
-    drv = Acl3000("GPIB0::1::INSTR", framing="gpib", axes=STATION, limit_form=COMBINED,
-                  resource_manager=script.resource_manager())
-    drv.open()
-    assert drv.program_limits({"outer": STATION["outer"]}).matches
+def test_a_step_s_own_limit_is_held_to_its_value_not_the_station_s():
+    """What a rate step with its own ramp checks: its (rate, acceleration) for the R mode."""
+    one = {"outer": STATION["outer"]}
+    reply = "100,200,0;100,1.5,0;100,200,0"
+    drv, script = make([(b":Limit? 1,P;Limit? 1,R;Limit? 1,O\n", tcp_reply(reply))] * 2, COMBINED, axes=one)
+    assert drv.read_limits({("outer", "R"): (100.0, 1.5)}).matches
+    assert drv.read_limits().mismatches == (
+        "outer axis (1) mode R acceleration: sent 200 deg/s^2, controller holds 1.5 deg/s^2",)
+    script.assert_done()
+    with pytest.raises(TableError, match=r"TCPIP0::.*limit read-back: 1 limit read-back replies expected"):
+        drv.parse_limits(one, [])
+
+
+def test_gpib_limit_lines_are_each_checked_against_the_error_queue():
+    one = {"outer": STATION["outer"]}
+    drv, script = make([(b":Limit 1,P,100,200\n", b""), (b":Query:Error?\n", b'0,"No error"\n'),
+                        (b":Limit 1,R,100,200\n", b""), (b":Query:Error?\n", b'0,"No error"\n'),
+                        (b":Limit 1,O,100,200\n", b""), (b":Query:Error?\n", b'0,"No error"\n'),
+                        (b":Limit? 1,P;Limit? 1,R;Limit? 1,O\n", b"100,200,0;100,200,0;100,200,0\n")],
+                       COMBINED, axes=one, framing="gpib")
+    drv.send(limit_program_lines(one, COMBINED))
+    assert drv.read_limits().matches
     script.assert_done()

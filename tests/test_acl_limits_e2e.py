@@ -1,5 +1,5 @@
-"""Station limits programmed into the simulated controller over TCP (pyvisa-py), read back, and
-enforced by the controller itself whatever is sent later. Time is a stepped clock: it moves only
+"""Station limits programmed into the simulated controller over TCP (pyvisa-py) by the lines a
+plan's start sends, read back, and enforced by the controller itself whatever is sent later. Time is a stepped clock: it moves only
 when the test or the driver sleeps, so no result depends on machine load."""
 import math
 import socket
@@ -12,6 +12,7 @@ from labkit.core.axes import AxisLimits
 from labkit.core.errors import TableError
 from labkit.core.station import LimitForm
 from labkit.instruments.acutrol import Acl3000
+from labkit.instruments.protocols import AxisState
 from labkit.sim.acutrol import TableSimulator
 from labkit.sim.world import World
 
@@ -33,7 +34,7 @@ MIDDLE_R_RATE = {"combined-letters": r":Limit 2,R,.*", "combined-words": r":Limi
                  "legacy-letters": r":Limit:Rate R,2,.*", "legacy-words": r":Limit:Rate rate,2,.*"}
 
 
-from labkit.testing import StepClock  # noqa: E402
+from labkit.testing import StepClock, TableMoves  # noqa: E402
 
 SteppedClock = StepClock
 
@@ -42,7 +43,7 @@ def rig(form=LimitForm(), **sim_options):
     sim = TableSimulator(world, axes=FACTORY, **sim_options)
     drv = Acl3000(sim.start(), axes=STATION, clock=world.clock, limit_form=form, poll_s=0.05)
     drv.open()
-    return world, sim, drv
+    return world, sim, drv, TableMoves(drv)
 
 
 def raw(sim, line: str) -> tuple[int, str]:
@@ -54,11 +55,12 @@ def raw(sim, line: str) -> tuple[int, str]:
 
 
 @pytest.mark.parametrize("name", list(FORMS))
-def test_program_limits_reads_back_what_it_sent(name):
-    world, sim, drv = rig(FORMS[name])
+def test_the_start_s_limit_lines_are_held_and_read_back(name):
+    world, sim, drv, moves = rig(FORMS[name])
     try:
-        rb = drv.program_limits(STATION)
-        assert rb.matches and rb.sent and len(rb.queries) == 3
+        moves.limits(STATION)
+        rb = drv.read_limits()
+        assert rb.matches and len(rb.queries) == 3
         for axis, lim in STATION.items():           # the controller's own state, not the reply
             g = sim.gimbal(axis)
             for m in "PRASTO":
@@ -74,18 +76,17 @@ def test_program_limits_reads_back_what_it_sent(name):
 
 
 @pytest.mark.parametrize("name", list(FORMS))
-def test_a_silently_ignored_limit_line_makes_program_limits_refuse(name):
-    world, sim, drv = rig(FORMS[name], ignored_commands=(MIDDLE_R_RATE[name],))
+def test_a_silently_ignored_limit_line_is_named_by_the_read_back(name):
+    """What a run refuses to move on (tests/test_engine.py), named value by value."""
+    world, sim, drv, moves = rig(FORMS[name], ignored_commands=(MIDDLE_R_RATE[name],))
     try:
-        with pytest.raises(TableError) as e:
-            drv.program_limits(STATION)
-        msg = str(e.value)
-        assert "refusing to move" in msg
-        assert "middle axis (2) mode R rate: sent 60 deg/s, controller holds 750 deg/s" in msg
+        moves.limits(STATION)
+        bad = drv.read_limits().mismatches
+        assert "middle axis (2) mode R rate: sent 60 deg/s, controller holds 750 deg/s" in bad
         # only that line's values: the combined line also carries the acceleration
-        assert msg.count("mode ") == (2 if name.startswith("combined") else 1)
+        assert len(bad) == (2 if name.startswith("combined") else 1)
         if name.startswith("combined"):
-            assert "middle axis (2) mode R acceleration: sent 100 deg/s^2, controller holds 366.693" in msg
+            assert "middle axis (2) mode R acceleration: sent 100 deg/s^2, controller holds 366.693 deg/s^2" in bad
     finally:
         drv.close()
         sim.stop()
@@ -96,14 +97,14 @@ def peak(world, axis, t0, t1):
     return np.abs(v).max(), np.abs(a).max()
 
 
-def test_without_program_limits_the_factory_profile_exceeds_the_station():
+def test_without_the_limit_lines_the_factory_profile_exceeds_the_station():
     """The defect: a station limit the controller was never told does not bound its profile."""
-    world, sim, drv = rig()
+    world, sim, drv, moves = rig()
     try:
-        drv.servo(["outer"], True)
+        moves.servo("outer")
         t0 = world.clock.now()
-        drv.move_to({"outer": 179.0})
-        drv.wait_in_position(timeout_s=30.0)
+        moves.move_to({"outer": 179.0})
+        drv.wait_in_position(["outer"], timeout_s=30.0)
         v_max, _ = peak(world, "outer", t0, world.clock.now())
         # triangular profile at the factory 275.02 deg/s^2: apex at sqrt(d / a), rate sqrt(a d)
         _, v_apex, _ = world.gimbals["outer"].state(np.array([t0 + math.sqrt(179.0 / 275.02)]))
@@ -114,20 +115,20 @@ def test_without_program_limits_the_factory_profile_exceeds_the_station():
         sim.stop()
 
 
-def test_after_program_limits_motion_stays_inside_the_station_envelope():
-    world, sim, drv = rig()
+def test_after_the_limit_lines_motion_stays_inside_the_station_envelope():
+    world, sim, drv, moves = rig()
     try:
-        drv.program_limits(STATION)
-        drv.servo(["outer", "middle"], True)
+        moves.limits(STATION)
+        moves.servo(["outer", "middle"])
         t0 = world.clock.now()
-        drv.move_to({"outer": 179.0})
-        drv.wait_in_position(timeout_s=30.0)
+        moves.move_to({"outer": 179.0})
+        drv.wait_in_position(["outer"], timeout_s=30.0)
         t1 = world.clock.now()
         v_max, a_max = peak(world, "outer", t0, t1)
         # trapezoid: cruises exactly at the P limit, accelerates exactly at it
         assert v_max <= 100.0 + 1e-9 and v_max == pytest.approx(100.0, abs=1e-9)
         assert a_max <= 200.0 + 1e-9
-        assert drv.read_positions()["outer"] == pytest.approx(179.0, abs=1e-6)
+        assert drv.read().position_deg["outer"] == pytest.approx(179.0, abs=1e-6)
 
         # A rate demand above the R limit, sent by any client: clamped, never refused.
         assert raw(sim, ":Dem:Rate 1,150;:Mode:Rate 1") == (0, "OK")
@@ -155,14 +156,14 @@ def test_after_program_limits_motion_stays_inside_the_station_envelope():
 
 
 def test_reaching_a_programmed_position_limit_trips_and_latches():
-    world, sim, drv = rig()
+    world, sim, drv, moves = rig()
     try:
-        drv.program_limits(STATION)
-        drv.servo(["middle"], True)
+        moves.limits(STATION)
+        moves.servo("middle")
         t0 = world.clock.now()
-        drv.set_rate("middle", 30.0)                 # inside the envelope, but runs into +90
+        moves.rate("middle", 30.0)                   # inside the envelope, but runs into +90
         world.clock.sleep(10.0)
-        assert drv.interlock_state("middle") == "fault" and drv.mode("middle") == "abort"
+        assert drv.axis_states()["middle"] == AxisState("abort", "fault")
         assert sim.gimbal("middle").fault == "position limit"
         # 30 deg/s reached after 0.3 s at 100 deg/s^2 (0.3 s * 15 deg/s = 4.5 deg); then 85.5 deg
         # at 30 deg/s: the limit is reached at t0 + 0.3 + 2.85
@@ -172,18 +173,18 @@ def test_reaching_a_programmed_position_limit_trips_and_latches():
         # after it the factory abort deceleration: 366.693 deg/s^2
         assert v[1] == pytest.approx(30.0 - 366.693 * 1e-6, abs=1e-6)
         with pytest.raises(TableError, match="fault latched"):
-            drv.servo(["middle"], True)
-        drv.reset_faults()
+            moves.servo("middle")
+        moves.start()                                # the start lines reset latched faults
         # beyond the limit after braking, the axis closes again and may only come back inside
-        drv.servo(["middle"], True)
-        assert drv.interlock_state("middle") == "close"
+        moves.servo("middle")
+        assert drv.axis_states()["middle"].interlock == "close"
         assert sim.gimbal("middle").state_at(world.clock.now())[0] > 90.0
-        drv.move_to({"middle": 45.0})
-        drv.wait_in_position(timeout_s=30.0)
-        assert drv.interlock_state("middle") == "close"
+        moves.move_to({"middle": 45.0})
+        drv.wait_in_position(["middle"], timeout_s=30.0)
+        assert drv.axis_states()["middle"].interlock == "close"
         code, _ = raw(sim, ":Dem:Rate 2,5;:Mode:Rate 2")     # but not further out
         world.clock.sleep(20.0)
-        assert code == 0 and drv.interlock_state("middle") == "fault"
+        assert code == 0 and drv.axis_states()["middle"].interlock == "fault"
     finally:
         drv.close()
         sim.stop()

@@ -81,21 +81,20 @@ def test_an_error_anywhere_rejects_the_whole_line():
         parse_line(":Mode:Off 1;Off 2;Of 3;Bogus 4")
 
 
-def test_every_line_the_driver_builds_parses_to_the_intended_commands():
+def test_every_line_a_plan_is_built_of_parses_to_the_intended_commands():
     from labkit.instruments import acl_commands as c
     plan = (c.commands_start([1, 2, 3]) + c.commands_servo([1, 3], True) + c.commands_servo([2], False)
-            + c.commands_move_to({1: 10.0, 2: -5.5}) + c.commands_move_by({3: 1e-6})
-            + c.commands_rate(1, -6.0) + c.commands_sine(2, 1.0, 0.25, 90.0) + c.commands_stop([1, 2, 3])
-            + c.commands_limits(1, "R", 100.0, 5.0, 1000.0) + c.commands_safe_stop([1, 2, 3]))
+            + c.commands_move_to({1: 10.0, 2: -5.5}) + c.commands_rate(1, -6.0)
+            + c.limit_mode_lines(1, "R", 100.0, 5.0) + c.commands_stop([1, 2, 3])
+            + c.commands_safe_stop([1, 2, 3]))
     keys = [u.key for line in plan for u in parse_line(line)]
     assert keys == [
         "*CLS", "Utility:Lockout", "Utility:Format", "Interlock:Reset", *["Mode:Off"] * 3,
         "Mode:Off", "Mode:Off", "Interlock:Close", "Interlock:Close", "Mode:Off", "Interlock:Open",
         "Demand:Position", "Demand:Position", "Mode:Position", "Mode:Position",
-        "Demand:DeltaPosition", "Mode:Position", "Demand:Rate", "Mode:Rate",
-        "Demand:Oscillator", "Mode:Synthesis", *["Mode:Off"] * 3, "Limit",
+        "Demand:Rate", "Mode:Rate", "Limit", *["Mode:Off"] * 3,
         *["Mode:Off"] * 3, *["Interlock:Open"] * 3, "Utility:Lockout"]
-    assert parse_line(c.commands_move_by({3: 1e-6})[0])[0].args == (3, 1e-6)
+    assert parse_line(c.commands_move_to({3: 1e-6})[0])[0].args == (3, 1e-6)
 
 
 # --- the forms the real controller takes: the manual's and those public drivers send ----------

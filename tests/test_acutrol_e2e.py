@@ -1,5 +1,6 @@
 """Driver -> pyvisa-py (SOCKET resource) -> TableSimulator on 127.0.0.1, in both framings,
-on a simulated clock running 20x."""
+on a simulated clock running 20x. The table moves the one way a run moves it: the plan's lines
+(acl_commands) through `send`, here by labkit.testing.TableMoves."""
 import math
 import socket
 import struct
@@ -7,9 +8,11 @@ import struct
 import numpy as np
 import pytest
 
-from labkit.core.errors import AclError, EnvelopeError, TableFault
+from labkit.core.errors import AclError, TableFault
 from labkit.core.axes import full_envelope
 from labkit.instruments.acutrol import Acl3000
+from labkit.instruments.protocols import AxisState
+from labkit.testing import TableMoves
 
 DEFAULT_AXES = full_envelope()
 from labkit.sim.acutrol import TableFaults, TableSimulator
@@ -17,7 +20,6 @@ from labkit.core.clock import SimClock
 from labkit.sim.world import World
 
 AXES = list(DEFAULT_AXES)
-MOTION = (":Dem", ":Mode:Pos", ":Mode:Rate", ":Mode:Synth", ":Int:Close")
 
 
 @pytest.fixture(params=["tcp", "gpib"])
@@ -32,27 +34,28 @@ def rig(request, tmp_path):
     sim.stop()
 
 
-def started(drv):
-    drv.start()
-    drv.servo(AXES, True)
-    return drv
+def started(drv) -> TableMoves:
+    moves = TableMoves(drv)
+    moves.start()
+    moves.servo(AXES)
+    return moves
 
 
 def test_identify_servo_and_a_position_move_lands(rig):
     world, sim, drv, _ = rig
     assert "ACL3000" in drv.identify()
-    started(drv)
-    assert [drv.interlock_state(a) for a in AXES] == ["close"] * 3
+    moves = started(drv)
+    assert drv.axis_states() == {a: AxisState("off", "close") for a in AXES}
     target = {"outer": 90.0, "middle": -45.0, "inner": 179.0}
     t0 = world.clock.now()
-    drv.move_to(target)
-    drv.wait_in_position(timeout_s=30.0)
+    moves.move_to(target)
+    drv.wait_in_position(AXES, timeout_s=30.0)
     t1 = world.clock.now()
-    pos = drv.read_positions()
+    end = drv.read()
     for a in AXES:
-        assert abs(pos[a] - target[a]) <= drv.position_tol_deg
-        assert drv._query(f":Stat:CSR? A{DEFAULT_AXES[a].number}DYN,8") == "1"   # profile complete
-    assert all(abs(r) <= drv.rate_tol_dps for r in drv.read_rates().values())
+        assert abs(end.position_deg[a] - target[a]) <= drv.position_tol_deg
+        assert drv.query(f":Stat:CSR? A{DEFAULT_AXES[a].number}DYN,8") == "1"   # profile complete
+    assert all(abs(r) <= drv.rate_tol_dps for r in end.rate_dps.values())
     # the outer move needs at least its time-optimal duration: 2 sqrt(d / a) (triangular)
     assert t1 - t0 >= 2 * math.sqrt(90.0 / DEFAULT_AXES["outer"].max_accel_dps2)
     # what the IMU simulator sees: the same motion, within the limits, ending at rest
@@ -65,11 +68,11 @@ def test_identify_servo_and_a_position_move_lands(rig):
 
 def test_rate_mode_reaches_6_dps_without_overshoot(rig):
     world, sim, drv, _ = rig
-    started(drv)
-    drv.set_limits("outer", "R", 100.0, 1.5)     # a 4 s ramp, so the read-back samples it
-    assert drv.query_limits("outer")["modes"]["R"]["accel_dps2"] == pytest.approx(1.5)
+    moves = started(drv)
     t0 = world.clock.now()
-    drv.set_rate("outer", 6.0)
+    moves.rate("outer", 6.0, accel_dps2=1.5)     # a 4 s ramp, so the read-back samples it
+    held = drv.read_limits({("outer", "R"): (DEFAULT_AXES["outer"].max_rate_dps, 1.5)})
+    assert held.matches and held.axes["outer"].modes["R"].accel_dps2 == pytest.approx(1.5)
     rates = []
     while world.clock.now() < t0 + 6.0:
         rates.append(drv.read().rate_dps["outer"])
@@ -83,23 +86,9 @@ def test_rate_mode_reaches_6_dps_without_overshoot(rig):
     assert v.max() <= 6.0 + 1e-12
 
 
-def test_out_of_envelope_demand_sends_nothing(rig):
-    world, sim, drv, _ = rig
-    started(drv)
-    before = len(sim.command_log)
-    with pytest.raises(EnvelopeError, match="outer"):
-        drv.set_rate("outer", 600.0)
-    with pytest.raises(EnvelopeError):
-        drv.sine("inner", 5.0, 3.0, 0.0)   # 5 (6 pi)^2 = 1777 deg/s^2 > 859
-    assert len(sim.command_log) == before
-    assert not any(line.startswith(MOTION) for _, line in sim.command_log[before:])
-    assert drv.read().rate_dps["outer"] == 0.0
-
-
 def test_safe_stop_leaves_every_axis_off_open_and_unlocked(rig):
     world, sim, drv, log = rig
-    started(drv)
-    drv.set_rate("inner", 20.0)
+    started(drv).rate("inner", 20.0)
     report = drv.safe_stop()
     assert all(outcome == "ok" for _, outcome in report.lines) and report.confirmed
     logged = [line for _, line in sim.command_log]
@@ -118,14 +107,15 @@ def test_safe_stop_leaves_every_axis_off_open_and_unlocked(rig):
 
 def test_controller_refusals_raise_acl_error_with_its_text(rig):
     world, sim, drv, _ = rig
-    drv.start()                        # interlocks still open
+    moves = TableMoves(drv)
+    moves.start()                      # interlocks still open
     with pytest.raises(AclError, match="interlock is open") as e:
-        drv.set_rate("outer", 6.0)
+        moves.rate("outer", 6.0)
     assert e.value.code == -221
-    drv.servo(["middle"], True)
+    moves.servo("middle")
     with pytest.raises(AclError, match="synthesis is entered from position mode"):
-        drv.sine("middle", 1.0, 0.2, 0.0)
-    assert drv.mode("middle") == "off"
+        drv.send([":Dem:Osc 2,1,0.2,0;:Mode:Synth 2"])
+    assert drv.axis_states()["middle"] == AxisState("off", "close")
 
 
 def test_injected_interlock_fault_latches_until_reset():
@@ -135,23 +125,23 @@ def test_injected_interlock_fault_latches_until_reset():
     with sim:
         drv = Acl3000(sim.resource, clock=world.clock)
         with drv:
-            started(drv)
-            drv.set_rate("middle", 30.0)
+            moves = started(drv)
+            moves.rate("middle", 30.0)
             with pytest.raises(TableFault, match="middle"):
                 drv.wait_rate_steady("middle", 100.0, timeout_s=40.0)
             assert world.clock.now() >= t_fault
-            assert drv.interlock_state("middle") == "fault" and drv.mode("middle") == "abort"
+            assert drv.axis_states()["middle"] == AxisState("abort", "fault")
             # the IMU sees the abort: full factory deceleration from 30 deg/s at t_fault, then rest
             t = np.linspace(t_fault - 1.0, t_fault + 1.0, 2001)
             _, v, _ = world.gimbals["middle"].state(t)
             brake_s = 30.0 / DEFAULT_AXES["middle"].max_accel_dps2
             assert np.allclose(v[t < t_fault], 30.0) and np.all(v[t > t_fault + brake_s] == 0.0)
             with pytest.raises(AclError, match="fault latched"):
-                drv.servo(["middle"], True)
-            drv.reset_faults()
-            assert drv.interlock_state("middle") == "open"
-            drv.servo(["middle"], True)
-            assert drv.interlock_state("middle") == "close"
+                moves.servo("middle")
+            moves.start()              # the start lines reset latched faults
+            assert drv.axis_states()["middle"].interlock == "open"
+            moves.servo("middle")
+            assert drv.axis_states()["middle"].interlock == "close"
             drv.safe_stop()
 
 

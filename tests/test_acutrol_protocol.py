@@ -1,15 +1,19 @@
 """The ACL3000 driver at the protocol level: the literal bytes it writes and the canned replies it
 reads, in both framings, through labkit.testing's scripted pyvisa resource manager (the edge
 labkit does not own). A TCP reply is `tcp_reply(text, code)` (two 32-bit words then the text);
-a GPIB command gets no reply and is followed by the error-queue query."""
-import math
+a GPIB command gets no reply and is followed by the error-queue query. The driver's commands are
+the plan's lines through `send` (formed by acl_commands, the functions the plan compiler calls);
+what a plan may not ask for is the compiler's to refuse (tests/test_plan.py)."""
+import threading
 
 import pytest
 
-from labkit.core.axes import AxisLimits, full_envelope
-from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, TableFault
+from labkit.core.axes import full_envelope
+from labkit.core.errors import AclError, TableError, TableFault
+from labkit.core.station import LimitForm
+from labkit.instruments import acl_commands as acl
 from labkit.instruments.acutrol import Acl3000
-from labkit.instruments.protocols import TableState
+from labkit.instruments.protocols import AxisState, Cancelled, TableState
 from labkit.testing import StepClock, ProtocolScript, ScriptedResource, ScriptedResourceManager, tcp_reply
 
 DEFAULT_AXES = full_envelope()
@@ -79,26 +83,33 @@ def test_open_sets_the_terminations_of_the_framing(framing):
 
 
 @FRAMINGS
-@pytest.mark.parametrize("call,expected", [
-    (lambda d: d.lockout(True), [b":Util:Lock ON\n"]),
-    (lambda d: d.lockout(False), [b":Util:Lock OFF\n"]),
-    (lambda d: d.reset_faults(), [b":Int:Reset\n"]),
-    (lambda d: d.servo(["outer", "inner"], True), [b":Mode:Off 1;Off 3\n", b":Int:Close 1;Close 3\n"]),
-    (lambda d: d.servo(["middle"], False), [b":Mode:Off 2\n", b":Int:Open 2\n"]),
-    (lambda d: d.move_to({"outer": 10.5, "inner": -3.0}), [b":Dem:Pos 1,10.5;Pos 3,-3;:Mode:Pos 1;Pos 3\n"]),
-    (lambda d: d.move_by({"middle": 5.25}), [b":Dem:Delta 2,5.25;:Mode:Pos 2\n"]),
-    (lambda d: d.set_rate("outer", 6.0), [b":Dem:Rate 1,6;:Mode:Rate 1\n"]),
-    (lambda d: d.set_rate("outer", -0.0001234), [b":Dem:Rate 1,-0.000123;:Mode:Rate 1\n"]),
-    (lambda d: d.sine("inner", 1.0, 0.5, 90.0), [b":Dem:Osc 3,1,0.5,90;:Mode:Synth 3\n"]),
-    (lambda d: d.stop(), [b":Mode:Off 1;Off 2;Off 3\n"]),
-    (lambda d: d.stop(["middle"]), [b":Mode:Off 2\n"]),
-    (lambda d: d.set_limits("outer", "rate", 100.0, 50.0), [b":Limit 1,R,100,50\n"]),
-    (lambda d: d.set_limits("inner", "P", 200.0, 300.0, jerk=1000.0), [b":Limit 3,P,200,300,1000\n"]),
+@pytest.mark.parametrize("lines,expected", [
+    (acl.commands_start([1, 2, 3]), [b"*CLS\n", b":Util:Lock ON\n", b":Util:Form Float\n",
+                                     b":Int:Reset\n", b":Mode:Off 1;Off 2;Off 3\n"]),
+    (acl.commands_servo([1, 3], True), [b":Mode:Off 1;Off 3\n", b":Int:Close 1;Close 3\n"]),
+    (acl.commands_servo([2], False), [b":Mode:Off 2\n", b":Int:Open 2\n"]),
+    (acl.commands_move_to({1: 10.5, 3: -3.0}), [b":Dem:Pos 1,10.5;Pos 3,-3;:Mode:Pos 1;Pos 3\n"]),
+    (acl.commands_rate(1, 6.0), [b":Dem:Rate 1,6;:Mode:Rate 1\n"]),
+    (acl.commands_rate(1, -0.0001234), [b":Dem:Rate 1,-0.000123;:Mode:Rate 1\n"]),
+    (acl.commands_stop([1, 2, 3]), [b":Mode:Off 1;Off 2;Off 3\n"]),
+    (acl.commands_stop([2]), [b":Mode:Off 2\n"]),
+    (acl.limit_mode_lines(1, "R", 100.0, 1.5), [b":Limit 1,R,100,1.5\n"]),
+    (acl.limit_mode_lines(3, "R", 200.0, 0.25, LimitForm(style="legacy", mode_names="words")),
+     [b":Limit:Rate rate,3,200\n", b":Limit:Acceleration rate,3,0.25\n"]),
 ])
-def test_commands_write_the_expected_lines(framing, call, expected):
+def test_send_writes_the_plan_s_lines_in_order(framing, lines, expected):
     drv, script = make(framing, cmds(framing, *expected))
-    assert call(drv) is None
+    assert drv.send(lines) is None
     script.assert_done()
+
+
+@FRAMINGS
+def test_a_refused_line_stops_the_lines_after_it(framing):
+    drv, script = make(framing, cmd(framing, b":Mode:Off 1;Off 3\n")
+                       + cmd(framing, b":Int:Close 1;Close 3\n", -300, "outer axis fault latched"))
+    with pytest.raises(AclError, match="fault latched"):
+        drv.send(acl.commands_servo([1, 3], True) + acl.commands_rate(1, 6.0))
+    script.assert_done()                     # the rate line never went
 
 
 @FRAMINGS
@@ -107,50 +118,55 @@ def test_queries_read_canned_replies(framing):
     drv, script = make(framing, [
         *a(b"*IDN?\n", "ACUTRONIC,ACL3000,1234,5.6"),
         *a(b":Query:System?\n", "3,1,2,3"),
-        *a(b":Int? 2\n", "Fault"),
-        *a(b":Mode? 1\n", "P"),
-        *a(b":Read:Pos? 1;Pos? 2;Pos? 3\n", "10.0001;44.1250;0.0001"),
-        *a(b":Read:Rate? 1;Rate? 2;Rate? 3\n", "6.000000;0.000000;-1.500000"),
-        *a(b":Read:Acc? 1;Acc? 2;Acc? 3\n", "0;1.25;-2"),
+        *a(b":Stat:CSR? A2DYN,8\n", "1"),
         *a(b":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3\n", "1;2;3;4;5;6"),   # one round trip
+        *a(b":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3;:Int? 1;Int? 2;Int? 3\n",
+           "10.0001;44.1250;0.0001;6.000000;0.000000;-1.500000;Close;Open;Fault"),
+        *a(b":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3;:Int? 1;Int? 2;Int? 3;"
+           b":Mode? 1;Mode? 2;Mode? 3\n", "1;2;3;4;5;6;C;O;F;R;Off;A"),
     ])
     assert drv.identify() == "ACUTRONIC,ACL3000,1234,5.6"
     assert drv.query_axes() == [1, 2, 3]
-    assert drv.interlock_state("middle") == "fault"
-    assert drv.mode("outer") == "position"
-    assert drv.read_positions() == {"outer": 10.0001, "middle": 44.125, "inner": 0.0001}
-    assert drv.read_rates() == {"outer": 6.0, "middle": 0.0, "inner": -1.5}
-    assert drv.read_accelerations() == {"outer": 0.0, "middle": 1.25, "inner": -2.0}
+    assert drv.query(":Stat:CSR? A2DYN,8") == "1"
     state = drv.read()
     assert isinstance(state, TableState)
     assert state.position_deg == {"outer": 1, "middle": 2, "inner": 3}
     assert state.rate_dps == {"outer": 4, "middle": 5, "inner": 6}
+    state, locks = drv.read_with_interlocks()
+    assert state.position_deg == {"outer": 10.0001, "middle": 44.125, "inner": 0.0001}
+    assert state.rate_dps == {"outer": 6.0, "middle": 0.0, "inner": -1.5}
+    assert locks == {"outer": "close", "middle": "open", "inner": "fault"}
+    state, locks, modes = drv.read_full()
+    assert state.rate_dps == {"outer": 4, "middle": 5, "inner": 6}
+    assert locks == {"outer": "close", "middle": "open", "inner": "fault"}
+    assert modes == {"outer": "rate", "middle": "off", "inner": "abort"}
     script.assert_done()
 
 
 @FRAMINGS
-def test_start_checks_axes_then_sends_the_start_sequence(framing):
-    drv, script = make(framing, ask(framing, b":Query:System?\n", "3,1,2,3") + cmds(
-        framing, b"*CLS\n", b":Util:Lock ON\n", b":Util:Form Float\n", b":Int:Reset\n",
-        b":Mode:Off 1;Off 2;Off 3\n"))
-    drv.start()
+@pytest.mark.parametrize("reply,states", [
+    ("Position;Rate;Synthesis;Close;Close;Closed", [("position", "close"), ("rate", "close"),
+                                                   ("synthesis", "close")]),
+    ("P;R;S;C;C;C", [("position", "close"), ("rate", "close"), ("synthesis", "close")]),
+    ("Off;ABORT;t;Open;fault;o", [("off", "open"), ("abort", "fault"), ("tracking", "open")]),
+    ("ARate;Homing;O;Open;Stuck;O", [("arate", "open"), ("homing", "stuck"), ("off", "open")]),
+])
+def test_axis_states_read_modes_and_interlocks_as_words_or_letters(framing, reply, states):
+    drv, script = make(framing, ask(framing, b":Mode? 1;Mode? 2;Mode? 3;:Int? 1;Int? 2;Int? 3\n",
+                                    reply))
+    assert drv.axis_states() == {a: AxisState(*s) for a, s in zip(("outer", "middle", "inner"), states)}
+    script.assert_done()
+
+
+@FRAMINGS
+def test_check_axes_asks_and_names_a_missing_axis(framing):
+    drv, script = make(framing, ask(framing, b":Query:System?\n", "3,1,2,3"))
+    drv.check_axes()
     script.assert_done()
     drv2, script2 = make(framing, ask(framing, b":Query:System?\n", "2,1,2"))
-    with pytest.raises(TableError, match="inner"):
-        drv2.start()
-    script2.assert_done()                    # and nothing after the axis query
-
-
-@FRAMINGS
-def test_query_limits_parses_absolute_and_per_mode_limits(framing):
-    reply = "500,275,10000,-1.0E+38,1.0E+38,550;" + ";".join(f"{10 * i},{i},0" for i in range(1, 7))
-    drv, script = make(framing, ask(
-        framing, b":Limit:Abs? 1;:Limit? 1,P;Limit? 1,R;Limit? 1,A;Limit? 1,S;Limit? 1,T;Limit? 1,O\n", reply))
-    lim = drv.query_limits("outer")
-    script.assert_done()
-    assert lim["rate_dps"] == 500 and lim["vtrip_dps"] == 550
-    assert lim["position_min_deg"] is None and lim["position_max_deg"] is None
-    assert lim["modes"]["R"] == {"rate_dps": 20.0, "accel_dps2": 2.0, "jerk_dps3": 0.0}
+    with pytest.raises(TableError, match=r"missing inner \(axis 3\)"):
+        drv2.check_axes()
+    script2.assert_done()                    # asked, nothing commanded
 
 
 POLL_13 = (b":Int? 1;Int? 3;:Mode? 1;Mode? 3;:Dem:Pos? 1;Pos? 3;:Read:Pos? 1;Pos? 3;Rate? 1;Rate? 3;"
@@ -160,36 +176,37 @@ POLL_2 = b":Int? 2;:Mode? 2;:Dem:Pos? 2;:Read:Pos? 2;Rate? 2;:Stat:CSR? A2DYN,8\
 
 @FRAMINGS
 def test_wait_in_position_polls_one_line_and_sleeps_on_the_clock(framing):
-    drv, script = make(framing, cmds(framing, b":Dem:Pos 1,10;Pos 3,350;:Mode:Pos 1;Pos 3\n") + [
+    drv, script = make(framing, [
         *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;9.5;-10.2;3;-4;0;0"),
         *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;10;-10.0004;0;0.002;0;1"),  # bit unset on 1
         # continuous axis: 350 and -10 are the same place
         *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;10.0002;-9.9996;0.001;-0.002;1;1"),
     ], poll_s=0.25)
-    drv.move_to({"outer": 10.0, "inner": 350.0})
-    drv.wait_in_position()
+    drv.wait_in_position(["outer", "inner"])
     script.assert_done()
     assert drv.clock.sleeps == [0.25, 0.25]
 
 
 @FRAMINGS
 def test_wait_in_position_times_out_in_clock_seconds(framing):
-    drv, script = make(framing, cmds(framing, b":Dem:Pos 2,5;:Mode:Pos 2\n")
-                       + ask(framing, POLL_2, "Close;Position;5;1;2;0") * 7, poll_s=0.5)
-    drv.move_to({"middle": 5.0})
+    drv, script = make(framing, ask(framing, POLL_2, "Close;Position;5;1;2;0") * 7, poll_s=0.5)
     with pytest.raises(TableError, match="not in position after 3"):
-        drv.wait_in_position(timeout_s=3.0)
+        drv.wait_in_position(["middle"], timeout_s=3.0)
     script.assert_done()                     # polls at 0, 0.5, ..., 3.0 clock seconds
     assert drv.clock.t == pytest.approx(3.0)
 
 
 @FRAMINGS
-def test_wait_in_position_reports_a_fault(framing):
-    drv, script = make(framing, cmds(framing, b":Dem:Pos 2,5;:Mode:Pos 2\n")
-                       + ask(framing, POLL_2, "Fault;Abort;5;1;0;1"))
-    drv.move_to({"middle": 5.0})
-    with pytest.raises(TableFault, match="middle"):
-        drv.wait_in_position()
+@pytest.mark.parametrize("reply,error,match", [
+    ("Fault;Abort;5;1;0;1", TableFault, "middle axis interlock went to Fault"),
+    ("Open;Off;5;5;0;1", TableError, "middle axis interlock is open"),
+    ("Close;Rate;5;1;6;0", TableError, "middle axis is in rate mode"),
+    ("Close;Position;5;1;x;0", TableError, "unexpected reply"),
+])
+def test_wait_in_position_refuses_what_is_not_a_held_position(framing, reply, error, match):
+    drv, script = make(framing, ask(framing, POLL_2, reply))
+    with pytest.raises(error, match=match):
+        drv.wait_in_position(["middle"])
     script.assert_done()
 
 
@@ -209,11 +226,39 @@ def test_wait_rate_steady_needs_the_rate_held_for_settle_time(framing):
         drv3.wait_rate_steady("outer", 6.0)
 
 
+READ = b":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3\n"
+
+
+@FRAMINGS
+def test_wait_at_rest_reads_until_the_named_axes_are_still(framing):
+    # the outer axis brakes; the inner one turns on and is not waited for
+    drv, script = make(framing, [*ask(framing, READ, "0;0;0;2.5;0;10"), *ask(framing, READ, "0;0;0;0.02;0;10"),
+                                 *ask(framing, READ, "0;0;0;0.004;0;10")], poll_s=0.5)
+    drv.wait_at_rest(["outer", "middle"])
+    script.assert_done()
+    assert drv.clock.sleeps == [0.5, 0.5]
+    drv2, script2 = make(framing, ask(framing, READ, "0;0;0;1;0;0") * 3, poll_s=1.0)
+    with pytest.raises(TableFault, match="not at rest after 2.00 s: outer at 1.0000 deg/s"):
+        drv2.wait_at_rest(["outer"], timeout_s=2.0)
+    script2.assert_done()
+
+
+@FRAMINGS
+def test_a_wait_ends_at_once_when_cancelled(framing):
+    cancel = threading.Event()
+    cancel.set()
+    drv, script = make(framing, ask(framing, READ, "0;0;0;1;0;0"))
+    with pytest.raises(Cancelled):
+        drv.wait_at_rest(["outer"], cancel=cancel)
+    script.assert_done()
+    assert drv.clock.t == 0.0
+
+
 def test_tcp_error_reply_raises_acl_error_with_the_controller_text():
     drv, script = make("tcp", [(b":Dem:Rate 1,6;:Mode:Rate 1\n",
                                 b"\x23\xff\xff\xff\x2c\x00\x00\x00outer axis interlock is open: close it first")])
     with pytest.raises(AclError) as e:
-        drv.set_rate("outer", 6.0)
+        drv.send(acl.commands_rate(1, 6.0))
     assert e.value.code == -221 and e.value.text == "outer axis interlock is open: close it first"
     assert e.value.command == ":Dem:Rate 1,6;:Mode:Rate 1" and e.value.resource == drv.resource
 
@@ -222,7 +267,7 @@ def test_tcp_error_without_text_asks_the_controller_for_it():
     drv, script = make("tcp", [(b":Int:Reset\n", tcp_reply("", -300)),
                                (b":Query:Error? -300\n", tcp_reply('"Device-specific error"'))])
     with pytest.raises(AclError) as e:
-        drv.reset_faults()
+        drv.send([":Int:Reset"])
     assert e.value.text == "Device-specific error"
     script.assert_done()
 
@@ -231,7 +276,7 @@ def test_gpib_error_comes_from_the_error_queue():
     drv, script = make("gpib", [(b":Mode:Off 1\n", b""), (ERR_Q, NO_ERROR),
                                 (b":Int:Close 1\n", b""), (ERR_Q, b'-300,"outer axis fault latched"\n')])
     with pytest.raises(AclError) as e:
-        drv.servo(["outer"], True)
+        drv.send(acl.commands_servo([1], True))
     assert e.value.code == -300 and e.value.text == "outer axis fault latched"
     script.assert_done()
 
@@ -239,7 +284,7 @@ def test_gpib_error_comes_from_the_error_queue():
 def test_gpib_refused_query_times_out_and_names_the_queued_error():
     drv, script = make("gpib", [(b":Int? 1\n", b""), (ERR_Q, b'-224,"axis 1 is not present"\n')])
     with pytest.raises(AclError, match="not present"):
-        drv.interlock_state("outer")
+        drv.query(":Int? 1")
     script.assert_done()
 
 
@@ -316,49 +361,8 @@ def test_gpib_nul_after_the_lf_is_skipped_at_the_next_reply():
     drv, script = make("gpib", [(SYSTEM, b"3,1,2,3\n\x00"), (b":Util:Lock ON\n", b""),
                                 (ERR_Q, b'0,"No error"\n\x00'), (b"*IDN?\n", b"A,B\n\x00")])
     assert drv.query_axes() == [1, 2, 3]
-    drv.lockout(True)
+    drv.send([":Util:Lock ON"])
     assert drv.identify() == "A,B"
-    script.assert_done()
-
-
-# --- envelope -------------------------------------------------------------------------------
-
-LIMITED = {"outer": AxisLimits(number=1, max_rate_dps=50.0, max_accel_dps2=100.0),
-           "middle": AxisLimits(number=2, max_rate_dps=60.0, max_accel_dps2=100.0,
-                                position_min_deg=-90.0, position_max_deg=90.0),
-           "inner": AxisLimits(number=3, max_rate_dps=80.0, max_accel_dps2=200.0)}
-
-
-@FRAMINGS
-@pytest.mark.parametrize("call,match", [
-    (lambda d: d.move_to({"middle": 95.0}), "middle.*95.*90"),
-    (lambda d: d.move_to({"middle": -91.0}), "below"),
-    (lambda d: d.move_to({"outer": math.nan}), "finite"),
-    (lambda d: d.move_to({"yaw": 1.0}), "unknown axis 'yaw'"),
-    (lambda d: d.set_rate("outer", 50.5), "outer.*50.5.*50"),
-    (lambda d: d.set_rate("inner", -81.0), "inner"),
-    (lambda d: d.sine("inner", 10.0, 1.0, 0.0), "acceleration"),     # 10 (2 pi)^2 = 395 > 200
-    (lambda d: d.sine("outer", 10.0, 1.0, 0.0), "rate"),             # 62.8 > 50
-    (lambda d: d.sine("outer", -1.0, 1.0, 0.0), "amplitude"),
-    (lambda d: d.move_by({"outer": 181.0}), "180"),
-    (lambda d: d.set_limits("outer", "R", 51.0, 10.0), "rate"),
-    (lambda d: d.set_limits("outer", "R", 10.0, 101.0), "acceleration"),
-    (lambda d: d.set_limits("outer", "R", 0.0, 10.0), "positive"),
-])
-def test_out_of_envelope_demands_write_nothing(framing, call, match):
-    drv, script = make(framing, axes=LIMITED)
-    with pytest.raises(EnvelopeError, match=match):
-        call(drv)
-    assert script.written == b"" and drv.sent == []
-
-
-@FRAMINGS
-def test_move_by_on_a_limited_axis_reads_the_position_first(framing):
-    read = ask(framing, b":Read:Pos? 1;Pos? 2;Pos? 3\n", "0;80;0")
-    drv, script = make(framing, read + read + cmds(framing, b":Dem:Delta 2,-20;:Mode:Pos 2\n"), axes=LIMITED)
-    with pytest.raises(EnvelopeError, match="middle"):
-        drv.move_by({"middle": 20.0})            # a read, no demand
-    drv.move_by({"middle": -20.0})
     script.assert_done()
 
 

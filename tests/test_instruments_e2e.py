@@ -11,6 +11,7 @@ from labkit.core.clock import SimClock
 from labkit.sim.imu400 import ImuSimulator
 from labkit.sim.imu_errors import ImuErrorModel
 from labkit.sim.world import World
+from labkit.testing import TableMoves
 
 AXES = ["outer", "middle", "inner"]
 ARW_DPS_RTS = ImuErrorModel.white_only().arw_deg_rthr / 60.0   # deg/sqrt(h) -> deg/sqrt(s)
@@ -37,18 +38,19 @@ def lab():
 
 def test_move_then_constant_rate_seen_by_the_imu(lab):
     world, table, imu, imu_sim, table_sim = lab
-    table.start()
-    table.servo(AXES, True)
-    table.move_to({"outer": 6.0, "middle": 0.0, "inner": 0.0})
+    moves = TableMoves(table)
+    moves.start()
+    moves.servo(AXES)
+    moves.move_to({"outer": 6.0, "middle": 0.0, "inner": 0.0})
     table.wait_in_position(AXES, timeout_s=30)
-    pos = table.read_positions()
+    pos = table.read().position_deg
     assert abs(pos["outer"] - 6.0) < 1e-3 and abs(pos["middle"]) < 1e-3 and abs(pos["inner"]) < 1e-3
 
-    table.set_rate("outer", 6.0)
+    moves.rate("outer", 6.0)
     peak = 0.0
     t_end = world.clock.now() + 5.0
     while world.clock.now() < t_end:     # the whole spin-up, sampled: it must never overshoot
-        peak = max(peak, table.read_rates()["outer"])
+        peak = max(peak, table.read().rate_dps["outer"])
     table.wait_rate_steady("outer", 6.0, timeout_s=30)
     assert peak <= 6.0 + 1e-6
 

@@ -1,6 +1,7 @@
 """Security: simulators listen on 127.0.0.1 only, YAML is safe-loaded (a tag never runs code),
-no input is evaluated, no session file is overwritten, and the table driver refuses any demand
-beyond the station envelope before a byte is sent, whatever the caller asks.
+no input is evaluated, and no session file is overwritten. (A demand beyond the station's
+envelope never reaches the table: the plan compiler refuses it, tests/test_plan.py, and a run of
+such a procedure sends nothing, tests/test_reliability_fuzz.py.)
 """
 import ast
 import sys
@@ -14,9 +15,7 @@ from conftest import ROOT
 sys.path.insert(0, str(ROOT / "validation"))
 from campaign import fuzz as fc  # noqa: E402
 
-from labkit.core.errors import EnvelopeError, SessionError  # noqa: E402
-from labkit.core.axes import AxisLimits  # noqa: E402
-from labkit.instruments.acutrol import Acl3000  # noqa: E402
+from labkit.core.errors import SessionError  # noqa: E402
 from labkit.sim.acutrol import TableSimulator  # noqa: E402
 from labkit.core.clock import SimClock  # noqa: E402
 from labkit.sim.serve import SimConfig, start_in_process  # noqa: E402
@@ -103,25 +102,3 @@ def test_a_session_file_is_never_overwritten(tmp_path):
     with pytest.raises(SessionError, match="not overwriting"):
         SessionWriter.create(tmp_path, on_exists="error", **kw)
     assert Path(first.path).read_bytes() == before
-
-
-def test_table_driver_refuses_demands_beyond_the_envelope_before_sending(tmp_path):
-    """Whatever reaches the driver (a bug, a script): nothing beyond the station is sent."""
-    world = World(clock=SimClock(speed=1.0))
-    axes = {"outer": AxisLimits(number=1, max_rate_dps=100.0, max_accel_dps2=50.0), "middle": AxisLimits(number=2, max_rate_dps=100.0, max_accel_dps2=50.0, position_min_deg=-45.0, position_max_deg=45.0),
-            "inner": AxisLimits(number=3, max_rate_dps=100.0, max_accel_dps2=50.0)}
-    with TableSimulator(world, axes=axes) as sim:
-        table = Acl3000(sim.resource, axes=axes, clock=world.clock)
-        table.open()
-        try:
-            n = len(sim.command_log)
-            for call in (lambda: table.set_rate("outer", 100.5), lambda: table.set_rate("inner", -1e9),
-                         lambda: table.set_rate("outer", float("nan")),
-                         lambda: table.move_to({"middle": 45.01}), lambda: table.move_to({"middle": -90}),
-                         lambda: table.set_limits("outer", "R", 10.0, 50.5),
-                         lambda: table.sine("outer", 10.0, 5.0, 0.0)):
-                with pytest.raises(EnvelopeError):
-                    call()
-            assert len(sim.command_log) == n, sim.command_log[n:]
-        finally:
-            table.close()

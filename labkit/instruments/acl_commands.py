@@ -1,8 +1,11 @@
-"""ACL command lines for the ACL3000 controller, built as plain strings (no I/O).
+"""ACL command lines for the ACL3000 controller, built as plain strings (no I/O), and the
+controller's mode vocabulary.
 
-`labkit check` prints these to show a procedure's plan without touching the table. The short forms
-are unambiguous prefixes of the full mnemonics (`:Dem:Pos` = `:Demand:Position`). Lines that move
-several axes are chained with `;` so the controller starts them in the same frame.
+These are the lines labkit sends: the plan compiler (labkit.procedure.plan) forms every command
+of a run with them, checked against the station first, and the driver sends what the plan
+carries. `labkit check` prints them without touching the table. The short forms are unambiguous
+prefixes of the full mnemonics (`:Dem:Pos` = `:Demand:Position`). Lines that move several axes
+are chained with `;` so the controller starts them in the same frame.
 """
 from __future__ import annotations
 
@@ -13,14 +16,56 @@ from typing import Iterable, Mapping
 from labkit.core.axes import AxisKey, AxisLimits
 from labkit.core.station import LimitForm
 
-LIMIT_MODES = {"P": "position", "R": "rate", "A": "absolute rate", "S": "synthesis",
-               "T": "tracking", "O": "off"}
-# The word each profiler mode goes out as when the station asks for words (`mode_names: words`);
-# public drivers send `rate` and `pos`, the controller takes any unambiguous prefix.
-MODE_WORDS = {"P": "position", "R": "rate", "A": "arate", "S": "synthesis", "T": "tracking",
-              "O": "off"}
 DEFAULT_LIMIT_FORM = LimitForm()
-MAX_DELTA_DEG = 180.0  # larger relative moves would take the short way round
+
+
+@dataclass(frozen=True)
+class AclMode:
+    """One controller mode: its `:Limit` letter, its word and the `:Mode?` answers read as it.
+    The word is what labkit reports (`AxisState.mode`) and what goes out for a station whose
+    limit form asks for words (public drivers send `rate` and `pos`; the controller takes any
+    unambiguous prefix). The manual shows one-letter answers, public drivers see words: both
+    are read, in any case."""
+
+    letter: str | None           # the profiler mode letter; None: no limit of its own
+    word: str
+    replies: tuple[str, ...]     # upper case
+
+
+# The controller's mode vocabulary, the one place labkit names it. The letter `A` is the
+# absolute-rate profiler in `:Limit` lines; a one-letter `:Mode?` answer `A` is read as abort,
+# the mode of an axis stopped by an opened interlock or a fault (which of the two the controller
+# means by it is not confirmed; labkit never selects absolute rate).
+MODES = (AclMode("P", "position", ("P", "POSITION")),
+         AclMode("R", "rate", ("R", "RATE")),
+         AclMode("A", "arate", ("ARATE",)),
+         AclMode("S", "synthesis", ("S", "SYNTHESIS")),
+         AclMode("T", "tracking", ("T", "TRACKING")),
+         AclMode("O", "off", ("O", "OFF")),
+         AclMode(None, "abort", ("A", "ABORT")))
+PROFILER_MODES = tuple(m.letter for m in MODES if m.letter is not None)   # P R A S T O
+_BY_LETTER = {m.letter: m for m in MODES if m.letter is not None}
+_BY_REPLY = {r: m.word for m in MODES for r in m.replies}
+# `:Interlock?` answers, words or letters
+_INTERLOCKS = {"C": "close", "CLOSE": "close", "CLOSED": "close", "O": "open", "OPEN": "open",
+               "F": "fault", "FAULT": "fault"}
+
+
+def mode_word(letter: str) -> str:
+    """The word of a profiler mode letter (`R` -> `rate`)."""
+    return _BY_LETTER[letter].word
+
+
+def mode_of_reply(text: str) -> str:
+    """A `:Mode?` answer as the mode's word; one labkit does not know, lower-cased as it came."""
+    t = text.strip()
+    return _BY_REPLY.get(t.upper(), t.lower())
+
+
+def interlock_of_reply(text: str) -> str:
+    """An `:Interlock?` answer: close, open or fault; one labkit does not know, lower-cased."""
+    t = text.strip()
+    return _INTERLOCKS.get(t.upper(), t.lower())
 
 
 def num(x: float) -> str:
@@ -51,19 +96,8 @@ def commands_move_to(demands_deg: dict[int, float]) -> list[str]:
     return [d + ";" + _chain(":Mode:Pos", map(str, demands_deg))]
 
 
-def commands_move_by(deltas_deg: dict[int, float]) -> list[str]:
-    d = _chain(":Dem:Delta", (f"{a},{num(v)}" for a, v in deltas_deg.items()))
-    return [d + ";" + _chain(":Mode:Pos", map(str, deltas_deg))]
-
-
 def commands_rate(axis_number: int, rate_dps: float) -> list[str]:
     return [f":Dem:Rate {axis_number},{num(rate_dps)};:Mode:Rate {axis_number}"]
-
-
-def commands_sine(axis_number: int, amplitude_deg: float, frequency_hz: float, phase_deg: float) -> list[str]:
-    """Oscillator demand then synthesis mode; the controller enters it from position mode."""
-    return [f":Dem:Osc {axis_number},{num(amplitude_deg)},{num(frequency_hz)},{num(phase_deg)};"
-            f":Mode:Synth {axis_number}"]
 
 
 def commands_stop(axis_numbers) -> list[str]:
@@ -77,11 +111,6 @@ def commands_safe_stop(axis_numbers) -> list[str]:
     return [f":Mode:Off {a}" for a in n] + [f":Int:Open {a}" for a in n] + [":Util:Lock OFF"]
 
 
-def commands_limits(axis_number: int, mode: str, rate_dps: float, accel_dps2: float, jerk=None) -> list[str]:
-    args = [str(axis_number), mode, num(rate_dps), num(accel_dps2)] + ([num(jerk)] if jerk is not None else [])
-    return [":Limit " + ",".join(args)]
-
-
 def query_axis_state(axis_numbers) -> str:
     """Mode then interlock of every axis, one round trip: `Off;Off;Off;Open;Open;Open`."""
     n = list(axis_numbers)
@@ -91,7 +120,7 @@ def query_axis_state(axis_numbers) -> str:
 # --- station limits: what the controller is told at start, and how it is asked back ----------
 
 def _mode_arg(letter: str, form: LimitForm) -> str:
-    return letter if form.mode_names == "letters" else MODE_WORDS[letter]
+    return letter if form.mode_names == "letters" else mode_word(letter)
 
 
 def limit_mode_lines(axis_number: int, letter: str, rate_dps: float, accel_dps2: float,
@@ -177,7 +206,6 @@ class LimitReadback:
 
     axes: dict[str, AxisLimitReadback]
     mismatches: tuple[str, ...] = ()
-    sent: tuple[str, ...] = ()                # the programming lines, when limits were sent
     queries: tuple[str, ...] = ()
 
     @property
@@ -206,7 +234,7 @@ def _differs(sent: float, read: float, step: float) -> bool:
 
 
 def parse_limit_readback(limits: Mapping[AxisKey, AxisLimits], replies: Iterable[str],
-                         form: LimitForm = DEFAULT_LIMIT_FORM, sent: Iterable[str] = (),
+                         form: LimitForm = DEFAULT_LIMIT_FORM,
                          overrides: Mapping[tuple, tuple] | None = None) -> LimitReadback:
     """Read-back replies (one per `limit_readback_queries` line) against the station's limits,
     or, for an (axis name, mode letter) in `overrides`, against its (rate, acceleration): what
@@ -255,4 +283,4 @@ def parse_limit_readback(limits: Mapping[AxisKey, AxisLimits], replies: Iterable
         axes[name] = AxisLimitReadback(
             a.number, {m: ModeLimits(rates[m][0], accels[m][0]) for m in form.modes},
             position_min_deg=held.get("low"), position_max_deg=held.get("high"))
-    return LimitReadback(axes, tuple(bad), tuple(sent), tuple(line for _, line, _ in plan))
+    return LimitReadback(axes, tuple(bad), tuple(line for _, line, _ in plan))

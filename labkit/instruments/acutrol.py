@@ -6,8 +6,11 @@ Two framings over a VISA resource:
           (TCPIP0::host::port::SOCKET; the simulator listens on 127.0.0.1).
 No public source confirms the TCP header's byte order or how a reply's text ends, so the reader
 takes either byte order and a text ending in NUL (counted or not), CR, LF, CRLF or nothing.
-Every demand is checked against the station envelope before a byte is written. Axis numbers and
-limits are station configuration (`AxisLimits`), never code.
+One way in: the driver sends the command lines it is given (`send`), and a run's are the lines
+of its plan, formed by labkit.instruments.acl_commands and checked against the station's
+envelope by the plan compiler (labkit.procedure.plan) before anything is sent. Otherwise it asks
+(identity, axes, read-back, the limits held, the waits) and stops (`safe_stop`). Axis numbers
+and limits are station configuration (`AxisLimits`), never code.
 """
 from __future__ import annotations
 
@@ -19,23 +22,15 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Protocol, Sequence
 
 from labkit.core.angles import wrap_deg
-from labkit.core.axes import AxisName, AxisLimits, check_envelope, full_envelope
+from labkit.core.axes import AxisName, AxisLimits, full_envelope
 from labkit.core.clock import RealClock
 from labkit.core.errors import AclError, EnvelopeError, LinkLost, TableError, TableFault
 from labkit.core.station import LimitForm, WatchdogConfig
 from labkit.instruments.acl_commands import (
-    LIMIT_MODES, MAX_DELTA_DEG, LimitReadback, commands_limits, commands_move_by, commands_move_to,
-    commands_rate, commands_safe_stop, commands_servo, commands_sine, commands_start,
-    commands_stop, limit_program_lines, limit_readback_queries, parse_limit_readback,
-    query_axis_state)
+    LimitReadback, commands_safe_stop, interlock_of_reply, limit_readback_queries, mode_of_reply,
+    parse_limit_readback, query_axis_state)
 from labkit.instruments.protocols import AxisState, Cancelled, SafeStopReport, TableState
 
-_MODES = {"O": "off", "OFF": "off", "P": "position", "POSITION": "position", "R": "rate",
-          "RATE": "rate", "S": "synthesis", "SYNTHESIS": "synthesis", "A": "abort", "ABORT": "abort",
-          "ARATE": "arate"}
-_INTERLOCK = {"C": "close", "CLOSE": "close", "CLOSED": "close", "O": "open", "OPEN": "open",
-              "F": "fault", "FAULT": "fault"}
-_MODE_WORDS = {"position": "P", "rate": "R", "arate": "A", "synthesis": "S", "tracking": "T", "off": "O"}
 POSITION_COMPLETE_BIT, RATE_COMPLETE_BIT = 8, 9   # per-axis dynamic register A<n>DYN
 # A reply is at most 65535 bytes (a three-axis poll is ~200): then a non-zero length read in the
 # wrong byte order is >= 65536, so at most one reading of the header is ever plausible.
@@ -43,7 +38,6 @@ _MAX_REPLY = 0xFFFF
 _MAX_CODE = 0x7FFF          # SCPI and device error codes are small signed numbers
 _COUNTED_ENDS = (b"\r\n", b"\x00", b"\r", b"\n")
 _GPIB_ENDS = (b"\x00\r\n", b"\x00\n", b"\r\n", b"\n", b"\x00")
-_NO_LIMIT = 1e37
 _log = logging.getLogger(__name__)
 SENT_KEEP = 1000          # lines of `Acutrol.sent` kept (a day-long run sends about a million)
 
@@ -69,13 +63,6 @@ class _VisaLink(Protocol):
     def read_raw(self, size: int | None = None) -> bytes: ...
     def read_bytes(self, count: int) -> bytes: ...
     def close(self) -> None: ...
-
-
-def _finite(v) -> bool:
-    try:
-        return math.isfinite(float(v))
-    except (TypeError, ValueError):
-        return False
 
 
 class Acl3000:
@@ -110,7 +97,6 @@ class Acl3000:
         self._rm, self._stale = resource_manager, False
         self._inst: _VisaLink | None = None
         self._lock = threading.RLock()
-        self._position_axes: set[str] = set()
         self.limit_form = limit_form if limit_form is not None else LimitForm()
         self.framing_seen = TcpFramingSeen()
         self.watchdog, self.watchdog_armed = watchdog, False
@@ -285,6 +271,8 @@ class Acl3000:
                 if self._unproved_since is not None:       # a stop's reconnection: it answers
                     self._back(self.clock.now() - self._unproved_since)
                     self._unproved_since = None
+                if self.watchdog is not None and line in self.watchdog.disarm:
+                    self.watchdog_armed = False     # the plan's stop lines disarmed it: no kicks
                 return reply
             except LinkLost as e:
                 self._link_failed(e)
@@ -422,11 +410,7 @@ class Acl3000:
             self._number(a)
         return names
 
-    @staticmethod
-    def _per_axis(sub: str, leaf: str, numbers) -> str:
-        return f"{sub}:" + ";".join(f"{leaf} {n}" for n in numbers)
-
-    # --- identity and control -----------------------------------------------------------------
+    # --- identity and the one command path --------------------------------------------------------
     def identify(self) -> str:
         idn = self._query("*IDN?")
         if self.idn is None:
@@ -448,18 +432,15 @@ class Acl3000:
         if missing:
             raise TableError(f"{self.resource}: controller has axes {present}; missing {', '.join(missing)}")
 
-    def start(self) -> None:
-        """Lockout, ASCII format, faults reset, axes in OFF; checks the configured axes exist."""
-        self.check_axes()
-        self._command(commands_start([c.number for c in self.axes.values()]))
-
     def send(self, lines: Sequence[str]) -> None:
-        """Exactly these command lines, in order (the engine sends a plan's steps this way)."""
+        """Exactly these command lines, in order: the driver's one way to command the table (a
+        run sends its plan's lines, step by step). Stops at the first line refused (AclError)."""
         self._command(list(lines))
 
     def query(self, line: str) -> str:
         return self._query(line)
 
+    # --- read-back ----------------------------------------------------------------------------
     def axis_states(self) -> dict[str, AxisState]:
         """Mode and interlock of every axis, one round trip."""
         names = list(self.axes)
@@ -468,84 +449,8 @@ class Acl3000:
         k = len(names)
         if len(parts) != 2 * k:
             raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
-        return {a: AxisState(_MODES.get(parts[i].upper(), parts[i].lower()),
-                             _INTERLOCK.get(parts[k + i].upper(), parts[k + i].lower()))
+        return {a: AxisState(mode_of_reply(parts[i]), interlock_of_reply(parts[k + i]))
                 for i, a in enumerate(names)}
-
-    def lockout(self, on: bool) -> None:
-        self._command([f":Util:Lock {'ON' if on else 'OFF'}"])
-
-    def reset_faults(self) -> None:
-        self._command([":Int:Reset"])
-
-    def servo(self, axes: Sequence[str], on: bool) -> None:
-        self._command(commands_servo([self._number(a) for a in self._names(axes)], on))
-
-    def interlock_state(self, axis: str) -> str:
-        reply = self._query(f":Int? {self._number(axis)}")
-        return _INTERLOCK.get(reply.strip().upper(), reply.strip().lower())
-
-    def mode(self, axis: str) -> str:
-        reply = self._query(f":Mode? {self._number(axis)}")
-        return _MODES.get(reply.strip().upper(), reply.strip().lower())
-
-    # --- motion -------------------------------------------------------------------------------
-    def move_to(self, position_deg: dict[str, float]) -> None:
-        check_envelope(self.axes, position_deg=position_deg)
-        self._command(commands_move_to({self._number(a): p for a, p in position_deg.items()}))
-        self._position_axes |= set(position_deg)
-
-    def move_by(self, delta_deg: dict[str, float]) -> None:
-        for a, d in delta_deg.items():
-            self._number(a)
-            if not _finite(d) or abs(d) > MAX_DELTA_DEG:
-                raise EnvelopeError(f"{a} axis: relative move {d!r} deg exceeds +-{MAX_DELTA_DEG} deg; "
-                                    "split it or use move_to")
-        limited = [a for a in delta_deg if not self.axes[a].continuous]
-        if limited:  # the landing point needs the present position (a read, not a demand)
-            now = self.read_positions()
-            check_envelope(self.axes, position_deg={a: now[a] + delta_deg[a] for a in limited})
-        self._command(commands_move_by({self._number(a): d for a, d in delta_deg.items()}))
-        self._position_axes |= set(delta_deg)
-
-    def set_rate(self, axis: str, rate_dps: float) -> None:
-        check_envelope(self.axes, rate_dps={axis: rate_dps})
-        self._command(commands_rate(self._number(axis), rate_dps))
-        self._position_axes.discard(axis)
-
-    def sine(self, axis: str, amplitude_deg: float, frequency_hz: float, phase_deg: float) -> None:
-        """Synthesis about the present position demand; the axis must be in position mode."""
-        for what, v in (("amplitude", amplitude_deg), ("frequency", frequency_hz), ("phase", phase_deg)):
-            if not _finite(v):
-                raise EnvelopeError(f"{axis} axis: sine {what} {v!r} is not a finite number")
-        if amplitude_deg < 0 or frequency_hz <= 0:
-            raise EnvelopeError(f"{axis} axis: sine needs amplitude >= 0 and frequency > 0, "
-                                f"got {amplitude_deg} deg, {frequency_hz} Hz")
-        w = 2 * math.pi * frequency_hz
-        # peak rate A w and peak acceleration A w^2 of p = A sin(w t + phi)
-        check_envelope(self.axes, rate_dps={axis: amplitude_deg * w}, accel_dps2={axis: amplitude_deg * w * w})
-        self._command(commands_sine(self._number(axis), amplitude_deg, frequency_hz, phase_deg))
-        self._position_axes.discard(axis)
-
-    def stop(self, axes: Sequence[str] | None = None) -> None:
-        names = self._names(axes)
-        self._command(commands_stop([self._number(a) for a in names]))
-        self._position_axes -= set(names)
-
-    # --- read-back ----------------------------------------------------------------------------
-    def _read_all(self, leaf: str) -> dict[str, float]:
-        names = list(self.axes)
-        vals = self._floats(self._per_axis(":Read", leaf, [self._number(a) for a in names]), len(names))
-        return dict(zip(names, vals))
-
-    def read_positions(self) -> dict[str, float]:
-        return self._read_all("Pos?")
-
-    def read_rates(self) -> dict[str, float]:
-        return self._read_all("Rate?")
-
-    def read_accelerations(self) -> dict[str, float]:
-        return self._read_all("Acc?")
 
     def read(self) -> TableState:
         """Position and rate of every axis in one round trip."""
@@ -570,7 +475,7 @@ class Acl3000:
             raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
         state = TableState(position_deg=dict(zip(names, vals[:k])),
                            rate_dps=dict(zip(names, vals[k:])))
-        locks = {a: _INTERLOCK.get(x.upper(), x.lower()) for a, x in zip(names, parts[2 * k:])}
+        locks = {a: interlock_of_reply(x) for a, x in zip(names, parts[2 * k:])}
         return state, locks
 
     def read_full(self) -> tuple[TableState, dict[str, str], dict[str, str]]:
@@ -590,122 +495,54 @@ class Acl3000:
             raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
         state = TableState(position_deg=dict(zip(names, vals[:k])),
                            rate_dps=dict(zip(names, vals[k:])))
-        locks = {a: _INTERLOCK.get(x.upper(), x.lower()) for a, x in zip(names, parts[2 * k:3 * k])}
-        modes = {a: _MODES.get(x.upper(), x.lower()) for a, x in zip(names, parts[3 * k:])}
+        locks = {a: interlock_of_reply(x) for a, x in zip(names, parts[2 * k:3 * k])}
+        modes = {a: mode_of_reply(x) for a, x in zip(names, parts[3 * k:])}
         return state, locks, modes
 
     # --- limits -------------------------------------------------------------------------------
-    def _limit_letter(self, mode: str) -> str:
-        m = str(mode)
-        letter = m.upper() if len(m) == 1 else _MODE_WORDS.get(m.lower(), "")
-        if letter not in LIMIT_MODES:
-            raise TableError(f"{self.resource}: unknown profiler mode {mode!r}; use one of "
-                             f"{', '.join(LIMIT_MODES)} or {', '.join(_MODE_WORDS)}")
-        return letter
-
-    def set_limits(self, axis: str, mode: str, rate_dps: float, accel_dps2: float, jerk=None) -> None:
-        letter = self._limit_letter(mode)
-        check_envelope(self.axes, rate_dps={axis: rate_dps}, accel_dps2={axis: accel_dps2})
-        if rate_dps <= 0 or accel_dps2 <= 0 or (jerk is not None and not (_finite(jerk) and jerk >= 0)):
-            raise EnvelopeError(f"{axis} axis: limits must be positive (rate {rate_dps}, "
-                                f"acceleration {accel_dps2}, jerk {jerk})")
-        self._command(commands_limits(self._number(axis), letter, rate_dps, accel_dps2, jerk))
-
-    def query_limits(self, axis: str) -> dict:
-        """Factory limits and the rate/acceleration/jerk of every profiler mode, one round trip."""
-        n = self._number(axis)
-        line = f":Limit:Abs? {n};:" + ";".join(f"Limit? {n},{m}" for m in LIMIT_MODES)
-        v = self._floats(line, 6 + 3 * len(LIMIT_MODES))
-        out: dict[str, Any] = dict(zip(("rate_dps", "accel_dps2", "jerk_dps3", "position_min_deg", "position_max_deg",
-                        "vtrip_dps"), v[:6]))
-        for k in ("position_min_deg", "position_max_deg"):  # the controller's "no limit": continuous
-            out[k] = None if abs(out[k]) >= _NO_LIMIT else out[k]
-        out["modes"] = {m: dict(zip(("rate_dps", "accel_dps2", "jerk_dps3"), v[6 + 3 * i:9 + 3 * i]))
-                        for i, m in enumerate(LIMIT_MODES)}
-        return out
-
-    def program_limits(self, limits: Mapping[str, AxisLimits] | None = None) -> LimitReadback:
-        """Tell the controller the station's limits (every axis, every profiler mode of the
-        station's limit form, High/Low position on limited axes), then read them back.
-        TableError, naming axis, mode, sent and read values, if the controller holds anything
-        else: it would not enforce the station's envelope, so nothing may move."""
-        limits = dict(self.axes if limits is None else limits)
-        lines = limit_program_lines(limits, self.limit_form)
-        self._command(lines)
-        held = self._read_limits(limits, lines)
-        if held.mismatches:
-            raise TableError(f"{self.resource}: the controller does not hold the station's limits, "
-                             "refusing to move: " + "; ".join(held.mismatches))
-        return held
-
     def read_limits(self, overrides: Mapping[tuple, tuple] | None = None) -> LimitReadback:
         """What the controller holds for the station's axes, in the station's limit form; its
         `mismatches` say where that differs from the station (or, for an (axis, mode letter) in
         `overrides`, from the (rate, acceleration) a step set since)."""
-        return self._read_limits(self.axes, (), overrides)
+        replies = [self._query(q) for q in limit_readback_queries(self.axes, self.limit_form)]
+        return self.parse_limits(self.axes, replies, overrides)
 
-    def _read_limits(self, limits, sent, overrides=None) -> LimitReadback:
-        replies = [self._query(q) for q in limit_readback_queries(limits, self.limit_form)]
-        return self.parse_limits(limits, replies, overrides, sent)
-
-    def parse_limits(self, limits, replies, overrides=None, sent=()) -> LimitReadback:
+    def parse_limits(self, limits, replies, overrides=None) -> LimitReadback:
         """Replies to `limit_readback_queries(limits)` against what the controller should hold."""
         try:
-            return parse_limit_readback(limits, replies, self.limit_form, sent, overrides)
+            return parse_limit_readback(limits, replies, self.limit_form, overrides)
         except ValueError as e:
             raise TableError(f"{self.resource}: limit read-back: {e}") from None
 
     # --- host-link watchdog (station configuration; none is documented for the ACL3000) --------
-    def arm_watchdog(self) -> bool:
-        """Send the station's arm lines; False (and nothing sent) when none is configured.
-        Once armed, any transaction sends the kick line first when half a period has passed, so
-        the driver's own waits keep it alive and a host that stops talking lets it expire."""
-        if self.watchdog is None:
-            return False
-        self._command(list(self.watchdog.arm))
-        self.watchdog_armed, self.watchdog_error = True, None
-        self._kicked_at = self.clock.now()
-        return True
-
     def note_watchdog_armed(self) -> None:
-        """The arm lines went out with the plan's start lines: keep the watchdog fed from now."""
+        """The station's arm lines went out with the plan's start lines: from now on any
+        transaction sends the kick line first when half a period has passed since the last, so
+        the driver's own waits keep the watchdog fed and a host that stops talking lets it
+        expire. Once the station's disarm lines have gone (the plan's safe-stop lines end with
+        them), no kick follows."""
         self.watchdog_armed, self.watchdog_error = True, None
         self._kicked_at = self.clock.now()
-
-    def kick_watchdog(self) -> bool:
-        if self.watchdog is None or not self.watchdog_armed:
-            return False
-        with self._lock:
-            self._kicked_at = self.clock.now()
-            try:
-                self._transact(self.watchdog.kick, query=False)
-            except TableError:
-                self.watchdog_armed = False
-                raise
-        return True
-
-    def disarm_watchdog(self) -> bool:
-        if self.watchdog is None:
-            return False
-        self.watchdog_armed = False
-        self._command(list(self.watchdog.disarm))
-        return True
 
     def _kick_if_due(self, line: str) -> None:
+        """Under the link's lock, before `line`: the kick line when half a period has passed."""
         wd = self.watchdog
-        if wd is None or not self.watchdog_armed or line == wd.kick or self.clock.now() - self._kicked_at < wd.period_s / 2:
+        if (wd is None or not self.watchdog_armed or line == wd.kick
+                or self.clock.now() - self._kicked_at < wd.period_s / 2):
             return
+        self._kicked_at = self.clock.now()
         try:
-            self.kick_watchdog()
+            self._transact(wd.kick, query=False)
         except TableError as e:
             # Never in the way of the line itself (it may be a stop): remember why, stop kicking.
+            self.watchdog_armed = False
             self.watchdog_error = f"host-link watchdog kick failed: {e}"
             _log.warning("%s: %s", self.resource, self.watchdog_error)
 
     # --- waits (sleep on the clock: simulated seconds in simulation) ---------------------------
     def _check_interlocks(self, names, states, doing: str) -> None:
         for a, s in zip(names, states):
-            st = _INTERLOCK.get(s.strip().upper(), s.strip().lower())
+            st = interlock_of_reply(s)
             if st == "fault":
                 raise TableFault(f"{self.resource}: {a} axis interlock went to Fault while {doing}")
             if st != "close":
@@ -718,9 +555,9 @@ class Acl3000:
 
     def wait_in_position(self, axes: Sequence[str] | None = None, timeout_s: float = 60.0,
                          cancel=None) -> None:
-        """Until every axis has finished its profile and sits on its demand at rest."""
-        moved = [a for a in self.axes if a in self._position_axes]
-        names = self._names(axes if axes is not None else (moved or None))
+        """Until every axis named (all when None) has finished its profile and sits on its
+        demand at rest."""
+        names = self._names(axes)
         nums, k = [self._number(a) for a in names], len(names)
         # interlocks, modes, demands, positions, rates (and profile-complete bits) in one round trip
         line = (":" + ";".join(f"Int? {n}" for n in nums) + ";:" + ";".join(f"Mode? {n}" for n in nums)
@@ -734,7 +571,7 @@ class Acl3000:
             if len(parts) != (6 if self.use_status_bits else 5) * k:
                 raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
             self._check_interlocks(names, parts[:k], "waiting for position")
-            modes = [_MODES.get(m.upper(), m.lower()) for m in parts[k:2 * k]]
+            modes = [mode_of_reply(m) for m in parts[k:2 * k]]
             try:
                 dem, pos, rate = ([float(x) for x in parts[i * k:(i + 1) * k]] for i in (2, 3, 4))
                 bits = [int(float(x)) for x in parts[5 * k:6 * k]] if self.use_status_bits else [1] * k
