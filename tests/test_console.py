@@ -568,7 +568,7 @@ def test_run_takes_no_mounting_and_lists_its_exit_statuses():
     assert p.parse_args(["run", "static_133hz.yaml"]).mounting is None
     run = p._subparsers._group_actions[0].choices["run"]
     text = " ".join(run.format_help().split())
-    assert "4 completed and table safe, but the end-of-run calibration failed" in text
+    assert "4 completed and the table safe, but the end-of-run calibration failed" in text
     assert "3 the table is not confirmed safe" in text and "--json" in text
 
 

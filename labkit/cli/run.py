@@ -18,8 +18,9 @@ def add_run(sub) -> None:
                    "port / pyserial URL (overrides the station's gps: section)")
     r.add_argument("--scenario", help="field procedures on simulators: the simulated drive, a "
                    "built-in scenario (short, thesis-route; default short) or a scenario YAML file")
-    r.add_argument("--mounting", help="mounting id recorded in the session (default: the "
-                   "station's mounting.default_id, else M1; the run's first lines say which)")
+    r.add_argument("--mounting", help="mounting id recorded in the session (default: M1); a "
+                   "station's mounting.default_id replaces that default; the run's first lines "
+                   "say which it records")
     r.add_argument("--operator", help="operator name (default: login name)")
     r.add_argument("-o", "--out", default="sessions", help="folder for the session file "
                    "(default: %(default)s)")
