@@ -394,7 +394,7 @@ def badly_timed_station(wrap_samples: float = 3.0, samples=(5, 15), latency_s=(0
     last (labkit.sim.imu_link): the bench on which a counter unwrapped from one step per read
     invented whole wraps."""
     tick_s = wrap_samples / rate_hz / 65536
-    return ("imu:\n  port: sim\n  units:\n    default:\n      sim_errors:\n"
+    return ("base: builtin\nimu:\n  port: sim\n  units:\n    default:\n      sim_errors:\n"
             f"        counter_tick_s: {tick_s!r}\n"
             f"        read_samples_min: {samples[0]}\n        read_samples_max: {samples[1]}\n"
             f"        read_latency_min_s: {latency_s[0]}\n"

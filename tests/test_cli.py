@@ -109,20 +109,20 @@ def test_station_check_identifies_real_instruments_by_address(tmp_path):
 
     with start_in_process(SimConfig(speed=1.0, seed=4, imu_serial=4242)) as h:
         st = tmp_path / "lab.yaml"
-        st.write_text(f"imu: {{port: {h.imu_port}, expected_serial: 4242}}\n"
+        st.write_text(f"base: builtin\nimu: {{port: {h.imu_port}, expected_serial: 4242}}\n"
                       f"table: {{resource: '{h.table_resource}'}}\n")
         r = run_labkit("station", "check", st)
         assert r.returncode == 0, r.stdout + r.stderr
         assert "serial 4242" in r.stdout and "ACL3000" in r.stdout
 
-        st.write_text(f"imu: {{port: {h.imu_port}, expected_serial: 1}}\n")
+        st.write_text(f"base: builtin\nimu: {{port: {h.imu_port}, expected_serial: 1}}\n")
         r = run_labkit("station", "check", st)
         assert r.returncode == 1 and "MISMATCH" in r.stdout
 
 
 def test_station_check_names_an_unreachable_port(tmp_path):
     st = tmp_path / "lab.yaml"
-    st.write_text("imu: {port: /dev/ttyLABKIT_NONE}\n")
+    st.write_text("base: builtin\nimu: {port: /dev/ttyLABKIT_NONE}\n")
     r = run_labkit("station", "check", st)
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert "/dev/ttyLABKIT_NONE" in r.stdout and "not identified" in r.stdout

@@ -42,7 +42,7 @@ def test_a_file_in_the_current_folder_wins_over_a_shipped_name(tmp_path):
 def lab(tmp_path):
     """A station in its own folder whose procedures_dir is relative to the station file."""
     (tmp_path / "lab" / "procs").mkdir(parents=True)
-    (tmp_path / "lab" / "station.yaml").write_text("procedures_dir: procs\n")
+    (tmp_path / "lab" / "station.yaml").write_text("base: builtin\nprocedures_dir: procs\n")
     (tmp_path / "lab" / "procs" / "static_133hz.yaml").write_text(
         (shipped_dir() / "static_133hz.yaml").read_text().replace("duration_s: 600", "duration_s: 77"))
     (tmp_path / "lab" / "procs" / "our_tumble.yaml").write_text(
@@ -136,7 +136,7 @@ def test_pip_installs_the_shipped_procedures(tmp_path):
 
 def test_a_missing_lab_folder_is_said(tmp_path):
     station = tmp_path / "lab.yaml"
-    station.write_text("procedures_dir: nowhere\n")
+    station.write_text("base: builtin\nprocedures_dir: nowhere\n")
     r = run_labkit("procedures", "--station", station, cwd=tmp_path, timeout=60)
     assert r.returncode == 0
     assert r.stderr.strip() == (f"labkit procedures: warning: the station's procedures_dir "

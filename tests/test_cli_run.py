@@ -31,7 +31,7 @@ def two_units(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("units")
     proc = short_static(tmp)
     station = tmp / "lab.yaml"
-    station.write_text(f"imu:\n  units:\n    {SIM_SERIAL}: {{rate_range_dps: 400.0}}\n")
+    station.write_text(f"base: builtin\nimu:\n  units:\n    {SIM_SERIAL}: {{rate_range_dps: 400.0}}\n")
     runs = {}
     for name, extra in (("default", []), ("entry", ["--station", station])):
         runs[name] = run_labkit("run", proc, *extra, "--seed", "21", "--no-calibrate",
@@ -64,7 +64,7 @@ def test_which_constants_were_used_is_said_and_recorded(two_units):
 
 def test_a_wrong_expected_serial_refuses_before_the_table(tmp_path):
     station = tmp_path / "lab.yaml"
-    station.write_text("imu:\n  expected_serial: 4242\n")
+    station.write_text("base: builtin\nimu:\n  expected_serial: 4242\n")
     out = tmp_path / "out"
     r = run_labkit("run", short_static(tmp_path), "--station", station, "--out", out, cwd=tmp_path,
                    timeout=120)

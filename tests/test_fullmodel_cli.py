@@ -37,7 +37,7 @@ SIM_ERRORS = """\
 
 
 def _station(folder: Path, model: str | None = None) -> Path:
-    text = "imu:\n  units:\n    default:\n" + SIM_ERRORS
+    text = "base: builtin\nimu:\n  units:\n    default:\n" + SIM_ERRORS
     if model is not None:
         text += f"      model: {model}\n"
     path = folder / "station.yaml"

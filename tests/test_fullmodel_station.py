@@ -38,7 +38,7 @@ def _model(path, serial=SERIAL):
 
 def _station(tmp_path, body: str):
     path = tmp_path / "station.yaml"
-    path.write_text("imu:\n  units:\n" + body)
+    path.write_text("imu:\n  units:\n" + body + "base: builtin\n")
     return path
 
 

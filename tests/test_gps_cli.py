@@ -74,7 +74,7 @@ def test_station_check_identifies_the_receiver(tmp_path):
     world = World(clock=SimClock(speed=1.0))
     with GpsSimulator(world, messages=("POS",), period_s=0.5) as sim:
         st = tmp_path / "car.yaml"
-        st.write_text(f"gps:\n  port: {sim.path}\n  kind: ashtech\n")
+        st.write_text(f"base: builtin\ngps:\n  port: {sim.path}\n  kind: ashtech\n")
         r = run_labkit("station", "check", st)
     assert r.returncode == 0, r.stdout + r.stderr
     assert f"GPS (ashtech) on {sim.path}: UZ12, firmware 'ZX02'" in r.stdout
@@ -83,7 +83,7 @@ def test_station_check_identifies_the_receiver(tmp_path):
 
 def test_station_check_says_when_no_receiver_answers(tmp_path):
     st = tmp_path / "car.yaml"
-    st.write_text("gps:\n  port: /dev/labkit-no-such-port\n  kind: nmea\n")
+    st.write_text("base: builtin\ngps:\n  port: /dev/labkit-no-such-port\n  kind: nmea\n")
     r = run_labkit("station", "check", st)
     assert r.returncode == 1 and "GPS (nmea) on /dev/labkit-no-such-port: not identified" in r.stdout
 

@@ -154,17 +154,17 @@ def test_the_registry_comes_from_the_station_else_the_lab_folder(tmp_path, monke
     assert rc == 0 and f"sqlite:///{tmp_path}/home/registry.sqlite" in out and "created" in out
     assert (tmp_path / "home" / "registry.sqlite").exists()
     station = tmp_path / "lab.yaml"
-    station.write_text(f"imu: {{port: sim}}\nregistry: sqlite:///{tmp_path}/lab.sqlite\n")
+    station.write_text(f"base: builtin\nimu: {{port: sim}}\nregistry: sqlite:///{tmp_path}/lab.sqlite\n")
     rc, out, _ = run(capsys, "registry", "upgrade", "--station", station)
     assert rc == 0 and (tmp_path / "lab.sqlite").exists() and "created" in out
     rc, out, _ = run(capsys, "registry", "init", "--station", station)
     assert "already current" in out
-    station.write_text("registry: sqlite:///x.sqlite\nregistry_typo: 1\n")
+    station.write_text("base: builtin\nregistry: sqlite:///x.sqlite\nregistry_typo: 1\n")
     rc, out, err = run(capsys, "registry", "list", "--station", station)
-    assert rc == 2 and f"{station}:2: registry_typo" in err
-    station.write_text("imu: {port: sim}\nregistry: postgresql://u:pw@host/db\n")
+    assert rc == 2 and f"{station}:3: registry_typo" in err
+    station.write_text("base: builtin\nimu: {port: sim}\nregistry: postgresql://u:pw@host/db\n")
     rc, out, err = run(capsys, "registry", "list", "--station", station)
-    assert rc == 2 and f"{station}:2: registry: the URL holds a password" in err
+    assert rc == 2 and f"{station}:3: registry: the URL holds a password" in err
 
 
 def test_report_arguments_that_cannot_go_together(capsys, tmp_path):

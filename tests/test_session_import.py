@@ -125,7 +125,8 @@ def test_import_errors_name_the_file(tmp_path):
 
 
 # --- how the capture was taken: the operator says, or a sidecar does ------------------------
-STATION = """site: {name: LAB2, latitude_deg: -22.5, longitude_deg: -45.0, height_m: 600.0}
+STATION = """base: builtin
+site: {name: LAB2, latitude_deg: -22.5, longitude_deg: -45.0, height_m: 600.0}
 imu:
   expected_serial: 4242
   units:

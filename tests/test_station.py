@@ -47,7 +47,7 @@ def test_default_axes_are_the_53m2b(axis, rate_dps, accel_rps2, number):
 
 
 def test_default_file_matches_the_code_defaults():
-    # A partial lab file falls back on the code's defaults: they must be the shipped file's.
+    # A key a lab file leaves at its documented default means what the shipped file says.
     assert Station().model_dump() == default_station().model_dump()
 
 
@@ -207,3 +207,96 @@ def test_empty_station_file(tmp_path):
     path.write_text("# nothing yet\n")
     with pytest.raises(ConfigError, match="empty"):
         load_station(str(path))
+
+
+# ------------------------------------------------------------------------------ explicit stations
+
+def _write(tmp_path, text):
+    path = tmp_path / "lab.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_a_station_missing_its_latitude_is_refused_at_its_line(tmp_path):
+    text = LAB.replace("site: {name: LAB2, latitude_deg: 10.5, longitude_deg: 20.25, height_m: 5}",
+                       "site:  #<-\n  name: MYLAB\n  longitude_deg: 11.5\n  height_m: 5")
+    with pytest.raises(ConfigError) as e:
+        load_station(str(_write(tmp_path, text)))
+    err = e.value
+    assert (err.line, err.field) == (marked_line(text), "site.latitude_deg"), str(err)
+    assert "not stated" in err.message and "base: builtin" in err.message
+    assert str(err).startswith(f"{tmp_path / 'lab.yaml'}:{marked_line(text)}: site.latitude_deg: ")
+
+
+@pytest.mark.parametrize("drop, field", [
+    ("  port: rfc2217://127.0.0.1:4001\n", "imu.port"),
+    ("  resource: TCPIP0::10.0.0.2::9878::SOCKET\n", "table.resource"),
+    ("    middle: {number: 2, max_rate_dps: 90, max_accel_dps2: 40, position_min_deg: -90, "
+     "position_max_deg: 90}\n", "table.axes.middle"),
+])
+def test_a_station_must_state_its_ports_and_every_axis(tmp_path, drop, field):
+    assert drop in LAB
+    text = LAB.replace(drop, "")
+    with pytest.raises(ConfigError) as e:
+        load_station(str(_write(tmp_path, text)))
+    assert e.value.field == field and "not stated" in e.value.message, str(e.value)
+    parent = field.rsplit(".", 1)[0].split(".")[-1] + ":"
+    line = next(i + 1 for i, ln in enumerate(text.splitlines()) if ln.strip().startswith(parent))
+    assert e.value.line == line
+
+
+def test_the_issue_s_partial_site_is_refused_and_lists_all_it_lacks(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        load_station(str(_write(tmp_path, "site: {name: MYLAB, longitude_deg: 11.5}\n")))
+    err = e.value
+    assert (err.line, err.field) == (1, "site.latitude_deg")
+    for other in ("site.height_m", "imu.port", "table.resource", "table.axes.outer"):
+        assert other in err.message
+
+
+def test_a_gps_section_states_its_port(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        load_station(str(_write(tmp_path, LAB + "gps:\n  kind: nmea\n")))
+    assert (e.value.field, e.value.line) == ("gps.port", len(LAB.splitlines()) + 1)
+
+
+def test_base_builtin_inherits_and_station_check_lists_each_value(tmp_path):
+    path = _write(tmp_path, "base: builtin\nsite: {name: MYLAB, longitude_deg: 11.5}\n"
+                            "imu: {port: sim}\n")
+    st = load_station(str(path))
+    assert st.site.name == "MYLAB" and st.site.longitude_deg == 11.5
+    assert st.site.latitude_deg == default_station().site.latitude_deg     # taken, and said
+    text = station_report(st)
+    inherited = text.split("inherited from the built-in station (base: builtin)", 1)[1]
+    for value in ("site.latitude_deg -23.21132308", "site.height_m 641.2032368",
+                  "table.resource sim", "table.axes.inner.max_rate_dps 1000",
+                  "mounting.imu_axes_at_zero.x N"):
+        assert f"\n  {value}\n" in inherited, value
+    # what the file states is not listed as taken
+    for stated in ("site.name", "site.longitude_deg", "imu.port"):
+        assert f"\n  {stated} " not in inherited, stated
+    # the session's snapshot says which values were taken, and loads back the same
+    snap = st.snapshot_yaml()
+    assert "# inherited from the built-in station (base: builtin): site.latitude_deg, " in snap
+    assert load_station_text(snap, "snap.yaml").model_dump() == st.model_dump()
+
+
+def test_a_complete_file_inherits_nothing_and_lists_its_defaults(lab):
+    st, _ = lab
+    text = station_report(st)
+    assert "inherited from the built-in station: nothing" in text
+    assert "defaults (not in the file, docs/station.md): imu.baudrate 38400;" in text
+    assert "imu.units.12345.g_mps2 9.8" in text      # a units entry's unstated constants too
+
+
+def test_base_takes_one_value_only(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        load_station(str(_write(tmp_path, "base: labsim\n" + LAB)))
+    assert (e.value.line, e.value.field) == (1, "base") and "'builtin'" in e.value.message
+
+
+def test_a_snapshot_is_read_as_written_but_station_text_can_be_held_to_the_rules():
+    partial = "imu:\n  port: sim\n"
+    assert load_station_text(partial).site.name == "LABSIM"       # a snapshot: labkit wrote it
+    with pytest.raises(ConfigError, match="site.name: not stated"):
+        load_station_text(partial, "lab.yaml", explicit=True)

@@ -1,15 +1,16 @@
 """The lab's configuration: site, IMU serial line and units, table resource and axis envelope.
 
 A station file is YAML, safe-loaded and checked field by field (unknown keys are errors, numbers
-must be finite). Every section defaults to LABSIM's equipment, so a lab file only needs what
-differs; the built-in station (labkit/data/default_station.yaml) runs both simulators.
-Axis numbering and limits come from here, never from driver code.
+must be finite). It states its site, its instruments' port and resource and its table's axes,
+or says `base: builtin` to take what it leaves out from the built-in station
+(labkit/data/default_station.yaml, both simulators): labkit.core.station_base. Other keys have
+documented defaults. Axis numbering and limits come from here, never from driver code.
 """
 from __future__ import annotations
 
 import math
 import re
-from importlib import resources
+import textwrap
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal, get_args
 
@@ -18,13 +19,13 @@ from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, PrivateAttr
                       field_validator)
 from pydantic_core import PydanticCustomError
 
-from labkit.core import yamlsrc
+from labkit.core import station_base, yamlsrc
 from labkit.core.axes import AXES, TABLE_53M2B, AxisLimits, AxisName, PhysicalAxis
 from labkit.core.site import Site
 from labkit.core.units import ImuUnit
 
 SIM = "sim"                                 # port/resource value that means "start the simulator"
-DEFAULT_STATION_FILE = "default_station.yaml"
+DEFAULT_STATION_FILE = station_base.DEFAULT_STATION_FILE
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -373,6 +374,9 @@ _REGISTRY_URL = re.compile(r"^(sqlite|postgresql|postgres)(\+[a-z0-9_]+)?://")
 
 
 class Station(_Model):
+    # 'builtin': what the file leaves out comes from the built-in station (listed by `labkit
+    # station check`); absent: the file states its site, ports and axes itself.
+    base: Literal["builtin"] | None = None
     site: Site = Field(default_factory=Site)
     procedures_dir: str | None = None          # the lab's procedures, looked up by name
     imu: ImuConfig = Field(default_factory=ImuConfig)
@@ -399,6 +403,7 @@ class Station(_Model):
     _source_path: str | None = PrivateAttr(default=None)
     _source_text: str = PrivateAttr(default="")
     _loaded: yamlsrc.LoadedYaml | None = PrivateAttr(default=None)
+    _provenance: station_base.Provenance | None = PrivateAttr(default=None)
 
     def error(self, path, message: str):
         """A ConfigError at the station file's line of `path` (a tuple of keys)."""
@@ -420,6 +425,12 @@ class Station(_Model):
     @property
     def source_text(self) -> str:
         return self._source_text
+
+    @property
+    def provenance(self) -> station_base.Provenance | None:
+        """Which values a station file took from the built-in station and which are defaults
+        (None: not read from a station file, e.g. a session's snapshot)."""
+        return self._provenance
 
     @property
     def is_simulated_imu(self) -> bool:
@@ -464,6 +475,10 @@ class Station(_Model):
     def snapshot_yaml(self) -> str:
         """The effective configuration (defaults filled in) as YAML that loads back the same."""
         head = f"# labkit station, effective values (from {self.source_path or 'built-in default'})\n"
+        p = self._provenance
+        if p is not None and p.inherited:
+            head += "# inherited from the built-in station (base: builtin): " + ", ".join(
+                t.split(" ", 1)[0] for t in p.inherited) + "\n"
         return head + yaml.safe_dump(self.model_dump(mode="python"), sort_keys=False)
 
 
@@ -484,9 +499,21 @@ def _check_physical(station: Station, loaded: yamlsrc.LoadedYaml) -> None:
 
 
 def _from_loaded(loaded: yamlsrc.LoadedYaml, path: str | None,
-                 resolve_files: bool = False) -> Station:
+                 resolve_files: bool = False, explicit: bool = False) -> Station:
+    """explicit: hold the text to a station file's rules (labkit.core.station_base)."""
     yamlsrc.load_mapping(loaded, "station description")
-    station = yamlsrc.validate(Station, loaded)
+    given, inherited = loaded, ()
+    if explicit and loaded.data.get("base") == station_base.BUILTIN:
+        given, inherited = station_base.with_base(loaded)
+    station = yamlsrc.validate(Station, given)
+    if explicit:
+        if station.base is None and (why := station_base.refuse_missing(loaded)) is not None:
+            raise why
+        dumped = station.model_dump(mode="python")
+        station._provenance = station_base.Provenance(
+            station.base, station_base.format_values(inherited, dumped),
+            station_base.format_values(station_base.defaulted(dumped, given.data), dumped))
+    loaded = given
     _check_physical(station, loaded)
     if station.procedures_dir and path is not None:   # relative to the station file, not the cwd
         station.procedures_dir = str(Path(path).parent / Path(station.procedures_dir).expanduser())
@@ -516,19 +543,21 @@ def _resolve_unit_models(station: Station, loaded: yamlsrc.LoadedYaml, path: str
 
 def default_station() -> Station:
     """The built-in LABSIM station with both instruments simulated."""
-    text = resources.files("labkit").joinpath("data").joinpath(DEFAULT_STATION_FILE).read_text("utf-8")
-    return _from_loaded(yamlsrc.load_yaml_text(text, f"<built-in {DEFAULT_STATION_FILE}>"), None)
+    return _from_loaded(station_base.builtin_loaded(), None, explicit=True)
 
 
 def load_station(path: str | None) -> Station:
-    """Load a station file; None gives the built-in default. Raises ConfigError(file:line:field)."""
+    """Load a station file; None gives the built-in default. Raises ConfigError(file:line:field),
+    also for a file that leaves out its site, ports or axes without `base: builtin`."""
     if path is None:
         return default_station()
-    return _from_loaded(yamlsrc.load_yaml(path), str(path), resolve_files=True)
+    return _from_loaded(yamlsrc.load_yaml(path), str(path), resolve_files=True, explicit=True)
 
 
-def load_station_text(text: str, file: str = "<station>") -> Station:
-    return _from_loaded(yamlsrc.load_yaml_text(text, file), file)
+def load_station_text(text: str, file: str = "<station>", *, explicit: bool = False) -> Station:
+    """Station text. By default a session's snapshot (labkit wrote every value; what an older
+    labkit did not write takes its default); explicit=True holds it to a station file's rules."""
+    return _from_loaded(yamlsrc.load_yaml_text(text, file), file, explicit=explicit)
 
 
 def _fmt_limits(a: AxisLimits) -> str:
@@ -584,7 +613,27 @@ def station_report(station: Station) -> str:
                      f"{g.line_delay}")
         from labkit.core.gpstime import leap_table_note
         lines.append(f"  {leap_table_note()}")
-    return "\n".join(lines)
+    return "\n".join(lines + provenance_lines(station))
+
+
+def provenance_lines(station: Station, width: int = 100) -> list[str]:
+    """Every value a station file took from the built-in station, one a line, and the keys it
+    left at their documented defaults."""
+    p = station.provenance
+    if p is None or station.source_path is None:
+        return []
+    out = []
+    if p.inherited:
+        out.append(f"inherited from the built-in station (base: builtin), {len(p.inherited)} "
+                   "values:")
+        out += [f"  {t}" for t in p.inherited]
+    elif p.base is None:
+        out.append("inherited from the built-in station: nothing (the file states its site, "
+                   "ports and axes)")
+    if p.defaulted:
+        out += textwrap.wrap("; ".join(p.defaulted), width, initial_indent="defaults (not in "
+                             "the file, docs/station.md): ", subsequent_indent="  ")
+    return out
 
 
 __all__ = ["Station", "GpsConfig", "AxisLimits", "ImuUnit", "StationUnit", "PassLimits", "load_station",

@@ -190,6 +190,7 @@ def strategies():
         "    outer: {{number: {n1}, max_rate_dps: {r1}, max_accel_dps2: {a1}}}",
         "    middle: {{number: {n2}, max_rate_dps: {r2}, max_accel_dps2: {a2}{lim2}}}",
         "    inner: {{number: {n3}, max_rate_dps: {r3}, max_accel_dps2: {a3}}}",
+        "base: builtin",             # the ports: the simulators' (the runs give --imu, --table)
     ]
     field_line = {"site.latitude_deg": 3, "site.longitude_deg": 4, "site.height_m": 5,
                   "imu.baudrate": 7, "imu.timeout_s": 8}
