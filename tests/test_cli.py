@@ -114,6 +114,9 @@ def test_station_check_identifies_real_instruments_by_address(tmp_path):
         r = run_labkit("station", "check", st)
         assert r.returncode == 0, r.stdout + r.stderr
         assert "serial 4242" in r.stdout and "ACL3000" in r.stdout
+        # both simulators say what they are over their links, in the real protocols' identity
+        assert r.stdout.count(": a labkit simulator (sessions recorded through it are marked "
+                              "simulated)") == 2, r.stdout
 
         st.write_text(f"base: builtin\nimu: {{port: {h.imu_port}, expected_serial: 1}}\n")
         r = run_labkit("station", "check", st)

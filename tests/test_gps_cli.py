@@ -77,7 +77,8 @@ def test_station_check_identifies_the_receiver(tmp_path):
         st.write_text(f"base: builtin\ngps:\n  port: {sim.path}\n  kind: ashtech\n")
         r = run_labkit("station", "check", st)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert f"GPS (ashtech) on {sim.path}: UZ12, firmware 'ZX02'" in r.stdout
+    assert (f"GPS (ashtech) on {sim.path}: UZ12, firmware 'ZX02': a labkit simulator (sessions "
+            "recorded through it are marked simulated)") in r.stdout
     assert "GPS: ashtech on port" in r.stdout and "lever arm IMU -> antenna" in r.stdout
 
 

@@ -54,6 +54,7 @@ def identify_station(station, skip_table: bool = False) -> list[str]:
                 ident = imu.identify()
             ok = c.expected_serial is None or ident.serial == c.expected_serial
             lines.append(f"IMU on {c.port}: serial {ident.serial}, firmware {ident.firmware!r}"
+                         + _declared(imu_firmware=ident.firmware)
                          + ("" if ok else f"  MISMATCH: station expects {c.expected_serial}"))
         except LabkitError as e:
             lines.append(f"IMU on {c.port}: not identified: {e}")
@@ -67,13 +68,24 @@ def identify_station(station, skip_table: bool = False) -> list[str]:
         try:
             with Acl3000(t.resource, framing=t.framing, axes=station.axis_configs(),
                          tcp_length_byteorder=t.tcp_length_byteorder) as table:
-                lines.append(f"table on {t.resource}: {table.identify()}; axes "
-                             f"{table.query_axes()}")
+                idn = table.identify()
+                lines.append(f"table on {t.resource}: {idn}; axes {table.query_axes()}"
+                             + _declared(table_idn=idn))
         except LabkitError as e:
             lines.append(f"table on {t.resource}: not identified: {e}")
     if station.has_gps:
         lines.append(_identify_gps(station))
     return lines
+
+
+def _declared(**identity) -> str:
+    """What a run through this address would record: an instrument that declares itself a
+    labkit simulator marks its sessions simulated (labkit.core.simulated)."""
+    from labkit.core.simulated import declarations
+
+    if not declarations(**identity):
+        return ""
+    return ": a labkit simulator (sessions recorded through it are marked simulated)"
 
 
 def _identify_gps(station) -> str:
@@ -87,6 +99,8 @@ def _identify_gps(station) -> str:
         heard = ident.details.get("sentences")
         return (f"GPS ({g.kind}) on {g.port}: {ident.model}"
                 + (f", firmware {ident.firmware!r}" if ident.firmware else "")
-                + (f", sentences {' '.join(heard)}" if heard else ""))
+                + (f", sentences {' '.join(heard)}" if heard else "")
+                + _declared(gps_identity={"model": ident.model, "firmware": ident.firmware,
+                                          "details": ident.details}))
     except LabkitError as e:
         return f"GPS ({g.kind}) on {g.port}: not identified: {e}"

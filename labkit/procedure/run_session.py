@@ -48,6 +48,19 @@ def run_metadata(opts, prep, sims, seed, clock, unit_note, t0_s: float) -> dict:
     }
 
 
+def _simulated_by(bench) -> dict:
+    """What the instruments said they are: one that declared itself a labkit simulator marks
+    the session simulated however it was reached (labkit.core.simulated)."""
+    from labkit.core.simulated import declarations
+
+    g = bench.gps_ident
+    by = declarations(bench.imu_ident.firmware, bench.table_idn,
+                      {"model": g.model, "firmware": g.firmware, "details": g.details} if g else None)
+    if bench.sims is not None:
+        by = {"run": "the run's own simulators", **by}
+    return {"simulated": bool(by), "simulated_by": by}
+
+
 def _user() -> str:
     try:
         return getpass.getuser()
@@ -63,6 +76,7 @@ def create_session(opts, prep, bench, seed, clock):
     plan, station, sims = prep.plan, prep.station, bench.sims
     t0_s = clock.now()
     meta = run_metadata(opts, prep, sims, seed, clock, bench.unit_note, t0_s)
+    meta.update(_simulated_by(bench))
     if prep.field:
         meta.update(_field_metadata(prep, bench, t0_s))
         start = _field_start_utc(prep, t0_s)

@@ -26,6 +26,7 @@ class SessionFacts:
     test_type: str                    # "static" or "yaw R deg/s" (as the report groups them)
     nominal_rate_hz: float | None
     simulated: bool
+    simulated_by: dict | None = None      # instrument -> identity text (labkit.core.simulated)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,4 +72,4 @@ def read_session_facts(path) -> SessionFacts:
         labkit_version=meta.get("labkit_version"), status=str(status),
         start_utc=meta.get("start_utc"), test_type=test_type(segments),
         nominal_rate_hz=None if rate is None or rate != rate else float(rate),
-        simulated=bool(meta.get("simulated")))
+        simulated=bool(meta.get("simulated")), simulated_by=dict(meta.get("simulated_by") or {}))

@@ -36,6 +36,9 @@ class Calibration(Base):
     test_type: Mapped[str] = mapped_column(String(64))
     nominal_rate_hz: Mapped[float | None] = mapped_column(Double)
     simulated: Mapped[bool] = mapped_column(Boolean)
+    # JSON {instrument: identity text, or "run"}: what marked it simulated (labkit.core.simulated);
+    # NULL on rows registered before labkit kept it.
+    simulated_by: Mapped[str | None] = mapped_column(Text)
     n_states: Mapped[int | None] = mapped_column(Integer)
     n_samples: Mapped[int | None] = mapped_column(Integer)
     duration_s: Mapped[float | None] = mapped_column(Double)

@@ -42,6 +42,7 @@ class Entry:
     test_type: str
     nominal_rate_hz: float | None
     simulated: bool
+    simulated_by: dict | None              # instrument -> identity text; None: not recorded
     n_states: int | None
     n_samples: int | None
     duration_s: float | None
@@ -80,6 +81,7 @@ def _entry(cal: Calibration, by: dict, sup: dict, reports: dict) -> Entry:
     cols = {c.key: getattr(cal, c.key) for c in Calibration.__table__.columns if c.key not in _SKIP}
     for k in ("recorded_utc", "session_start_utc"):
         cols[k] = _utc(cols[k])
+    cols["simulated_by"] = json.loads(cols["simulated_by"]) if cols["simulated_by"] else None
     e = Entry(**cols, filter_config=json.loads(cal.filter_config_json),
               estimates={x.name: {"quantity": x.quantity, "axis": x.axis, "value": x.value,
                                   "sigma": x.sigma, "unit": x.unit} for x in cal.estimates},

@@ -106,6 +106,7 @@ def record_calibration(url: str, session_facts: SessionFacts, result_json: dict)
             session_status=f.status, session_labkit_version=f.labkit_version,
             software_version=labkit.__version__, test_type=f.test_type,
             nominal_rate_hz=f.nominal_rate_hz, simulated=f.simulated,
+            simulated_by=json.dumps(f.simulated_by, sort_keys=True) if f.simulated else None,
             n_states=r.get("n_states"), n_samples=r.get("n_samples"),
             duration_s=r.get("duration_s"), convergence_time_s=r.get("convergence_time_s"),
             filter_config_json=json.dumps(r.get("config") or {}, sort_keys=True),

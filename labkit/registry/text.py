@@ -18,7 +18,7 @@ def _vec(e: Entry, q: str, fmt: str) -> str:
 def format_list(entries: list[Entry], history: bool = False) -> str:
     if not entries:
         return "no calibration in the registry" + ("" if history else " (current results)")
-    head = (f"{'id':>5}  {'calibrated (UTC)':<16}  {'serial':>9}  {'mount':<6} {'series':<22}"
+    head = (f"{'id':>5}  {'calibrated (UTC)':<16}  {'serial':>9}  {'data':<9} {'mount':<6} {'series':<22}"
             f"{'accel bias x y z (m/s^2)':<34}{'gyro drift x y z (deg/s)':<31}")
     if history:
         head += "status"
@@ -26,12 +26,19 @@ def format_list(entries: list[Entry], history: bool = False) -> str:
     for e in entries:
         rate = f"{e.nominal_rate_hz:g} Hz" if e.nominal_rate_hz else "?"
         row = (f"{e.id:>5}  {_t(e.time_utc):<16}  {e.unit_serial if e.unit_serial is not None else '—':>9}"
-               f"  {e.mounting_id[:6]:<6} {(e.test_type + ' / ' + rate)[:21]:<22}"
+               f"  {'SIMULATED' if e.simulated else 'hardware':<9} {e.mounting_id[:6]:<6} {(e.test_type + ' / ' + rate)[:21]:<22}"
                f"{_vec(e, 'accel_bias', '+.5f'):<34}{_vec(e, 'gyro_drift', '+.5f'):<31}")
         if history:
             row += "current" if e.current else f"superseded by {e.superseded_by['id']}"
         lines.append(row)
     return "\n".join(lines)
+
+
+def _simulated_by(e: Entry) -> str:
+    if not e.simulated_by:
+        return "the run's own simulators (registered before labkit kept what answered)"
+    return "; ".join("the run's own simulators" if k == "run" else f"{k} identified as {v!r}"
+                     for k, v in e.simulated_by.items())
 
 
 def format_entry(e: Entry) -> str:
@@ -43,6 +50,7 @@ def format_entry(e: Entry) -> str:
              f"  session sha256  {e.session_sha256}  (run {e.session_run_id}, {e.session_status}, "
              f"recorded by labkit {e.session_labkit_version or '?'}"
              f"{', simulated' if e.simulated else ''})",
+             *([f"  simulated       {_simulated_by(e)}"] if e.simulated else []),
              f"  procedure       {e.procedure_name or '—'}  sha256 {e.procedure_sha256}",
              f"  operator        {e.operator or '—'}",
              f"  test            {e.test_type} at {e.nominal_rate_hz or '?'} Hz, {e.n_samples} samples, "

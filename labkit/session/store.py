@@ -25,6 +25,7 @@ import labkit
 from labkit.core.axes import AXES
 from labkit.core.errors import ConfigError, SessionError
 from labkit.core.jsonconv import to_jsonable
+from labkit.core.simulated import session_origin
 from labkit.core.site import LABSIM, Site
 from labkit.session import layout as L
 from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
@@ -478,6 +479,7 @@ class SessionStore:
             meta["metadata"] = json.loads(_attr(a["metadata_json"]))
             identity = r.json(L.IDENTITY)
             meta.update({k: v for k, v in identity.items() if v is not None})
+            meta.update(session_origin(meta))      # what answered, not only how it was run
             end = r.json(L.END)
             meta["end_utc"] = end.get("end_utc")
             status, why, _, _ = _status(r, float(a["flush_interval_s"]))

@@ -5,6 +5,7 @@ from datetime import datetime
 
 import numpy as np
 
+from labkit.core.simulated import origin_words
 from labkit.session.store import Session, SessionStore
 
 
@@ -70,8 +71,8 @@ def _count_in(t_s, seg) -> int:
 
 def _origin(m: dict) -> str:
     if "imported" in m["metadata"]:
-        return "imported capture"
-    return "simulated" if m["simulated"] else "real instruments"
+        return "imported capture" + (" (simulated)" if m["simulated"] else "")
+    return origin_words(m)
 
 
 def _rate(t) -> float:

@@ -16,16 +16,18 @@ import threading
 from dataclasses import dataclass
 
 from labkit.core.axes import AxisLimits, full_envelope
+from labkit.core.simulated import SIMULATOR_MARK
 from labkit.sim.acl_parser import ERRORS, AclParseError, Unit, parse_line
 from labkit.core.angles import wrap_deg
 from labkit.sim.kinematics import AbsoluteLimits, GimbalError, ModeLimit, ProfiledGimbal
 from labkit.sim.timed import TimedActions
 from labkit.sim.world import World
 
-DEFAULT_IDN = "ACUTRONIC,ACL3000 (labkit simulator),SIM-53M2B,1.0"
+# The model field says what answers (labkit.core.simulated): a session is marked simulated by it.
+DEFAULT_IDN = f"ACUTRONIC,ACL3000 ({SIMULATOR_MARK}),SIM-53M2B,1.0"
 # Each simulator serving on a socket answers with a serial of its own (the third field), as two
 # controllers would: one controller reached two ways is one identity, two simulators are two.
-SIM_IDN = "ACUTRONIC,ACL3000 (labkit simulator),SIM-53M2B-{pid}-{port},1.0"
+SIM_IDN = f"ACUTRONIC,ACL3000 ({SIMULATOR_MARK}),SIM-53M2B-{{pid}}-{{port}},1.0"
 _MODE_WORD = {"off": "Off", "position": "Position", "rate": "Rate", "synthesis": "Synthesis", "abort": "Abort"}
 _INTERLOCK_WORD = {"close": "Close", "open": "Open", "fault": "Fault"}
 _NO_LIMIT = 1.0e38          # what :Limit:Absolute? reports for a continuous axis

@@ -27,6 +27,7 @@ from datetime import datetime, timezone
 import numpy as np
 
 from labkit.core.gpstime import gps_seconds_at, utc_parts
+from labkit.core.simulated import SIMULATOR_MARK
 from labkit.instruments import nmea_codec as C
 from labkit.sim.gps_truth import GpsFixTruth, GpsTruthSource, StaticAntenna
 
@@ -327,8 +328,9 @@ class GpsSimulator:
             return self._pos(self.source.fix_at(self.world_time_gps(gps)), gps)
         if f == ["PASHQ", "RID"] and self.rid_reply:
             # labkit's layout for the reply: receiver type, channel option, firmware, options,
-            # boot version (unconfirmed on a real unit).
-            return C.sentence(f"PASHR,RID,UZ,12,{self.firmware},----,BC03")
+            # boot version (unconfirmed on a real unit); a last field says what answers
+            # (labkit.core.simulated), which a reader keeping the fields as sent tolerates.
+            return C.sentence(f"PASHR,RID,UZ,12,{self.firmware},----,BC03,{SIMULATOR_MARK}")
         return C.NAK
 
     # ---------------------------------------------------------------- epochs

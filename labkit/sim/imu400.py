@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from labkit.core.simulated import SIMULATOR_MARK
 from labkit.instruments.imu400_codec import PACKET_LEN, ImuUnit, counts_from_si, encode_packets
 from labkit.sim.imu_errors import ImuErrorModel, ImuTurnOn, SensorProcess
 from labkit.sim.imu_link import Deliveries, ReadPattern
@@ -87,10 +88,15 @@ class SimTruth:
     overrun_bytes: int = 0                   # bytes dropped because the host did not read
 
 
+# The 'v' reply (the unit's version text) says what answers (labkit.core.simulated); the model
+# word first, as a unit's own text begins.
+SIM_FIRMWARE = f"IMU400CD-200 ({SIMULATOR_MARK}) 1.0"
+
+
 class ImuSimulator:
     def __init__(self, world: World, *, unit: ImuUnit = ImuUnit(),
                  errors: ImuErrorModel = ImuErrorModel(), serial_number: int = 0x00A1B2C3,
-                 firmware: str = "IMU400CD-200 labkit-sim 1.0", seed: int = 0,
+                 firmware: str = SIM_FIRMWARE, seed: int = 0,
                  faults: ImuFaults = ImuFaults(), output_rate_hz: float = 133.0,
                  tick_s: float = DEFAULT_TICK_S, counter_step: int = 1,
                  counter_rollover: int = DEFAULT_ROLLOVER, read_pattern: ReadPattern = ReadPattern(),
