@@ -358,7 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("-o", "--out", help="write index.html, history.csv/json and plots here")
     h.add_argument("--limit", type=_limit, action="append", default=[], metavar="NAME=LIMIT",
                    help="absolute pass limit on |value| of an estimate (accel_bias_x) or a "
-                   "quantity (accel_bias), repeatable; default: the repeatability limits")
+                   "quantity (accel_bias), in its unit, repeatable; default: the unit's pass "
+                   "limits (--station's, else its newest session's station, else the data sheet)")
     h.add_argument("--store", action="store_true", help="record the history report built")
 
     g = sub.add_parser("registry", help="calibration registry tools")
@@ -820,7 +821,7 @@ def cmd_history(a) -> int:
     from labkit.registry.history import HistoryOptions, build_history, format_history, history_doc
 
     url = _registry_url(a)
-    opts = HistoryOptions(absolute_limits=dict(a.limit))
+    opts = HistoryOptions(absolute_limits=dict(a.limit), station=a.station)
     if a.out:
         doc = build_history(url, a.serial, a.out, opts)
     else:

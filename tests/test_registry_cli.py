@@ -97,10 +97,16 @@ def test_history_recovers_the_injected_aging_within_its_uncertainty(registry_url
         a = series["estimates"][name]["aging"]
         assert abs(a["slope_per_year"]) < 3 * a["slope_se_per_year"], name
     gz = series["estimates"]["gyro_drift_z"]
-    assert gz["band"] == {"kind": "absolute", "limit": 0.5, "low": -0.5, "high": 0.5}
+    assert gz["band"] == {"kind": "absolute", "limit": 0.5, "low": -0.5, "high": 0.5,
+                          "source": "--limit gyro_drift"}
     assert gz["verdict"] == "pass"
+    # without --limit: the unit's pass limits (the sessions' stations name none: the data
+    # sheet's 12 mg), the report's rule; the thesis's 15 % is information
     ay = series["estimates"]["accel_bias_y"]
-    assert ay["band"]["kind"] == "repeatability" and ay["band"]["pct"] == 15.0
+    assert ay["band"]["kind"] == "absolute" and ay["band"]["source"] == "data sheet"
+    assert ay["band"]["limit"] == pytest.approx(12 * 9.80665e-3)
+    assert ay["repeatability"]["pct_limit"] == 15.0 and ay["repeatability"]["pct"] == "information"
+    assert ay["verdict"] == "pass"
     rows = list(csv.DictReader(open(tmp_path / "h" / "history.csv")))
     assert [r["session_path"] for r in rows] == [str(pathlib.Path(p).resolve()) for p in sessions]
     assert float(rows[2]["accel_bias_x"]) == series["estimates"]["accel_bias_x"]["points"][2]["value"]

@@ -69,14 +69,17 @@ def test_the_aborted_run_is_listed_apart(fixture_report):
     assert aborted["id"] not in g["sessions"]
 
 
-def test_no_verdict_comes_from_a_percentage_of_a_near_zero_mean(fixture_report):
+def test_no_verdict_comes_from_a_percentage_of_the_mean(fixture_report):
     """Accelerometer x: the mean (-0.008 m/s^2) is within the tilt's g x 0.05 deg of zero, so
-    its 40 % deviation informs and does not decide; nothing in the example fails."""
+    its 40 % deviation has no reading at all; no percentage decides anywhere, and nothing in the
+    example fails."""
     (g,) = [g for g in fixture_report["groups"] if g["key"]["rate_hz"] == 133.0]
     for rep in g["repeatability"].values():
         for i in range(3):
             spread = max(rep["std"][i], rep["spread"][i]["predicted"] or 0.0)
-            assert rep["pct_decides"][i] == (abs(rep["mean"][i]) >= 3 * spread)
+            assert rep["pct_meaningful"][i] == (abs(rep["mean"][i]) >= 3 * spread)
+            assert rep["axis_percent"][i] == "information"
+            assert (rep["pct_reading"][i] is None) == (not rep["pct_meaningful"][i])
     ra = g["repeatability"]["accel_bias"]
     assert ra["max_deviation_pct"][0] > 15.0 and ra["axis_percent"][0] == "information"
     assert all(v != "fail" for grp in fixture_report["groups"]

@@ -64,7 +64,7 @@ def test_a_near_zero_mean_never_fails_on_a_percentage():
                 session=f"s{i}") for i in range(3)]
     rep = repeatability(ests, "accel_bias", RepeatabilityLimits())
     assert rep["max_deviation_pct"][0] > 25.0
-    assert rep["pct_decides"][0] is False and rep["axis_percent"][0] == "information"
+    assert rep["pct_meaningful"][0] is False and rep["axis_percent"][0] == "information"
     # 0.0027 m/s^2 = 0.27 mg deviation, guard band 2 x its sigma, against the data sheet's 12 mg
     assert rep["limit_user"] == 12.0 and rep["user_unit"] == "mg"
     assert rep["axis_absolute"][0] == "pass" and rep["axis_verdict"][0] == "pass"
@@ -86,23 +86,28 @@ def test_a_near_zero_mean_never_fails_on_a_percentage():
         for i in range(3)]
     rep = repeatability(tilted, "accel_bias", RepeatabilityLimits())
     assert abs(np.mean(x)) > 3 * np.std(x, ddof=1)
-    assert rep["pct_decides"] == [False, True, True] and rep["axis_percent"][0] == "information"
+    assert rep["pct_meaningful"] == [False, True, True] and rep["axis_percent"][0] == "information"
 
 
-def test_the_percentage_decides_where_the_mean_stands_clear_of_its_spread():
+def test_the_percentage_informs_and_never_decides():
     """Gyro z at 0.35 deg/s: one mounting 25 % high moves the mean to 0.38 with a spread of
-    0.05, |mean| = 7.6 spreads: the thesis's 10 % decides, and fails, though the deviation is
-    far inside the data sheet's 1 deg/s."""
+    0.05, |mean| = 7.6 spreads: the thesis's 10 % reads "fail", but the deviation is far inside
+    the data sheet's 1 deg/s, and the absolute limits alone decide: pass (the rule `labkit
+    history` and the end of a run use too)."""
     g = np.tile(NOMINAL_GYRO, (3, 1))
     g[2, 2] *= 1.25
     ests = [est(NOMINAL_ACCEL, g[i], sg=1e-3, mounting=f"M{i + 1}", session=f"s{i}")
             for i in range(3)]
     rep = repeatability(ests, "gyro_drift", RepeatabilityLimits())
-    assert rep["pct_decides"][2] is True and rep["axis_percent"][2] == "fail"
-    assert rep["axis_absolute"][2] == "pass"
-    assert rep["axis_verdict"] == ["pass", "pass", "fail"] and rep["pass"] is False
+    assert rep["pct_meaningful"][2] is True and rep["pct_reading"][2] == "fail"
+    assert rep["axis_percent"][2] == "information" and rep["axis_absolute"][2] == "pass"
+    assert rep["axis_verdict"] == ["pass", "pass", "pass"] and rep["pass"] is True
     loose = repeatability(ests, "gyro_drift", RepeatabilityLimits(gyro_drift_pct=30.0))
-    assert loose["pass"] is True and loose["limit_pct"] == 30.0
+    assert loose["pct_reading"][2] == "pass" and loose["limit_pct"] == 30.0
+    # the absolute repeatability limit has teeth: 100 deg/h against a 210 deg/h deviation
+    tight = [dataclasses.replace(e, pass_limits=PassLimits(gyro_repeatability_deg_h=100.0))
+             for e in ests]
+    assert repeatability(tight, "gyro_drift", RepeatabilityLimits())["axis_verdict"][2] == "fail"
 
 
 def _scattered(values_z, spread):

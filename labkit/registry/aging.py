@@ -22,6 +22,14 @@ import numpy as np
 from scipy import stats
 
 DAYS_PER_YEAR = 365.25
+# An aging rate is a drift over weeks and months. Over a short span the slope is the turn-on to
+# turn-on scatter divided by a tiny time (0.01 deg/s of scatter between two sessions two minutes
+# apart reads as 2.6e3 deg/s per year), so it is reported only over a span that supports it:
+# at least a week, longer than any one session with its warm-up transients, and at least three
+# calibrations, the first number that can disagree with a straight line (two always fit one).
+MIN_AGING_SPAN_DAYS = 7.0
+MIN_AGING_CALIBRATIONS = 3
+NOT_ENOUGH_SPAN = "not enough span"
 
 
 @dataclass(frozen=True)
@@ -84,3 +92,15 @@ def aging_rate(t_days, value, sigma=None) -> AgingRate:
     return AgingRate(n, span, b, se, se_sigma, birge, (b - k * se, b + k * se),
                      float(a + b * t0), weighted, note, float((tb - t0) * DAYS_PER_YEAR),
                      float(yb), float(scale / math.sqrt(w.sum())))
+
+
+def supported_aging_rate(t_days, value, sigma=None, min_span_days: float = MIN_AGING_SPAN_DAYS,
+                         min_n: int = MIN_AGING_CALIBRATIONS) -> AgingRate:
+    """aging_rate where the calibrations span at least min_span_days and number at least
+    min_n; otherwise no slope, and the note says "not enough span" and what is missing."""
+    fit = aging_rate(t_days, value, sigma)
+    if fit.n >= min_n and fit.span_days >= min_span_days:
+        return fit
+    return AgingRate(fit.n, fit.span_days, None, None, None, None, None, None, fit.weighted,
+                     f"{NOT_ENOUGH_SPAN}: {fit.n} calibration(s) over {fit.span_days:.3g} days; "
+                     f"aging is reported from {min_n} calibrations over {min_span_days:g} days")

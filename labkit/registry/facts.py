@@ -73,3 +73,16 @@ def read_session_facts(path) -> SessionFacts:
         start_utc=meta.get("start_utc"), test_type=test_type(segments),
         nominal_rate_hz=None if rate is None or rate != rate else float(rate),
         simulated=bool(meta.get("simulated")), simulated_by=dict(meta.get("simulated_by") or {}))
+
+
+def read_station_limits(path, serial: int | None):
+    """The pass limits of `serial` in the station a session recorded with, or None when the
+    file is gone or unreadable (the registry outlives session folders)."""
+    from labkit.core.errors import LabkitError
+    from labkit.session.store import SessionStore
+
+    try:
+        s = SessionStore.open(path, results=False, lazy_imu=True)
+    except (LabkitError, OSError):
+        return None
+    return None if s.station is None else s.station.pass_limits(serial)

@@ -1,11 +1,15 @@
 """`labkit history SERIAL`: every current calibration of one unit over time, per estimate its
-trend, pass limits and aging rate, and the sessions behind it; HTML + CSV/JSON + PNG/SVG.
+trend, its verdict and its aging rate, and the sessions behind it; HTML + CSV/JSON + PNG/SVG.
 
 Series: results of one test type at one nominal rate (as the repeatability report groups
 them), since a 20 Hz polled and a 133 Hz stream calibration differ by more than aging.
-Pass limits: an absolute limit on |value| when one is given for the estimate (accel_bias_x) or
-its quantity (accel_bias), else the repeatability limit of the quantity (RepeatabilityLimits:
-within pct % of the series mean), else none.
+Verdicts follow the report's rule (labkit.report.verdicts): an estimate passes or fails against
+absolute limits only, each calibration's value against its bound and the series' largest
+deviation from its mean against the repeatability limit; the thesis's percentage of the mean is
+information. Limits: `--limit NAME=LIMIT` (an estimate, accel_bias_x, or a quantity, accel_bias,
+in the estimate's unit) where given, else the unit's pass limits: the station given with
+--station, else the newest session's own station, else the data sheet. Aging is reported over a
+span that supports it (labkit.registry.aging.MIN_AGING_*), else "not enough span".
 """
 from __future__ import annotations
 
@@ -15,12 +19,16 @@ import pathlib
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 
+import numpy as np
+
 import labkit
 from labkit.core.errors import LabkitError
 from labkit.core.jsonconv import to_jsonable
-from labkit.registry.aging import aging_rate
+from labkit.registry.aging import (MIN_AGING_CALIBRATIONS, MIN_AGING_SPAN_DAYS,
+                                   NOT_ENOUGH_SPAN, supported_aging_rate)
 from labkit.registry.queries import Entry, calibrations
 from labkit.registry.db import RegistryError, shown
+from labkit.report import verdicts as V
 from labkit.report.stats import RepeatabilityLimits
 
 
@@ -28,6 +36,10 @@ from labkit.report.stats import RepeatabilityLimits
 class HistoryOptions:
     limits: RepeatabilityLimits = field(default_factory=RepeatabilityLimits)
     absolute_limits: dict = field(default_factory=dict)     # name or quantity -> limit on |value|
+    station: str | None = None          # a station file whose pass limits judge (--station)
+    pass_limits: object = None          # PassLimits given directly (tests, programs)
+    min_aging_span_days: float = MIN_AGING_SPAN_DAYS
+    min_aging_calibrations: int = MIN_AGING_CALIBRATIONS
 
 
 def _iso(t: datetime) -> str:
@@ -39,20 +51,65 @@ def series_key(e: Entry) -> str:
     return f"{e.test_type} / {rate}"
 
 
-def _band(name: str, quantity: str, values: list, opts: HistoryOptions) -> dict | None:
+def unit_limits(entries: list[Entry], serial: int, opts: HistoryOptions):
+    """(PassLimits, where from) of the unit, as the module doc says."""
+    from labkit.core.station import PassLimits, load_station
+    from labkit.registry.facts import read_station_limits
+
+    if opts.pass_limits is not None:
+        return opts.pass_limits, "given"
+    if opts.station:
+        return load_station(opts.station).pass_limits(serial), f"station {opts.station}"
+    for e in sorted(entries, key=lambda e: e.time_utc, reverse=True):
+        found = read_station_limits(e.session_path, serial)
+        if found is not None:
+            return found, f"the station of session {e.session_run_id}"
+    return PassLimits(), "data sheet"
+
+
+def _bound(name: str, quantity: str, unit_limits, opts: HistoryOptions) -> dict | None:
+    """The absolute bound on |value| of one estimate, in its unit."""
     for key in (name, quantity):
         if key in opts.absolute_limits:
             lim = float(opts.absolute_limits[key])
-            return {"kind": "absolute", "limit": lim, "low": -lim, "high": lim}
-    if quantity in ("accel_bias", "gyro_drift"):
-        vals = [v for v in values if v is not None]
-        if not vals:
-            return None
-        mean, pct = sum(vals) / len(vals), opts.limits.pct(quantity)
-        half = abs(mean) * pct / 100
-        return {"kind": "repeatability", "pct": pct, "mean": mean, "low": mean - half,
-                "high": mean + half}
+            return {"kind": "absolute", "limit": lim, "low": -lim, "high": lim,
+                    "source": f"--limit {key}"}
+    if quantity in V.TO_LIMIT_UNIT:
+        limits, source = unit_limits
+        _, k = V.TO_LIMIT_UNIT[quantity]
+        lim = float(limits.bound(quantity)) / k
+        return {"kind": "absolute", "limit": lim, "low": -lim, "high": lim, "source": source}
     return None
+
+
+def _judged(name: str, quantity: str, rows: list, unit_limits, opts: HistoryOptions) -> dict:
+    """Points with their verdicts, the series' repeatability and the estimate's verdict."""
+    band = _bound(name, quantity, unit_limits, opts)
+    points = []
+    for e, x in rows:
+        v, sd = x["value"], x["sigma"]
+        verdict = (None if band is None or v is None
+                   else V.conformity(v, sd if sd is not None else 0.0, band["limit"]))
+        points.append({"id": e.id, "time_utc": _iso(e.time_utc), "value": v, "sigma": sd,
+                       "verdict": verdict, "pass": {"pass": True, "fail": False}.get(verdict)})
+    marks = [p["verdict"] for p in points if p["verdict"] is not None]
+    spread = None
+    vals = [p["value"] for p in points]
+    if quantity in V.TO_LIMIT_UNIT and len(points) > 1 and None not in vals:
+        limits, source = unit_limits
+        _, k = V.TO_LIMIT_UNIT[quantity]
+        x = np.asarray(vals, float)
+        u = np.asarray([p["sigma"] if p["sigma"] is not None else 0.0 for p in points], float)
+        a = V.axis_verdict(x, u, limits.repeatability(quantity) / k, band["limit"],
+                           opts.limits.pct(quantity), opts.limits.outlier_k, u)
+        spread = {"mean": a["mean"], "max_deviation": a["max_deviation"],
+                  "limit": limits.repeatability(quantity) / k, "verdict": a["absolute"],
+                  "source": source, "max_deviation_pct": a["max_deviation_pct"],
+                  "pct_limit": opts.limits.pct(quantity), "pct_reading": a["pct_reading"],
+                  "pct": "information"}
+        marks.append(a["absolute"])
+    return {"band": band, "points": points, "repeatability": spread,
+            "verdict": V.worst(marks) if marks else "no limit"}
 
 
 def history_doc(entries: list[Entry], serial: int, opts: HistoryOptions) -> dict:
@@ -60,6 +117,7 @@ def history_doc(entries: list[Entry], serial: int, opts: HistoryOptions) -> dict
     if not entries:
         raise RegistryError(f"the registry holds no current calibration of unit {serial}")
     t0 = min(e.time_utc for e in entries)
+    limits = unit_limits(entries, serial, opts)
     series = {}
     for e in entries:
         series.setdefault(series_key(e), []).append(e)
@@ -70,19 +128,15 @@ def history_doc(entries: list[Entry], serial: int, opts: HistoryOptions) -> dict
         for name in names:
             rows = [(e, e.estimates[name]) for e in ents if name in e.estimates]
             q, unit = rows[0][1]["quantity"], rows[0][1]["unit"]
-            band = _band(name, q, [x["value"] for _, x in rows], opts)
-            points = []
-            for e, x in rows:
-                v = x["value"]
-                ok = None if band is None or v is None else band["low"] <= v <= band["high"]
-                points.append({"id": e.id, "time_utc": _iso(e.time_utc), "value": v,
-                               "sigma": x["sigma"], "pass": ok})
+            judged = _judged(name, q, rows, limits, opts)
+            points = judged["points"]
             days = [(e.time_utc - t0).total_seconds() / 86400 for e, _ in rows]
-            fit = aging_rate(days, [p["value"] for p in points],
-                             [p["sigma"] if p["sigma"] is not None else float("nan") for p in points])
+            fit = supported_aging_rate(
+                days, [p["value"] for p in points],
+                [p["sigma"] if p["sigma"] is not None else float("nan") for p in points],
+                opts.min_aging_span_days, opts.min_aging_calibrations)
             quantities[name] = {"quantity": q, "axis": rows[0][1]["axis"], "unit": unit,
-                                "band": band, "points": points, "aging": asdict(fit),
-                                "verdict": _verdict(points)}
+                                "aging": asdict(fit), **judged}
         out.append({"key": key, "n": len(ents), "estimates": quantities})
     first = entries[0]
     return to_jsonable({
@@ -92,14 +146,12 @@ def history_doc(entries: list[Entry], serial: int, opts: HistoryOptions) -> dict
         "first_utc": _iso(t0), "last_utc": _iso(max(e.time_utc for e in entries)),
         "limits": {"repeatability_pct": {"accel_bias": opts.limits.accel_bias_pct,
                                          "gyro_drift": opts.limits.gyro_drift_pct},
-                   "absolute": opts.absolute_limits},
+                   "absolute": opts.absolute_limits, "pass_limits": limits[0].model_dump(),
+                   "source": limits[1], "coverage": V.COVERAGE,
+                   "aging_min_span_days": opts.min_aging_span_days,
+                   "aging_min_calibrations": opts.min_aging_calibrations},
         "series": out,
         "calibrations": [_session_row(e) for e in entries]})
-
-
-def _verdict(points) -> str:
-    marks = [p["pass"] for p in points if p["pass"] is not None]
-    return "no limit" if not marks else "pass" if all(marks) else "fail"
 
 
 def _session_row(e: Entry) -> dict:
@@ -152,17 +204,27 @@ def build_history(url: str, serial: int, out_dir, opts: HistoryOptions | None = 
 
 def format_history(doc: dict) -> str:
     """Plain text: per series and estimate, the aging rate and the verdict."""
+    n_sim = sum(1 for c in doc["calibrations"] if c["simulated"])
+    lim = doc["limits"]
     lines = [f"IMU SN {doc['unit_serial']} ({doc['unit_model'] or 'model unknown'}): "
              f"{len(doc['calibrations'])} current calibration(s), {doc['first_utc']} .. "
-             f"{doc['last_utc']}"]
+             f"{doc['last_utc']}"
+             + (f"; SIMULATED DATA: {n_sim} of them from simulated sessions" if n_sim else ""),
+             f"verdicts: absolute limits ({lim['source']}: accel bias "
+             f"{lim['pass_limits']['accel_bias_mg']:g} mg, gyro drift "
+             f"{lim['pass_limits']['gyro_drift_deg_h']:g} deg/h), the report's rule; % of the "
+             "mean is information. Aging from "
+             f"{lim['aging_min_calibrations']} calibrations over {lim['aging_min_span_days']:g} days"]
     for s in doc["series"]:
         lines.append(f"{s['key']}: {s['n']} calibration(s)")
-        lines.append(f"  {'estimate':<16}{'last value':>14}{'aging / year':>28}{'limits':>10}")
+        lines.append(f"  {'estimate':<16}{'last value':>14}{'aging / year':>28}{'verdict':>14}")
         for name, q in s["estimates"].items():
             a, last = q["aging"], q["points"][-1]
-            rate = ("—" if a["slope_per_year"] is None else
-                    f"{a['slope_per_year']:+.3g}" + ("" if a["slope_se_per_year"] is None
-                                                     else f" +- {a['slope_se_per_year']:.2g}"))
+            rate = (NOT_ENOUGH_SPAN if a["note"].startswith(NOT_ENOUGH_SPAN) else "—")
+            if a["slope_per_year"] is not None:
+                rate = f"{a['slope_per_year']:+.3g}" + (
+                    "" if a["slope_se_per_year"] is None else f" +- {a['slope_se_per_year']:.2g}")
+                rate += f" {q['unit']}"
             val = "—" if last["value"] is None else f"{last['value']:+.5g}"
-            lines.append(f"  {name:<16}{val:>14}{rate + ' ' + q['unit']:>28}{q['verdict']:>10}")
+            lines.append(f"  {name:<16}{val:>14}{rate:>28}{q['verdict']:>14}")
     return "\n".join(lines)

@@ -36,9 +36,9 @@ USER_UNITS = {"accel_bias": ("mg", 1.0 / MG_MPS2), "gyro_drift": ("deg/h", S_PER
 
 @dataclass(frozen=True)
 class RepeatabilityLimits:
-    """How the report judges. The pass limits themselves are absolute and per unit (the station's
+    """How the report judges. The pass limits are absolute and per unit (the station's
     `imu.pass_limits`, else the data sheet); the thesis's percentages (15 % accelerometer biases,
-    10 % gyro drifts of the mean) decide only where the mean stands clear of its spread."""
+    10 % gyro drifts of the mean) are information (labkit.report.verdicts)."""
 
     accel_bias_pct: float = 15.0
     gyro_drift_pct: float = 10.0
@@ -212,7 +212,8 @@ def repeatability(ests: list[Estimate], quantity: str, limits: RepeatabilityLimi
             "limit": limit, "limit_user": plim.repeatability(quantity), "bound": bound,
             "bound_user": plim.bound(quantity), "user_unit": user_unit, "to_user": to_user,
             "limits_source": source, "limit_pct": limits.pct(quantity),
-            "pct_decides": [a["pct_decides"] for a in axes],
+            "pct_meaningful": [a["pct_meaningful"] for a in axes],
+            "pct_reading": [a["pct_reading"] for a in axes],
             "axis_absolute": [a["absolute"] for a in axes],
             "axis_percent": [a["percent"] for a in axes],
             "axis_bound": [a["bound"] for a in axes],

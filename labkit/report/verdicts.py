@@ -1,17 +1,23 @@
-"""Verdicts on one quantity (accel_bias or gyro_drift) over the mountings of one unit.
+"""The verdict rule, one for the report, `labkit history` and the end of a run: an estimate
+passes or fails against absolute limits only (mg, deg/h: the station's per unit, else the data
+sheet's); the thesis's percentage of the mean is shown, and never decides. Then, per quantity
+(accel_bias or gyro_drift) over the calibrations of one unit:
 
 Per axis j, over m mountings with values x_i (a mounting measured twice counts by its mean),
 record sigma u_i (noise + mounting) and predicted spread s_i (record sigma + in-run wander):
 
-    decision, absolute    the largest deviation d = max_i |x_i - mean| against the pass limit L
-                          (mg, deg/h; station per unit, else the data sheet), each estimate's
-                          |x_i| against the bound B: pass when d + 2 u_d <= L, fail when
-                          d - 2 u_d > L, inconclusive between (u_d: the 1-sigma of x_i - mean
-                          from the estimates' record sigmas; 2: the usual coverage factor)
-    decision, thesis %    100 d / |mean| against 15 % (accelerometers) or 10 % (gyros), the same
-                          way, only when |mean| >= 3 x its spread (the larger of the observed
-                          standard deviation and the RMS predicted spread): a percentage of a
-                          mean near zero measures nothing and is shown as information
+    bound                 each estimate's |x_i| against the bound B (accel_bias_mg,
+                          gyro_drift_deg_h): pass when |x_i| + 2 u_i <= B, fail when
+                          |x_i| - 2 u_i > B, inconclusive between (2: the usual coverage
+                          factor); one calibration alone is judged by this (`judge_result`)
+    repeatability         the largest deviation d = max_i |x_i - mean| against the limit L
+                          (*_repeatability_*, absent: B) the same way, with u_d the 1-sigma of
+                          x_i - mean from the estimates' record sigmas
+    thesis %              100 d / |mean| against 15 % (accelerometers) or 10 % (gyros):
+                          information. Where |mean| >= 3 x its spread (the larger of the
+                          observed standard deviation and the RMS predicted spread) the reading
+                          says how the deviation compares with it; nearer zero a percentage of
+                          the mean measures nothing and no reading is given
     outlier (m >= 3)      mounting i is tested against the mean of the others:
                           z_i = |x_i - mean_-i| / sqrt(s_i^2 + sum_{k != i} s_k^2 / (m - 1)^2);
                           the largest z_i beyond k = 3 is flagged and the test repeats on the
@@ -26,9 +32,12 @@ record sigma u_i (noise + mounting) and predicted spread s_i (record sigma + in-
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats as sps
+
+from labkit.core.units import MG_MPS2, S_PER_H
 
 COVERAGE = 2.0            # expanded uncertainty for a conformity decision (about 95 %)
 MEANINGFUL_MEAN = 3.0     # a % of the mean decides only when |mean| >= this x the spread
@@ -129,20 +138,86 @@ def axis_verdict(x, u, limit, bound, pct_limit, k_outlier, s) -> dict:
     bound_v = [conformity(xi, ui, bound) for xi, ui in zip(x, u)]
     if m < 2:
         out.update(verdict="single mounting", absolute="single mounting", percent="information",
-                   bound=worst(bound_v), bound_per_mounting=bound_v, pct_decides=False,
-                   flagged=[], z_first=None, max_deviation=math.nan, max_deviation_pct=None)
+                   bound=worst(bound_v), bound_per_mounting=bound_v, pct_meaningful=False,
+                   pct_reading=None, flagged=[], z_first=None, max_deviation=math.nan,
+                   max_deviation_pct=None)
         return out
     absolute = conformity(dev[i], u_dev[i], limit)
     spread = max(sd, float(np.sqrt(np.mean(s ** 2))))
     meaningful = abs(mean) >= MEANINGFUL_MEAN * spread
     pct = 100.0 * dev[i] / abs(mean) if mean != 0 else math.inf
-    percent = (conformity(dev[i], u_dev[i], pct_limit / 100.0 * abs(mean)) if meaningful
-               else "information")
+    reading = (conformity(dev[i], u_dev[i], pct_limit / 100.0 * abs(mean)) if meaningful
+               else None)
     flagged, z_first = outliers(x, s, k_outlier)
-    out.update(absolute=absolute, percent=percent, pct_decides=bool(meaningful),
-               bound=worst(bound_v), bound_per_mounting=bound_v,
-               verdict=worst([absolute, percent, worst(bound_v)]), flagged=flagged,
+    out.update(absolute=absolute, percent="information", pct_meaningful=bool(meaningful),
+               pct_reading=reading, bound=worst(bound_v), bound_per_mounting=bound_v,
+               verdict=worst([absolute, worst(bound_v)]), flagged=flagged,
                z_first=z_first, max_deviation=float(dev[i]), max_deviation_sigma=float(u_dev[i]),
                max_deviation_pct=float(pct), deviation=(x - mean).tolist(),
                deviation_pct=(100.0 * (x - mean) / abs(mean)).tolist() if mean else [None] * m)
     return out
+
+
+# --- one calibration against the unit's pass limits (the end of a run, `labkit history`) -------
+QUANTITY_WORDS = {"accel_bias": "accel bias", "gyro_drift": "gyro drift"}
+# registry / result unit -> the limits' unit: m/s^2 -> mg, deg/s -> deg/h
+TO_LIMIT_UNIT = {"accel_bias": ("mg", 1.0 / MG_MPS2), "gyro_drift": ("deg/h", S_PER_H)}
+
+
+@dataclass(frozen=True)
+class EstimateVerdict:
+    """One estimate against its bound, in the bound's unit (mg, deg/h)."""
+
+    name: str                        # accel_bias_x ...
+    value: float
+    sigma: float
+    bound: float
+    unit: str
+    verdict: str                     # pass | inconclusive | fail
+
+    def text(self) -> str:
+        return (f"{self.name} {self.value:+.4g} +- {self.sigma:.2g} {self.unit} against "
+                f"+-{self.bound:g} {self.unit}: {self.verdict}")
+
+
+@dataclass(frozen=True)
+class ResultVerdict:
+    """A calibration result against a unit's pass limits: `verdict` is the worst estimate's."""
+
+    verdict: str                     # pass | inconclusive | fail
+    estimates: tuple[EstimateVerdict, ...]
+    limits_source: str
+
+    def summary(self) -> str:
+        """One line: 'pass: every estimate within its bound (accel bias 12 mg, gyro drift 3600
+        deg/h; data sheet)', or the estimates that are not."""
+        bounds = ", ".join(f"{QUANTITY_WORDS[q]} {b:g} {u}" for q, b, u in self._bounds())
+        if self.verdict == "pass":
+            return f"pass: every estimate within its bound ({bounds}; {self.limits_source})"
+        off = [e.text() for e in self.estimates if e.verdict != "pass"]
+        return f"{self.verdict}: " + "; ".join(off) + f" ({self.limits_source})"
+
+    def lines(self) -> list[str]:
+        return [e.text() for e in self.estimates]
+
+    def _bounds(self):
+        seen = {}
+        for e in self.estimates:
+            seen.setdefault(e.name.rsplit("_", 1)[0], (e.bound, e.unit))
+        return [(q, b, u) for q, (b, u) in seen.items()]
+
+
+def judge_result(result, limits, limits_source: str = "station") -> ResultVerdict:
+    """One calibration result (a labkit.calib.result.CalibResult, or its JSON dict as `labkit
+    calibrate --json` prints it) against `limits` (a station's PassLimits for the unit:
+    `station.pass_limits(serial)`): each accel_bias / gyro_drift estimate by `conformity`
+    against its bound, the rule the report and the history use."""
+    doc = result if isinstance(result, dict) else result.to_json_dict()
+    out = []
+    for q, (unit, k) in TO_LIMIT_UNIT.items():
+        value, sigma = np.asarray(doc[q]["value"], float), np.asarray(doc[q]["sigma"], float)
+        bound = float(limits.bound(q))
+        for ax, x, u in zip(AXES, value * k, sigma * k):
+            out.append(EstimateVerdict(f"{q}_{ax}", float(x), float(u), bound, unit,
+                                       conformity(float(x), float(u), bound)))
+    return ResultVerdict(worst(e.verdict for e in out), tuple(out), limits_source)
