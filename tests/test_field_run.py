@@ -8,6 +8,7 @@ import math
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
+from datetime import datetime, timedelta, timezone
 
 import h5py
 import numpy as np
@@ -58,6 +59,13 @@ def test_a_field_run_completes_without_a_table(runs):
     assert len(s.telemetry) == 0 and md["sim_table_log"] if "sim_table_log" in md else True
     assert [(x.label, x.kind) for x in s.segments] == [("static", "parked"), ("drive", "drive")]
     assert s.end["safe_stop"] is None and s.end["table"] == "none"
+    # the data keep the drive's UTC; the file is named by the day it was recorded
+    assert s.meta["start_utc"].startswith("2006-11-20")
+    wall = md["recorded_wall_utc"]
+    assert path.name.startswith(wall[:10].replace("-", "") + "T") and abs(
+        datetime.now(timezone.utc) - datetime.fromisoformat(wall.replace("Z", "+00:00"))
+    ) < timedelta(hours=1)
+    assert s.meta["simulated"] and "run" in s.meta["simulated_by"]
     # the parked record ends before the car moves off (25 s into the drive, world time)
     t0 = md["sim_world_t0_s"]
     assert s.segments[0].t_end_s + t0 <= 25.0

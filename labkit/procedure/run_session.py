@@ -77,9 +77,15 @@ def create_session(opts, prep, bench, seed, clock):
     t0_s = clock.now()
     meta = run_metadata(opts, prep, sims, seed, clock, bench.unit_note, t0_s)
     meta.update(_simulated_by(bench))
+    named = None
     if prep.field:
         meta.update(_field_metadata(prep, bench, t0_s))
         start = _field_start_utc(prep, t0_s)
+        if prep.scenario is not None:
+            # the drive's UTC is the data's (the GPS epochs'); the file is named by the day
+            # it was recorded, as every other session is
+            named = datetime.now(timezone.utc)
+            meta["recorded_wall_utc"] = named.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
     else:
         log = sims.table_log_path if sims is not None else None
         meta.update({"sim_table_log": str(Path(log).resolve()) if log else None,
@@ -90,7 +96,7 @@ def create_session(opts, prep, bench, seed, clock):
                                   imu_serial=bench.imu_ident.serial, mounting_id=opts.mounting,
                                   metadata=meta, procedure_text=plan.procedure_text,
                                   station_yaml=station.snapshot_yaml(), clock=clock,
-                                  gps=prep.field)
+                                  gps=prep.field, name_utc=named)
     writer.set_identity(bench.imu_ident.serial, bench.imu_ident.firmware, bench.table_idn)
     if prep.field:
         g = bench.gps_ident

@@ -255,7 +255,8 @@ class SessionWriter:
                mounting_id: str, metadata: dict, procedure_text: str, station_yaml: str,
                flush_interval_s: float = 0.5, on_exists: str = "suffix",
                on_flush: Callable[[dict], None] | None = None,
-               background_flush: bool = True, gps: bool = False, clock=None) -> "SessionWriter":
+               background_flush: bool = True, gps: bool = False, clock=None,
+               name_utc: datetime | None = None) -> "SessionWriter":
         """Create the file and every object in it, write the run's identity, start SWMR.
 
         metadata needs 'stream_mode' (or 'imu_mode': 'continuous' | 'polled' | 'none') and
@@ -265,6 +266,8 @@ class SessionWriter:
         on_flush(snapshot) is called after every flush with the row counts now on disk.
         gps=True creates the gps/ group (a run with a GPS receiver: SWMR allows no later creation).
         clock: the run's clock; a virtual one also paces the flushes (see the module's doc).
+        name_utc: the time the file is named by, when it is not start_utc (a simulated drive's
+        session starts at the drive's UTC, and is named by the day it was recorded).
         """
         if start_utc.tzinfo is None:
             raise ValueError("start_utc must be timezone-aware (UTC)")
@@ -283,7 +286,8 @@ class SessionWriter:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise SessionError(f"{out}: cannot create the session folder: {e.strerror}") from e
-        path = _claim(out, lambda n: session_filename(start_utc, procedure_name, imu_serial,
+        stamp = name_utc or start_utc
+        path = _claim(out, lambda n: session_filename(stamp, procedure_name, imu_serial,
                                                       mounting_id, n), on_exists == "suffix")
         try:
             f = h5py.File(path, "w", libver="latest", rdcc_nbytes=WRITE_CHUNK_CACHE_BYTES)
