@@ -285,8 +285,9 @@ def test_a_complete_file_inherits_nothing_and_lists_its_defaults(lab):
     st, _ = lab
     text = station_report(st)
     assert "inherited from the built-in station: nothing" in text
-    assert "defaults (not in the file, docs/station.md): imu.baudrate 38400;" in text
-    assert "imu.units.12345.g_mps2 9.8" in text      # a units entry's unstated constants too
+    assert "\ndefaults (not in the file; docs/station.md):\n  imu: baudrate 38400, " in text
+    units = next(ln for ln in text.splitlines() if ln.startswith("  imu.units.12345: "))
+    assert "full_scale_factor 1.5" in units          # a units entry's unstated constants too
 
 
 def test_base_takes_one_value_only(tmp_path):

@@ -36,8 +36,8 @@ def session_origin(meta: Mapping) -> dict:
     """A session's {"simulated", "simulated_by"}: simulated when the run started its simulators
     (the recorded flag) or an instrument's identity declared one; `simulated_by` says which
     (instrument -> identity text, or "run" -> "the run's own simulators")."""
-    inner = meta.get("metadata") if isinstance(meta.get("metadata"), Mapping) else {}
-    by = dict(inner.get("simulated_by") or {})
+    inner = meta.get("metadata")
+    by = dict((inner.get("simulated_by") if isinstance(inner, Mapping) else None) or {})
     by.update(declarations(meta.get("imu_firmware"), meta.get("table_idn"),
                            meta.get("gps_identity")))
     if meta.get("simulated") and not by:

@@ -631,8 +631,16 @@ def provenance_lines(station: Station, width: int = 100) -> list[str]:
         out.append("inherited from the built-in station: nothing (the file states its site, "
                    "ports and axes)")
     if p.defaulted:
-        out += textwrap.wrap("; ".join(p.defaulted), width, initial_indent="defaults (not in "
-                             "the file, docs/station.md): ", subsequent_indent="  ")
+        out.append("defaults (not in the file; docs/station.md):")
+        groups: dict[str, list[str]] = {}
+        for text in p.defaulted:
+            path, value = text.split(" ", 1)
+            parent, _, key = path.rpartition(".")
+            groups.setdefault(parent, []).append(f"{key}\xa0{value}")   # kept on one line
+        for parent, items in groups.items():
+            out += [ln.replace("\xa0", " ") for ln in textwrap.wrap(
+                ", ".join(items), width, initial_indent=f"  {parent}: ",
+                subsequent_indent="      ", break_on_hyphens=False)]
     return out
 
 

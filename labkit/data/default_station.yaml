@@ -1,6 +1,9 @@
 # labkit built-in station: LABSIM (INPE), Crossbow IMU400CD on a Contraves 53M-2B / ACL3000.
 # Both instruments are simulated ('sim'). Copy this file, change what differs in your lab and
-# pass it with --station. Units are in every name: _deg, _m, _s, _dps (deg/s), _dps2 (deg/s^2).
+# pass it with --station. A lab's file states its site, imu.port, table.resource and the three
+# table.axes; one that says `base: builtin` takes what it leaves out from this file instead
+# (`labkit station check` lists each value so taken). Units are in every name: _deg, _m, _s,
+# _dps (deg/s), _dps2 (deg/s^2).
 
 site:
   name: LABSIM
