@@ -48,6 +48,33 @@ def test_first_use_builds_the_schema_the_models_describe(registry_url):
     assert registry.migrate(registry_url) == (head_revision(), head_revision())   # idempotent
 
 
+def test_a_registry_of_the_first_schema_is_upgraded_with_its_rows_kept(registry_url, calibrated):
+    """Revision 0002 adds calibration.simulated_by: a row registered before keeps its values and
+    reads back with simulated_by None (not recorded then); rows registered after carry it."""
+    from alembic import command
+    from sqlalchemy import create_engine
+
+    from labkit.registry.db import _alembic_config, _normalised
+
+    eng = create_engine(_normalised(registry_url))
+    with eng.begin() as conn:
+        command.upgrade(_alembic_config(conn), "0001")
+        conn.execute(text(
+            "INSERT INTO calibration (recorded_utc, unit_serial, mounting_id, procedure_sha256, "
+            "session_path, session_sha256, session_run_id, session_status, software_version, "
+            "test_type, simulated, filter_config_json, result_json, result_sha256) VALUES "
+            "(:t, 7, 'M1', 'p', '/old.h5', 's', 'old', 'completed', '0.0', 'static', true, "
+            "'{}', '{}', 'r')"), {"t": "2026-01-02 03:04:05+00:00"})
+    eng.dispose()
+    assert registry.migrate(registry_url) == ("0001", head_revision())
+    (old,) = registry.calibrations(registry_url, 7)
+    assert old.simulated is True and old.simulated_by is None and old.session_run_id == "old"
+    path, result = calibrated[0]
+    rec = _record(registry_url, path, result)
+    new = registry.calibration(registry_url, rec.id)
+    assert new.simulated is True and new.simulated_by == {"run": "the run's own simulators"}
+
+
 def test_a_schema_newer_than_this_labkit_is_refused(registry_url):
     registry.engine(registry_url)
     with registry.engine(registry_url).begin() as conn:
