@@ -301,3 +301,19 @@ def test_a_snapshot_is_read_as_written_but_station_text_can_be_held_to_the_rules
     assert load_station_text(partial).site.name == "LABSIM"       # a snapshot: labkit wrote it
     with pytest.raises(ConfigError, match="site.name: not stated"):
         load_station_text(partial, "lab.yaml", explicit=True)
+
+
+def test_base_builtin_never_completes_an_axis_the_file_gives(tmp_path):
+    path = _write(tmp_path, "base: builtin\ntable:\n  axes:\n    outer: {number: 1, "
+                            "max_rate_dps: 5.0}  #<-\n")
+    with pytest.raises(ConfigError) as e:
+        load_station(str(path))
+    assert (e.value.line, e.value.field) == (marked_line(path.read_text()),
+                                             "table.axes.outer.max_accel_dps2"), str(e.value)
+    # an axis left out entirely is the built-in's, and said so
+    st = load_station(str(_write(tmp_path, "base: builtin\ntable:\n  axes:\n    outer: "
+                                           "{number: 1, max_rate_dps: 5.0, max_accel_dps2: 5.0}\n")))
+    assert st.axis("outer").max_accel_dps2 == 5.0 and st.axis("inner").max_accel_dps2 == 859.437
+    inherited = station_report(st).split("(base: builtin)", 1)[1]
+    assert "\n  table.axes.inner.max_accel_dps2 859.437\n" in inherited
+    assert "table.axes.outer." not in inherited

@@ -64,13 +64,19 @@ def leaves(data, prefix: tuple = ()):
         yield prefix, data
 
 
-def merged(base, over):
-    """`over` laid on `base`: mappings merge key by key, anything else `over` replaces."""
-    if not (isinstance(base, dict) and isinstance(over, dict)):
+# An axis the file gives is the file's whole: its envelope is never completed from the
+# built-in table's (a stated axis without its acceleration limit is an error, as without a base).
+WHOLE = {("table", "axes", name) for name in ("outer", "middle", "inner")}
+
+
+def merged(base, over, path: tuple = ()):
+    """`over` laid on `base`: mappings merge key by key (but those of WHOLE), anything else
+    `over` replaces."""
+    if not (isinstance(base, dict) and isinstance(over, dict)) or path in WHOLE:
         return over
     out = dict(base)
     for k, v in over.items():
-        out[k] = merged(base[k], v) if k in base else v
+        out[k] = merged(base[k], v, path + (k,)) if k in base else v
     return out
 
 
