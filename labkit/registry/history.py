@@ -62,8 +62,9 @@ def unit_limits(entries: list[Entry], serial: int, opts: HistoryOptions):
         return load_station(opts.station).pass_limits(serial), f"station {opts.station}"
     for e in sorted(entries, key=lambda e: e.time_utc, reverse=True):
         found = read_station_limits(e.session_path, serial)
-        if found is not None:
-            return found, f"the station of session {e.session_run_id}"
+        if found is not None:      # a station naming no limits of its own: the data sheet's
+            return found, ("data sheet" if found == PassLimits()
+                           else f"the station of session {e.session_run_id}")
     return PassLimits(), "data sheet"
 
 
