@@ -84,7 +84,8 @@ def add_history(sub) -> None:
     h.add_argument("-o", "--out", help="write index.html, history.csv/json and plots here")
     h.add_argument("--limit", type=name_limit, action="append", default=[], metavar="NAME=LIMIT",
                    help="absolute pass limit on |value| of an estimate (accel_bias_x) or a "
-                   "quantity (accel_bias), repeatable; default: the repeatability limits")
+                   "quantity (accel_bias), in its unit, repeatable; default: the unit's pass "
+                   "limits (--station's, else its newest session's station, else the data sheet)")
     h.add_argument("--store", action="store_true", help="record the history report built")
     h.add_argument("--json", action="store_true", help="the history as one JSON document (what "
                    "history.json holds) instead of the table")
@@ -96,7 +97,7 @@ def cmd_history(a) -> int:
     from labkit.registry.history import HistoryOptions, build_history, format_history, history_doc
 
     url = registry_url(a)
-    opts = HistoryOptions(absolute_limits=dict(a.limit))
+    opts = HistoryOptions(absolute_limits=dict(a.limit), station=a.station)
     if a.out:
         doc = build_history(url, a.serial, a.out, opts)
     else:

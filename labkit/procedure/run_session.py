@@ -49,6 +49,19 @@ def run_metadata(opts, prep, sims, seed, clock, unit_note, t0_s: float) -> dict:
     }
 
 
+def _simulated_by(bench) -> dict:
+    """What the instruments said they are: one that declared itself a labkit simulator marks
+    the session simulated however it was reached (labkit.core.simulated)."""
+    from labkit.core.simulated import declarations
+
+    g = bench.gps_ident
+    by = declarations(bench.imu_ident.firmware, bench.table_idn,
+                      {"model": g.model, "firmware": g.firmware, "details": g.details} if g else None)
+    if bench.sims is not None:
+        by = {"run": "the run's own simulators", **by}
+    return {"simulated": bool(by), "simulated_by": by}
+
+
 def _user() -> str:
     try:
         return getpass.getuser()
@@ -64,9 +77,16 @@ def create_session(opts, prep, bench, seed, clock):
     plan, station, sims = prep.plan, prep.station, bench.sims
     t0_s = clock.now()
     meta = run_metadata(opts, prep, sims, seed, clock, bench.unit_note, t0_s)
+    meta.update(_simulated_by(bench))
+    named = None
     if prep.field:
         meta.update(_field_metadata(prep, bench, t0_s))
         start = _field_start_utc(prep, t0_s)
+        if prep.scenario is not None:
+            # the drive's UTC is the data's (the GPS epochs'); the file is named by the day
+            # it was recorded, as every other session is
+            named = datetime.now(timezone.utc)
+            meta["recorded_wall_utc"] = named.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
     else:
         log = sims.table_log_path if sims is not None else None
         meta.update({"sim_table_log": str(Path(log).resolve()) if log else None,
@@ -77,7 +97,7 @@ def create_session(opts, prep, bench, seed, clock):
                                   imu_serial=bench.imu_ident.serial, mounting_id=prep.mounting,
                                   metadata=meta, procedure_text=plan.procedure_text,
                                   station_yaml=station.snapshot_yaml(), clock=clock,
-                                  gps=prep.field)
+                                  gps=prep.field, name_utc=named)
     writer.set_identity(bench.imu_ident.serial, bench.imu_ident.firmware, bench.table_idn)
     if prep.field:
         g = bench.gps_ident
