@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -225,17 +226,17 @@ def test_calib_input_static_and_rate_segments(tmp_path):
 def test_store_and_list_calibrations(tmp_path):
     path, *_ = finished_session(tmp_path)
     est = {"bias_accel_mps2": np.array([-0.013, 0.055, -0.011]), "x_t": np.arange(3000.0).reshape(1000, 3)}
-    store_calibration(path, "spkf15", est, {"states": 15, "kappa": 0.5, "segments": ["level"]})
+    store_calibration(path, "fit15", est, {"states": 15, "kappa": 0.5, "segments": ["level"]})
     with pytest.raises(SessionError, match="exists"):
-        store_calibration(path, "spkf15", est, {})
+        store_calibration(path, "fit15", est, {})
     r = SessionStore.open(path)
-    assert [c.name for c in r.results] == ["spkf15"]
+    assert [c.name for c in r.results] == ["fit15"]
     assert r.results[0].attrs == {"states": 15, "kappa": 0.5, "segments": ["level"]}
     for k, v in est.items():
-        np.testing.assert_array_equal(r.result("spkf").arrays[k], v)
-    assert r.status == "completed" and "spkf15" in summarize(path)
+        np.testing.assert_array_equal(r.result("fit").arrays[k], v)
+    assert r.status == "completed" and "fit15" in summarize(path)
     store_calibration(path, "again", {"y": np.ones(2)}, {"note": "a second result"})
-    assert sorted(c.name for c in SessionStore.open(path).results) == ["again", "spkf15"]
+    assert sorted(c.name for c in SessionStore.open(path).results) == ["again", "fit15"]
 
     w = new_writer(tmp_path / "live")
     with pytest.raises(SessionError, match="still being recorded"):
@@ -246,10 +247,13 @@ def test_store_and_list_calibrations(tmp_path):
 def test_a_result_larger_than_an_attribute_is_stored_whole_or_not_at_all(tmp_path):
     """A full model of a 66-record design is some 100 KB of JSON, more than an HDF5 attribute
     holds: it goes into a dataset, under a temporary name renamed once whole. A write that
-    fails leaves nothing; one killed half way (a .partial- group) and one whose document is not
-    JSON are left out by readers, each with a message naming it."""
+    fails leaves nothing; one killed half way (a .partial- group), one an older labkit left
+    when HDF5 refused its attribute (a params_si dataset, no document, no end mark), one whose
+    document is not JSON and one without its kind's key are left out by readers, each with a
+    message naming the session and the group."""
     path, *_ = finished_session(tmp_path)
-    doc = {"full_model": {"records": {"labels": [f"rec{i:03d}" for i in range(66)],
+    doc = {"full_model": {"rule": "auto", "groups": ["accel_bias"], "batch": {}, "agreement": {},
+                          "records": {"labels": [f"rec{i:03d}" for i in range(66)],
                                       "residual": np.arange(66 * 6 * 40.0).tolist()}}}
     assert len(json.dumps(doc)) > 2 * 64 * 1024          # twice what an attribute holds
     store_calibration(path, "fullmodel_big", {"params_si": np.arange(39.0)}, doc)
@@ -263,15 +267,98 @@ def test_a_result_larger_than_an_attribute_is_stored_whole_or_not_at_all(tmp_pat
         assert sorted(f["calibration"]) == ["fullmodel_big"]
     with h5py.File(path, "r+") as f:
         f.create_group("calibration/.partial-fullmodel_cut")        # a killed write's
+        f.create_dataset("calibration/fullmodel_old/params_si", data=np.zeros(39))
         g = f.create_group("calibration/garbled")
         g.create_dataset("config_json", data=np.frombuffer(b'{"full_model": [1, 2', np.uint8))
+        g.attrs["labkit_version"] = "0.1.0"
+        g = f.create_group("calibration/spkf15_nokey")
+        g.attrs["config_json"], g.attrs["labkit_version"] = '{"full_model": {}}', "0.1.0"
     r = SessionStore.open(path)
     assert [x.name for x in r.results] == ["fullmodel_big"]
-    problems = " | ".join(r.result_problems)
-    assert f"{path}: calibration/.partial-fullmodel_cut: a result whose writing never " \
-        "finished" in problems
-    assert f"{path}: calibration/garbled: unreadable stored result" in problems
-    assert "warning: " in summarize(path)
+    problems = r.result_problems
+    assert len(problems) == 4, problems
+    for name, why in ((".partial-fullmodel_cut", "a result whose writing never finished"),
+                      ("fullmodel_old", "written only in part"),
+                      ("garbled", "its document is not JSON"),
+                      ("spkf15_nokey", "its document has no 'result' object")):
+        assert any(p.startswith(f"{path}: calibration/{name}: {why}") and "ignored" in p
+                   for p in problems), (name, problems)
+    assert summarize(path).count("warning: ") == 4
+    # the next store replaces a partial group of the same name and leaves the others be
+    with h5py.File(path, "r+") as f:
+        f.create_group("calibration/.partial-fullmodel_again")
+    store_calibration(path, "fullmodel_again", {"params_si": np.arange(39.0)}, doc)
+    assert sorted(x.name for x in SessionStore.open(path).results) == [
+        "fullmodel_again", "fullmodel_big"]
+
+
+WRITE_AND_WAIT = textwrap.dedent("""
+    import resource, sys
+    import numpy as np
+    from labkit.session.store import SessionStore, rewritten
+    path, how = sys.argv[1], sys.argv[2]
+    if how == "kill":                    # stopped for good half way through the write
+        with rewritten(path, "a test group") as f:
+            f.create_dataset("calibration/cut/params_si", data=np.zeros(39))
+            print("writing", flush=True)
+            sys.stdin.readline()
+    else:                                # the file may not grow: a full disk's error
+        size = int(sys.argv[3])
+        resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+        try:
+            SessionStore.add_result(path, "fullmodel_full_disk", {"params_si": np.zeros(39)},
+                                    {"full_model": {"records": list(range(50000))}})
+        except Exception as e:
+            print(type(e).__name__, e, flush=True)
+        import os; os._exit(0)           # as the command line does after such an error
+""")
+
+
+def test_a_result_hdf5_refuses_or_a_full_disk_leaves_the_session_as_it_was(tmp_path):
+    """HDF5 refusing an attribute (what an older labkit met with a full model's document:
+    'object header message is too large') and a disk that takes no more bytes (a file-size
+    limit) fail with a message naming the session; the session keeps every byte it had and
+    nothing half-written lies beside it."""
+    from labkit.session.store import whole_group
+    from labkit.session.writer import fixed_str
+
+    path, *_ = finished_session(tmp_path)
+    before = path.read_bytes()
+    with pytest.raises(SessionError, match=re.escape(f"{path}: cannot store result x: ") +
+                       ".*object header message is too large"):
+        with whole_group(path, "calibration", "fullmodel_x", "result x") as g:
+            g.create_dataset("params_si", data=np.zeros(39))
+            g.attrs["config_json"] = fixed_str("x" * 200_000)
+    assert path.read_bytes() == before and sorted(os.listdir(tmp_path)) == [path.name]
+    r = subprocess.run([sys.executable, "-c", WRITE_AND_WAIT, str(path), "full",
+                        str(path.stat().st_size + 4096)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.stdout.startswith(f"SessionError {path}: cannot store result 'fullmodel_full_disk'"
+                               ": disk full (File too large)"), r.stdout + r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
+    assert path.read_bytes() == before and sorted(os.listdir(tmp_path)) == [path.name]
+
+
+def test_a_write_killed_half_way_leaves_the_session_as_it_was(tmp_path):
+    """SIGKILL in the middle of adding to a closed session: the session is the one it was (its
+    copy, under a hidden name without .h5, is all the write left), and the next write works."""
+    path, *_ = finished_session(tmp_path)
+    before = path.read_bytes()
+    p = subprocess.Popen([sys.executable, "-c", WRITE_AND_WAIT, str(path), "kill"],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "writing"
+    finally:
+        p.kill()
+        p.wait(timeout=30)
+    assert path.read_bytes() == before
+    left = sorted(set(os.listdir(tmp_path)) - {path.name})
+    assert len(left) == 1 and left[0].startswith(f".{path.name}.partial-"), left
+    assert not list(tmp_path.glob("*.h5"))[1:]            # a folder glob sees the session alone
+    s = SessionStore.open(path)
+    assert s.results == () and s.result_problems == ()
+    store_calibration(path, "fit_after", {"x": np.arange(3)}, {"a": 1})
+    assert [r.name for r in SessionStore.open(path).results] == ["fit_after"]
 
 
 def test_repair_refuses_a_session_that_is_still_being_recorded(tmp_path):

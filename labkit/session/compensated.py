@@ -21,7 +21,6 @@ import numpy as np
 
 import labkit
 from labkit.core.errors import SessionError
-from labkit.session.superblock import clear_flags
 
 GROUP = "imu_compensated"
 
@@ -37,32 +36,22 @@ class CompensatedImu:
 
 
 def add_compensated(path, rate_dps, accel_mps2, provenance: dict) -> None:
-    """Write imu_compensated/ into a closed session; an existing group is never overwritten."""
-    from labkit.session import layout as L
-    from labkit.session.store import SessionStore
+    """Write imu_compensated/ into a closed session, whole or not at all (written under a
+    temporary name, then renamed: labkit.session.store.whole_group); never overwritten."""
+    from labkit.session.store import SessionStore, whole_group
 
     path = pathlib.Path(path)
-    s = SessionStore.open(path, results=False, lazy_imu=True)
-    if s.status == L.RUNNING:
-        raise SessionError(f"{path}: the run is still being recorded; compensate after it closes")
+    n = len(SessionStore.open(path, results=False, lazy_imu=True).imu)
     rate, acc = np.asarray(rate_dps, float), np.asarray(accel_mps2, float)
-    if rate.shape != (len(s.imu), 3) or acc.shape != rate.shape:
+    if rate.shape != (n, 3) or acc.shape != rate.shape:
         raise SessionError(f"{path}: compensated samples {rate.shape} do not match the "
-                           f"{len(s.imu)} raw samples")
-    if s.flags_set:
-        clear_flags(path)
+                           f"{n} raw samples")
     doc = {**provenance, "created_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
            "labkit_version": labkit.__version__}
-    try:
-        with h5py.File(path, "r+") as f:
-            if GROUP in f:
-                raise SessionError(f"{path}: {GROUP}/ exists; not overwriting")
-            g = f.create_group(GROUP)
-            for name, v in (("rate_dps", rate), ("accel_mps2", acc)):
-                g.create_dataset(name, data=v, compression="gzip", shuffle=True)
-            g.attrs["provenance_json"] = json.dumps(doc, sort_keys=True)
-    except OSError as e:
-        raise SessionError(f"{path}: cannot write {GROUP}/: {e}") from e
+    with whole_group(path, "", GROUP, f"{GROUP}/") as g:
+        for name, v in (("rate_dps", rate), ("accel_mps2", acc)):
+            g.create_dataset(name, data=v, compression="gzip", shuffle=True)
+        g.attrs["provenance_json"] = json.dumps(doc, sort_keys=True)
 
 
 def read_compensated(path) -> CompensatedImu | None:

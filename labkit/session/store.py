@@ -10,9 +10,15 @@ usable model); format 1 stored them.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
+import os
 import pathlib
+import shutil
+import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 
@@ -31,7 +37,7 @@ from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
 from labkit.session.peek import _attr, _pid_alive, _sidecars, _text  # noqa: F401
 from labkit.session.peek import is_session_file, writer_state  # noqa: F401
 from labkit.session.superblock import clear_flags, read_superblock
-from labkit.session.writer import fixed_str
+from labkit.session.writer import disk_full_reason, fixed_str
 
 _XYZ = ("x", "y", "z")
 
@@ -429,35 +435,74 @@ def _station(station_yaml: str, path) -> tuple[object, Site, str]:
 
 RESULT_DOC = "config_json"        # a result's document: a dataset (2.1), an attribute before
 PARTIAL_PREFIX = ".partial-"      # a result being written; renamed to its name once whole
+WHOLE_MARK = "labkit_version"     # the attribute every writer of results set last
+# A result's name prefix -> the key its document holds, and the fields its readers index.
+RESULT_KINDS = {"spkf": ("result", ("accel_bias", "gyro_drift", "n_samples", "duration_s",
+                                    "nominal_rate_hz")),
+                "fullmodel_": ("full_model", ("rule", "groups", "batch", "agreement",
+                                              "records"))}
+
+
+def result_problem(path, name: str, why: str) -> str:
+    """The message for a stored result left out: the session, the group, why, what to do."""
+    return (f"{path}: {L.CALIBRATION_GROUP}/{name}: {why}; ignored (`labkit calibrate --store` "
+            "writes a new one beside it)")
+
+
+def _result_doc(item) -> dict | str:
+    """A stored result's document, or why it is not a whole one."""
+    if not isinstance(item, h5py.Group):
+        return "not a group"
+    if WHOLE_MARK not in item.attrs:
+        # the rename (format 2.1) or this attribute (2.0) ends every write: without it the
+        # write was cut short (killed, a full disk, an HDF5 error such as an attribute too large)
+        return "written only in part (its writer stopped before the end)"
+    doc = item.get(RESULT_DOC)
+    if isinstance(doc, h5py.Dataset):
+        text = doc[()].tobytes().decode("utf-8")
+    elif RESULT_DOC in item.attrs:
+        text = _attr(item.attrs[RESULT_DOC])
+    else:
+        return "no document (config_json)"
+    try:
+        attrs = json.loads(text)
+    except ValueError:
+        return "its document is not JSON (cut short or damaged)"
+    if not isinstance(attrs, dict):
+        return "its document is not a JSON object"
+    for prefix, (key, fields) in RESULT_KINDS.items():
+        if item.name.rsplit("/", 1)[-1].startswith(prefix):
+            body = attrs.get(key)
+            if not isinstance(body, dict):
+                return f"its document has no {key!r} object"
+            missing = [k for k in fields if k not in body]
+            if missing:
+                return f"its {key!r} lacks {', '.join(missing)}"
+    return attrs
 
 
 def _results(r: _Reader) -> tuple[tuple, list]:
     """The stored results, and a message for each one that cannot be read (left out)."""
     g = r.f.get(L.CALIBRATION_GROUP)
     out, problems = [], []
-    where = f"{r.path}: {L.CALIBRATION_GROUP}/"
     for name in (g if g is not None else []):
         if name.startswith(PARTIAL_PREFIX):
-            problems.append(f"{where}{name}: a result whose writing never finished; ignored")
+            problems.append(result_problem(r.path, name, "a result whose writing never finished"))
             continue
         try:
             item = g[name]
-            doc = item.get(RESULT_DOC) if isinstance(item, h5py.Group) else None
-            if isinstance(doc, h5py.Dataset):
-                text = doc[()].tobytes().decode("utf-8")
-            else:
-                text = _attr(item.attrs.get(RESULT_DOC, "{}"))
-            attrs = json.loads(text)
-            arrays = {k: item[k][()] for k in item
-                      if k != RESULT_DOC and isinstance(item[k], h5py.Dataset)}
-            created = str(_attr(item.attrs.get("created_utc", "")))
+            doc = _result_doc(item)
+            if isinstance(doc, dict):
+                arrays = {k: item[k][()] for k in item
+                          if k != RESULT_DOC and isinstance(item[k], h5py.Dataset)}
+                created = str(_attr(item.attrs.get("created_utc", "")))
         except (OSError, KeyError, RuntimeError, ValueError, TypeError, UnicodeDecodeError) as e:
-            problems.append(f"{where}{name}: unreadable stored result, ignored ({e})")
+            problems.append(result_problem(r.path, name, f"unreadable stored result ({e})"))
             continue
-        if not isinstance(attrs, dict):
-            problems.append(f"{where}{name}: its document is not a JSON object; ignored")
+        if isinstance(doc, str):
+            problems.append(result_problem(r.path, name, doc))
             continue
-        out.append(StoredResult(name, created, attrs, arrays))
+        out.append(StoredResult(name, created, doc, arrays))
     return tuple(out), problems
 
 
@@ -542,48 +587,134 @@ class SessionStore:
     def add_result(path, name: str, arrays: dict, attrs: dict) -> None:
         """Append calibration/<name>/ to a finished session: one dataset per array, and the
         document (attrs) as JSON in the dataset `config_json` (a full model of a 66-record
-        design is larger than an HDF5 attribute holds). It is written under a temporary name
-        and renamed once whole, so a write cut short never leaves a result that looks
-        complete. Outside SWMR: the file is reopened read-write. A session whose writer was
-        killed has its consistency flags cleared first; a session still being recorded is
-        refused; an existing name is never overwritten."""
+        design is larger than an HDF5 attribute holds), then the attributes `created_utc` and
+        `labkit_version` (the mark of a whole result). The session is rewritten whole or not
+        at all (rewritten): a write cut short never leaves a result behind. A session still
+        being recorded is refused; an existing name is never overwritten."""
         path = pathlib.Path(path)
         if not name or "/" in name or name.startswith("."):
             raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
-        s = SessionStore.open(path, results=False, lazy_imu=True)
-        if s.status == L.RUNNING:
-            raise SessionError(f"{path}: the run is still being recorded; store results after it closes")
-        if s.flags_set:
-            clear_flags(path)
         doc = json.dumps(to_jsonable(attrs), sort_keys=True).encode("utf-8")
-        tmp = PARTIAL_PREFIX + name
+        with whole_group(path, L.CALIBRATION_GROUP, name, f"result {name!r}") as g:
+            for k, v in arrays.items():
+                v = np.asarray(v)
+                opts = ({"compression": "gzip", "shuffle": True}
+                        if v.ndim and v.size > 64 else {})
+                g.create_dataset(k, data=v, **opts)
+            g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
+                             **({"compression": "gzip"} if len(doc) > 4096 else {}))
+            g.attrs["created_utc"] = fixed_str(
+                datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+            g.attrs[WHOLE_MARK] = fixed_str(labkit.__version__)
+
+
+@contextlib.contextmanager
+def whole_group(path, parent: str, name: str, what: str):
+    """A new group `<parent>/<name>` ("" for the root) written into a closed session whole or
+    not at all (labkit.session.store.rewritten); an existing one is never overwritten."""
+    with rewritten(path, what) as f:
+        top = f.require_group(parent) if parent else f
+        if name in top:
+            raise SessionError(f"{path}: {parent + '/' if parent else ''}{name} exists; not "
+                               "overwriting")
+        if PARTIAL_PREFIX + name in top:        # an older labkit's write cut short
+            del top[PARTIAL_PREFIX + name]
+        yield top.create_group(name)
+
+
+REWRITE_MARGIN_BYTES = 16 << 20   # room kept free beyond the copy and what is added to it
+
+
+@contextlib.contextmanager
+def rewritten(path, what: str, adds_bytes: int = 0):
+    """Change a closed session all at once or not at all. The block is given an h5py.File (r+)
+    of a copy of the session beside it (`.<file>.partial-<pid>`, no .h5 suffix, so no glob of
+    sessions takes it); when the block ends the copy replaces the session in one step
+    (os.replace). An error in the block, a full disk, an HDF5 refusal or a kill leaves the
+    session as it was: HDF5 cannot undo a half-written group, a rename of a whole file can.
+    Meanwhile the session is locked the way HDF5 locks it, so another writer (or an h5py open
+    without labkit's lock-free look) makes this fail rather than be lost. A session still being
+    recorded is refused; a killed writer's consistency flags are cleared on the copy. Errors
+    name the session and `what` was being written."""
+    path = pathlib.Path(path)
+    s = SessionStore.open(path, results=False, lazy_imu=True)
+    if s.status == L.RUNNING:
+        raise SessionError(f"{path}: the run is still being recorded; write {what} after it "
+                           "closes")
+    folder = path.resolve().parent
+    if not os.access(path, os.W_OK) or not os.access(folder, os.W_OK):
+        raise SessionError(f"{path}: read-only (the file or its folder): cannot store {what}; "
+                           "copy the session somewhere writable")
+    need = path.stat().st_size + adds_bytes + REWRITE_MARGIN_BYTES
+    free = shutil.disk_usage(folder).free
+    if free < need:
+        raise SessionError(f"{path}: cannot store {what}: {free / 1e6:.0f} MB free in {folder}, "
+                           f"{need / 1e6:.0f} MB needed (the session is rewritten as a copy)")
+    tmp = folder / f".{path.name}.partial-{os.getpid()}"
+    lock = open(path, "rb")
+    hooks = sys.unraisablehook, sys.excepthook
+    sys.unraisablehook, sys.excepthook = _h5py_frees_left_unsaid(*hooks)
+    try:
         try:
-            with h5py.File(path, "r+") as f:
-                top = f.require_group(L.CALIBRATION_GROUP)
-                if name in top:
-                    raise SessionError(f"{path}: result {name!r} exists; not overwriting")
-                if tmp in top:
-                    del top[tmp]                      # an earlier attempt cut short
-                g = top.create_group(tmp)
-                try:
-                    for k, v in arrays.items():
-                        v = np.asarray(v)
-                        opts = ({"compression": "gzip", "shuffle": True}
-                                if v.ndim and v.size > 64 else {})
-                        g.create_dataset(k, data=v, **opts)
-                    g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
-                                     **({"compression": "gzip"} if len(doc) > 4096 else {}))
-                    g.attrs["created_utc"] = fixed_str(
-                        datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
-                    g.attrs["labkit_version"] = fixed_str(labkit.__version__)
-                    f.flush()
-                    top.move(tmp, name)
-                except BaseException:
-                    if tmp in top:
-                        del top[tmp]
-                    raise
-        except OSError as e:
-            raise SessionError(f"{path}: cannot store result {name!r}: {e}") from e
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise SessionError(f"{path}: cannot store {what}: another program has the file "
+                               "open (an HDF5 lock); close it and try again") from None
+        try:
+            shutil.copyfile(path, tmp)
+            if s.flags_set:
+                clear_flags(tmp)
+            with h5py.File(tmp, "r+") as f:
+                yield f
+            with open(tmp, "rb+") as t:
+                os.fsync(t.fileno())
+            os.replace(tmp, path)
+            _fsync_folder(folder)
+        except BaseException as e:
+            tmp.unlink(missing_ok=True)
+            if isinstance(e, (OSError, RuntimeError)):      # h5py raises either
+                why = disk_full_reason(e)
+                err = SessionError(f"{path}: cannot store {what}: "
+                                   + (f"disk full ({why})" if why else str(e)))
+                # HDF5 keeps what it could not write and tries again as the process ends,
+                # which can crash it: the command line then leaves without that teardown
+                err.hdf5_write_failed = True        # type: ignore[attr-defined]
+                raise err from e
+            raise
+    finally:
+        sys.unraisablehook, sys.excepthook = hooks
+        lock.close()
+
+
+def _h5py_frees_left_unsaid(unraisable, excepthook):
+    """sys.unraisablehook and sys.excepthook that drop what h5py prints of objects it could not
+    free (their last writes failed; the copy they belong to is thrown away) and pass on
+    everything else."""
+    def freeing(exc, where) -> bool:
+        return isinstance(exc, (OSError, RuntimeError)) and "h5py" in repr(where)
+
+    def on_unraisable(u):
+        if not freeing(u.exc_value, u.object):
+            unraisable(u)
+
+    def on_except(kind, exc, tb):
+        frames = traceback.extract_tb(tb) if tb is not None else []
+        if not freeing(exc, [f.filename for f in frames[-1:]]):
+            excepthook(kind, exc, tb)
+    return on_unraisable, on_except
+
+
+def _fsync_folder(folder: pathlib.Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def open_session(path, **kw) -> Session:
