@@ -658,8 +658,17 @@ def _print_failure(command: str, o) -> None:
 
 
 def _failure_status(outcomes) -> int:
+    """0 all done; 1 an unexpected failure; 2 a session labkit could not read (or a mistake);
+    4 (EXIT_CALIBRATION_FAILED) sessions read whose calibration failed or was not stored."""
+    from labkit.core.status import EXIT_CALIBRATION_FAILED
+
     bad = [o for o in outcomes if not o.ok]
-    return 0 if not bad else 1 if any(o.unexpected for o in bad) else 2
+    if not bad:
+        return 0
+    if any(o.unexpected for o in bad):
+        return 1
+    return (EXIT_CALIBRATION_FAILED
+            if all(o.exit_code == EXIT_CALIBRATION_FAILED for o in bad) else 2)
 
 
 def _warn(command: str, message: str) -> None:
@@ -772,6 +781,8 @@ def cmd_calibrate(a) -> int:
             print(f"{o.item.path}: {note}", file=sys.stderr if a.json else sys.stdout)
 
     outcomes = fleet.run(calibrate_job, jobs, options, on_outcome=show, name="calibrate")
+    global _HARD_EXIT
+    _HARD_EXIT = _HARD_EXIT or any(o.hdf5_write_failed for o in outcomes)
     failed = sum(1 for o in outcomes if not o.ok)
     if failed and len(jobs) > 1:          # one session's own error line says it all
         print(f"labkit calibrate: {failed} of {len(jobs)} sessions failed", file=sys.stderr)

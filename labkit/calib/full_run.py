@@ -21,7 +21,7 @@ from labkit.calib.data import CalibInput
 from labkit.calib.noise import NoiseAssumptions, NoiseRequest
 from labkit.calib.noise import assumptions as noise_assumptions
 from labkit.calib.fullmodel_result import FullModel
-from labkit.core.errors import LabkitError, SessionError
+from labkit.core.errors import CalibrationError, LabkitError
 from labkit.core.jsonconv import to_jsonable
 
 MODES = ("auto", "bias", "full")
@@ -200,28 +200,32 @@ def default_noise() -> NoiseAssumptions:
 
 
 def full_model_of_session(session, data: CalibInput, mode: str = "auto",
-                          with_filter: bool = True, noise: NoiseRequest | None = None
-                          ) -> tuple[Decision, FullModelRun | None]:
-    """The decision and, when it applies, the fit. Errors name the session."""
+                          with_filter: bool = True, noise: NoiseRequest | None = None,
+                          progress=None) -> tuple[Decision, FullModelRun | None]:
+    """The decision and, when it applies, the fit (progress(line) is told before it starts).
+    Errors name the session."""
     mounting = _mounting(session)
     dec = decide(data, mode, mounting)
     if not dec.applies:
         return dec, None
+    if progress is not None:
+        progress(f"fitting the full model ({dec.reason})")
     try:
         return dec, fit_full(data, dec.design, mounting, with_filter,
                              noise_assumptions(session, noise, "measured"), session.telemetry)
     except LabkitError as e:
-        raise SessionError(f"{session.path}: full model: {e}") from e
+        raise CalibrationError(f"{session.path}: full model: {e}") from e
 
 
 def store_full_model(path, doc: dict) -> str:
     """Append the full-model document to the session (calibration/fullmodel_<UTC stamp>)."""
+    from labkit.calib.run import stored
     from labkit.session.store import SessionStore
 
     name = STORE_PREFIX + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     b = doc["batch"]
     arrays = {"params_si": np.asarray(_params_si(b), float)}
-    SessionStore.add_result(path, name, arrays, {"full_model": doc})
+    stored(lambda: SessionStore.add_result(path, name, arrays, {"full_model": doc}))
     return name
 
 

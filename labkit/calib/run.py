@@ -19,7 +19,7 @@ from labkit.calib.noise import NoiseAssumptions, NoiseRequest, polled_factor
 from labkit.calib.noise import assumptions as noise_assumptions
 from labkit.calib.filter import FilterConfig, calibrate, compare_integration
 from labkit.calib.result import CalibResult
-from labkit.core.errors import LabkitError, SessionError
+from labkit.core.errors import CalibrationError, LabkitError, SessionError
 from labkit.core.jsonconv import to_jsonable
 
 NAME_PREFIX = "spkf"
@@ -38,8 +38,21 @@ def is_long(session) -> bool:
     return len(session.imu) > LONG_RECORD_SAMPLES
 
 
+def not_for_the_table(session) -> str | None:
+    """Why a session is not one to calibrate (a field run: no table), else None."""
+    if (session.meta.get("metadata") or {}).get("table") != "none":
+        return None
+    return ("a field session (table: none): its records were not taken on a table, so there is "
+            f"nothing to calibrate; `labkit navigate {session.path.name}` navigates it (with "
+            "--calibration, a table session's result)")
+
+
 def session_input(session, config: FilterConfig | None = None) -> CalibInput:
     from labkit.session.store import LazyImu
+
+    why = not_for_the_table(session)
+    if why:
+        raise SessionError(f"{session.path}: {why}")
 
     if isinstance(session.imu, LazyImu):
         from labkit.calib.stream import streamed_input
@@ -47,9 +60,11 @@ def session_input(session, config: FilterConfig | None = None) -> CalibInput:
     else:
         data = calib_input(session)
     if not data.segments:
-        raise SessionError(f"{session.path}: no record segment to calibrate (status {session.status})")
+        raise CalibrationError(f"{session.path}: no record segment to calibrate (status "
+                               f"{session.status})")
     if len(data.t_s) < 10:
-        raise SessionError(f"{session.path}: only {len(data.t_s)} IMU samples; nothing to calibrate")
+        raise CalibrationError(f"{session.path}: only {len(data.t_s)} IMU samples; nothing to "
+                               "calibrate")
     data.meta = {**(data.meta or {}), "session_status": session.status}
     return data
 
@@ -144,8 +159,22 @@ def store_result(path, res: CalibResult, name: str | None = None) -> str:
     arrays["accel_bias_sigma_mps2"] = res.accel_bias_sigma_mps2
     arrays["gyro_drift_dps"] = res.gyro_drift_dps
     arrays["gyro_drift_sigma_dps"] = res.gyro_drift_sigma_dps
-    SessionStore.add_result(path, name, arrays, {"result": res.to_json_dict(str(path))})
+    stored(lambda: SessionStore.add_result(path, name, arrays,
+                                           {"result": res.to_json_dict(str(path))}))
     return name
+
+
+def stored(write) -> None:
+    """Run a write of a result into its session: a session it cannot be written into makes
+    the calibration fail (CalibrationError), naming the session and why."""
+    try:
+        write()
+    except CalibrationError:
+        raise
+    except SessionError as e:
+        err = CalibrationError(f"{e} (the calibration was not stored)")
+        err.hdf5_write_failed = getattr(e, "hdf5_write_failed", False)  # type: ignore[attr-defined]
+        raise err from e
 
 
 def stored_result(session, n_states: int = 15, warm: bool = False) -> CalibResult | None:
@@ -193,7 +222,7 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
     except SessionError:
         raise
     except LabkitError as e:   # the filter names the sample; say which file it came from
-        raise SessionError(f"{session.path}: {e}") from e
+        raise CalibrationError(f"{session.path}: {e}") from e
     res.noise = to_jsonable(na.to_dict())
     res.data_checks = [c.to_dict() for c in checks]
     res.timing = record_timing(session, [g.label for g in data.segments])
@@ -250,7 +279,7 @@ def _checked_input(session, config: FilterConfig, noise: NoiseAssumptions):
                            getattr(session.station, "mounting", None))
     kept = without_refused(data, checks)
     if not kept.segments:
-        raise SessionError(f"{session.path}: every record refused by the data checks: "
+        raise CalibrationError(f"{session.path}: every record refused by the data checks: "
                            + "; ".join(summary_lines(checks)))
     return kept, checks
 

@@ -1,6 +1,8 @@
 """Errors a user can act on. The CLI prints these as one clear message, never a traceback."""
 from __future__ import annotations
 
+from labkit.core.status import EXIT_CALIBRATION_FAILED
+
 
 class LabkitError(Exception):
     """Base of every error that is the user's or the lab's to fix."""
@@ -61,3 +63,12 @@ class TableFault(TableError):
 
 class SessionError(LabkitError):
     """A session file is missing, truncated or not a labkit session."""
+
+
+class CalibrationError(SessionError):
+    """A session that was read, but its calibration failed or could not be stored (nothing to
+    calibrate, every record refused, an estimator that gave up, a result HDF5 would not take);
+    names the session. `labkit calibrate` and the calibration at the end of `labkit run` then
+    exit with EXIT_CALIBRATION_FAILED (labkit.core.status)."""
+
+    exit_code = EXIT_CALIBRATION_FAILED

@@ -60,6 +60,8 @@ class Outcome:
     error: str | None = None
     unexpected: bool = False           # not a LabkitError: a bug, with its traceback in detail
     detail: str | None = None
+    exit_code: int | None = None       # the error's own exit status, if it has one
+    hdf5_write_failed: bool = False    # the process must leave without HDF5's teardown
 
     @property
     def ok(self) -> bool:
@@ -99,7 +101,8 @@ def _guarded(fn: Callable, item) -> Outcome:
     try:
         return Outcome(item, value=fn(item))
     except LabkitError as e:
-        return Outcome(item, error=str(e))
+        return Outcome(item, error=str(e), exit_code=getattr(e, "exit_code", None),
+                       hdf5_write_failed=getattr(e, "hdf5_write_failed", False))
     except Exception as e:   # noqa: BLE001 - one job's bug must not lose the others' results
         return Outcome(item, error=f"{item}: unexpected {type(e).__name__}: {e}", unexpected=True,
                        detail=traceback.format_exc())

@@ -24,4 +24,7 @@ EXIT_OK = 0                 # completed, table safe
 EXIT_NOT_COMPLETED = 1      # interrupted, aborted or failed; table safe
 EXIT_USAGE = 2              # a user mistake (bad file, bad option); nothing moved
 EXIT_TABLE_UNSAFE = 3       # the safe stop was refused or its read-back shows an axis not off and open
+EXIT_CALIBRATION_FAILED = 4  # the record is whole (table safe) but its calibration failed or was
+                             # not stored (labkit.core.errors.CalibrationError); `labkit calibrate`
+                             # too, for a session it read but could not calibrate
 EXIT_SIGNAL = 130           # the CLI itself was interrupted outside a run
