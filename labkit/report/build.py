@@ -15,6 +15,8 @@ import math
 import os
 import pathlib
 import re
+import sys
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 
@@ -80,6 +82,24 @@ def _too_long_to_integrate(session) -> bool:
 
     t = session.imu if isinstance(session.imu, LazyImu) else session.imu.t_s
     return isinstance(t, LazyImu) or (len(t) > 1 and t[-1] - t[0] > FREE_INTEGRATION_MAX_S)
+
+
+class _Say:
+    """Progress lines on stderr (`report: ...`, seconds since the start), so that reading,
+    fitting and drawing are never silent; a console that cannot be written stops the lines,
+    not the report."""
+
+    def __init__(self, on: bool):
+        self.on, self.t0 = on, time.monotonic()
+
+    def __call__(self, message: str) -> None:
+        if not self.on:
+            return
+        try:
+            print(f"report: {message} [{time.monotonic() - self.t0:.0f} s]", file=sys.stderr,
+                  flush=True)
+        except (OSError, ValueError):
+            self.on = False
 
 
 # --- per-session facts ---------------------------------------------------------------------
@@ -271,12 +291,15 @@ def _load_session(path: str, opts: ReportOptions) -> dict:
 def _results(sessions: list[dict], opts: ReportOptions) -> None:
     """Attach each session's CalibResult: the stored one of the configuration the session calls
     for, else a new calibration (kept in the report only)."""
-    from labkit.calib.run import _same_config, config_for_session, stored_result
+    from labkit.calib.run import _same_config, config_for_session, not_for_the_table, stored_result
 
     todo = []
     for s in sessions:
         s["_result"], s["_warm"], s["calibration_error"] = None, None, None
         session = s["_session"]
+        s["calibration_note"] = not_for_the_table(session)
+        if s["calibration_note"]:
+            continue
         cfg = config_for_session(session, tilt_sigma_deg=opts.tilt_sigma_deg,
                                  heading_sigma_deg=opts.heading_sigma_deg)
         s["_config"] = cfg
@@ -327,7 +350,7 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
             bar.advance(task)
 
 
-def _full_models(sessions: list[dict], opts: ReportOptions) -> None:
+def _full_models(sessions: list[dict], opts: ReportOptions, say=lambda _m: None) -> None:
     """Each session's full model: the stored one, else fitted here when its records call for
     one (labkit.calib.full_run, rule auto); kept in the report only. A session the 15-state
     filter could not calibrate shows the full model's biases instead (as labkit calibrate)."""
@@ -337,11 +360,15 @@ def _full_models(sessions: list[dict], opts: ReportOptions) -> None:
     for s in sessions:
         s["full_model"], s["_full_truth"], s["full_model_error"] = None, None, None
         session = s["_session"]
+        if s.get("calibration_note"):
+            continue
         try:
             doc = full_run.stored_full_model(session)
             if doc is None and opts.calibrate_missing:
                 data = session_input(session)
-                dec, fit = full_run.full_model_of_session(session, data, "auto")
+                dec, fit = full_run.full_model_of_session(
+                    session, data, "auto",
+                    progress=lambda m, f=s["file"]: say(f"{f}: {m} (none stored)"))
                 doc = fit.to_json_dict(dec.reason) if fit is not None else None
                 if fit is not None and s["_result"] is None:
                     s["_result"] = full_run.bias_result_from_full(fit, data,
@@ -453,7 +480,8 @@ def _warm_summary(s: dict) -> dict | None:
 
 
 # --- output --------------------------------------------------------------------------------
-def _figures(sessions, analysis, plot_dir: pathlib.Path, workers: int) -> None:
+def _figures(sessions, analysis, plot_dir: pathlib.Path, workers: int,
+             say=lambda _m: None) -> None:
     """Every figure as a job, rendered (in parallel when asked), file names attached."""
     jobs, where = [], []
 
@@ -497,7 +525,16 @@ def _figures(sessions, analysis, plot_dir: pathlib.Path, workers: int) -> None:
         cmp["plots"] = {}
         add(cmp["plots"], "rates", "rates", f"rates{k + 1:02d}", cmp=cmp,
             title=f"IMU SN {cmp['imu_serial']} / {cmp['test_type']}: rates compared")
-    for (target, key), files in zip(where, plots.render_all(jobs, workers)):
+    n = len(jobs)
+    procs = min(workers, n) if workers > 1 and n >= 4 else 1
+    say(f"drawing {n} figures (PNG and SVG) in {procs} process{'es' if procs > 1 else ''}")
+    step = 1 if n <= 12 else math.ceil(n / 10)
+
+    def done(k: int) -> None:
+        if k % step == 0 or k == n:
+            say(f"figures {k}/{n} drawn")
+
+    for (target, key), files in zip(where, plots.render_all(jobs, workers, on_done=done)):
         target[key] = files
 
 
@@ -606,13 +643,22 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
         plot_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise LabkitError(f"{out}: cannot create the report folder: {e.strerror}") from e
-    sessions = [_load_session(p, opts) for p in paths]
+    say = _Say(opts.progress)
+    say(f"{len(paths)} session(s) to read")
+    sessions = []
+    for i, p in enumerate(paths):
+        sessions.append(_load_session(p, opts))
+        s = sessions[-1]
+        say(f"[{i + 1}/{len(paths)}] {s['file']}: {s['quality']['n_samples']} IMU samples, "
+            f"Allan deviation over {s['allan_record']}")
+        for problem in s["_session"].result_problems:
+            say(f"warning: {problem}")
     ids = [s["id"] for s in sessions]
     for s in sessions:                       # two copies of one run under different names
         if ids.count(s["id"]) > 1:
             s["id"] = f"{s['id']} ({s['file']})"
     _results(sessions, opts)
-    _full_models(sessions, opts)
+    _full_models(sessions, opts, say)
     for s in sessions:
         res = s["_result"]
         s["calibration"] = res.to_json_dict(session_path=s["path"]) if res is not None else None
@@ -628,6 +674,7 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
                     f"{FREE_INTEGRATION_MAX_S / 3600:.0f} h (the unaided vertical channel "
                     "diverges exponentially, the horizontal error grows past any meaning)")
                 continue
+            say(f"{s['file']}: free integration against the filter (thesis table 4.5 cases)")
             try:
                 s["integration"] = _integration_rows(s["_session"], res)
             except LabkitError as e:
@@ -643,7 +690,7 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
     _session_verdicts(sessions, analysis)
     from labkit.report.fullmodel import full_model_section
     analysis["full_model"] = full_model_section(sessions)
-    _figures(sessions, analysis, plot_dir, opts.workers)
+    _figures(sessions, analysis, plot_dir, opts.workers, say)
     doc = to_jsonable({
         "labkit_version": labkit.__version__,
         "generated_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
@@ -657,4 +704,5 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
         w.writerows(_csv_row(s) for s in sessions)
     index = out / "index.html"
     index.write_text(render_index(doc, plot_prefix="plots/"), encoding="utf-8")
+    say(f"wrote summary.json, summary.csv and index.html into {out}")
     return str(index)

@@ -41,17 +41,25 @@ def render(job: tuple) -> dict:
     return save(FIGURES[fn](**kwargs), out_dir, name)
 
 
-def render_all(jobs: list, workers: int = 1) -> list[dict]:
+def render_all(jobs: list, workers: int = 1, on_done=None) -> list[dict]:
     """Render jobs in order; with workers > 1, in forked processes (the drawing is CPU-bound
-    and matplotlib holds the GIL)."""
+    and matplotlib holds the GIL). on_done(k) is called as the k-th figure is done."""
+    def told(results):
+        out = []
+        for r in results:
+            out.append(r)
+            if on_done is not None:
+                on_done(len(out))
+        return out
+
     if workers <= 1 or len(jobs) < 4:
-        return [render(j) for j in jobs]
+        return told(render(j) for j in jobs)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        return list(pool.map(render, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+        return told(pool.map(render, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
 
 
 def save(fig: Figure, out_dir, name: str) -> dict:
