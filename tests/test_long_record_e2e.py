@@ -1,5 +1,6 @@
-"""The shipped day-long procedure checks (the recorder's memory over the 10-minute record of
-static_133hz is held flat in test_run_e2e.py, on the run made there)."""
+"""The shipped day-long procedure checks (a copy with its durations divided by 100 runs the whole
+chain, and its long-record paths, in test_shipped_e2e.py; the recorder's memory over the
+10-minute record of static_133hz is held flat there too, on the run made there)."""
 from conftest import run_labkit
 
 

@@ -1,33 +1,17 @@
-"""`labkit run` end to end on the built-in simulators, through the command line, in virtual time:
-the sessions it writes, and the lines the table simulator received, which are exactly the
-plan's."""
+"""What a shipped procedure's session must hold when `labkit run` ends on the built-in simulators
+in virtual time (the sessions it writes, and the lines the table simulator received, which are
+exactly the plan's), and the telemetry rates the runner asks for."""
 import numpy as np
 import pytest
 
-from conftest import PROCEDURES, commands_only, run_labkit, session_of, sim_commands
+from conftest import PROCEDURES, commands_only, sim_commands
 from labkit.core.station import default_station
 from labkit.procedure.plan import compile_plan
 from labkit.session.store import SessionStore
 
-# static_20hz runs once, in test_console.py (by name, from another folder, its console read
-# there too), and is checked there with `check_shipped_session`.
-NAMES = ["static_133hz", "yaw_rate_6dps"]
-
-
-@pytest.fixture(scope="module")
-def shipped_runs(tmp_path_factory):
-    """Each shipped procedure, run once by name, in virtual time."""
-    out = tmp_path_factory.mktemp("sessions")
-    return {name: run_labkit("run", name, "--out", out, "--seed", "7", "--no-calibrate", "--quiet")
-            for name in NAMES}
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_shipped_procedure_yields_valid_session(shipped_runs, name):
-    proc = shipped_runs[name]
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "Traceback" not in proc.stderr
-    check_shipped_session(session_of(proc), name)
+# The shipped procedures run once each, with their calibration, in test_shipped_e2e.py, which
+# checks static_133hz's and yaw_rate_6dps's sessions with `check_shipped_session`; static_20hz
+# runs in test_console.py (by name, from another folder, its console read there too).
 
 
 def check_shipped_session(path, name):
@@ -72,15 +56,6 @@ def check_shipped_session(path, name):
     assert commands_only(sim_commands(path)) == plan.command_lines()
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_the_end_of_every_run_says_what_matters(shipped_runs, name):
-    lines = shipped_runs[name].stdout.strip().splitlines()
-    assert lines[0] == "status: completed (all steps done)"
-    assert lines[1] == "table safe: all axes off, interlocks open (read back)"
-    assert lines[2].startswith("data quality: ") and "0 bad packets" in lines[2]
-    assert lines[-1].endswith(".h5")
-
-
 def test_telemetry_rates_meet_the_requirement():
     """What the runner asks of the table's telemetry, against the requirement: at least 10 Hz
     of the clock's time while the table may move, on every clock; in virtual time, while a
@@ -94,24 +69,3 @@ def test_telemetry_rates_meet_the_requirement():
         assert hz >= 10.0 and hold is None, (clock, hz, hold)
     hz, hold = telemetry_rates(StepClock())
     assert hz >= 10.0 and hold >= 2.0, (hz, hold)
-
-
-SAMPLES_AFTER_FIRST_MINUTE = 9 * 60 * 133        # static_133hz: 30 s warm-up, 600 s record
-# A recorder that kept every sample's time, rates and specific forces (7 float64 = 56 bytes)
-# would grow by 56 B x 71,820 = 4.0 MB over those samples; the HDF5 chunk cache at its default
-# size grew by about 100 B a sample. Measured on this record: 1.2 MB (the allocator and HDF5's
-# index settling in), 2.3 MB over 20 minutes, 3 MB over three hours.
-GROWTH_BOUND_MB = 3.5
-
-
-def test_recorder_memory_is_flat_over_a_ten_minute_record(shipped_runs):
-    """The recording process's memory, as it sampled it itself into the end record, stays
-    flat after the first minute of static_133hz's 10-minute record."""
-    r = shipped_runs["static_133hz"]
-    assert r.returncode == 0, r.stdout + r.stderr
-    s = SessionStore.open(session_of(r))
-    mem = s.end["data_quality"]["memory"]
-    assert len(s.imu) > SAMPLES_AFTER_FIRST_MINUTE
-    assert 60.0 <= mem["settled_t_s"] < 121.0 and len(mem["t_s"]) >= 10
-    assert mem["t_s"][-1] > 600.0                      # sampled to the end of the record
-    assert 0.0 <= mem["growth_after_settle_mb"] < GROWTH_BOUND_MB, mem

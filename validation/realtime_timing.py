@@ -1,7 +1,7 @@
 """Sample timing of static_20hz at real time: no backward time and no gap over 1.5 periods.
 
 At the default speed (virtual time) the suite checks this on every run (tests/test_console.py,
-tests/test_run_e2e.py): there the result cannot depend on the machine. At `--speed 1` it can: the
+tests/test_shipped_e2e.py): there the result cannot depend on the machine. At `--speed 1` it can: the
 host polls the unit every 50 ms of wall time, so a host that stalls for more than 25 ms makes a
 gap that no code change can prevent. That is why this check lives here and not in the suite:
 run it on the lab's PC, idle, as an acceptance check.
