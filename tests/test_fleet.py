@@ -115,7 +115,7 @@ def test_calibrate_on_a_cluster_reports_the_good_sessions_and_names_the_bad(
     rc = main(["calibrate", "--json", "--store", "--registry", url, *paths,
                "--scheduler", cluster.scheduler.address])
     out, err = capsys.readouterr()
-    assert rc == 2
+    assert rc == 4                   # read, nothing to calibrate: a failed calibration
     docs = [json.loads(ln) for ln in out.splitlines()]
     assert sorted(d["session"] for d in docs) == sorted([three_sessions[0], three_sessions[1]])
     assert [ln for ln in err.splitlines() if "error" in ln] == [

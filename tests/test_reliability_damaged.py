@@ -155,8 +155,8 @@ def test_random_damage_never_crashes_or_hangs_info_or_calibrate(good, tmp_path):
     assert len(done) == 2 * len(cases), p.stderr[-2000:]
     for r in done:
         assert not r["raised"] and "Traceback" not in r["err"], r
-        assert r["rc"] in (0, 2), r
-        if r["rc"] == 2:
+        assert r["rc"] in (0, 2, 4), r          # 4: read, but its records refused
+        if r["rc"] != 0:
             assert len(r["err"].strip().splitlines()) == 1, r
             assert r["err"].startswith(f"labkit {r['cmd']}: error: {r['path']}"), r
 
@@ -184,8 +184,8 @@ def _bad_values(good, tmp_path, value):
 def test_calibrate_names_the_file_whose_samples_are_damaged(good, tmp_path, value):
     path = _bad_values(good, tmp_path, value)
     rc, out, err, raised = fc.cli(["calibrate", path])
-    assert rc == 2 and not raised, err
-    assert str(path) in err, err
+    assert rc == 4 and not raised, err          # read, the calibration failed on its samples
+    assert err.startswith(f"labkit calibrate: error: {path}: "), err
 
 
 def test_report_on_damaged_sample_values_is_a_clear_error(good, tmp_path):

@@ -198,7 +198,7 @@ def test_report_is_written_with_progress_and_every_calibration(chains, name):
     report = c.session.parents[1] / "report"
     assert r.stdout.strip() == str(report / "index.html") and (report / "index.html").is_file()
     say = [ln for ln in r.stderr.splitlines() if ln.startswith("report: ")]
-    assert say[0].startswith("report: 1 session(s) to read")
+    assert say[0].startswith(f"report: [1/1] {c.session.name}: ")
     assert any(ln.startswith("report: drawing ") for ln in say), say
     n = next(ln for ln in say if ln.startswith("report: drawing ")).split()[2]
     assert any(ln.startswith(f"report: figures {n}/{n} drawn") for ln in say), say

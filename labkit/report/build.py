@@ -644,7 +644,8 @@ def build_report(session_paths, out_dir, *, options: ReportOptions | None = None
     except OSError as e:
         raise LabkitError(f"{out}: cannot create the report folder: {e.strerror}") from e
     say = _Say(opts.progress)
-    say(f"{len(paths)} session(s) to read")
+    if len(paths) > 1:      # (one session: its line once read, or its error line alone)
+        say(f"{len(paths)} sessions to read")
     sessions = []
     for i, p in enumerate(paths):
         sessions.append(_load_session(p, opts))
