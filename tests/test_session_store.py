@@ -295,7 +295,8 @@ def test_a_result_larger_than_an_attribute_is_stored_whole_or_not_at_all(tmp_pat
 WRITE_AND_WAIT = textwrap.dedent("""
     import resource, sys
     import numpy as np
-    from labkit.session.store import SessionStore, rewritten
+    from labkit.session.rewrite import rewritten
+    from labkit.session.store import SessionStore
     path, how = sys.argv[1], sys.argv[2]
     if how == "kill":                    # stopped for good half way through the write
         with rewritten(path, "a test group") as f:
@@ -319,7 +320,7 @@ def test_a_result_hdf5_refuses_or_a_full_disk_leaves_the_session_as_it_was(tmp_p
     'object header message is too large') and a disk that takes no more bytes (a file-size
     limit) fail with a message naming the session; the session keeps every byte it had and
     nothing half-written lies beside it."""
-    from labkit.session.store import whole_group
+    from labkit.session.rewrite import whole_group
     from labkit.session.writer import fixed_str
 
     path, *_ = finished_session(tmp_path)

@@ -38,7 +38,8 @@ class CompensatedImu:
 def add_compensated(path, rate_dps, accel_mps2, provenance: dict) -> None:
     """Write imu_compensated/ into a closed session, whole or not at all (written under a
     temporary name, then renamed: labkit.session.store.whole_group); never overwritten."""
-    from labkit.session.store import SessionStore, whole_group
+    from labkit.session.rewrite import whole_group
+    from labkit.session.store import SessionStore
 
     path = pathlib.Path(path)
     n = len(SessionStore.open(path, results=False, lazy_imu=True).imu)

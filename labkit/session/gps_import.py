@@ -180,7 +180,7 @@ def _store(session, source, fmt, parsed: _Parsed, start: float, line_rate_bps) -
     align = alignment_from_columns(cols["t_rx_s"], cols["t_host_s"], nbytes, line_rate_bps)
     raw = b"".join(p[0] for p in parsed.pieces)
     offsets = np.cumsum([0] + [len(p[0]) for p in parsed.pieces[:-1]])
-    from labkit.session.store import rewritten
+    from labkit.session.rewrite import rewritten
     try:
         with rewritten(session, "the GPS record", adds_bytes=len(raw) + 200 * len(rows)) as f:
             if not has_gps(f):

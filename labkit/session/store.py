@@ -1,6 +1,7 @@
 """Sessions, read once: `SessionStore.open(path) -> Session`, a typed view of everything a run
-recorded, read in one open and closed again; and `SessionStore.add_result`, the one way anything
-is written into a session after its run (a calibration result).
+recorded, read in one open and closed again; and `SessionStore.add_result`, the one way a
+calibration result is written into a session after its run (whole or not at all:
+labkit.session.rewrite). Results that are not whole are left out, each with a message.
 
 A file whose HDF5 consistency flags are set (a run recording it now, or a writer that was killed)
 is opened read-only in SWMR mode, the only open HDF5 allows then; labkit.session.repair clears the
@@ -10,15 +11,9 @@ usable model); format 1 stored them.
 """
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
-import os
 import pathlib
-import shutil
-import sys
 import time
-import traceback
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 
@@ -36,8 +31,9 @@ from labkit.session import layout as L
 from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
 from labkit.session.peek import _attr, _pid_alive, _sidecars, _text  # noqa: F401
 from labkit.session.peek import is_session_file, writer_state  # noqa: F401
-from labkit.session.superblock import clear_flags, read_superblock
-from labkit.session.writer import disk_full_reason, fixed_str
+from labkit.session.rewrite import PARTIAL_PREFIX, whole_group
+from labkit.session.superblock import read_superblock
+from labkit.session.writer import fixed_str
 
 _XYZ = ("x", "y", "z")
 
@@ -434,7 +430,6 @@ def _station(station_yaml: str, path) -> tuple[object, Site, str]:
 
 
 RESULT_DOC = "config_json"        # a result's document: a dataset (2.1), an attribute before
-PARTIAL_PREFIX = ".partial-"      # a result being written; renamed to its name once whole
 WHOLE_MARK = "labkit_version"     # the attribute every writer of results set last
 # A result's name prefix -> the key its document holds, and the fields its readers index.
 RESULT_KINDS = {"spkf": ("result", ("accel_bias", "gyro_drift", "n_samples", "duration_s",
@@ -606,115 +601,6 @@ class SessionStore:
             g.attrs["created_utc"] = fixed_str(
                 datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
             g.attrs[WHOLE_MARK] = fixed_str(labkit.__version__)
-
-
-@contextlib.contextmanager
-def whole_group(path, parent: str, name: str, what: str):
-    """A new group `<parent>/<name>` ("" for the root) written into a closed session whole or
-    not at all (labkit.session.store.rewritten); an existing one is never overwritten."""
-    with rewritten(path, what) as f:
-        top = f.require_group(parent) if parent else f
-        if name in top:
-            raise SessionError(f"{path}: {parent + '/' if parent else ''}{name} exists; not "
-                               "overwriting")
-        if PARTIAL_PREFIX + name in top:        # an older labkit's write cut short
-            del top[PARTIAL_PREFIX + name]
-        yield top.create_group(name)
-
-
-REWRITE_MARGIN_BYTES = 16 << 20   # room kept free beyond the copy and what is added to it
-
-
-@contextlib.contextmanager
-def rewritten(path, what: str, adds_bytes: int = 0):
-    """Change a closed session all at once or not at all. The block is given an h5py.File (r+)
-    of a copy of the session beside it (`.<file>.partial-<pid>`, no .h5 suffix, so no glob of
-    sessions takes it); when the block ends the copy replaces the session in one step
-    (os.replace). An error in the block, a full disk, an HDF5 refusal or a kill leaves the
-    session as it was: HDF5 cannot undo a half-written group, a rename of a whole file can.
-    Meanwhile the session is locked the way HDF5 locks it, so another writer (or an h5py open
-    without labkit's lock-free look) makes this fail rather than be lost. A session still being
-    recorded is refused; a killed writer's consistency flags are cleared on the copy. Errors
-    name the session and `what` was being written."""
-    path = pathlib.Path(path)
-    s = SessionStore.open(path, results=False, lazy_imu=True)
-    if s.status == L.RUNNING:
-        raise SessionError(f"{path}: the run is still being recorded; write {what} after it "
-                           "closes")
-    folder = path.resolve().parent
-    if not os.access(path, os.W_OK) or not os.access(folder, os.W_OK):
-        raise SessionError(f"{path}: read-only (the file or its folder): cannot store {what}; "
-                           "copy the session somewhere writable")
-    need = path.stat().st_size + adds_bytes + REWRITE_MARGIN_BYTES
-    free = shutil.disk_usage(folder).free
-    if free < need:
-        raise SessionError(f"{path}: cannot store {what}: {free / 1e6:.0f} MB free in {folder}, "
-                           f"{need / 1e6:.0f} MB needed (the session is rewritten as a copy)")
-    tmp = folder / f".{path.name}.partial-{os.getpid()}"
-    lock = open(path, "rb")
-    hooks = sys.unraisablehook, sys.excepthook
-    sys.unraisablehook, sys.excepthook = _h5py_frees_left_unsaid(*hooks)
-    try:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise SessionError(f"{path}: cannot store {what}: another program has the file "
-                               "open (an HDF5 lock); close it and try again") from None
-        try:
-            shutil.copyfile(path, tmp)
-            if s.flags_set:
-                clear_flags(tmp)
-            with h5py.File(tmp, "r+") as f:
-                yield f
-            with open(tmp, "rb+") as t:
-                os.fsync(t.fileno())
-            os.replace(tmp, path)
-            _fsync_folder(folder)
-        except BaseException as e:
-            tmp.unlink(missing_ok=True)
-            if isinstance(e, (OSError, RuntimeError)):      # h5py raises either
-                why = disk_full_reason(e)
-                err = SessionError(f"{path}: cannot store {what}: "
-                                   + (f"disk full ({why})" if why else str(e)))
-                # HDF5 keeps what it could not write and tries again as the process ends,
-                # which can crash it: the command line then leaves without that teardown
-                err.hdf5_write_failed = True        # type: ignore[attr-defined]
-                raise err from e
-            raise
-    finally:
-        sys.unraisablehook, sys.excepthook = hooks
-        lock.close()
-
-
-def _h5py_frees_left_unsaid(unraisable, excepthook):
-    """sys.unraisablehook and sys.excepthook that drop what h5py prints of objects it could not
-    free (their last writes failed; the copy they belong to is thrown away) and pass on
-    everything else."""
-    def freeing(exc, where) -> bool:
-        return isinstance(exc, (OSError, RuntimeError)) and "h5py" in repr(where)
-
-    def on_unraisable(u):
-        if not freeing(u.exc_value, u.object):
-            unraisable(u)
-
-    def on_except(kind, exc, tb):
-        frames = traceback.extract_tb(tb) if tb is not None else []
-        if not freeing(exc, [f.filename for f in frames[-1:]]):
-            excepthook(kind, exc, tb)
-    return on_unraisable, on_except
-
-
-def _fsync_folder(folder: pathlib.Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def open_session(path, **kw) -> Session:
