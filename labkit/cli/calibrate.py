@@ -5,7 +5,7 @@ import json
 import os
 import sys
 
-from labkit.cli.common import (add_command, failure_status, print_failure, registry_options,
+from labkit.cli.common import (add_command, skip_teardown, failure_status, print_failure, registry_options,
                                registry_url, session_inputs)
 from labkit.cli.values import positive, sigma_deg
 from labkit.core import fleet
@@ -146,6 +146,8 @@ def cmd_calibrate(a) -> int:
             print(f"{o.item.path}: {note}", file=sys.stderr if a.json else sys.stdout)
 
     outcomes = fleet.run(calibrate_job, jobs, options, on_outcome=show, name="calibrate")
+    if any(o.hdf5_write_failed for o in outcomes):
+        skip_teardown()
     failed = sum(1 for o in outcomes if not o.ok)
     if failed and len(jobs) > 1:          # one session's own error line says it all
         print(f"labkit calibrate: {failed} of {len(jobs)} sessions failed", file=sys.stderr)

@@ -7,6 +7,7 @@ import sys
 
 from labkit.cli import exits
 from labkit.core.errors import LabkitError
+from labkit.core.status import EXIT_CALIBRATION_FAILED
 from labkit.core.wording import os_error_text, plain
 
 # Leave without the interpreter's teardown: after a run has ended (nothing is left open), and
@@ -140,8 +141,15 @@ def print_failure(command: str, o) -> None:
 
 
 def failure_status(outcomes) -> int:
+    """0 all done; 1 an unexpected failure; 2 a session labkit could not read (or a mistake);
+    4 (EXIT_CALIBRATION_FAILED) sessions read whose calibration failed or was not stored."""
     bad = [o for o in outcomes if not o.ok]
-    return 0 if not bad else 1 if any(o.unexpected for o in bad) else 2
+    if not bad:
+        return 0
+    if any(o.unexpected for o in bad):
+        return 1
+    return (EXIT_CALIBRATION_FAILED
+            if all(o.exit_code == EXIT_CALIBRATION_FAILED for o in bad) else 2)
 
 
 def warn(command: str, message: str) -> None:

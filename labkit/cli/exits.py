@@ -29,8 +29,11 @@ COMMANDS: dict[str, tuple[tuple[int, str], ...]] = {
     "calibrate": ((EXIT_OK, "every session calibrated"),
                   (EXIT_NOT_COMPLETED, "a session met an unexpected error (its traceback "
                                        "follows its error line)"),
-                  (EXIT_USAGE, "a session could not be calibrated (its error line says why), "
-                               "or a mistake in the command line"),
+                  (EXIT_USAGE, "a session could not be read (its error line says why), or a "
+                               "mistake in the command line"),
+                  (EXIT_CALIBRATION_FAILED, "every session was read, and a calibration failed "
+                                            "or could not be stored (its error line says why; "
+                                            "the session is as it was)"),
                   SIGNAL),
     "report": ((EXIT_OK, "the report is written and every session calibrated"),
                (EXIT_USAGE, "a session could not be calibrated (the report is written without "

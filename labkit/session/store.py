@@ -1,6 +1,7 @@
 """Sessions, read once: `SessionStore.open(path) -> Session`, a typed view of everything a run
-recorded, read in one open and closed again; and `SessionStore.add_result`, the one way anything
-is written into a session after its run (a calibration result).
+recorded, read in one open and closed again; and `SessionStore.add_result`, the one way a
+calibration result is written into a session after its run (whole or not at all:
+labkit.session.rewrite). Results that are not whole are left out, each with a message.
 
 A file whose HDF5 consistency flags are set (a run recording it now, or a writer that was killed)
 is opened read-only in SWMR mode, the only open HDF5 allows then; labkit.session.repair clears the
@@ -31,7 +32,8 @@ from labkit.session import layout as L
 from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
 from labkit.session.peek import _attr, _pid_alive, _sidecars, _text  # noqa: F401
 from labkit.session.peek import is_session_file, writer_state  # noqa: F401
-from labkit.session.superblock import clear_flags, read_superblock
+from labkit.session.rewrite import PARTIAL_PREFIX, whole_group
+from labkit.session.superblock import read_superblock
 from labkit.session.writer import fixed_str
 
 _XYZ = ("x", "y", "z")
@@ -429,36 +431,74 @@ def _station(station_yaml: str, path) -> tuple[object, Site, str]:
 
 
 RESULT_DOC = "config_json"        # a result's document: a dataset (2.1), an attribute before
-PARTIAL_PREFIX = ".partial-"      # a result being written; renamed to its name once whole
+WHOLE_MARK = "labkit_version"     # the attribute every writer of results set last
+# A result's name prefix -> the key its document holds, and the fields its readers index.
+RESULT_KINDS = {"spkf": ("result", ("accel_bias", "gyro_drift", "n_samples", "duration_s",
+                                    "nominal_rate_hz")),
+                "fullmodel_": ("full_model", ("rule", "groups", "batch", "agreement",
+                                              "records"))}
+
+
+def result_problem(path, name: str, why: str) -> str:
+    """The message for a stored result left out: the session, the group, why, what to do."""
+    return (f"{path}: {L.CALIBRATION_GROUP}/{name}: {why}; ignored (`labkit calibrate --store` "
+            "writes a new one beside it)")
+
+
+def _result_doc(item) -> dict | str:
+    """A stored result's document, or why it is not a whole one."""
+    if not isinstance(item, h5py.Group):
+        return "not a group"
+    if WHOLE_MARK not in item.attrs:
+        # the rename (format 2.1) or this attribute (2.0) ends every write: without it the
+        # write was cut short (killed, a full disk, an HDF5 error such as an attribute too large)
+        return "written only in part (its writer stopped before the end)"
+    doc = item.get(RESULT_DOC)
+    if isinstance(doc, h5py.Dataset):
+        text = doc[()].tobytes().decode("utf-8")
+    elif RESULT_DOC in item.attrs:
+        text = _attr(item.attrs[RESULT_DOC])
+    else:
+        return "no document (config_json)"
+    try:
+        attrs = json.loads(text)
+    except ValueError:
+        return "its document is not JSON (cut short or damaged)"
+    if not isinstance(attrs, dict):
+        return "its document is not a JSON object"
+    for prefix, (key, fields) in RESULT_KINDS.items():
+        if item.name.rsplit("/", 1)[-1].startswith(prefix):
+            body = attrs.get(key)
+            if not isinstance(body, dict):
+                return f"its document has no {key!r} object"
+            missing = [k for k in fields if k not in body]
+            if missing:
+                return f"its {key!r} lacks {', '.join(missing)}"
+    return attrs
 
 
 def _results(r: _Reader) -> tuple[tuple, list]:
     """The stored results, and a message for each one that cannot be read (left out)."""
     g = r.f.get(L.CALIBRATION_GROUP)
     out, problems = [], []
-    where = f"{r.path}: {L.CALIBRATION_GROUP}/"
     for name in (g if g is not None else []):
         if name.startswith(PARTIAL_PREFIX):
-            problems.append(f"{where}{name}: a result whose writing never finished; ignored")
+            problems.append(result_problem(r.path, name, "a result whose writing never finished"))
             continue
         try:
             item = g[name]
-            doc = item.get(RESULT_DOC) if isinstance(item, h5py.Group) else None
-            if isinstance(doc, h5py.Dataset):
-                text = doc[()].tobytes().decode("utf-8")
-            else:
-                text = _attr(item.attrs.get(RESULT_DOC, "{}"))
-            attrs = json.loads(text)
-            arrays = {k: item[k][()] for k in item
-                      if k != RESULT_DOC and isinstance(item[k], h5py.Dataset)}
-            created = str(_attr(item.attrs.get("created_utc", "")))
+            doc = _result_doc(item)
+            if isinstance(doc, dict):
+                arrays = {k: item[k][()] for k in item
+                          if k != RESULT_DOC and isinstance(item[k], h5py.Dataset)}
+                created = str(_attr(item.attrs.get("created_utc", "")))
         except (OSError, KeyError, RuntimeError, ValueError, TypeError, UnicodeDecodeError) as e:
-            problems.append(f"{where}{name}: unreadable stored result, ignored ({e})")
+            problems.append(result_problem(r.path, name, f"unreadable stored result ({e})"))
             continue
-        if not isinstance(attrs, dict):
-            problems.append(f"{where}{name}: its document is not a JSON object; ignored")
+        if isinstance(doc, str):
+            problems.append(result_problem(r.path, name, doc))
             continue
-        out.append(StoredResult(name, created, attrs, arrays))
+        out.append(StoredResult(name, created, doc, arrays))
     return tuple(out), problems
 
 
@@ -544,48 +584,25 @@ class SessionStore:
     def add_result(path, name: str, arrays: dict, attrs: dict) -> None:
         """Append calibration/<name>/ to a finished session: one dataset per array, and the
         document (attrs) as JSON in the dataset `config_json` (a full model of a 66-record
-        design is larger than an HDF5 attribute holds). It is written under a temporary name
-        and renamed once whole, so a write cut short never leaves a result that looks
-        complete. Outside SWMR: the file is reopened read-write. A session whose writer was
-        killed has its consistency flags cleared first; a session still being recorded is
-        refused; an existing name is never overwritten."""
+        design is larger than an HDF5 attribute holds), then the attributes `created_utc` and
+        `labkit_version` (the mark of a whole result). The session is rewritten whole or not
+        at all (rewritten): a write cut short never leaves a result behind. A session still
+        being recorded is refused; an existing name is never overwritten."""
         path = pathlib.Path(path)
         if not name or "/" in name or name.startswith("."):
             raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
-        s = SessionStore.open(path, results=False, lazy_imu=True)
-        if s.status == L.RUNNING:
-            raise SessionError(f"{path}: the run is still being recorded; store results after it closes")
-        if s.flags_set:
-            clear_flags(path)
         doc = json.dumps(to_jsonable(attrs), sort_keys=True).encode("utf-8")
-        tmp = PARTIAL_PREFIX + name
-        try:
-            with h5py.File(path, "r+") as f:
-                top = f.require_group(L.CALIBRATION_GROUP)
-                if name in top:
-                    raise SessionError(f"{path}: result {name!r} exists; not overwriting")
-                if tmp in top:
-                    del top[tmp]                      # an earlier attempt cut short
-                g = top.create_group(tmp)
-                try:
-                    for k, v in arrays.items():
-                        v = np.asarray(v)
-                        opts = ({"compression": "gzip", "shuffle": True}
-                                if v.ndim and v.size > 64 else {})
-                        g.create_dataset(k, data=v, **opts)
-                    g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
-                                     **({"compression": "gzip"} if len(doc) > 4096 else {}))
-                    g.attrs["created_utc"] = fixed_str(
-                        datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
-                    g.attrs["labkit_version"] = fixed_str(labkit.__version__)
-                    f.flush()
-                    top.move(tmp, name)
-                except BaseException:
-                    if tmp in top:
-                        del top[tmp]
-                    raise
-        except OSError as e:
-            raise SessionError(f"{path}: cannot store result {name!r}: {e}") from e
+        with whole_group(path, L.CALIBRATION_GROUP, name, f"result {name!r}") as g:
+            for k, v in arrays.items():
+                v = np.asarray(v)
+                opts = ({"compression": "gzip", "shuffle": True}
+                        if v.ndim and v.size > 64 else {})
+                g.create_dataset(k, data=v, **opts)
+            g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
+                             **({"compression": "gzip"} if len(doc) > 4096 else {}))
+            g.attrs["created_utc"] = fixed_str(
+                datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+            g.attrs[WHOLE_MARK] = fixed_str(labkit.__version__)
 
 
 def open_session(path, **kw) -> Session:
