@@ -266,7 +266,8 @@ def test_a_careless_input_is_one_error_line(files, case, command, args, names):
     said = out + err
     assert not [w for w in LIBRARY_WORDING if w in said], said
     errors = [ln for ln in err.splitlines() if ln.startswith(f"labkit {command}: error: ")]
-    assert rc == 2 and errors, (rc, out, err)
+    # a session read whose result cannot be stored is exit 4 (labkit/cli/exits.py), the rest 2
+    assert rc == (4 if case == "calibrate/store-read-only" else 2) and errors, (rc, out, err)
     assert _fill(names, files) in errors[0], errors
 
 
