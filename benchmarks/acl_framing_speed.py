@@ -2,7 +2,8 @@
 
 The peer is the bare framing (`none`): a ratio near 1 for every other variant means the tolerant
 reader adds no per-transaction wait (the uncounted-NUL probe runs once, at the first reply,
-outside the timed loop). Usage: python benchmarks/acl_framing_speed.py [ROUND_TRIPS]
+outside the timed loop). Usage: python benchmarks/acl_framing_speed.py [ROUND_TRIPS] [--smoke]
+(--smoke: 20 round trips, to see the script still runs; its times mean nothing.)
 """
 from __future__ import annotations
 
@@ -30,7 +31,9 @@ def round_trip_s(terminator: str, n: int) -> float:
 
 
 def main(argv):
-    n = int(argv[0]) if argv else 2000
+    smoke = "--smoke" in argv
+    argv = [a for a in argv if a != "--smoke"]
+    n = 20 if smoke else int(argv[0]) if argv else 2000
     times = {t: round_trip_s(t, n) for t in TCP_TERMINATORS}
     peer = times["none"]
     for t, s in times.items():

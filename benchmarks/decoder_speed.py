@@ -1,6 +1,6 @@
 """IMU400CD bulk decoder throughput on one core, against a plain struct-based reference decoder.
 
-    python benchmarks/decoder_speed.py [--packets 4000000] [--reference-packets 200000]
+    python benchmarks/decoder_speed.py [--packets 4000000] [--reference-packets 200000] [--smoke]
 
 The stream mimics a real record: small signed rates and accelerations (so 0xFF bytes are common
 inside packets), plus bursts of garbage and single-byte corruptions. The last line is a JSON summary.
@@ -73,7 +73,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--packets", type=int, default=4_000_000)
     ap.add_argument("--reference-packets", type=int, default=200_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes: the script runs, the times mean nothing")
     a = ap.parse_args(argv)
+    if a.smoke:
+        a.packets, a.reference_packets, a.repeat = 20_000, 2_000, 1
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})   # one core
     buf = make_stream(a.packets)

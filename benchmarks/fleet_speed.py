@@ -7,7 +7,10 @@ through labkit.core.fleet, the path `labkit calibrate --workers` takes (a worker
 path and sends back the result document). Prints the times, the 2-worker speedup (goal >= 1.8x
 on a 2-core machine), the overheads, the projection to 10,000 sessions, and JSON last.
 
-    python benchmarks/fleet_speed.py [--sessions 200] [--cache DIR] [--rebuild]
+    python benchmarks/fleet_speed.py [--sessions 200] [--cache DIR] [--rebuild] [--smoke]
+
+--smoke: 3 sessions of 10 s in a temporary folder, one round: the script runs end to end, its
+times mean nothing.
 
 Cluster start and each worker's first calibration (imports, compiled-kernel cache load) are
 timed apart from the batch: they are paid once per cluster, not per session. The machine is
@@ -20,7 +23,9 @@ import argparse
 import json
 import os
 import pathlib
+import platform
 import shutil
+import tempfile
 import time
 from datetime import datetime, timedelta, timezone
 
@@ -34,7 +39,7 @@ from labkit.calib.synth import make_session
 from labkit.session.writer import SessionWriter
 
 GOAL = 1.8
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 STATION = "imu: {native_rate_hz: 133.0}\n"
 
 
@@ -43,16 +48,16 @@ def default_cache() -> pathlib.Path:
     return pathlib.Path(base) / "labkit" / "fleet_speed"
 
 
-def session_spec(k: int) -> dict:
+def session_spec(k: int, smoke: bool = False) -> dict:
     rng = np.random.default_rng(1000 + k)
-    return {"duration_s": float(rng.choice([60.0, 90.0, 120.0])),
+    return {"duration_s": 10.0 if smoke else float(rng.choice([60.0, 90.0, 120.0])),
             "rate_hz": float(rng.choice([50.0, 100.0, 133.0])),
             "accel": (0.03 * rng.standard_normal(3)).tolist(),
             "gyro": (0.25 * rng.standard_normal(3)).tolist(), "seed": k}
 
 
-def write_one(out: pathlib.Path, k: int) -> str:
-    s = session_spec(k)
+def write_one(out: pathlib.Path, k: int, smoke: bool = False) -> str:
+    s = session_spec(k, smoke)
     data, _ = make_session(s["duration_s"], s["rate_hz"], s["accel"], s["gyro"], seed=s["seed"])
     n = len(data.t_s)
     w = SessionWriter.create(out, start_utc=datetime(2027, 1, 1, tzinfo=timezone.utc) + timedelta(hours=k),
@@ -60,17 +65,18 @@ def write_one(out: pathlib.Path, k: int) -> str:
                              procedure_text="name: bench\n", station_yaml=STATION,
                              metadata={"stream_mode": "continuous", "nominal_rate_hz": s["rate_hz"]},
                              background_flush=False)
-    w.append_imu(data.t_s, data.t_s, data.rate_dps, data.accel_mps2, np.full(n, 30.0),
-                 np.arange(n) % 65536)
+    ticks = np.arange(n)                      # one counter tick a sample, as the unit counts
+    w.append_imu(data.t_s, ticks % 65536, ticks, data.rate_dps, data.accel_mps2, np.full(n, 30.0))
     w.add_segment("static", "static", 0, float(data.t_s[0]), float(data.t_s[-1]))
     w.close("completed", "benchmark record")
     return str(w.path)
 
 
-def sessions(cache: pathlib.Path, n: int, rebuild: bool) -> tuple[list[str], float]:
+def sessions(cache: pathlib.Path, n: int, rebuild: bool,
+             smoke: bool = False) -> tuple[list[str], float]:
     """The cached sessions (made if missing); returns (paths, seconds spent making them)."""
     manifest = cache / "manifest.json"
-    want = {"version": CACHE_VERSION, "n": n, "labkit": labkit.__version__}
+    want = {"version": CACHE_VERSION, "n": n, "labkit": labkit.__version__, "smoke": smoke}
     if not rebuild and manifest.exists():
         doc = json.loads(manifest.read_text())
         if doc.get("key") == want and all(pathlib.Path(p).exists() for p in doc["paths"]):
@@ -78,10 +84,25 @@ def sessions(cache: pathlib.Path, n: int, rebuild: bool) -> tuple[list[str], flo
     shutil.rmtree(cache, ignore_errors=True)
     cache.mkdir(parents=True)
     t = time.perf_counter()
-    paths = [write_one(cache, k) for k in range(n)]
+    paths = [write_one(cache, k, smoke) for k in range(n)]
     made = time.perf_counter() - t
     manifest.write_text(json.dumps({"key": want, "paths": paths}))
     return paths, made
+
+
+def machine() -> dict:
+    """What the figures were measured on: CPU model, cores, load, date (UTC)."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "cpu_count": os.cpu_count(), "python": platform.python_version(),
+            "load_1min": round(os.getloadavg()[0], 2),
+            "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M")}
 
 
 def _warm() -> int:
@@ -117,10 +138,18 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=pathlib.Path, default=default_cache())
     ap.add_argument("--rebuild", action="store_true", help="make the sessions again")
     ap.add_argument("--repeats", type=int, default=2, help="alternating rounds of 1 and 2 workers")
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes, one round, a temporary cache")
     a = ap.parse_args(argv)
-    paths, made_s = sessions(a.cache, a.sessions, a.rebuild)
+    if a.smoke:
+        with tempfile.TemporaryDirectory(prefix="fleet_speed_") as tmp:
+            return bench(pathlib.Path(tmp), 3, True, 1, smoke=True)
+    return bench(a.cache, a.sessions, a.rebuild, a.repeats)
+
+
+def bench(cache: pathlib.Path, n: int, rebuild: bool, repeats: int, smoke: bool = False) -> int:
+    paths, made_s = sessions(cache, n, rebuild, smoke)
     mb = sum(pathlib.Path(p).stat().st_size for p in paths) / 1e6
-    print(f"{len(paths)} sessions, {mb:.0f} MB under {a.cache}"
+    print(f"{len(paths)} sessions, {mb:.0f} MB under {cache}"
           + (f" (made now in {made_s:.0f} s)" if made_s else " (cached)"))
     _warm()
     t = time.perf_counter()
@@ -129,7 +158,7 @@ def main(argv=None) -> int:
     per = serial_s / len(paths)
     print(f"in this process: {serial_s:.1f} s, {1e3 * per:.0f} ms per session")
     runs = {}
-    for _ in range(max(1, a.repeats)):
+    for _ in range(max(1, repeats)):
         for w in (1, 2):
             r = on_cluster(paths, w)
             assert np.allclose(r.pop("results"), here, rtol=0, atol=1e-12), "cluster numbers differ"
@@ -154,7 +183,10 @@ def main(argv=None) -> int:
     print("10,000 sessions: " + ", ".join(f"{w} workers {span(v)}" for w, v in proj.items())
           + f" (per-session {1e3 * (per + dask_per):.0f} ms x 10,000 / workers + {over_s:.0f} s "
             "start-up)")
-    print(json.dumps({"sessions": len(paths), "cpu_count": os.cpu_count(), "repeats": a.repeats,
+    where = machine()
+    print(f"measured on {where['cpu']} x {where['cpu_count']}, load {where['load_1min']}, "
+          f"{where['date_utc']} UTC")
+    print(json.dumps({"sessions": len(paths), "machine": where, "repeats": repeats,
                       "per_session_s": round(per, 4), "dask_per_session_s": round(dask_per, 4),
                       "batch_1_worker_s": round(runs[1]["batch_s"], 2),
                       "batch_2_workers_s": round(runs[2]["batch_s"], 2),

@@ -7,7 +7,7 @@ Prints CPU seconds of this thread for both (best of --repeats), their ratio, sam
 and the ratio to real time; a JSON summary is the last line. Goal: the navigator's filter under
 1 s of one core for the whole drive.
 
-    python benchmarks/navigate_speed.py [--repeats 3]
+    python benchmarks/navigate_speed.py [--repeats 3] [--smoke]
 """
 from __future__ import annotations
 
@@ -36,8 +36,12 @@ def _best(fn, repeats):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--smoke", action="store_true",
+                    help="the short drive, once: the script runs, the times mean nothing")
     a = ap.parse_args(argv)
-    data = field_data_from_scenario("thesis-route", seed=1)
+    if a.smoke:
+        a.repeats = 1
+    data = field_data_from_scenario("short" if a.smoke else "thesis-route", seed=1)
     opts = NavOptions()
     q, _ = opts.noise_psd(data)
     init = initial_state(data, opts, q)

@@ -132,11 +132,44 @@ def test_calibrate_on_a_cluster_reports_the_good_sessions_and_names_the_bad(
     assert [by_session[d["session"]] for d in serial_docs] == serial_docs     # same numbers
 
 
-def test_calibrate_with_its_own_local_cluster(three_sessions, capsys):
+def test_calibrate_with_its_own_local_cluster(three_sessions, capsys, monkeypatch):
+    monkeypatch.setattr(fleet, "MIN_JOBS_PER_WORKER", 1)     # three jobs make a cluster here
+    monkeypatch.setattr(fleet, "usable_cpus", lambda: 2)
     rc = main(["calibrate", "--json", *three_sessions, "--workers", "2"])
     out, err = capsys.readouterr()
     assert rc == 0, err
     assert sorted(json.loads(ln)["session"] for ln in out.splitlines()) == sorted(three_sessions)
+    assert "note" not in err, err
+
+
+def test_a_fleet_too_small_for_its_workers_runs_here_and_says_so(three_sessions, capsys,
+                                                                 monkeypatch):
+    def no_cluster(options):
+        raise AssertionError("a local cluster was started for three jobs")
+
+    monkeypatch.setattr(fleet, "client", no_cluster)
+    rc = main(["calibrate", "--json", *three_sessions, "--workers", "2"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert sorted(json.loads(ln)["session"] for ln in out.splitlines()) == sorted(three_sessions)
+    assert err.splitlines() == [
+        "labkit calibrate: note: --workers 2: 3 jobs run in this process, one after another (a "
+        f"local cluster repays its start-up from {fleet.MIN_JOBS_PER_WORKER} jobs a worker)"]
+
+
+@pytest.mark.parametrize("workers, jobs, cpus, fitted, said", [
+    (2, 16, 2, 2, None),                         # enough of both: as asked
+    (2, 15, 2, None, "15 jobs run in this process"),
+    (4, 100, 2, 2, "100 jobs on 2 workers (2 cores here)"),
+    (4, 24, 8, 3, "24 jobs on 3 workers (a local cluster repays"),
+    (8, 8, 1, None, "8 jobs run in this process, one after another (1 core here)"),
+    (1, 3, 2, 1, None),                          # one worker asked for: the user's choice
+])
+def test_a_local_cluster_is_fitted_to_the_jobs_and_the_cores(workers, jobs, cpus, fitted, said):
+    fit, note = fleet.fit_to_jobs(fleet.FleetOptions(workers=workers), jobs, cpus=cpus)
+    assert fit.workers == fitted and fit.distributed == (fitted is not None)
+    assert (note is None) if said is None else (said in note), note
+    assert fleet.fit_to_jobs(fleet.FleetOptions(scheduler="tcp://h:1"), 1, cpus=1)[1] is None
 
 
 def test_report_calibrates_missing_results_on_the_cluster(cluster, three_sessions, tmp_path, capsys):

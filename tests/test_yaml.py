@@ -95,9 +95,11 @@ class CountingSource:
     """The event source, counting what it produced: a hard bound on the parser's work."""
 
     made = 0
+    libyaml = True
 
     def __init__(self, text):
-        self._src = yaml.CSafeLoader(text) if yaml.__with_libyaml__ else yaml.SafeLoader(text)
+        fast = self.libyaml and yaml.__with_libyaml__
+        self._src = yaml.CSafeLoader(text) if fast else yaml.SafeLoader(text)
 
     def get_event(self):
         CountingSource.made += 1
@@ -107,9 +109,10 @@ class CountingSource:
         return getattr(self._src, name)
 
 
-def refuse_measured(monkeypatch, text: str):
+def refuse_measured(monkeypatch, text: str, libyaml: bool = True):
     """(error, events the parser produced, tracemalloc peak bytes) of a refused text."""
     CountingSource.made = 0
+    monkeypatch.setattr(CountingSource, "libyaml", libyaml)
     monkeypatch.setattr(yamlsrc, "_EventSource", CountingSource)
     tracemalloc.start()
     try:
@@ -148,19 +151,45 @@ def test_anchors_and_aliases_are_refused(text, line, message):
     assert e.value.line == line and message in e.value.message
 
 
-@pytest.mark.parametrize("form", ["flow", "block"])
-def test_deep_nesting_is_refused_where_it_gets_too_deep(monkeypatch, form):
+@pytest.mark.parametrize("parser", ["libyaml", "pyyaml"])
+@pytest.mark.parametrize("form", ["flow", "flow-mapping", "block"])
+def test_deep_nesting_is_refused_where_it_gets_too_deep(monkeypatch, form, parser):
+    """Whichever refuses first, labkit's count of levels or the parser's own limit (libyaml's
+    scanner reads up to 1024 characters of `[[[[` ahead of its first event), the refusal is
+    labkit's one line at the line where the nesting is."""
+    if parser == "libyaml" and not yaml.__with_libyaml__:
+        pytest.skip("PyYAML built without libyaml")
     depth = 5000
     if form == "flow":
         text = "v: " + "[" * depth + "]" * depth + "\n"
+    elif form == "flow-mapping":
+        text = "v: " + "{a: " * depth + "1" + "}" * depth + "\n"
     else:
         text = "".join(" " * i + "k:\n" for i in range(depth))[:yamlsrc.MAX_BYTES]
-    err, events, peak = refuse_measured(monkeypatch, text)
-    assert "nested deeper than 32 levels" in err.message
-    assert err.line == (1 if form == "flow" else yamlsrc.MAX_DEPTH + 1)
+    err, events, peak = refuse_measured(monkeypatch, text, libyaml=parser == "libyaml")
+    assert err.message == "nested deeper than 32 levels", err.message
+    assert str(err).startswith(f"bad.yaml:{err.line}: ")
+    assert err.line == (yamlsrc.MAX_DEPTH + 1 if form == "block" else 1)
     # One event per level opened before the refusal, plus stream and document starts.
     assert events <= 2 * yamlsrc.MAX_DEPTH + 4
     assert peak < 2e6 < REFUSAL_PEAK_BYTES
+
+
+def test_the_parsers_own_nesting_limit_is_said_in_labkits_words(monkeypatch):
+    """libyaml as PyYAML 6.0.5 bundles it raises its own error past 1000 levels; an older one
+    does not, so its exact exception is raised here to hold the wording on every version."""
+    def limit_at(text):
+        class Source(yaml.SafeLoader):
+            def get_event(self):
+                mark = yaml.error.Mark("<unicode string>", 1002, 0, 1002, None, None)
+                raise yaml.scanner.ScannerError("while increasing flow level", mark,
+                                                "exceeded maximum nesting depth", mark)
+        return Source(text)
+
+    monkeypatch.setattr(yamlsrc, "_EventSource", limit_at)
+    with pytest.raises(ConfigError) as e:
+        yamlsrc.load_yaml_text("v: " + "[" * 1001 + "]" * 1001 + "\n", "bad.yaml")
+    assert str(e.value) == "bad.yaml:1: nested deeper than 32 levels"
 
 
 def test_too_many_values_are_refused_at_the_cap(monkeypatch):

@@ -4,6 +4,12 @@
 dashboard off; `--scheduler tcp://HOST:PORT` uses a running cluster whose workers see the same
 files (pass paths, not data). Neither: the jobs run here, one after another, the same way.
 
+A local cluster is fitted to the work (`fit_to_jobs`): no more workers than the cores this
+process may use, and at least MIN_JOBS_PER_WORKER jobs for each, since its start, each worker's
+first load and its stop cost about as much as that many ten-minute sessions' calibration; when
+fewer than two workers remain the jobs run here, and the command says so. A `--scheduler`
+cluster is the lab's own: taken as it is.
+
 Each job is guarded: a LabkitError (a bad session) becomes that job's error and the others go
 on. A worker process that dies mid-job is restarted by its nanny and the scheduler runs the job
 again (up to `distributed.scheduler.allowed-failures` times, 3 by default).
@@ -14,18 +20,25 @@ the jobs themselves live with what they do (labkit.registry.jobs, labkit.calib.r
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import logging
 import os
 import re
+import sys
 import traceback
 import uuid
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
+from labkit.core import extras
 from labkit.core.errors import LabkitError
 
 _SCHEDULER = re.compile(r"^(tcp|tls)://[^\s:/]+:\d+$")
+# Jobs a local worker must have to repay its share of the cluster's fixed cost: start, each
+# worker's first load, stop; 2-3 s on a quiet 2-core machine, 5-10 s on a loaded one
+# (benchmarks/fleet_speed.py), where one ten-minute 133 Hz session calibrates in about 1 s.
+MIN_JOBS_PER_WORKER = 8
 
 
 class FleetError(LabkitError):
@@ -66,6 +79,39 @@ class Outcome:
         return self.error is None
 
 
+def usable_cpus() -> int:
+    """The cores this process may run on (its affinity, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def fit_to_jobs(options: FleetOptions, n_jobs: int,
+                cpus: int | None = None) -> tuple[FleetOptions, str | None]:
+    """The options a local cluster should run n_jobs with, and a note when they differ from
+    those asked for: workers capped at the usable cores and at one per MIN_JOBS_PER_WORKER
+    jobs; below two workers, none (the jobs run here, one after another)."""
+    if options.workers is None:
+        return options, None
+    cpus = usable_cpus() if cpus is None else cpus
+    n = min(options.workers, cpus, n_jobs // MIN_JOBS_PER_WORKER)
+    if n >= options.workers or options.workers == 1:    # one worker: asked for as such
+        return options, None
+    why = []
+    if cpus < options.workers:
+        why.append(f"{cpus} core{'s' if cpus > 1 else ''} here")
+    if n_jobs // MIN_JOBS_PER_WORKER < min(options.workers, cpus):
+        why.append(f"a local cluster repays its start-up from {MIN_JOBS_PER_WORKER} jobs a worker")
+    jobs = f"{n_jobs} job{'s' if n_jobs != 1 else ''}"
+    if n < 2:
+        return (dataclasses.replace(options, workers=None),
+                f"--workers {options.workers}: {jobs} run in this process, one after another "
+                f"({'; '.join(why)})")
+    return (dataclasses.replace(options, workers=n),
+            f"--workers {options.workers}: {jobs} on {n} workers ({'; '.join(why)})")
+
+
 def add_arguments(parser) -> None:
     """--workers / --scheduler on any argparse parser (commands and validation scripts)."""
     g = parser.add_mutually_exclusive_group()
@@ -86,10 +132,10 @@ def options_from_args(args) -> FleetOptions:
 def send_by_value(module_name: str) -> None:
     """Ship a module's functions to the workers by value: for scripts (validation/*.py) and
     tests, which the workers cannot import. A script run as __main__ is shipped so already."""
-    import sys
-
-    import cloudpickle
-
+    try:
+        import cloudpickle
+    except ImportError:                     # no fleet extra: every job runs here, unpickled
+        return
     module = sys.modules.get(module_name)   # absent (loaded from a file spec): by value anyway
     if module_name != "__main__" and module is not None:
         cloudpickle.register_pickle_by_value(module)
@@ -108,6 +154,7 @@ def _guarded(fn: Callable, item) -> Outcome:
 @contextlib.contextmanager
 def client(options: FleetOptions):
     """A dask Client for the options (LocalCluster or existing scheduler), closed after."""
+    extras.require("fleet", "--workers and --scheduler (a dask cluster)", FleetError)
     from distributed import Client, LocalCluster
 
     if options.scheduler:
@@ -133,13 +180,23 @@ def client(options: FleetOptions):
         cluster.close()
 
 
+def _note_to_stderr(name: str, note: str) -> None:
+    command = name.partition("-")[0]                # "calibrate", "report-calibrate": the command
+    print(f"labkit {command}: note: {note}" if command != "job" else f"labkit: note: {note}",
+          file=sys.stderr, flush=True)
+
+
 def run(fn: Callable, items: Iterable, options: FleetOptions | None = None, *,
         on_outcome: Callable[[Outcome], None] | None = None, name: str = "job",
-        dask_client=None) -> list[Outcome]:
+        dask_client=None, notice: Callable[[str], None] | None = None) -> list[Outcome]:
     """fn(item) for every item; outcomes in the order of items. fn must be importable by the
-    workers (a module-level function). on_outcome sees each outcome as it arrives."""
+    workers (a module-level function). on_outcome sees each outcome as it arrives; notice
+    hears how a local cluster was fitted to the jobs (default: a line on stderr naming the
+    command, the first word of `name`)."""
     items = list(items)
-    options = options or FleetOptions()
+    options, note = fit_to_jobs(options or FleetOptions(), len(items))
+    if note is not None:
+        (notice or functools.partial(_note_to_stderr, name))(note)
     if not options.distributed and dask_client is None:
         out = []
         for item in items:

@@ -171,6 +171,17 @@ def _too_big(file: str, size: int) -> ConfigError:
                                        f"most {MAX_BYTES / 1e6:g} MB")
 
 
+def _library_refusal(problem: str) -> str:
+    """The parser's own complaint in labkit's words where labkit has a cap for the same thing.
+
+    libyaml (0.2.5 as PyYAML 6.0.5 ships it) refuses nesting past 1000 levels, and in a flow
+    collection its scanner looks up to 1024 characters ahead for a possible key before the
+    first event, so on `[[[[...` its refusal comes before labkit's own count of levels."""
+    if "nesting depth" in problem:
+        return f"nested deeper than {MAX_DEPTH} levels"
+    return f"YAML syntax error: {problem}"
+
+
 def load_yaml_text(text: str, file: str) -> LoadedYaml:
     """Parse YAML text safely; syntax errors and refusals become ConfigError with the line."""
     if len(text) > MAX_BYTES or len(text.encode("utf-8", "surrogatepass")) > MAX_BYTES:
@@ -183,7 +194,7 @@ def load_yaml_text(text: str, file: str) -> LoadedYaml:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark else None
         problem = exc.problem or exc.context or "not valid YAML"
-        raise ConfigError(file, line, "", f"YAML syntax error: {problem}") from None
+        raise ConfigError(file, line, "", _library_refusal(problem)) from None
     except yaml.YAMLError as exc:
         raise ConfigError(file, None, "", f"YAML error: {exc}") from None
     finally:

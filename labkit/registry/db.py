@@ -2,7 +2,7 @@
 
 The URL, first found wins: the command's `--registry URL`; the station file's `registry:` key;
 `$LABKIT_HOME/registry.sqlite` (LABKIT_HOME defaults to ~/.labkit). PostgreSQL URLs
-(`postgresql://` or `postgresql+psycopg://`) use psycopg 3.
+(`postgresql://` or `postgresql+psycopg://`) use psycopg 3, from `pip install 'labkit[postgres]'`.
 """
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
 
+from labkit.core import extras
 from labkit.core.errors import LabkitError
 
 VERSION_TABLE = "labkit_schema_version"
@@ -119,6 +120,7 @@ def _open(url: str) -> tuple[Engine, tuple[str | None, str]]:
         def _foreign_keys(dbapi_conn, _record):
             dbapi_conn.execute("PRAGMA foreign_keys = ON")
     else:
+        extras.require("postgres", f"{shown(url)}: a PostgreSQL registry", RegistryError)
         eng = create_engine(u, pool_pre_ping=True, connect_args={"connect_timeout": 10})
     try:
         revisions = upgrade(eng)

@@ -1,7 +1,8 @@
 """Overlapping Allan deviation of the IMU's rate and specific-force records, and the noise
 coefficients read from it, in the vocabulary of IEEE Std 952 (gyros) / 1293 (accelerometers).
 
-Rate data y_k sampled at f_s is "frequency" data in allantools' sense. For a white-noise rate
+Rate data y_k sampled at f_s is "frequency" data in the time-and-frequency sense (NIST SP 1065;
+allantools, the tests' oracle, says the same). For a white-noise rate
 (alpha = 0) the Allan deviation falls as tau^-1/2, for bias instability (flicker, alpha = -1) it
 is flat, for a rate random walk (alpha = -2) it rises as tau^+1/2:
 
@@ -14,8 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import allantools
 import numpy as np
+
+from labkit.report.allan_edf import chi2_interval, edf_overlapping_allan
 
 FLICKER_FLOOR = 0.664           # sqrt(2 ln 2 / pi): sigma_min / B for flicker noise (IEEE 952 C.1)
 SECONDS_PER_HOUR = 3600.0
@@ -80,6 +82,29 @@ def too_short(n: int, rate_hz: float, *, sensor: str, axis: str, unit: str,
                       {"note": f"record too short for an Allan deviation ({n} samples)"})
 
 
+def frequency_to_phase(y: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Phase data of frequency data: the mean removed, summed and times tau0, a 0 first (NIST SP
+    1065 eq. 18), in one array of the record's length."""
+    phase = np.empty(len(y) + 1)
+    phase[0] = 0.0
+    rest = phase[1:]
+    np.subtract(y, np.nanmean(y), out=rest)
+    np.cumsum(rest, out=rest)
+    rest *= 1.0 / float(rate_hz)
+    return phase
+
+
+def overlapping_deviation(phase: np.ndarray, m: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Overlapping Allan deviation at each averaging factor m (NIST SP 1065 eq. 11, stride 1):
+    sigma^2(m tau0) = sum_i (x[i+2m] - 2 x[i+m] + x[i])^2 / (2 n (m tau0)^2), n = N - 2m."""
+    dev = np.empty(len(m))
+    for j, mj in enumerate(m):
+        mj = int(mj)
+        v = phase[2 * mj:] - 2.0 * phase[mj:-mj] + phase[:-2 * mj]
+        dev[j] = math.sqrt(np.dot(v, v) / (2.0 * len(v))) / mj * rate_hz
+    return dev
+
+
 def allan_curve(y: np.ndarray, rate_hz: float, *, sensor: str, axis: str, unit: str,
                 ci: float = ONE_SIGMA, per_decade: int = 8) -> AllanCurve:
     """Overlapping Allan deviation of a uniformly sampled record with Greenhall's equivalent
@@ -90,9 +115,9 @@ def allan_curve(y: np.ndarray, rate_hz: float, *, sensor: str, axis: str, unit: 
     if n < MIN_SAMPLES:
         return too_short(n, rate_hz, sensor=sensor, axis=axis, unit=unit, ci=ci)
     m = averaging_factors(n, rate_hz, per_decade)
-    tau, adev, _err, _ns = allantools.oadev(y - y.mean(), rate=rate_hz, data_type="freq",
-                                            taus=m / rate_hz)
-    return curve_from_deviation(tau, adev, n, rate_hz, sensor=sensor, axis=axis, unit=unit, ci=ci)
+    adev = overlapping_deviation(frequency_to_phase(y, rate_hz), m, rate_hz)
+    return curve_from_deviation(m / rate_hz, adev, n, rate_hz, sensor=sensor, axis=axis,
+                                unit=unit, ci=ci)
 
 
 def curve_from_deviation(tau, adev, n: int, rate_hz: float, *, sensor: str, axis: str, unit: str,
@@ -103,10 +128,8 @@ def curve_from_deviation(tau, adev, n: int, rate_hz: float, *, sensor: str, axis
     tau, adev = tau[keep], adev[keep]
     m_used = np.round(tau * rate_hz).astype(int)
     alphas = local_alpha(tau, adev)
-    lo, hi = np.empty_like(adev), np.empty_like(adev)
-    for i, (d, mm, a) in enumerate(zip(adev, m_used, alphas)):
-        edf = allantools.edf_greenhall(alpha=int(a), d=2, m=int(mm), N=n + 1, overlapping=True)
-        lo[i], hi[i] = allantools.confidence_interval(d, edf, ci)
+    edf = np.array([edf_overlapping_allan(a, mm, n + 1) for mm, a in zip(m_used, alphas)])
+    lo, hi = chi2_interval(adev, edf, ci)
     curve = AllanCurve(sensor, axis, unit, tau, adev, lo, hi, ci, n, float(rate_hz))
     curve.coefficients = noise_coefficients(curve)
     return curve

@@ -1,23 +1,22 @@
 """Allan deviation of a record too long to hold whole (labkit.session.store.LazyImu): one sensor
 axis in memory at a time, octave averaging times, the deviation summed in one compiled pass per
-tau over allantools' phase data, confidence intervals from allantools.
+tau over the phase data, confidence intervals as for short records (labkit.report.allan_edf).
 
-allantools.oadev forms five temporary arrays of the record's length per tau: on a day at 133 Hz
-(11.5 M samples) that is 3.7 s of CPU per axis and 460 MB of memory. The compiled sum below is
-the same sum (NIST SP 1065 eq. 11, stride 1) without the temporaries, over the same phase data;
-tests hold both equal to allantools'.
+A sum over whole-record differences (labkit.report.allan, allantools.oadev) forms temporary
+arrays of the record's length per tau: on a day at 133 Hz (11.5 M samples) allantools takes
+3.7 s of CPU per axis and 460 MB of memory. The compiled sum below is the same sum (NIST SP 1065
+eq. 11, stride 1) without the temporaries; tests hold both equal to allantools'.
 """
 from __future__ import annotations
 
 import math
 
-import allantools
 import numpy as np
 from labkit.core import errors as _errors
 from labkit.core.jitcache import tracking_njit
 from labkit.report import allan as _allan
 from labkit.report.allan import (AXES, MIN_SAMPLES, ONE_SIGMA, AllanCurve, curve_from_deviation,
-                                 too_short)
+                                 frequency_to_phase, too_short)
 
 njit = tracking_njit(__file__, _allan.__file__, _errors.__file__)
 
@@ -46,18 +45,6 @@ def oadev_phase(phase, m, rate_hz):
         dev[j] = math.sqrt(s / (2.0 * n)) / mj * rate_hz
         ns[j] = n
     return dev, ns
-
-
-def frequency_to_phase(y: np.ndarray, rate_hz: float) -> np.ndarray:
-    """allantools.frequency2phase (mean removed, cumulative sum times tau0, a 0 first) in one
-    array of the record's length instead of five."""
-    phase = np.empty(len(y) + 1)
-    phase[0] = 0.0
-    rest = phase[1:]
-    np.subtract(y, np.nanmean(y), out=rest)
-    np.cumsum(rest, out=rest)
-    rest *= 1.0 / float(rate_hz)
-    return phase
 
 
 def octave_factors(n: int, rate_hz: float) -> np.ndarray:
