@@ -109,3 +109,38 @@ def test_allan_set_uses_the_actual_rate_and_copes_with_short_records():
     assert [c.axis for c in s["gyro"]] == ["x", "y", "z"]
     short = allan_set(t[:5], np.zeros((5, 3)), np.zeros((5, 3)))
     assert len(short["gyro"][0].tau_s) == 0 and "too short" in short["gyro"][0].coefficients["note"]
+
+
+# -- against allantools, the oracle (a test dependency only: labkit's runtime does not need it)
+def test_the_overlapping_deviation_is_allantools_oadev():
+    allantools = pytest.importorskip("allantools")
+    from labkit.report.allan import frequency_to_phase, overlapping_deviation
+
+    rng = np.random.default_rng(3)
+    y = 0.5 + rng.standard_normal(20_000) + np.cumsum(rng.standard_normal(20_000)) * 1e-3
+    m = averaging_factors(len(y), 133.0)
+    tau, ad, _, _ = allantools.oadev(y, rate=133.0, data_type="freq", taus=m / 133.0)
+    assert np.allclose(tau, m / 133.0, rtol=1e-12)
+    got = overlapping_deviation(frequency_to_phase(y, 133.0), m, 133.0)
+    assert np.allclose(got, ad, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("alpha", [2, 1, 0, -1, -2])
+def test_greenhall_edf_and_intervals_are_allantools(alpha):
+    """Every branch of the algorithm: the direct sum (few lags, with the phase's averaging and
+    without), the large-M asymptote and the rescaled sum between."""
+    allantools = pytest.importorskip("allantools")
+    from labkit.report.allan_edf import chi2_interval, edf_overlapping_allan
+
+    cases = [(n, m) for n in (12, 40, 400, 5000, 80_000)
+             for m in (1, 2, 5, 20, 33, 34, 50, 133, 1000, n // 4, n // 3) if 1 <= m and 2 * m < n]
+    for n, m in cases:
+        try:
+            want = allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=n + 1, overlapping=True)
+        except NotImplementedError:          # white phase at r <= 2: not in the oracle
+            continue
+        assert edf_overlapping_allan(alpha, m, n + 1) == pytest.approx(want, rel=1e-12), (n, m)
+    for ci in (0.683, 0.95, CI_WIDE):
+        for edf in (1.2, 7.0, 350.0):
+            want = allantools.confidence_interval(2.5, edf, ci)
+            assert np.allclose(chi2_interval(2.5, edf, ci), want, rtol=1e-12)
