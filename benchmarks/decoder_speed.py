@@ -73,7 +73,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--packets", type=int, default=4_000_000)
     ap.add_argument("--reference-packets", type=int, default=200_000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--smoke", action="store_true", help="tiny sizes: the script runs, the times mean nothing")
+    ap.add_argument("--smoke", action="store_true",
+                    help="tiny sizes: the script runs, the times mean nothing")
     a = ap.parse_args(argv)
     if a.smoke:
         a.packets, a.reference_packets, a.repeat = 20_000, 2_000, 1

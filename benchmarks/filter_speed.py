@@ -5,7 +5,8 @@ labkit's numpy mechanization as fx (strapdown.rk4_step), Julier sigma points wit
 the same Q per step, R, P0, and the same linear measurement. Prints microseconds per sample for
 both, their ratio, labkit's real-time factor at 133 Hz, and a JSON summary as the last line.
 
-    python benchmarks/filter_speed.py [--seconds 120] [--filterpy-samples 400] [--repeats 5] [--smoke]
+    python benchmarks/filter_speed.py [--seconds 120] [--filterpy-samples 400] [--repeats 5]
+    python benchmarks/filter_speed.py --smoke        # tiny sizes: it runs, the times mean nothing
 
 filterpy is a test/benchmark dependency only; labkit never imports it.
 """
@@ -97,7 +98,8 @@ def main(argv=None):
     ap.add_argument("--filterpy-samples", type=int, default=400,
                     help="samples filterpy runs (it is slow)")
     ap.add_argument("--repeats", type=int, default=5, help="best of this many labkit runs")
-    ap.add_argument("--smoke", action="store_true", help="tiny sizes: the script runs, the times mean nothing")
+    ap.add_argument("--smoke", action="store_true",
+                    help="tiny sizes: the script runs, the times mean nothing")
     args = ap.parse_args(argv)
     if args.smoke:
         args.seconds, args.filterpy_samples, args.repeats = 5.0, 10, 1

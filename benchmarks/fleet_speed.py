@@ -9,8 +9,8 @@ on a 2-core machine), the overheads, the projection to 10,000 sessions, and JSON
 
     python benchmarks/fleet_speed.py [--sessions 200] [--cache DIR] [--rebuild] [--smoke]
 
---smoke: 3 sessions of 10 s in a temporary folder, one round: the script runs end to end, its
-times mean nothing.
+--smoke: 3 sessions of 10 s in a temporary folder, one round on 2 workers only: the script runs
+end to end, its times mean nothing.
 
 Cluster start and each worker's first calibration (imports, compiled-kernel cache load) are
 timed apart from the batch: they are paid once per cluster, not per session. The machine is
@@ -159,13 +159,14 @@ def bench(cache: pathlib.Path, n: int, rebuild: bool, repeats: int, smoke: bool 
     print(f"in this process: {serial_s:.1f} s, {1e3 * per:.0f} ms per session")
     runs = {}
     for _ in range(max(1, repeats)):
-        for w in (1, 2):
+        for w in (2,) if smoke else (1, 2):
             r = on_cluster(paths, w)
             assert np.allclose(r.pop("results"), here, rtol=0, atol=1e-12), "cluster numbers differ"
             print(f"  round: {w} worker(s) batch {r['batch_s']:.1f} s", flush=True)
             if w not in runs or r["batch_s"] < runs[w]["batch_s"]:
                 runs[w] = r
-    for w, r in runs.items():
+    runs.setdefault(1, runs[2])                  # --smoke: no 1-worker round, ratios of 1
+    for w, r in sorted(runs.items()):
         print(f"{w} worker{'s' if w > 1 else ' '}: batch {r['batch_s']:.1f} s "
               f"({1e3 * r['batch_s'] / len(paths):.0f} ms per session); cluster start "
               f"{r['start_s']:.1f} s, worker warm-up {r['warm_s']:.1f} s, stop {r['stop_s']:.1f} s")

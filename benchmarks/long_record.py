@@ -7,10 +7,11 @@ resident memory of their process. Peers in the same run: the full-rate filter on
 extrapolated to the record (against the averaged-increment calibration), and allantools.oadev on
 one axis of the record, up to 2^24 samples (against the compiled sum). JSON on the last line.
 
-    python benchmarks/long_record.py [--hours 24] [--out DIR] [--session PATH]
+    python benchmarks/long_record.py [--hours 24] [--out DIR] [--session PATH] [--smoke]
 
 --session skips the record and measures an existing session (its memory trace included).
-The 24 h record takes about 45 min of wall time and 1.2 GB of disk.
+The 24 h record takes about 45 min of wall time and 1.2 GB of disk. --smoke records 20 s after
+a 5 s warm-up: every step runs, the figures mean nothing.
 """
 from __future__ import annotations
 
@@ -29,12 +30,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROCEDURE = ROOT / "labkit" / "data" / "procedures" / "allan_24h.yaml"
 
 
-def procedure_for(hours: float, folder: pathlib.Path) -> pathlib.Path:
-    """The shipped day-long procedure, or the same with a 60 s warm-up and `hours` of record."""
+def procedure_for(hours: float, folder: pathlib.Path, warmup_s: float = 60.0) -> pathlib.Path:
+    """The shipped day-long procedure, or the same with a shorter warm-up and `hours` of record."""
     if hours == 24:
         return PROCEDURE
     text = PROCEDURE.read_text()
-    text = text.replace("duration_s: 1800", "duration_s: 60")
+    text = text.replace("duration_s: 1800", f"duration_s: {warmup_s:g}")
     text = text.replace("duration_s: 86400", f"duration_s: {hours * 3600:g}")
     text = text.replace("name: allan_24h", f"name: allan_{hours:g}h")
     p = folder / f"allan_{hours:g}h.yaml"
@@ -70,9 +71,9 @@ def measured(cmd: list[str], env=None) -> dict:
             "stdout": out, "stderr": err}
 
 
-def record(hours: float, out: pathlib.Path) -> tuple[str, dict]:
+def record(hours: float, out: pathlib.Path, warmup_s: float = 60.0) -> tuple[str, dict]:
     """`labkit run` of the procedure; the run's and the simulators' RSS sampled from outside."""
-    proc = procedure_for(hours, out)
+    proc = procedure_for(hours, out, warmup_s)
     cmd = [sys.executable, "-m", "labkit", "run", str(proc), "--out", str(out), "--seed", "7",
            "--no-calibrate", "--quiet"]
     t0 = time.perf_counter()
@@ -84,7 +85,7 @@ def record(hours: float, out: pathlib.Path) -> tuple[str, dict]:
             sims_mb.append(sum(c.memory_info().rss for c in me.children(recursive=True)) / 1e6)
         except psutil.Error:
             pass
-        time.sleep(5.0)
+        time.sleep(min(5.0, 0.1 + 0.1 * len(sims_mb)))
     text = p.stdout.read()
     if p.returncode not in (0,):
         raise SystemExit(f"labkit run failed ({p.returncode}):\n{text}")
@@ -160,7 +161,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=pathlib.Path, help="folder for the session and report "
                     "(default: a temporary folder, removed at the end)")
     ap.add_argument("--session", help="measure this session instead of recording one")
+    ap.add_argument("--smoke", action="store_true", help="20 s of record: every step, tiny")
     a = ap.parse_args(argv)
+    if a.smoke:
+        a.hours = 20 / 3600
     tmp = None if a.out else tempfile.TemporaryDirectory(prefix="long_record_")
     out = a.out or pathlib.Path(tmp.name)
     out.mkdir(parents=True, exist_ok=True)
@@ -169,7 +173,7 @@ def main(argv=None) -> int:
         path = a.session
     else:
         print(f"recording {a.hours:g} h at 133 Hz on the simulators (virtual time) ...", flush=True)
-        path, rec = record(a.hours, out)
+        path, rec = record(a.hours, out, warmup_s=5.0 if a.smoke else 60.0)
         summary["record"] = rec
     from labkit.session.store import SessionStore
     s = SessionStore.open(path, lazy_imu=True)
@@ -181,8 +185,9 @@ def main(argv=None) -> int:
         print("recording process resident memory (its own samples):")
         for t, r in list(zip(mem["t_s"], mem["rss_mb"]))[::max(1, len(mem["t_s"]) // 25)]:
             print(f"  t = {t / 3600:6.2f} h   {r:7.1f} MB")
-        print(f"  after the first minute: {mem['settled_rss_mb']:.1f} MB -> at most "
-              f"{mem['max_rss_after_mb']:.1f} MB: growth {mem['growth_after_settle_mb']:.1f} MB")
+        if mem.get("settled_rss_mb") is not None:        # a record past its first minute
+            print(f"  after the first minute: {mem['settled_rss_mb']:.1f} MB -> at most "
+                  f"{mem['max_rss_after_mb']:.1f} MB: growth {mem['growth_after_settle_mb']:.1f} MB")
     if "record" in summary:
         rec = summary["record"]
         print(f"  record: {rec['wall_s']:.0f} s of wall time, "

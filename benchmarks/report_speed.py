@@ -4,7 +4,9 @@ Copies fixtures/sessions/ to a temporary folder (the fixtures stay untouched), b
 so that every session has its stored calibration and free-integration cases, then times further
 builds into fresh folders. Prints each time, the best, the target and a JSON summary last.
 
-    python benchmarks/report_speed.py [--repeats 3] [--workers N]
+    python benchmarks/report_speed.py [--repeats 3] [--workers N] [--smoke]
+
+--smoke: one fixture session, one timed build: the script runs, its times mean nothing.
 """
 from __future__ import annotations
 
@@ -27,8 +29,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--workers", type=int, default=None, help="plot processes (default: per CPU)")
+    p.add_argument("--smoke", action="store_true", help="one session, one build")
     a = p.parse_args(argv)
     files = sorted((ROOT / "fixtures" / "sessions").glob("*.h5"))
+    if a.smoke:
+        files, a.repeats = [f for f in files if f.name == "m3_static_20hz.h5"], 1
     if not files:
         sys.exit("no fixture sessions: python fixtures/make_fixtures.py")
     opts = ReportOptions(progress=False)

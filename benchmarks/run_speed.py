@@ -6,6 +6,7 @@ procedure itself at real time: a ratio of 60 means sixty times faster than the b
 run it times a procedure that only closes and opens the interlocks (start-up, identification,
 guardian, session, end): the difference is the run proper, whose ratio is printed too.
 Usage: python benchmarks/run_speed.py [PROCEDURE] [extra labkit run args...]
+       python benchmarks/run_speed.py --smoke     # a 5 s record and one empty run: it runs
 """
 from __future__ import annotations
 
@@ -30,6 +31,11 @@ def rss_kb(pid: int) -> int:
 
 
 EMPTY = "name: empty\nsteps:\n  - servo: on\n  - servo: off\n"
+# --smoke: the shortest procedure with a record (also watch_overhead.py's)
+SMOKE = ("name: smoke\nsteps:\n  - servo: on\n"
+         "  - position: {outer_deg: 0, middle_deg: 0, inner_deg: 0}\n"
+         "  - imu: {mode: continuous}\n  - record: {duration_s: 5, label: static}\n"
+         "  - servo: off\n")
 
 
 def _wall(cmd) -> float:
@@ -41,8 +47,16 @@ def _wall(cmd) -> float:
 
 
 def main(argv):
-    proc_file = argv[0] if argv else str(ROOT / "procedures" / "static_133hz.yaml")
-    extra = argv[1:]
+    smoke = "--smoke" in argv
+    if smoke:
+        with tempfile.TemporaryDirectory() as tmp:
+            proc = Path(tmp) / "smoke.yaml"
+            proc.write_text(SMOKE)
+            return run(str(proc), [a for a in argv if a != "--smoke"], empty_runs=1)
+    return run(argv[0] if argv else str(ROOT / "procedures" / "static_133hz.yaml"), argv[1:])
+
+
+def run(proc_file: str, extra: list, empty_runs: int = 2):
     sys.path.insert(0, str(ROOT))
     from labkit.procedure.plan import compile_plan
     from labkit.core.station import default_station
@@ -67,7 +81,7 @@ def main(argv):
         empty = Path(out) / "empty.yaml"
         empty.write_text(EMPTY)
         fixed = min(_wall([sys.executable, "-m", "labkit", "run", str(empty), "--out", out,
-                           "--quiet", "--no-calibrate", *extra]) for _ in range(2))
+                           "--quiet", "--no-calibrate", *extra]) for _ in range(empty_runs))
     rss = [kb for _, kb in samples if kb]
     quart = [rss[min(len(rss) - 1, int(f * len(rss)))] for f in (0.25, 0.5, 0.75, 0.99)] if rss else []
     summary = {

@@ -8,7 +8,8 @@ virtual time the run goes as fast as the machine allows, so the ratio is what th
 process takes from the run's on this machine (two cores here: the run and its simulators
 already use both). `--browser` reads the page with headless Chromium instead of a plain event
 stream client (the browser's own drawing then competes too).
-Usage: python benchmarks/watch_overhead.py [PROCEDURE] [--repeats N] [--browser]
+Usage: python benchmarks/watch_overhead.py [PROCEDURE] [--repeats N] [--browser] [--smoke]
+(--smoke: a 5 s record, once without and once with the watcher: it runs, times mean nothing.)
 """
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run_speed import SMOKE  # noqa: E402 - the script's own folder, made importable just above
 
 
 def _stream_client(url: str, stop: threading.Event, counts: dict) -> None:
@@ -110,7 +113,17 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--browser", action="store_true")
+    ap.add_argument("--smoke", action="store_true")
     a = ap.parse_args(argv)
+    if a.smoke:
+        with tempfile.TemporaryDirectory() as tmp:
+            a.procedure, a.repeats = str(Path(tmp) / "smoke.yaml"), 1
+            Path(a.procedure).write_text(SMOKE)
+            return compare(a)
+    return compare(a)
+
+
+def compare(a) -> int:
     runs = []
     for k in range(a.repeats):
         for watch in ((False, True) if k % 2 == 0 else (True, False)):

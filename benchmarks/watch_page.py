@@ -8,7 +8,8 @@ measures them: the time its first drawing of the IMU plots took, the time one re
 takes after an update (fresh arrays, as each update from the run gives the page), the
 points per trace, and the ratios. The page's load (Chromium compiling plotly.min.js, 4.8 MB)
 is the same for both and is not counted.
-Usage: python benchmarks/watch_page.py [--minutes M]
+Usage: python benchmarks/watch_page.py [--minutes M] [--smoke]
+(--smoke: 6 s of samples, the shipped page only: it runs, the times mean nothing.)
 """
 from __future__ import annotations
 
@@ -50,7 +51,10 @@ def measure(path, capacity: int, n: int, timeout_s: float) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--smoke", action="store_true")
     a = ap.parse_args(argv)
+    if a.smoke:
+        a.minutes = 0.1
     from watch_support import imu_rows, new_session
 
     n = int(a.minutes * 60 * 133)
@@ -62,7 +66,7 @@ def main(argv=None) -> int:
         w.close("completed", "all steps done")
         shipped = measure(w.path, 1500, n, 120)
         print(json.dumps({"page": "as shipped", **shipped}), flush=True)
-        peer = measure(w.path, math.ceil(n / 2) + 2, n, 900)
+        peer = shipped if a.smoke else measure(w.path, math.ceil(n / 2) + 2, n, 900)
         print(json.dumps({"page": "every sample", **peer}), flush=True)
     print(json.dumps({"samples": n, "minutes": a.minutes,
                       "first_drawing_ratio_peer_over_shipped":

@@ -7,10 +7,12 @@ Python peak memory of each case, and its time as a multiple of the peer's. The m
 measured in a second pass under tracemalloc, so that tracing does not slow the timed pass.
 
     python benchmarks/yaml_refusal_speed.py          # JSON on the last line
+    python benchmarks/yaml_refusal_speed.py --smoke  # one pass of each: it runs, times mean nothing
 """
 from __future__ import annotations
 
 import json
+import sys
 import tempfile
 import time
 import tracemalloc
@@ -58,15 +60,17 @@ def measure(fn, repeat: int = 3) -> tuple[float, float, str]:
     return best, peak, outcome
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    smoke = "--smoke" in (sys.argv[1:] if argv is None else argv)
+    repeat = 1 if smoke else 3
     peer_file = shipped_dir() / "full_cal.yaml"
-    peer_s, peer_peak, _ = measure(lambda: yamlsrc.load_yaml(peer_file), repeat=5)
+    peer_s, peer_peak, _ = measure(lambda: yamlsrc.load_yaml(peer_file), repeat=1 if smoke else 5)
     print(f"peer: full_cal.yaml ({peer_file.stat().st_size / 1e3:.1f} kB) read in "
           f"{1e3 * peer_s:.1f} ms, peak {peer_peak / 1e6:.2f} MB")
     summary = {"peer_ms": round(1e3 * peer_s, 2), "cases": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name, fn in cases(Path(tmp)).items():
-            t, peak, outcome = measure(fn)
+            t, peak, outcome = measure(fn, repeat)
             print(f"{name:<28} {1e3 * t:8.1f} ms ({t / peer_s:6.1f} x peer)  peak "
                   f"{peak / 1e6:6.2f} MB  {outcome[:90]}")
             summary["cases"][name] = {"ms": round(1e3 * t, 2), "ratio_to_peer": round(t / peer_s, 2),

@@ -1,24 +1,25 @@
 """Registry test fixtures: every registry test runs on SQLite and on PostgreSQL.
 
-PostgreSQL comes from LABKIT_TEST_POSTGRES_URL (an account that may create databases; .ci/run
-starts a throwaway server and sets it); each test gets a database of its own, dropped after.
-Without the variable the PostgreSQL cases skip, saying why."""
+PostgreSQL comes from LABKIT_TEST_POSTGRES_URL (an account that may create databases), else from
+a throwaway server the tests start from PostgreSQL's server programs (tests/pg_server.py); each
+test gets a database of its own, dropped after. With neither the PostgreSQL cases skip, saying
+why."""
 from __future__ import annotations
 
-import os
 import uuid
 
 import pytest
 
-PG_ENV = "LABKIT_TEST_POSTGRES_URL"
+import pg_server
+
 BACKENDS = ["sqlite", "postgresql"]
 
 
-def _pg_admin():
+def _pg_admin(url: str):
     import psycopg
     from sqlalchemy.engine import make_url
 
-    u = make_url(os.environ[PG_ENV])
+    u = make_url(url)
     return u, psycopg.connect(host=u.host, port=u.port, user=u.username, password=u.password,
                               dbname=u.database or "postgres", autocommit=True)
 
@@ -32,10 +33,7 @@ def registry_url(request, tmp_path):
         yield f"sqlite:///{tmp_path / 'registry.sqlite'}"
         registry.close_all()
         return
-    if not os.environ.get(PG_ENV):
-        pytest.skip(f"{PG_ENV} is not set: no PostgreSQL server to test against "
-                    "(.ci/run starts one; see docs/registry.md)")
-    base, admin = _pg_admin()
+    base, admin = _pg_admin(pg_server.url_or_skip(request.config))
     name = f"labkit_test_{uuid.uuid4().hex[:10]}"
     with admin:
         admin.execute(f'CREATE DATABASE "{name}"')
