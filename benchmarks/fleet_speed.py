@@ -4,7 +4,8 @@ Makes N simulated sessions once (60-120 s static records at 50-133 Hz with injec
 written with SessionWriter) and keeps them under a cache folder; then, in one run, calibrates
 them all in this process (the per-session cost) and on a LocalCluster of 1 and of 2 workers
 through labkit.core.fleet, the path `labkit calibrate --workers` takes (a worker opens each file by
-path and sends back the result document). Prints the times, the 2-worker speedup (goal >= 1.8x
+path and sends back the result document); in this process it runs the same job function, as
+`labkit calibrate` without --workers does. Prints the times, the 2-worker speedup (goal >= 1.8x
 on a 2-core machine), the overheads, the projection to 10,000 sessions, and JSON last.
 
     python benchmarks/fleet_speed.py [--sessions 200] [--cache DIR] [--rebuild] [--smoke]
@@ -34,7 +35,6 @@ import numpy as np
 import labkit
 from labkit.core import fleet
 from labkit.registry.jobs import CalibrateJob, calibrate_job
-from labkit.calib.run import calibrate_session
 from labkit.calib.synth import make_session
 from labkit.session.writer import SessionWriter
 
@@ -114,8 +114,19 @@ def _warm() -> int:
     return os.getpid()
 
 
+def jobs_of(paths: list[str]) -> list[CalibrateJob]:
+    return [CalibrateJob(p, where=p, store_in_file=False, reuse=False) for p in paths]
+
+
+def accel_biases(outcomes) -> list:
+    bad = [o.error for o in outcomes if not o.ok]
+    if bad:
+        raise SystemExit(f"{len(bad)} calibrations failed: {bad[0]}")
+    return [o.value["result"]["accel_bias"]["value"] for o in outcomes]
+
+
 def on_cluster(paths: list[str], workers: int) -> dict:
-    jobs = [CalibrateJob(p, where=p, store_in_file=False, reuse=False) for p in paths]
+    jobs = jobs_of(paths)
     t0 = time.perf_counter()
     with fleet.client(fleet.FleetOptions(workers=workers)) as c:
         t1 = time.perf_counter()
@@ -124,12 +135,8 @@ def on_cluster(paths: list[str], workers: int) -> dict:
         outcomes = fleet.run(calibrate_job, jobs, dask_client=c, name="bench")
         t3 = time.perf_counter()
     t4 = time.perf_counter()
-    bad = [o.error for o in outcomes if not o.ok]
-    if bad:
-        raise SystemExit(f"{len(bad)} calibrations failed: {bad[0]}")
     return {"workers": workers, "start_s": t1 - t0, "warm_s": t2 - t1, "batch_s": t3 - t2,
-            "stop_s": t4 - t3, "total_s": t4 - t0,
-            "results": [o.value["result"]["accel_bias"]["value"] for o in outcomes]}
+            "stop_s": t4 - t3, "total_s": t4 - t0, "results": accel_biases(outcomes)}
 
 
 def main(argv=None) -> int:
@@ -153,7 +160,7 @@ def bench(cache: pathlib.Path, n: int, rebuild: bool, repeats: int, smoke: bool 
           + (f" (made now in {made_s:.0f} s)" if made_s else " (cached)"))
     _warm()
     t = time.perf_counter()
-    here = [calibrate_session(p, store=False, reuse=False).accel_bias_mps2.tolist() for p in paths]
+    here = accel_biases(fleet.run(calibrate_job, jobs_of(paths)))   # `labkit calibrate` alone
     serial_s = time.perf_counter() - t
     per = serial_s / len(paths)
     print(f"in this process: {serial_s:.1f} s, {1e3 * per:.0f} ms per session")

@@ -33,7 +33,8 @@ def server_programs() -> Path | None:
     return Path(found[-1]).parent if found else None
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A loopback port nothing listens on now."""
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -66,7 +67,7 @@ class ThrowawayServer:
                                    "the server as") from None
             os.chown(self.folder, user.pw_uid, user.pw_gid)
             self.as_user = ["runuser", "-u", "postgres", "--"]
-        data, port = self.folder / "data", _free_port()
+        data, port = self.folder / "data", free_port()
         self._run("initdb", "-D", str(data), "-U", "labkit", "-A", "trust", "--no-sync",
                   "-E", "UTF8")
         self._run("pg_ctl", "-D", str(data), "-l", str(self.folder / "server.log"), "-w",

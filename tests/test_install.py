@@ -9,13 +9,13 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import socket
 import subprocess
 import sys
 
 import pytest
 
 from conftest import ROOT
+from pg_server import free_port
 
 try:
     import tomllib
@@ -92,14 +92,6 @@ def test_calibrate_and_report_need_no_extra(session, tmp_path):
     for c in s["allan"]["gyro"] + s["allan"]["accel"]:           # intervals without allantools
         assert len(c["tau_s"]) > 10
         assert all(lo < d < hi for lo, d, hi in zip(c["ci_low"], c["adev"], c["ci_high"]))
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.mark.parametrize("extra, args", [
