@@ -36,8 +36,9 @@ from labkit.core.errors import LabkitError
 
 _SCHEDULER = re.compile(r"^(tcp|tls)://[^\s:/]+:\d+$")
 # Jobs a local worker must have to repay its share of the cluster's fixed cost: start, each
-# worker's first load, stop; 2-3 s on a quiet 2-core machine, 5-10 s on a loaded one
-# (benchmarks/fleet_speed.py), where one ten-minute 133 Hz session calibrates in about 1 s.
+# worker's first load, stop; about 2 s on a quiet 2-core machine, 5-10 s on a loaded one
+# (benchmarks/fleet_speed.py, docs/scale.md), where one ten-minute 133 Hz session calibrates
+# in about 1 s.
 MIN_JOBS_PER_WORKER = 8
 
 
