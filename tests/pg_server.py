@@ -20,7 +20,7 @@ from pathlib import Path
 PG_ENV = "LABKIT_TEST_POSTGRES_URL"
 HOW_TO_GET_ONE = ("install PostgreSQL's server programs (Debian: apt-get install postgresql), "
                   "from which the tests start a throwaway server, or name one in "
-                  "LABKIT_TEST_POSTGRES_URL (README, Install and run the tests)")
+                  "LABKIT_TEST_POSTGRES_URL (README, Two commands)")
 
 
 def server_programs() -> Path | None:
