@@ -196,20 +196,22 @@ def test_a_restarted_unit_refuses_the_clock():
 
 # -- the whole way: pty, lockstep hub, driver, recorder, session --------------------------------
 
-def record(tmp_path, minutes, *, wrap_samples, pattern, mode="continuous", rate_hz=FS,
-           seed=5):
+def record(tmp_path, minutes, *, wrap_samples=None, pattern, mode="continuous", rate_hz=FS,
+           seed=5, unit=None, **sim_kw):
     """minutes of the simulated unit through the real stack into a session; the session and
-    the simulator's truth."""
+    the simulator's truth. unit: the driver's units entry; sim_kw: the simulator's own."""
     lab = VirtualLab()
+    if wrap_samples is not None:
+        sim_kw["tick_s"] = tick_for(wrap_samples)
     sim = ImuSimulator(lab.world, errors=ImuErrorModel.white_only(), seed=seed, hub=lab.hub,
-                       tick_s=tick_for(wrap_samples), read_pattern=pattern)
+                       read_pattern=pattern, **sim_kw)
     path = sim.start()
     w = SessionWriter.create(tmp_path, start_utc=datetime.now(timezone.utc), procedure_name="t",
                              imu_serial=None, mounting_id="m", clock=lab.clock,
                              metadata={"stream_mode": mode, "nominal_rate_hz": rate_hz},
                              procedure_text="x", station_yaml="")
     try:
-        with Imu400(path, clock=lab.clock) as imu:
+        with Imu400(path, clock=lab.clock, **({} if unit is None else {"unit": unit})) as imu:
             imu.set_scaled()
             t0 = lab.clock.now()
             rec = ImuAcquisition(w, lab.clock, t0, rate_hz, stats=lambda: imu.stats)

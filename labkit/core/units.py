@@ -36,6 +36,11 @@ class ImuUnit(BaseModel):
     # (None: learnt from the stream; a polled unit whose counter wraps within two polls needs it)
     counter_rollover: Annotated[int, Field(ge=2, le=1 << 16)] = 1 << 16
     counter_tick_s: Positive | None = None
+    # A polled reply's sample instant minus the send instant of its G, and how well that is
+    # known (1 sigma). Undocumented: None takes the newest of the unit's native-rate samples
+    # at the G, -1 / (2 native rate) +- 1 / (native rate sqrt(12)) (docs/imu400.md).
+    poll_delay_s: Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)] | None = None
+    poll_delay_sigma_s: Annotated[float, Field(ge=0, le=1.0, allow_inf_nan=False)] | None = None
 
     @property
     def rate_dps_per_count(self) -> float:

@@ -21,6 +21,7 @@ moving on while bytes are in flight.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Callable
@@ -29,8 +30,8 @@ import numpy as np
 import serial
 
 from labkit.core.errors import ImuError, ImuTimeout
-from labkit.instruments.protocols import (CounterSpec, ImuChunk, ImuIdentity, ImuSamples, SerialPort,
-                                         StreamStats)
+from labkit.instruments.protocols import (CounterSpec, ImuChunk, ImuIdentity, ImuSamples, PollSends,
+                                         SerialPort, StreamStats)
 from labkit.instruments.serial_stream import SerialStream
 from labkit.core.clock import RealClock, wake_event
 from labkit.instruments.imu400_codec import (COMMANDS, PACKET_LEN, REPLIES, ImuUnit, StreamDecoder,
@@ -40,6 +41,7 @@ SERIAL_REPLY_LEN = 6
 STREAM_MODES = ("continuous", "polled")
 _READ_POLL_S = 0.02          # reader wake-up while waiting for bytes
 _DRAIN_MAX_S = 2.0           # give up draining a unit that keeps talking after G
+NATIVE_RATE_HZ = 133.0       # the unit's continuous rate (data sheet), unless the station says
 
 
 def _show(b: bytes) -> str:
@@ -53,12 +55,13 @@ class Imu400(SerialStream):
                  bytesize: int = 8, parity: str = "N", stopbits: float = 1, timeout_s: float = 1.0,
                  link_timeout_s: float = 1.0, clock=None, quiet_s: float = 0.1,
                  version_lead: int | None = 0xFF, version_checksum: bool = True,
-                 serial_factory=None):
+                 serial_factory=None, native_rate_hz: float = NATIVE_RATE_HZ):
         self.port, self.unit = str(port), unit
         self.baudrate, self.bytesize, self.parity, self.stopbits = baudrate, bytesize, parity, stopbits
         self.timeout_s, self.link_timeout_s, self.quiet_s = timeout_s, link_timeout_s, quiet_s
         self.version_lead, self.version_checksum = version_lead, version_checksum  # unconfirmed
         self.clock = clock if clock is not None else RealClock()
+        self.native_rate_hz = float(native_rate_hz)
         # serial.serial_for_url unless a test scripts the port (labkit.testing)
         self.serial_factory = serial_factory or serial.serial_for_url
         self.stats = StreamStats()
@@ -76,6 +79,26 @@ class Imu400(SerialStream):
         # instant, so virtual time cannot move on before it has seen the change.
         self._reader_kick = wake_event(self.clock)
         self._drain_start: float | None = None
+        # Polled: each G's send instant, kept until the reader hands it on with a read
+        self._poll_lock = threading.Lock()
+        self._sent: list[tuple[float, float]] = []    # (send instant, write duration), pending
+        self._sent_first = 0                           # G number of _sent[0] in the stream
+        self._stream_no = 0
+
+    def poll_delay(self) -> tuple[float, float, str]:
+        """(delay, 1 sigma, where from) of a polled reply's sample after its G's send instant:
+        the units entry's poll_delay_s / poll_delay_sigma_s, else the newest of the unit's
+        native-rate samples at the G (age uniform over one native interval: labkit's
+        assumption, the reference documents no response time)."""
+        period = 1.0 / self.native_rate_hz
+        d, sd = getattr(self.unit, "poll_delay_s", None), getattr(self.unit, "poll_delay_sigma_s", None)
+        assumed = (f"assumed: the newest of the {self.native_rate_hz:g} Hz samples at the G "
+                   "(undocumented)")
+        source = "units entry" if d is not None else assumed
+        if sd is not None and d is None:
+            source = f"{assumed}; sigma from the units entry"
+        return (-0.5 * period if d is None else float(d),
+                period / 12 ** 0.5 if sd is None else float(sd), source)
 
     # ---------------------------------------------------------------- port
     def open(self) -> None:
@@ -189,6 +212,9 @@ class Imu400(SerialStream):
                    self._reader_kick):
             ev.clear()
         self.stream_mode = mode
+        with self._poll_lock:
+            self._sent, self._sent_first = [], 0
+            self._stream_no += 1
         # Polled: silence between slow polls is not a lost link, a poll that draws not one byte
         # is. Timing the first unanswered G notices a silent unit within link_timeout_s of it,
         # however slowly we poll (a dropped byte still leaves the rest of the reply).
@@ -238,7 +264,35 @@ class Imu400(SerialStream):
         if len(tail) and self.error is None:
             self._deliver(ImuChunk(b"", tail, self.clock.now(), time.time(),
                                    self._decoder.last_offsets.copy(), self._decoder.fed_bytes,
-                                   self.stream_mode, self._counter_spec()))
+                                   self.stream_mode, self._counter_spec(), self._take_sends()))
+
+    def _send_poll(self) -> None:
+        """One G, its send instant kept before it is written (so no reply can be read before
+        its G is known) and how long the write took once it returns (how exactly that instant
+        is known; NaN if the reader handed the G on meanwhile)."""
+        clock = self.clock
+        with self._poll_lock:
+            t_a = clock.now()
+            self._sent.append((t_a, math.nan))
+            number, stream = self._sent_first + len(self._sent) - 1, self._stream_no
+        self._send(COMMANDS["get"])
+        t_b = clock.now()
+        with self._poll_lock:
+            i = number - self._sent_first
+            if stream == self._stream_no and 0 <= i < len(self._sent):
+                self._sent[i] = (t_a, t_b - t_a)
+
+    def _take_sends(self) -> PollSends | None:
+        """The G's sent since the last read was handed on (polled streams; None otherwise)."""
+        if self.stream_mode != "polled":
+            return None
+        with self._poll_lock:
+            sent, first = self._sent, self._sent_first
+            self._sent, self._sent_first = [], first + len(sent)
+            stream = self._stream_no
+        d, sd, source = self.poll_delay()
+        arr = np.array(sent, float).reshape(-1, 2)
+        return PollSends(stream, first, arr[:, 0], arr[:, 1], d, sd, source)
 
     def _counter_spec(self) -> CounterSpec:
         return CounterSpec(getattr(self.unit, "counter_rollover", 1 << 16),
@@ -291,7 +345,7 @@ class Imu400(SerialStream):
                 if not self._deliver(ImuChunk(data, samples, now, t_utc,
                                               self._decoder.last_offsets.copy(),
                                               self._decoder.fed_bytes, self.stream_mode,
-                                              self._counter_spec())):
+                                              self._counter_spec(), self._take_sends())):
                     return
                 continue
             if not silent:
@@ -317,7 +371,7 @@ class Imu400(SerialStream):
                     try:
                         if self._unanswered_since is None:   # before the write: a fast reply
                             self._unanswered_since = now     # clears it
-                        self._send(COMMANDS["get"])
+                        self._send_poll()
                     except Exception as e:
                         self._lose(f"write failed ({e})")
                         return

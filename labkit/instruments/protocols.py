@@ -42,6 +42,23 @@ class CounterSpec:
     tick_s: float | None = None
 
 
+@dataclass(frozen=True)
+class PollSends:
+    """The G's a polled stream sent since the previous read was handed on, and what the unit's
+    entry says of the replies. G number `first + i` of stream `stream` went out at `sent_s[i]`
+    (run clock, taken just before its write, which took `write_s[i]`: NaN if not yet known); a
+    reply's sample was taken `delay_s` after its G's send instant (`delay_sigma_s`, 1 sigma;
+    `delay_source`: where the value comes from)."""
+
+    stream: int
+    first: int
+    sent_s: np.ndarray
+    write_s: np.ndarray
+    delay_s: float
+    delay_sigma_s: float
+    delay_source: str
+
+
 @dataclass
 class ImuChunk:
     """What the reader hands the recorder: the bytes as received and what they decoded to."""
@@ -54,6 +71,7 @@ class ImuChunk:
     stream_bytes: int | None = None      # bytes of the stream received up to this read's end
     mode: str | None = None      # the stream's: 'continuous' or 'polled'
     counter: CounterSpec = CounterSpec()
+    polls: PollSends | None = None       # polled streams: the G's sent (their replies' clock)
 
 
 @dataclass

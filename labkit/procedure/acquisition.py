@@ -20,6 +20,7 @@ from labkit.core.clock import wake_event
 from labkit.instruments.imu400_clock import (FLAG_AMBIGUOUS, FLAG_CONFLICT, READ_LATENCY_MAX_S,
                                              CounterUnwrapper, fit_clock_envelope)
 from labkit.instruments.imu400_codec import PACKET_LEN
+from labkit.instruments.imu400_polls import PollMatcher, SendPairs, clock_model_from_polls
 from labkit.instruments.protocols import ImuChunk
 from labkit.procedure.memtrace import MemoryTrace
 
@@ -187,6 +188,8 @@ class ImuAcquisition:
         self._last_t_host: np.ndarray = np.empty(0)   # mark times of the last read's samples
         self._last_host: float | None = None           # host time given to the last sample
         self._pairs = ClockPairs()
+        self._polls: PollMatcher | None = None          # polled: which G each reply answers
+        self._send_pairs = SendPairs()
         self._unwrap: CounterUnwrapper | None = None
         self._read_ends: deque = deque(maxlen=16)      # (stream bytes at a read's end, its time)
         self.latency_max_s = READ_LATENCY_MAX_S
@@ -289,6 +292,9 @@ class ImuAcquisition:
         w = self.writer
         t_rx = chunk.t_s - self.t0_s          # session time
         w.append_raw(chunk.raw, t_rx)
+        if chunk.polls is not None:           # every read's word of the G's, samples or not
+            self._polls = self._polls or PollMatcher(self.dt_s)
+            self._polls.add(chunk.polls, self.dt_s, chunk.stream_bytes, chunk.t_s)
         s = chunk.samples
         k = len(s)
         if k:
@@ -304,6 +310,8 @@ class ImuAcquisition:
             # Receive time of each sample, back-dated at the nominal interval within one read
             # (packets that arrive together); the counter-based model replaces it on reading.
             t_host = t_rx - self.dt_s * np.arange(k - 1, -1, -1)
+            if chunk.polls is not None:
+                t_host = self._stamp_polls(chunk, c_ext, t_host, t_rx)
             last = self._last_host
             if last is not None and t_host[0] <= last:
                 t_host = last + (t_rx - last) * np.arange(1, k + 1) / k
@@ -334,6 +342,18 @@ class ImuAcquisition:
         w.set_timing(self.timing.to_dict())
         w.maybe_flush()
         self.memory.maybe_sample(t_rx)
+
+    def _stamp_polls(self, chunk: ImuChunk, c_ext, t_host, t_rx: float) -> np.ndarray:
+        """Polled replies: their G's send instant plus the unit's response delay (the matcher's
+        G, or the one their counter predicts); the receive time only before either is known.
+        The replies stamped from their own G are what the clock model is fitted through."""
+        m, polls = self._polls, chunk.polls
+        assert m is not None and polls is not None      # _record saw the chunk's G's first
+        tick = self._unwrap.tick_s if self._unwrap is not None else None
+        sent, own, arrived = m.match(chunk.offsets, c_ext, tick, chunk.t_s)
+        t = sent - self.t0_s + polls.delay_s
+        self._send_pairs.add(c_ext[own], t[own], arrived[own] - self.t0_s)
+        return np.where(np.isfinite(t), t, t_host)
 
     def _count_timing(self, c_ext: np.ndarray, t_rx: float) -> None:
         q = self.timing
@@ -367,23 +387,33 @@ class ImuAcquisition:
         # a continuous stream's tick from its byte count is a check on the fitted one
         by_bytes = u.tick_s if u is not None and u.continuous and u.tick_learnt_from_bytes \
             else None
-        model = self._pairs.fit(self.latency_max_s, by_bytes)
+        model = None
+        if self._polls is not None:         # polled replies: their G's send instants
+            model = clock_model_from_polls(self._polls, self._send_pairs)
+        if model is None:
+            model = self._pairs.fit(self.latency_max_s, by_bytes)
         if model is not None:
             u = self._unwrap
-            why = u.stats.inconsistency() if u is not None else ""
+            polled = model.get("method") == "poll send time"
+            # (a polled counter is checked against the G's send instants, not the nominal rate
+            # a busy host's poller does not keep)
+            why = u.stats.inconsistency() if u is not None and not polled else ""
             if why and model["applied_to_t_s"]:
                 model["applied_to_t_s"], model["refused"] = False, why
             model["unwrap"] = {**u.stats.to_dict(), "rollover": u.rollover,
                                "note": u.note} if u is not None else {}
+            host = "host times (poll send time + response delay)" if polled else \
+                "host receive times"
             self.timing.clock = ("unit counter through the clock model"
+                                 + (f" ({model['basis']})" if polled else "")
                                  if model["applied_to_t_s"] else
-                                 f"host receive times (clock model refused: {model['refused']})")
+                                 f"{host} (clock model refused: {model['refused']})")
             try:
                 self.writer.set_timing(self.timing.to_dict())
                 if not model["applied_to_t_s"]:
                     self.writer.add_event(self.last_t_s or 0.0, "warning",
-                                          f"IMU clock model refused, sample times are host "
-                                          f"receive times: {model['refused']}")
+                                          f"IMU clock model refused, sample times are {host}: "
+                                          f"{model['refused']}")
             except Exception:  # noqa: BLE001 - a closed or failing writer: the model still returns
                 pass
         return model

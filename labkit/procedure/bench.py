@@ -43,6 +43,7 @@ def sim_config(prep, opts, seed: int, log_dir):
         from labkit.procedure.prepare import DEFAULT_SCENARIO
         return SimConfig(speed=prep.speed, seed=seed, scenario=opts.scenario or DEFAULT_SCENARIO,
                          imu_faults=opts.sim_imu_faults,
+                         imu_errors=dict(station.imu_unit(SimConfig.imu_serial).sim_errors or {}),
                          gps=({"faults": opts.sim_gps_faults} if opts.sim_gps_faults else None))
     disk = {"folder": str(prep.out), **opts.sim_disk_faults} if opts.sim_disk_faults else None
     return SimConfig(
@@ -141,7 +142,7 @@ def identified_imu(station, port, clock, spared: str):
     c = station.imu
     imu = Imu400(port, unit=station.imu_unit(c.expected_serial), baudrate=c.baudrate,
                  bytesize=c.bytesize, parity=c.parity, stopbits=c.stopbits, timeout_s=c.timeout_s,
-                 link_timeout_s=IMU_LINK_TIMEOUT_S, clock=clock)
+                 link_timeout_s=IMU_LINK_TIMEOUT_S, clock=clock, native_rate_hz=c.native_rate_hz)
     imu.open()
     try:
         ident = imu.identify()

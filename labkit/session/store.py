@@ -252,12 +252,18 @@ class Session:
         counter = imu.time_basis == "counter clock model"
         if "imported" in self.meta["metadata"]:
             how, unc = "nominal rate (a capture has no receive times)", None
+        elif counter and cm.get("method") == "poll send time":
+            how = ("the unit's counter through the clock model fitted through each poll's send "
+                   "instant plus the unit's response delay (uncertainty: 1 sigma)")
+            unc = cm.get("uncertainty_s")
         elif counter:
             how = ("the unit's counter through the clock model fitted under the receive times "
                    "(late by the read latency's floor, which no receive time shows)")
             unc = cm.get("uncertainty_s")
         else:
-            how = ("host receive times, back-dated at the nominal interval within a read"
+            how = (("host times, each poll's send instant plus the unit's response delay"
+                    if cm.get("method") == "poll send time" else
+                    "host receive times, back-dated at the nominal interval within a read")
                    + (f" (clock model refused: {cm['refused']})" if cm.get("refused") else ""))
             unc = cm.get("latency_p95_s")
         out = []

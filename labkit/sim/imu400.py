@@ -8,6 +8,7 @@ so the emulator keeps pace at any clock speed. The driver opens `path` like a US
 from __future__ import annotations
 
 import errno
+import math
 import os
 import select
 import threading
@@ -83,6 +84,7 @@ class SimTruth:
     serial_number: int
     firmware: str
     read_pattern: dict = field(default_factory=dict)
+    poll_latch_s: float = 0.0                # a G's reply: the newest sample this long after it
     packets: PacketLog = field(default_factory=PacketLog)
     overrun_bytes: int = 0                   # bytes dropped because the host did not read
 
@@ -94,7 +96,8 @@ class ImuSimulator:
                  faults: ImuFaults = ImuFaults(), output_rate_hz: float = 133.0,
                  tick_s: float = DEFAULT_TICK_S, counter_step: int = 1,
                  counter_rollover: int = DEFAULT_ROLLOVER, read_pattern: ReadPattern = ReadPattern(),
-                 power_on_at_s: float | None = None, loop_period_s: float = 0.002, hub=None):
+                 power_on_at_s: float | None = None, loop_period_s: float = 0.002, hub=None,
+                 poll_latch_s: float = 0.0):
         if not 0 <= serial_number < 2 ** 32:
             raise ValueError(f"serial number must fit in 32 bits, got {serial_number}")
         self.world, self.unit, self.errors = world, unit, errors
@@ -102,6 +105,12 @@ class ImuSimulator:
         self.serial_number, self.firmware = int(serial_number), firmware
         self.output_rate_hz, self.tick_s, self.counter_step = output_rate_hz, tick_s, counter_step
         self.counter_rollover, self.read_pattern = int(counter_rollover), read_pattern
+        # Undocumented: how long after a G arrives the unit takes the sample it answers with
+        # (0: the newest it has), and sends it
+        if not (math.isfinite(poll_latch_s) and 0.0 <= poll_latch_s < 1.0):
+            raise ValueError(f"poll_latch_s must be 0 <= s < 1, got {poll_latch_s!r}")
+        self.poll_latch_s = float(poll_latch_s)
+        self._polls_due: list[float] = []       # instants replies to G's are due (latch > 0)
         self.bytes_received = 0
         self.power_on_at_s, self.loop_period_s = power_on_at_s, loop_period_s
         (s_turn_on, self._seed_noise, s_hit, s_xor, s_drop, s_c0,
@@ -157,7 +166,7 @@ class ImuSimulator:
         self.truth = SimTruth(turn_on, turn_on.bias_accel_mps2.copy(), turn_on.bias_gyro_dps.copy(),
                               self.tick_s, self.counter_step, self._counter0, t_on,
                               self.counter_rollover, self.output_rate_hz, self.serial_number,
-                              self.firmware, self.read_pattern.to_dict())
+                              self.firmware, self.read_pattern.to_dict(), self.poll_latch_s)
         self._link = (Deliveries(self.read_pattern, self._seed_link, t_on, self.output_rate_hz)
                       if self.read_pattern.active else None)
         self._held: list = []                  # (arrival, bytes) the adapter still holds
@@ -194,6 +203,7 @@ class ImuSimulator:
             self._fault_event = None
             self._hub.set_event("imu-line", None)
             self._hub.set_event("imu-read", None)
+            self._hub.set_event("imu-poll", None)
 
     def __enter__(self):
         self.start()
@@ -305,6 +315,9 @@ class ImuSimulator:
         self._hub.note_next_byte("imu", t_next)
         if self._link is not None:           # a delivery is an instant the host reads at
             self._hub.set_event("imu-read", t_next if t_next > self._t_advanced else None)
+        due = self._polls_due[0] if self._polls_due and self._master is not None else None
+        self._hub.set_event("imu-poll", due if due is not None and due > self._t_advanced
+                            else None)            # a latched reply leaves at its instant
         f = self.faults
         due = [x for x in (f.link_loss_at_s, f.close_port_at_s)
                if x is not None and x > self._t_advanced]
@@ -315,8 +328,18 @@ class ImuSimulator:
 
     def _next_byte_s(self) -> float:
         """When the unit writes its next byte unasked: the next sample instant while it streams
-        (with a read pattern: the next delivery the adapter holds or will hold), never once its
-        line is to go dead first (a fault) or while it is polled with nothing held."""
+        (with a read pattern: the next delivery the adapter holds or will hold), a latched poll
+        reply's instant, never once its line is to go dead first (a fault) or while it is
+        polled with nothing held or due."""
+        t = self._next_stream_byte_s()
+        if self._polls_due and not (self._close_due or self._master is None):
+            f = self.faults
+            due = self._polls_due[0]
+            if not any(x is not None and due >= x for x in (f.link_loss_at_s, f.close_port_at_s)):
+                t = min(t, due)
+        return t
+
+    def _next_stream_byte_s(self) -> float:
         if self._close_due or self._master is None or self.truth is None:
             return float("inf")
         if self._link is not None and self._held:
@@ -348,6 +371,7 @@ class ImuSimulator:
         """The line goes dead: what the unit and the adapter hold never arrives."""
         self._out.clear()
         self._held.clear()
+        self._polls_due.clear()
 
     def _send(self, data: bytes, arrive_s: float | None = None) -> None:
         """Bytes out of the unit; with a read pattern they wait in the adapter until arrive_s
@@ -397,13 +421,13 @@ class ImuSimulator:
         elif c == b"C":
             self.continuous = True             # from the next sample instant on
         elif c == b"G":
+            t_g = self.world.clock.now() if now is None else now
             if self.continuous:
                 self.continuous = False        # G stops the stream and returns to polled
-            elif self._latest is not None:
-                t, row = self._latest
-                arrive = None if self._link is None else self._link.reply(
-                    self.world.clock.now() if now is None else now)
-                self._emit(np.array([t]), row[None, :], arrive)
+            elif self.poll_latch_s > 0:
+                self._polls_due.append(t_g + self.poll_latch_s)
+            else:
+                self._reply_poll(t_g)
         elif c == b"S":
             sn = self.serial_number.to_bytes(4, "big")
             self._send(b"\xff" + sn + bytes([sum(sn) & 0xFF]))
@@ -416,8 +440,24 @@ class ImuSimulator:
             self._send(b"A")
         # any other byte: ignored, as a unit does with line noise
 
+    def _reply_poll(self, t_s: float) -> None:
+        """A G's reply at t_s: the newest sample by then."""
+        if self._latest is not None:
+            t, row = self._latest
+            arrive = None if self._link is None else self._link.reply(t_s)
+            self._emit(np.array([t]), row[None, :], arrive)
+
     # ---------------------------------------------------------------- samples
     def _advance(self, now: float):
+        """Every sample up to now, and the latched poll replies due by then, each with the
+        newest sample at its own instant."""
+        while self._polls_due and self._polls_due[0] <= now:
+            due = self._polls_due.pop(0)
+            self._advance_samples(due)
+            self._reply_poll(due)
+        self._advance_samples(now)
+
+    def _advance_samples(self, now: float):
         t_on, fs = self.truth.t_power_on_s, self.output_rate_hz
         k_end = int(np.floor((now - t_on) * fs))      # last internal sample instant <= now
         while self._k_next <= k_end:

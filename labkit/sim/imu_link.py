@@ -59,8 +59,8 @@ class ReadPattern:
 
 
 # A simulated unit's entry (a station units entry's sim_errors) may set, beside the error
-# model's fields, the counter and the read pattern under these names.
-COUNTER_KEYS = ("counter_tick_s", "counter_rollover", "counter_step")
+# model's fields, the counter, its poll reply's latch and the read pattern under these names.
+COUNTER_KEYS = ("counter_tick_s", "counter_rollover", "counter_step", "poll_latch_s")
 PATTERN_KEYS = {"read_samples_min": "samples_min", "read_samples_max": "samples_max",
                 "read_latency_min_s": "latency_min_s", "read_latency_max_s": "latency_max_s",
                 "usb_latency_timer_s": "usb_latency_timer_s"}
@@ -69,12 +69,14 @@ PATTERN_KEYS = {"read_samples_min": "samples_min", "read_samples_max": "samples_
 @dataclass(frozen=True)
 class SimUnitBench:
     """What a simulated unit's entry says beyond its error model: the counter (tick, rollover,
-    step) and how its bytes reach the host. None: the simulator's defaults."""
+    step), how long after a G it takes the sample it answers with, and how its bytes reach the
+    host. None: the simulator's defaults."""
 
     counter_tick_s: float | None = None
     counter_rollover: int | None = None
     counter_step: int | None = None
     pattern: ReadPattern = ReadPattern()
+    poll_latch_s: float | None = None      # a G's reply: the newest sample this long after it
 
     def simulator_kwargs(self) -> dict:
         out = {k: getattr(self, k) for k in COUNTER_KEYS if getattr(self, k) is not None}
@@ -104,6 +106,9 @@ def split_sim_unit(values: dict) -> tuple[dict, SimUnitBench]:
     roll = counter.get("counter_rollover")
     if roll is not None and not (float(roll).is_integer() and 2 <= roll <= 1 << 16):
         raise LabkitError(f"ImuSimulator.counter_rollover: a whole number 2..65536, got {roll!r}")
+    latch = counter.get("poll_latch_s")
+    if latch is not None and not 0 <= latch < 1:
+        raise LabkitError(f"ImuSimulator.poll_latch_s: must be 0 <= s < 1, got {latch!r}")
     step = counter.get("counter_step")
     if step is not None and not (float(step).is_integer() and step != 0):
         raise LabkitError(f"ImuSimulator.counter_step: a non-zero whole number, got {step!r}")
@@ -114,7 +119,8 @@ def split_sim_unit(values: dict) -> tuple[dict, SimUnitBench]:
                         for k, v in pattern.items()})
     return errors, SimUnitBench(None if tick is None else float(tick),
                                 None if roll is None else int(roll),
-                                None if step is None else int(step), rp)
+                                None if step is None else int(step), rp,
+                                None if latch is None else float(latch))
 
 
 class Deliveries:

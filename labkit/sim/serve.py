@@ -155,20 +155,13 @@ def start_in_process(cfg: SimConfig) -> SimHandle:
 
 def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
     from labkit.sim.acutrol import TableFaults, TableSimulator
-    from labkit.sim.imu400 import ImuFaults, ImuSimulator
 
     world = World(clock=clock, site=cfg.site,
                   mount_misalignment_rad=tuple(np.deg2rad(cfg.mount_misalignment_deg)))
     table = TableSimulator(world, framing=cfg.framing, faults=TableFaults(**cfg.table_faults),
                            log_path=cfg.table_log_path, hub=hub)
     resource = table.start()
-    from labkit.sim.imu_errors import ImuErrorModel
-    from labkit.sim.imu_link import split_sim_unit
-
-    errors, bench = split_sim_unit(cfg.imu_errors or {})
-    imu = ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
-                       serial_number=cfg.imu_serial, hub=hub,
-                       errors=ImuErrorModel.from_mapping(errors), **bench.simulator_kwargs())
+    imu = _imu_simulator(world, cfg, hub)
     port = imu.start()
     gps = _start_gps(world, cfg.gps, hub) if cfg.gps is not None else None
     filler = _fill_disk_later(cfg.disk, clock, hub) if cfg.disk else None
@@ -192,15 +185,26 @@ def _start_lab(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
                      gps_sim=gps, hub=hub)
 
 
+def _imu_simulator(world, cfg: SimConfig, hub, **kw):
+    """The simulated unit: the config's faults, error model, counter and read pattern."""
+    from labkit.sim.imu400 import ImuFaults, ImuSimulator
+    from labkit.sim.imu_errors import ImuErrorModel
+    from labkit.sim.imu_link import split_sim_unit
+
+    errors, bench = split_sim_unit(cfg.imu_errors or {})
+    return ImuSimulator(world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
+                        serial_number=cfg.imu_serial, hub=hub,
+                        errors=ImuErrorModel.from_mapping(errors), **bench.simulator_kwargs(),
+                        **kw)
+
+
 def _start_drive(cfg: SimConfig, hub, clock, clock_info) -> SimHandle:
     """A car on the scenario's road: the IMU and the GPS receiver on one vehicle world."""
     from labkit.sim.drive import IMU_POWER_ON_S, start_drive
-    from labkit.sim.imu400 import ImuFaults, ImuSimulator
 
     drive = start_drive(cfg.scenario, cfg.seed, clock=clock)
     sc = drive.scenario
-    imu = ImuSimulator(drive.world, seed=cfg.seed, faults=ImuFaults(**cfg.imu_faults),
-                       serial_number=cfg.imu_serial, power_on_at_s=IMU_POWER_ON_S, hub=hub)
+    imu = _imu_simulator(drive.world, cfg, hub, power_on_at_s=IMU_POWER_ON_S)
     port = imu.start()
     # In virtual time the receiver starts with its output off, as the driver leaves it before
     # configuring it: a line sent before a host opens the pty would be flushed by the open,
