@@ -16,8 +16,8 @@ Run live, at real time, through the simulators' ptys while the machine is as loa
     python validation/field_timing.py --session SESSION.h5      # measure a recorded session
 
 By default the simulated unit's replies reach the host 20-70 ms after their G (many after the
-next G: a USB adapter on a busy PC, as an independent emulator showed), which a receive-time
-stamp would carry into the offset; `--reply-latency-ms 0,0` gives the bare pty. `--latch-ms`:
+next G: a USB adapter on a busy PC), which a receive-time stamp would carry into the offset;
+`--reply-latency-ms 0,0` gives the bare pty; `--virtual` runs in virtual time. `--latch-ms`:
 the unit takes the sample it answers with this long after the G (the station's units entry is
 told, so the offset should stay 0).
 
@@ -25,7 +25,7 @@ At `--speed 1` the result can depend on the machine (the host stamps when it sen
 the simulated unit answers when its process is scheduled), which is why this is a validation
 script and not a test: tests/test_field_timing.py checks the same figure in virtual time. The
 last line is JSON: the offset, its parts, the machine, its load and whether it passes (|offset|
-within 10 ms).
+within 10 ms). Figures: docs/gps.md, "The GPS-IMU offset".
 """
 from __future__ import annotations
 

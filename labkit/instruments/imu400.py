@@ -29,7 +29,7 @@ from typing import Callable
 import numpy as np
 import serial
 
-from labkit.core.errors import ImuError, ImuTimeout
+from labkit.core.errors import ImuError, ImuTimeout, LinkLost
 from labkit.instruments.protocols import (CounterSpec, ImuChunk, ImuIdentity, ImuSamples, PollSends,
                                          SerialPort, StreamStats)
 from labkit.instruments.serial_stream import SerialStream
@@ -261,7 +261,9 @@ class Imu400(SerialStream):
         except (serial.SerialException, OSError):
             pass                             # the port is gone; self.error says why
         tail = self._decoder.flush()         # the stream has ended: decide the pending bytes
-        if len(tail) and self.error is None:
+        # (a lost link keeps what came before it: a polled reply the framing held back waits
+        # for the next reply, which never comes)
+        if len(tail) and (self.error is None or isinstance(self.error, LinkLost)):
             self._deliver(ImuChunk(b"", tail, self.clock.now(), time.time(),
                                    self._decoder.last_offsets.copy(), self._decoder.fed_bytes,
                                    self.stream_mode, self._counter_spec(), self._take_sends()))

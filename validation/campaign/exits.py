@@ -344,9 +344,9 @@ def exit_checks(res: ExitResult) -> dict[str, bool]:
         steps = set(r.get("counter_steps", [0]))
         c["record continuous up to the event"] = steps == {1} or (polled_wall and steps <= {1, 2})
         # what was in flight when the event came: at most one sample and one telemetry tick.
-        # A polled sample is stamped when the host reads its reply: in virtual time that is the
-        # clock's next stop after the poll (up to the 0.5 s step of a static hold), which
-        # delays its stamp, not the sample.
+        # A polled sample is timed from its G's send instant: the last one before a silent
+        # unit can be a poll and a reply's latency old (a reply the framing held back is kept
+        # by the stream's end).
         polled = r.get("rate_hz", 0) < IMU_NATIVE_HZ
         c["record kept up to the event"] = r.get("missing_before_event_s", math.inf) <= \
             1.0 / r.get("rate_hz", math.inf) + (0.5 if polled else 0.1)
