@@ -46,10 +46,37 @@ class PollStats:
                 "marked": self.marked, "unanswered": self.unanswered, "resyncs": self.resyncs}
 
 
+class _Sends:
+    """Send instants of G 0, 1, ... of a stream, indexed by G number; the ones no reply can
+    answer any more (well before the last stamped) are let go, so memory stays flat."""
+
+    KEEP = 1024
+
+    def __init__(self):
+        self._t: list[float] = []
+        self.base = 0                                # G number of _t[0]
+
+    def __len__(self) -> int:
+        return self.base + len(self._t)
+
+    def __getitem__(self, g: int) -> float:
+        i = g - self.base
+        return self._t[i] if 0 <= i < len(self._t) else math.nan
+
+    def extend(self, t) -> None:
+        self._t.extend(float(x) for x in t)
+
+    def forget_before(self, g: int) -> None:
+        drop = g - self.KEEP - self.base
+        if drop > self.KEEP:
+            del self._t[:drop]
+            self.base += drop
+
+
 @dataclass
 class _Stream:
     number: int
-    sent: list = field(default_factory=list)     # send instants of G 0, 1, ... of the stream
+    sent: _Sends = field(default_factory=_Sends)
     ends: deque = field(default_factory=lambda: deque(maxlen=16))   # (stream bytes, read time)
     g_last: int = -1                             # the G the last reply answered (or bytes gave)
     g_stamped: int = -1                          # the last G a reply was stamped from
@@ -81,7 +108,7 @@ class PollMatcher:
         s = self._s
         if polls.first != len(s.sent):               # a read handed on twice or out of order
             raise ValueError(f"poll log: G {polls.first} follows G {len(s.sent) - 1}")
-        s.sent.extend(float(x) for x in polls.sent_s)
+        s.sent.extend(polls.sent_s)
         self.stats.sent += len(polls.sent_s)
         w = np.asarray(polls.write_s, float)
         if len(self._writes) < 4096:
@@ -136,6 +163,7 @@ class PollMatcher:
             s.g_last, s.off_last = g, o
             if stamped:
                 s.g_stamped = g
+                s.sent.forget_before(g)
                 out[i], own[i] = s.sent[g], True
                 self._recent.append((int(c[i]), s.sent[g]))
                 self.stats.matched += 1
@@ -154,11 +182,11 @@ class PollMatcher:
         assert st is not None                     # match() has a stream to check against
         sent = st.sent
         if not tick_s or len(self._recent) < CHECK_MIN:
-            return g, 0 <= g < len(sent), math.nan
+            return g, math.isfinite(sent[g]), math.nan
         # the send instant the recent replies' counters predict for this one
         predicted = float(np.median([s_j + tick_s * (c - c_j) for c_j, s_j in self._recent]))
         tol = 0.5 * self.period_s
-        known = 0 <= g < len(sent)
+        known = math.isfinite(sent[g])
         if known and abs(sent[g] - predicted) <= tol:
             self._pending = (0, 0)
             return g, True, predicted
