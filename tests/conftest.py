@@ -11,6 +11,11 @@ ROOT = Path(__file__).resolve().parents[1]
 # (a second clone, a worktree).
 os.environ["PYTHONPATH"] = os.pathsep.join(
     p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+# Every labkit process a test starts keeps its lab files (the default registry, the table
+# log) in a folder of this test run, never in the user's ~/.labkit.
+if not os.environ.get("LABKIT_HOME"):
+    import tempfile
+    os.environ["LABKIT_HOME"] = tempfile.mkdtemp(prefix="labkit-home-")
 PROCEDURES = ROOT / "procedures"
 # pytest-timeout: the default in pyproject.toml (60 s) is for unit tests; a test marked e2e gets
 # E2E_TIMEOUT_S. End to end: labkit in a subprocess, a whole run on the simulated bench, a report
