@@ -95,3 +95,40 @@ def test_the_graph_is_not_empty():
     assert ("labkit.procedure.engine", "labkit.procedure.acquisition") not in EDGES   # same room
     assert ("labkit.procedure.engine", "labkit.core.clock") in EDGES
     assert ("labkit.sim.imu400", "labkit.instruments.imu400_codec") in EDGES
+
+
+# The nevers beside the order, each a rule over (importer, imported) module pairs.
+def numerics_reaching_out(edges):
+    """calib and nav are numerics over arrays: no simulator, session file, procedure or
+    registry (reading a session, simulating a drive, storing a result belong to labkit.flows)."""
+    return [(s, d) for s, d in edges if _room(s) in ("calib", "nav")
+            and _room(d) in ("sim", "session", "procedure", "registry")]
+
+
+def drivers_reaching_simulators(edges):
+    return [(s, d) for s, d in edges if _room(s) == "instruments" and _room(d) == "sim"]
+
+
+def registry_users_below_the_flows(edges):
+    """The registry is written and read by use cases only: flows and the command line."""
+    return [(s, d) for s, d in edges if _room(d) == "registry"
+            and _room(s) not in ("registry", "flows", "cli", "testing")]
+
+
+NEVERS = (numerics_reaching_out, drivers_reaching_simulators, registry_users_below_the_flows)
+
+
+@pytest.mark.parametrize("rule", NEVERS, ids=lambda r: r.__name__)
+def test_no_never_is_broken(rule):
+    assert rule(EDGES) == []
+
+
+@pytest.mark.parametrize("rule, edge", [
+    (numerics_reaching_out, ("labkit.calib.run", "labkit.session.store")),
+    (numerics_reaching_out, ("labkit.nav.field", "labkit.sim.vehicle")),
+    (drivers_reaching_simulators, ("labkit.instruments.imu400", "labkit.sim.imu400")),
+    (registry_users_below_the_flows, ("labkit.report.build", "labkit.registry.store")),
+], ids=lambda x: x.__name__ if callable(x) else f"{x[0]}->{x[1]}")
+def test_each_never_catches_a_deliberate_breach(rule, edge):
+    """The rules are not vacuous: the graph with one forbidden edge added fails each."""
+    assert rule(EDGES + [edge]) == rule(EDGES) + [edge]
