@@ -28,8 +28,8 @@ import numpy as np
 
 import labkit
 from labkit.core import fleet
-from labkit.registry.jobs import CalibrateJob, calibrate_job
-from labkit.calib.run import calibrate_session
+from labkit.flows.calibrate import CalibrateJob, calibrate_job
+from labkit.flows.calibrate import calibrate_session
 from labkit.testing.synth import make_session
 from labkit.session.writer import SessionWriter
 

@@ -9,7 +9,7 @@ import pytest
 from labkit.calib.data import RecordCompleteness, planned_record_s, record_completeness
 from labkit.calib.filter import FilterConfig, calibrate
 from labkit.calib.result import CalibResult
-from labkit.calib.run import load_warm_start
+from labkit.flows.calibrate import load_warm_start
 from labkit.testing.synth import make_session
 from labkit.core.errors import SessionError
 from labkit.session.store import SegmentRecord

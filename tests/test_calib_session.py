@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from labkit.calib.filter import FilterConfig
-from labkit.calib.run import calibrate_session, config_for_session, stored_result
+from labkit.calib.run import config_for_session, stored_result
+from labkit.flows.calibrate import calibrate_session
 from labkit.testing.synth import make_session
 from labkit.core.errors import SessionError
 from labkit.session.store import SessionStore

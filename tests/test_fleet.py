@@ -148,7 +148,7 @@ def test_report_calibrates_missing_results_on_the_cluster(cluster, three_session
     assert rc == 0, capsys.readouterr().err
     doc = json.loads((tmp_path / "r" / "summary.json").read_text())
     for s in doc["sessions"]:
-        from labkit.calib.run import calibrate_session
+        from labkit.flows.calibrate import calibrate_session
         here = calibrate_session(s["path"], store=False, reuse=False).to_json_dict(s["path"])
         assert s["calibration"]["accel_bias"] == here["accel_bias"]
         assert s["plots"]["convergence"]                # history came back from the worker

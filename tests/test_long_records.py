@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import labkit.calib.run as calib_run
+import labkit.flows.calibrate as calibrate_flow
 from labkit.testing import synth
 from labkit.calib.data import Segment, calib_input
 from labkit.calib.filter import _KERNEL_ARGS, FilterConfig, calibrate, filter_problem
@@ -245,10 +246,10 @@ def test_a_long_session_is_streamed_reduced_and_the_same_as_in_memory(tmp_path, 
     ref = calibrate(calib_input(eager), cfg)
     monkeypatch.setattr(calib_run, "LONG_RECORD_SAMPLES", 10_000)
     monkeypatch.setattr("labkit.session.store.IMU_BLOCK_SAMPLES", 4099)
-    session = calib_run.open_for_calibration(path)
+    session = calibrate_flow.open_for_calibration(path)
     assert isinstance(session.imu, LazyImu)
     assert calib_run.config_for_session(session).static_average_s == calib_run.STATIC_AVERAGE_S
-    res = calib_run.calibrate_session(path, reuse=False)
+    res = calibrate_flow.calibrate_session(path, reuse=False)
     assert res.config["static_average_s"] == calib_run.STATIC_AVERAGE_S
     assert res.n_samples == ref.n_samples
     np.testing.assert_allclose(res.accel_bias_mps2, ref.accel_bias_mps2, rtol=0, atol=1e-9)
@@ -262,12 +263,12 @@ def test_free_integration_is_not_compared_over_a_long_record(tmp_path, monkeypat
     path, _ = write_static(tmp_path, seconds=60.0)
     monkeypatch.setattr(calib_run, "LONG_RECORD_SAMPLES", 1000)
     with pytest.raises(SessionError, match=r"h; the free-integration comparison is for records up"):
-        calib_run.compare_integration_session(path)
+        calibrate_flow.compare_integration_session(path)
 
 
 def test_a_session_below_the_threshold_is_read_as_before(tmp_path):
     path, _ = write_static(tmp_path, seconds=30.0)
-    s = calib_run.open_for_calibration(path)
+    s = calibrate_flow.open_for_calibration(path)
     assert isinstance(s.imu.t_s, np.ndarray) and not isinstance(s.imu, LazyImu)
     assert calib_run.config_for_session(s).static_average_s is None
 

@@ -7,7 +7,7 @@ from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
 from labkit import registry
-from labkit.calib.run import calibrate_session
+from labkit.flows.calibrate import calibrate_session
 from labkit.registry.db import VERSION_TABLE, head_revision
 from registry_support import registry_url  # noqa: F401 - fixture
 from test_report_support import NOMINAL_ACCEL, NOMINAL_GYRO, SERIAL, write_session

@@ -179,6 +179,7 @@ def test_folder_argument_and_missing_files(report, tmp_path):
 
 def test_the_report_reads_its_sessions_and_never_writes_them(tmp_path, monkeypatch):
     import labkit.calib.run as run
+    from labkit.flows.calibrate import calibrate_session
 
     calls = []
     real = run.calibrate_loaded
@@ -190,7 +191,7 @@ def test_the_report_reads_its_sessions_and_never_writes_them(tmp_path, monkeypat
     build.build_report(paths, tmp_path / "r1", options=opts)
     doc1 = json.loads((tmp_path / "r1" / "summary.json").read_text())
     assert calls == paths and pathlib.Path(paths[0]).read_bytes() == before
-    run.calibrate_session(paths[0], store=True)     # `labkit calibrate --store`
+    calibrate_session(paths[0], store=True)     # `labkit calibrate --store`
     n = len(calls)
     build.build_report(paths, tmp_path / "r2", options=opts)
     doc2 = json.loads((tmp_path / "r2" / "summary.json").read_text())

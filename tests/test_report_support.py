@@ -66,5 +66,5 @@ def write_session(out_dir, *, rate_hz=133.0, duration_s=20.0, accel_bias=NOMINAL
 
 def calibration_of(path):
     """The result `labkit calibrate --json` prints for a session (calibrates again, stores)."""
-    from labkit.calib.run import calibrate_session
+    from labkit.flows.calibrate import calibrate_session
     return calibrate_session(path, store=True)

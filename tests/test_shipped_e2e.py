@@ -330,14 +330,15 @@ def test_the_long_record_paths_run_on_the_shortened_day_long_record(chains, tmp_
     the calibration reduces the static record to averaged increments streamed from the file,
     and the report streams its data quality and Allan deviation, as for the day."""
     from labkit.calib import run as calib_run
+    from labkit.flows import calibrate as calibrate_flow
     from labkit.report.build import ReportOptions, build_report
     from labkit.session.store import LazyImu
 
     path = chain(chains, "allan_24h").session
     n = len(SessionStore.open(path, lazy_imu=True).imu)
     monkeypatch.setattr(calib_run, "LONG_RECORD_SAMPLES", n // 4)
-    assert isinstance(calib_run.open_for_calibration(path).imu, LazyImu)
-    res = calib_run.calibrate_session(path, reuse=False)
+    assert isinstance(calibrate_flow.open_for_calibration(path).imu, LazyImu)
+    res = calibrate_flow.calibrate_session(path, reuse=False)
     assert res.config["static_average_s"] == calib_run.STATIC_AVERAGE_S
     stored = calib_run.stored_result(SessionStore.open(path))   # the run's, from every sample
     assert np.all(np.abs(res.gyro_drift_dps - stored.gyro_drift_dps)

@@ -40,7 +40,8 @@ def run(args, env) -> subprocess.CompletedProcess:
 
 def one_seed(seed: int, procedure: str, out: Path, env) -> dict:
     from labkit.calib import fullmodel as fm
-    from labkit.calib.full_run import calibrate_with_model, sim_truth_params, stored_full_model
+    from labkit.calib.full_run import sim_truth_params, stored_full_model
+    from labkit.flows.calibrate import calibrate_with_model
     from labkit.session.store import SessionStore
     from labkit.testing import badly_timed_station
 

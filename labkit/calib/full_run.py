@@ -217,16 +217,14 @@ def full_model_of_session(session, data: CalibInput, mode: str = "auto",
         raise CalibrationError(f"{session.path}: full model: {e}") from e
 
 
-def store_full_model(path, doc: dict) -> str:
-    """Append the full-model document to the session (calibration/fullmodel_<UTC stamp>)."""
-    from labkit.calib.run import stored
-    from labkit.session.store import SessionStore
+def full_model_arrays(doc: dict) -> dict:
+    """The arrays a stored full-model document holds beside it."""
+    return {"params_si": np.asarray(_params_si(doc["batch"]), float)}
 
-    name = STORE_PREFIX + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    b = doc["batch"]
-    arrays = {"params_si": np.asarray(_params_si(b), float)}
-    stored(lambda: SessionStore.add_result(path, name, arrays, {"full_model": doc}))
-    return name
+
+def full_model_name() -> str:
+    """The name a new full-model document is stored under (calibration/fullmodel_<UTC stamp>)."""
+    return STORE_PREFIX + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
 
 
 def _params_si(batch_doc: dict) -> list:
@@ -309,6 +307,18 @@ class SessionCalibration:
     decision: Decision
     model: FullModel | None = None    # the batch estimate, for --export-model
     warnings: tuple = ()              # what the user should hear (stored results left out, ...)
+    new_result: bool = False          # the bias result is new (not the session's stored one)
+    new_full_model: bool = False      # the full-model document is new (fitted here)
+
+    def to_store(self, session_path) -> list:
+        """(name, arrays, attrs) of what is new, as SessionStore.add_result takes them."""
+        from labkit.calib.run import result_entry
+
+        out = [result_entry(session_path, self.result)] if self.new_result else []
+        if self.new_full_model:
+            out.append((full_model_name(), full_model_arrays(self.full_model),
+                        {"full_model": self.full_model}))
+        return out
 
     def to_json_dict(self, session_path=None) -> dict:
         d = self.result.to_json_dict(session_path)
@@ -345,27 +355,30 @@ def bias_result_from_full(run: FullModelRun, data: CalibInput, why: str):
                "single-orientation bias absorbs"])
 
 
-def calibrate_with_model(path, mode: str = "auto", store: bool = False, reuse: bool = True,
-                         with_filter: bool = True, noise: NoiseRequest | None = None,
-                         **bias_kw) -> SessionCalibration:
-    """calibrate_session plus the full model when the rule says it applies. bias_kw: the
-    arguments of labkit.calib.run.calibrate_session (mounting sigmas, warm start); noise: the
-    noise model and figures asked for (labkit.calib.noise), for both."""
+def calibrate_opened(session, mode: str = "auto", reuse: bool = True, with_filter: bool = True,
+                     noise: NoiseRequest | None = None, progress=None,
+                     **bias_kw) -> SessionCalibration:
+    """The bias calibration of an opened session plus the full model when the rule says it
+    applies, the input built once and the model decided once. bias_kw: the arguments of
+    labkit.calib.run.calibrate_configured (config, mounting sigmas, warm start); noise: the
+    noise model and figures asked for (labkit.calib.noise), for both. Nothing is stored: the
+    result says what is new (new_result, new_full_model), for the caller to store."""
     from labkit.calib import run
 
-    session = run.open_for_calibration(path)
     data = None
     dec = Decision(False, "--model bias")
-    doc, model, bias_error = None, None, None
+    doc, model, bias_error, new_full = None, None, None, False
     if mode != "bias":
-        data = run.session_input(session)
+        data = run.session_input(session, _bias_config(session, noise, bias_kw))
         dec = decide(data, mode, _mounting(session))
     try:
-        res = run.calibrate_session(path, store=store, reuse=reuse, noise=noise, **bias_kw)
+        res = run.calibrate_configured(session, progress=progress, reuse=reuse, noise=noise,
+                                       data=data, **bias_kw)
     except LabkitError as e:
         if not dec.applies:
             raise
         res, bias_error = None, str(e).replace(f"{session.path}: ", "")
+    new_result = res is not None and not run.is_stored(session, res)
     if dec.applies:
         stored = stored_full_model(session) if reuse else None
         wanted = to_jsonable(noise_assumptions(session, noise, "measured").to_dict())
@@ -375,16 +388,27 @@ def calibrate_with_model(path, mode: str = "auto", store: bool = False, reuse: b
             model = model_from_doc(doc["batch"])
         else:
             _, fit = full_model_of_session(session, data, mode, with_filter, noise)
-            doc, model = fit.to_json_dict(dec.reason), fit.batch
+            doc, model, new_full = fit.to_json_dict(dec.reason), fit.batch, True
             doc["timing"] = run.record_timing(session, [s.label for s in data.segments])
-            if store:
-                store_full_model(path, doc)
         if res is None:
             res = bias_result_from_full(ModelView(model, dec.design), data, bias_error)
             res.noise = dict(doc.get("noise") or {})
             res.data_checks = list(doc.get("checks") or [])
             res.timing = dict(doc.get("timing") or {})
-    return SessionCalibration(res, doc, dec, model, tuple(session.result_problems))
+    return SessionCalibration(res, doc, dec, model, tuple(session.result_problems),
+                              new_result, new_full)
+
+
+def _bias_config(session, noise, bias_kw):
+    """The configuration whose input the bias filter reads (a long record's reduction is set by
+    it), so the full model's decision and fit read the same one input."""
+    from labkit.calib import run
+
+    if bias_kw.get("config") is not None:
+        return bias_kw["config"]
+    return run.config_for_session(session, tilt_sigma_deg=bias_kw.get("tilt_sigma_deg"),
+                                  heading_sigma_deg=bias_kw.get("heading_sigma_deg"),
+                                  noise=noise_assumptions(session, noise, "station"))
 
 
 @dataclass

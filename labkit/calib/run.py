@@ -1,6 +1,7 @@
-"""Sessions in, calibration results out. A session is opened once (labkit.session.store); calib
-works on the Session it returns and never opens files itself. `store_result` appends a result
-to the session file (`labkit calibrate --store`, and `labkit run` at the end of its run).
+"""Opened sessions in, calibration results out. calib works on the Session that
+labkit.session.store returns and never opens a file itself: opening, warm starts from a file and
+storing a result (`labkit calibrate --store`) are labkit.flows.calibrate's; `result_arrays` is
+what a stored result holds.
 
 Stored results are named `spkf<n>_<UTC stamp>` (from zero) and `spkf<n>w_<UTC stamp>` (warm
 started); the newest of a kind is the session's result of that kind."""
@@ -48,13 +49,11 @@ def not_for_the_table(session) -> str | None:
 
 
 def session_input(session, config: FilterConfig | None = None) -> CalibInput:
-    from labkit.session.store import LazyImu
-
     why = not_for_the_table(session)
     if why:
         raise SessionError(f"{session.path}: {why}")
 
-    if isinstance(session.imu, LazyImu):
+    if hasattr(session.imu, "blocks"):        # a LazyImu: the samples stay in the file
         from labkit.calib.stream import streamed_input
         data = streamed_input(session, config or config_for_session(session))
     else:
@@ -145,23 +144,24 @@ def _all_static(session) -> bool:
     return bool(segs) and all(not any(g.rate_dps) for g in segs)
 
 
-def _stored_name(res: CalibResult) -> str:
+def stored_name(res: CalibResult) -> str:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     return _prefix(res.n_states, bool(res.warm_start)) + stamp
 
 
-def store_result(path, res: CalibResult, name: str | None = None) -> str:
-    from labkit.session.store import SessionStore
-
-    name = name or _stored_name(res)
+def result_arrays(res: CalibResult) -> dict:
+    """The arrays a stored result holds (its history and its biases)."""
     arrays = {f"history_{k}": np.asarray(v) for k, v in res.history.items()}
     arrays["accel_bias_mps2"] = res.accel_bias_mps2
     arrays["accel_bias_sigma_mps2"] = res.accel_bias_sigma_mps2
     arrays["gyro_drift_dps"] = res.gyro_drift_dps
     arrays["gyro_drift_sigma_dps"] = res.gyro_drift_sigma_dps
-    stored(lambda: SessionStore.add_result(path, name, arrays,
-                                           {"result": res.to_json_dict(str(path))}))
-    return name
+    return arrays
+
+
+def result_entry(path, res: CalibResult) -> tuple:
+    """(name, arrays, attrs) of a new bias result, as SessionStore.add_result takes them."""
+    return stored_name(res), result_arrays(res), {"result": res.to_json_dict(str(path))}
 
 
 def stored(write) -> None:
@@ -192,8 +192,9 @@ def stored_result(session, n_states: int = 15, warm: bool = False) -> CalibResul
 def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
                      reuse: bool = True, warm_from: CalibResult | None = None,
                      warm_source: str | None = None, warm_sigma_scale: float = 1.0,
-                     noise: NoiseRequest | None = None) -> CalibResult:
-    """Calibrate an opened session; a stored result of the same filter configuration is reused,
+                     noise: NoiseRequest | None = None,
+                     data: CalibInput | None = None) -> CalibResult:
+    """Calibrate an opened session (`data`: its input, when already built: session_input); a stored result of the same filter configuration is reused,
     so calibrating twice gives the same numbers. With `warm_from`, the filter starts from that
     result's estimate with its sigma x warm_sigma_scale as the prior (thesis section 4.2).
     Every record is checked first (labkit.calib.checks): a refused one is left out, a warning
@@ -203,17 +204,17 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
         config = config_for_session(session, noise=na)
     if warm_from is not None:
         config = FilterConfig.warm_start(warm_from, warm_sigma_scale, base=config)
-    data, checks = None, []
+    raw, data, checks = data, None, []
     if na.model == "measured":
-        data, checks = _checked_input(session, config, na)
+        data, checks = _checked_input(session, config, na, raw)
         config = measured_config(config, checks)
     if reuse:
         found = stored_result(session, config.n_states, warm=warm_from is not None)
-        if found is not None and _same_config(found.config, config.to_dict()) \
+        if found is not None and same_config(found.config, config.to_dict()) \
                 and found.noise == to_jsonable(na.to_dict()):
             return found
     if data is None:
-        data, checks = _checked_input(session, config, na)
+        data, checks = _checked_input(session, config, na, raw)
     if progress:
         progress(f"calibrating {session.path.name}: {len(data.t_s)} samples, "
                  f"{len(data.segments)} segment(s)")
@@ -269,10 +270,13 @@ def record_timing(session, labels) -> dict:
                         "unit": "s"})
 
 
-def _checked_input(session, config: FilterConfig, noise: NoiseAssumptions):
-    """The filter's input with its records checked (labkit.calib.checks), refused ones out.
-    A long record reduced to averaged increments is not checked sample by sample."""
-    data = session_input(session, config)
+def _checked_input(session, config: FilterConfig, noise: NoiseAssumptions,
+                   data: CalibInput | None = None):
+    """The filter's input (`data`, else built here) with its records checked
+    (labkit.calib.checks), refused ones out. A long record reduced to averaged increments is
+    not checked sample by sample."""
+    if data is None:
+        data = session_input(session, config)
     if data.hold is not None:
         return data, []
     checks = check_records(data, noise, session.telemetry,
@@ -299,18 +303,9 @@ def _warm_record(session, previous: CalibResult, source, scale) -> dict:
             "prior_gyro_sigma_dps": [float(v) * scale for v in previous.gyro_drift_sigma_dps]}
 
 
-def load_warm_start(source) -> CalibResult:
-    """The result a warm start begins from: a session file (its stored zero-start result, or a
-    fresh calibration of it) or a JSON file as `labkit calibrate --json` prints it."""
-    from labkit.core.jsondoc import read_json_document
-    from labkit.session.store import SessionStore, is_session_file
-
-    path = pathlib.Path(source)
-    if not path.is_file():
-        raise SessionError(f"{path}: no such session or result file for --warm-start")
-    if is_session_file(path):
-        return calibrate_loaded(SessionStore.open(path))
-    doc = read_json_document(path, "--warm-start (a session, or a result JSON of one)")
+def warm_start_result(doc, path) -> CalibResult:
+    """The result a warm start begins from, out of a JSON document as `labkit calibrate --json`
+    prints it (read by labkit.flows.calibrate.load_warm_start)."""
     if not isinstance(doc, dict):
         raise SessionError(f"{path}: expected one result object (labkit calibrate --json of one "
                            "session)")
@@ -324,79 +319,54 @@ def load_warm_start(source) -> CalibResult:
     return res
 
 
-def calibrate_session(path, store: bool = False, config: FilterConfig | None = None,
-                      progress=None, reuse: bool = True, tilt_sigma_deg: float | None = None,
-                      heading_sigma_deg: float | None = None, warm_start=None,
-                      warm_sigma_scale: float = 1.0,
-                      noise: NoiseRequest | None = None) -> CalibResult:
-    """Open a session once, calibrate it, optionally append the result to it. warm_start: a
-    session path or result JSON path (load_warm_start), or a CalibResult. A long record is
-    streamed from the file instead of being read whole."""
-    session = open_for_calibration(path)
+def calibrate_configured(session, config: FilterConfig | None = None, progress=None,
+                         reuse: bool = True, tilt_sigma_deg: float | None = None,
+                         heading_sigma_deg: float | None = None,
+                         warm_from: CalibResult | None = None, warm_source: str | None = None,
+                         warm_sigma_scale: float = 1.0, noise: NoiseRequest | None = None,
+                         data: CalibInput | None = None) -> CalibResult:
+    """calibrate_loaded with the configuration the session calls for (config_for_session, the
+    mounting sigmas given) unless `config` is given; `data`: its input, already built."""
     if config is None:
         config = config_for_session(session, tilt_sigma_deg=tilt_sigma_deg,
                                     heading_sigma_deg=heading_sigma_deg,
                                     noise=noise_assumptions(session, noise, "station"))
-    warm_from, source = None, None
-    if warm_start is not None:
-        if isinstance(warm_start, CalibResult):
-            warm_from = warm_start
-        else:
-            warm_from, source = load_warm_start(warm_start), str(warm_start)
-    res = calibrate_loaded(session, config, progress, reuse, warm_from, source, warm_sigma_scale,
-                           noise)
-    if store and not _is_stored(session, res):
-        store_result(path, res)
-    return res
+    return calibrate_loaded(session, config, progress, reuse, warm_from, warm_source,
+                            warm_sigma_scale, noise, data)
 
 
-def open_for_calibration(path):
-    """The Session, its IMU samples in memory; a long record's left in the file (LazyImu)."""
-    from labkit.session.store import SessionStore
-
-    session = SessionStore.open(path, lazy_imu=True)
-    return session if is_long(session) else SessionStore.open(path)
-
-
-def calibrate_file(path, tilt_sigma_deg: float | None = None,
-                   heading_sigma_deg: float | None = None) -> CalibResult:
-    """A fleet job (labkit.core.fleet): the CalibResult, history included, of one session file,
-    which is only read (mounting overrides as for calibrate_session)."""
-    import os
-
-    return calibrate_session(os.path.abspath(path), tilt_sigma_deg=tilt_sigma_deg,
-                             heading_sigma_deg=heading_sigma_deg)
-
-
-def _is_stored(session, res: CalibResult) -> bool:
+def is_stored(session, res: CalibResult) -> bool:
+    """Whether the session holds this result already (same configuration and biases)."""
     found = stored_result(session, res.n_states, warm=bool(res.warm_start))
-    return found is not None and _same_config(found.config, res.config) and \
+    return found is not None and same_config(found.config, res.config) and \
         np.array_equal(found.accel_bias_mps2, res.accel_bias_mps2)
 
 
-def _same_config(stored: dict, current: dict) -> bool:
+def same_config(stored: dict, current: dict) -> bool:
     """A stored config went through JSON; compare the current one in the same form."""
     return json.dumps(to_jsonable(stored), sort_keys=True) == json.dumps(to_jsonable(current),
                                                                          sort_keys=True)
 
 
-def compare_integration_session(path) -> list[dict]:
-    from labkit.session.store import SessionStore
-
-    session = SessionStore.open(path, lazy_imu=True)
-    span_s = len(session.imu) / session.nominal_rate_hz
-    if is_long(session) or span_s > FREE_INTEGRATION_MAX_S:
-        raise SessionError(f"{path}: a record of {span_s / 3600:.1f} h; the free-integration "
-                           f"comparison is for records up to {FREE_INTEGRATION_MAX_S / 3600:.0f} h "
-                           "(the unaided vertical channel diverges exponentially)")
-    session = SessionStore.open(path)
+def compare_integration_loaded(session) -> list[dict]:
+    """The free-integration comparison of an opened static session (its samples in memory)."""
     data = session_input(session)
     kinds = {s.kind for s in data.segments}
     if kinds != {"static"}:
-        raise SessionError(f"{path}: the free-integration comparison needs a static session "
-                           f"(segments here: {', '.join(sorted(kinds))})")
+        raise SessionError(f"{session.path}: the free-integration comparison needs a static "
+                           f"session (segments here: {', '.join(sorted(kinds))})")
     res = calibrate(data, config_for_session(session))
     return compare_integration(data, res)
+
+
+def too_long_to_integrate(session) -> str | None:
+    """Why a session's record is too long for the free-integration comparison, else None."""
+    span_s = len(session.imu) / session.nominal_rate_hz
+    if is_long(session) or span_s > FREE_INTEGRATION_MAX_S:
+        return (f"{session.path}: a record of {span_s / 3600:.1f} h; the free-integration "
+                f"comparison is for records up to {FREE_INTEGRATION_MAX_S / 3600:.0f} h "
+                "(the unaided vertical channel diverges exponentially)")
+    return None
 
 
 def format_comparison(path, rows: list[dict]) -> str:

@@ -1,5 +1,6 @@
-"""A station's full error model for a unit (`imu.units.<serial>.model`) applied to a session:
-the compensated samples labkit.session.compensated stores beside the raw ones.
+"""A station's full error model for a unit (`imu.units.<serial>.model`): the model a session's
+samples are compensated with (labkit.flows.calibrate.compensate_session stores them beside the
+raw ones) and what it takes off a bias result.
 
 Also the start-of-run checks of a station's units entries that need more than the station schema
 can say: each model file read whole (file:line errors in the model file), each simulated unit's
@@ -58,19 +59,12 @@ def unit_model(station, serial: int | None) -> UnitModel | None:
     return UnitModel(unit.model, digest, file_serial, key, model)
 
 
-def compensate_session(path, ref: UnitModel) -> dict:
-    """Compensate a closed session's raw samples with `ref` and store them beside the raw
-    ones; returns the provenance written."""
-    from labkit.session.compensated import add_compensated
-    from labkit.session.store import SessionStore
-
-    session = SessionStore.open(path, results=False)
+def compensated(session, ref: UnitModel):
+    """An opened session's raw samples compensated with `ref` (labkit.calib.compensate), and
+    the provenance to store beside them."""
     if len(session.imu) == 0:
-        raise LabkitError(f"{path}: no IMU samples to compensate")
-    out = compensate(session.imu, ref.model)
-    prov = ref.provenance(session.imu_serial)
-    add_compensated(path, out.rate_dps, out.accel_mps2, prov)
-    return prov
+        raise LabkitError(f"{session.path}: no IMU samples to compensate")
+    return compensate(session.imu, ref.model), ref.provenance(session.imu_serial)
 
 
 def model_applied(result, data, ref: UnitModel) -> dict:

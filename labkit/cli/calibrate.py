@@ -77,9 +77,8 @@ def _noise_figures(a) -> tuple:
 
 
 def cmd_calibrate(a) -> int:
-    from labkit.calib.run import compare_integration_session
     from labkit.core import fleet
-    from labkit.registry.jobs import CalibrateJob, calibrate_job
+    from labkit.flows.calibrate import CalibrateJob, calibrate_job, compare_integration_session
 
     if a.compare_integration:
         if a.store or a.workers or a.scheduler:

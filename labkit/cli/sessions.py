@@ -103,7 +103,8 @@ def cmd_import(a) -> int:
 
 def _compensate_import(path, station) -> None:
     """Compensated samples beside the raw ones when the station names the unit's model."""
-    from labkit.calib.unit_model import compensate_session, unit_model
+    from labkit.calib.unit_model import unit_model
+    from labkit.flows.calibrate import compensate_session
     from labkit.session.store import SessionStore
 
     ref = unit_model(station, SessionStore.open(path, lazy_imu=True, results=False).imu_serial)

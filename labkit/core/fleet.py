@@ -9,7 +9,7 @@ on. A worker process that dies mid-job is restarted by its nanny and the schedul
 again (up to `distributed.scheduler.allowed-failures` times, 3 by default).
 
 It stands on the core floor and imports nothing above it: any floor may hand it work, and
-the jobs themselves live with what they do (labkit.registry.jobs, labkit.calib.run).
+the jobs themselves live with what they do (labkit.flows.calibrate, labkit.report.build).
 """
 from __future__ import annotations
 

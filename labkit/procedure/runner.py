@@ -328,11 +328,19 @@ def _note_drive(engine, scenario, sims, t0_s: float) -> None:
 
 def _calibrate(path, progress=None):
     """(result, None, full model) or (None, why it failed, None): a failed calibration is the
-    run's last error line and exit status, never a traceback after a run that went well."""
-    from labkit.calib.full_run import calibrate_with_model
+    run's last error line and exit status, never a traceback after a run that went well.
+    procedure sits below labkit.flows: the session is opened here, once, and calibrated by the
+    pure calib API (labkit.calib.full_run.calibrate_opened), what is new stored in it."""
+    from labkit.calib.full_run import calibrate_opened
+    from labkit.calib.run import LONG_RECORD_SAMPLES, stored
+    from labkit.session.store import SessionStore
 
     try:
-        cal = calibrate_with_model(path, store=True, progress=progress)
+        cal = calibrate_opened(SessionStore.open(path, lazy_above=LONG_RECORD_SAMPLES),
+                               progress=progress)
+        entries = cal.to_store(path)
+        if entries:
+            stored(lambda: SessionStore.add_results(path, entries))
         return cal.result, None, cal.full_model
     except LabkitError as e:
         return None, _strip_session(str(e), path), None
@@ -357,10 +365,16 @@ def pass_limits(station, serial) -> tuple:
 
 def _compensate(path, station, serial):
     """Compensated samples beside the raw ones when the station names the unit's model."""
-    from labkit.calib.unit_model import compensate_session, unit_model
+    from labkit.calib.unit_model import compensated, unit_model
+    from labkit.session.compensated import add_compensated
+    from labkit.session.store import SessionStore
 
     try:
         ref = unit_model(station, serial)
-        return (compensate_session(path, ref), None) if ref is not None else (None, None)
+        if ref is None:
+            return None, None
+        out, prov = compensated(SessionStore.open(path, results=False), ref)
+        add_compensated(path, out.rate_dps, out.accel_mps2, prov)
+        return prov, None
     except LabkitError as e:
         return None, str(e)

@@ -55,11 +55,17 @@ def _model(firmware: str | None) -> str | None:
 
 
 def read_session_facts(path) -> SessionFacts:
-    from labkit.report.build import test_type
     from labkit.session.store import SessionStore
 
     p = pathlib.Path(path).resolve()
-    s = SessionStore.open(p, results=False, lazy_imu=True)   # no samples: a day is 900 MB
+    return session_facts(SessionStore.open(p, results=False, lazy_imu=True), p)  # no samples
+
+
+def session_facts(s, path) -> SessionFacts:
+    """The facts of an opened session (its file at `path` hashed as it is now)."""
+    from labkit.report.build import test_type
+
+    p = pathlib.Path(path).resolve()
     meta, status, procedure_text, segments = s.meta, s.status, s.procedure_text, s.segments
     rate = meta.get("nominal_rate_hz")
     serial = meta.get("imu_serial")

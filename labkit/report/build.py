@@ -244,9 +244,12 @@ def _allan_and_temperature(path, imu, segments, opts: ReportOptions):
 
 
 def _load_session(path: str, opts: ReportOptions) -> dict:
-    from labkit.calib.run import open_for_calibration
+    from labkit.calib.run import LONG_RECORD_SAMPLES
+    from labkit.session.store import SessionStore
 
-    session = open_for_calibration(path)    # a long record's samples stay in the file
+    # report sits below labkit.flows: it opens the session itself, once (a long record's
+    # samples stay in the file), and calls the pure calib API on it
+    session = SessionStore.open(path, lazy_above=LONG_RECORD_SAMPLES)
     meta, imu = session.meta, session.imu
     nominal = meta.get("nominal_rate_hz")
     nominal = float(nominal) if nominal is not None and np.isfinite(nominal) else None
@@ -291,7 +294,7 @@ def _load_session(path: str, opts: ReportOptions) -> dict:
 def _results(sessions: list[dict], opts: ReportOptions) -> None:
     """Attach each session's CalibResult: the stored one of the configuration the session calls
     for, else a new calibration (kept in the report only)."""
-    from labkit.calib.run import _same_config, config_for_session, not_for_the_table, stored_result
+    from labkit.calib.run import same_config, config_for_session, not_for_the_table, stored_result
 
     todo = []
     for s in sessions:
@@ -313,7 +316,7 @@ def _results(sessions: list[dict], opts: ReportOptions) -> None:
             # what this code computes from the record, not what an earlier version stored; a
             # stored warm start is redone from the fresh result, with its prior scale
             s["_redo_warm"], s["_warm"], found = s["_warm"], None, None
-        if found is not None and _same_config(found.config, cfg.to_dict()):
+        if found is not None and same_config(found.config, cfg.to_dict()):
             s["_result"] = found
         if s["_result"] is None:
             if opts.calibrate_missing:
@@ -400,7 +403,6 @@ def _results_on_cluster(todo: list[dict], opts: ReportOptions) -> None:
     """The missing calibrations as dask jobs (labkit.core.fleet): a bad session fails alone."""
     import functools
 
-    from labkit.calib.run import calibrate_file
     from labkit.core import fleet
 
     job = functools.partial(calibrate_file, tilt_sigma_deg=opts.tilt_sigma_deg,
@@ -408,6 +410,18 @@ def _results_on_cluster(todo: list[dict], opts: ReportOptions) -> None:
     for s, o in zip(todo, fleet.run(job, [s["path"] for s in todo],
                                     opts.fleet, name="report-calibrate")):
         s["_result"], s["calibration_error"] = (o.value, None) if o.ok else (None, o.error)
+
+
+def calibrate_file(path, tilt_sigma_deg: float | None = None,
+                   heading_sigma_deg: float | None = None):
+    """A fleet job (labkit.core.fleet): the CalibResult, history included, of one session file,
+    which is only read (opened here: report sits below labkit.flows)."""
+    from labkit.calib.run import LONG_RECORD_SAMPLES, calibrate_configured
+    from labkit.session.store import SessionStore
+
+    session = SessionStore.open(os.path.abspath(path), lazy_above=LONG_RECORD_SAMPLES)
+    return calibrate_configured(session, tilt_sigma_deg=tilt_sigma_deg,
+                                heading_sigma_deg=heading_sigma_deg)
 
 
 def _estimate(s: dict) -> Estimate | None:

@@ -27,14 +27,25 @@ REWRITE_MARGIN_BYTES = 16 << 20   # room kept free beyond the copy and what is a
 def whole_group(path, parent: str, name: str, what: str):
     """A new group `<parent>/<name>` ("" for the root) written into a closed session whole or
     not at all (rewritten); an existing one is never overwritten."""
+    with whole_groups(path, parent, [name], what) as groups:
+        yield groups[0]
+
+
+@contextlib.contextmanager
+def whole_groups(path, parent: str, names, what: str):
+    """New groups `<parent>/<name>`, one per name, written in one rewrite (one copy), all of
+    them whole or none."""
     with rewritten(path, what) as f:
         top = f.require_group(parent) if parent else f
-        if name in top:
-            raise SessionError(f"{path}: {parent + '/' if parent else ''}{name} exists; not "
-                               "overwriting")
-        if PARTIAL_PREFIX + name in top:        # an older labkit's write cut short
-            del top[PARTIAL_PREFIX + name]
-        yield top.create_group(name)
+        groups = []
+        for name in names:
+            if name in top:
+                raise SessionError(f"{path}: {parent + '/' if parent else ''}{name} exists; "
+                                   "not overwriting")
+            if PARTIAL_PREFIX + name in top:        # an older labkit's write cut short
+                del top[PARTIAL_PREFIX + name]
+            groups.append(top.create_group(name))
+        yield groups
 
 
 @contextlib.contextmanager

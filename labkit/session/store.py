@@ -32,7 +32,7 @@ from labkit.session import layout as L
 from labkit.session.layout import SIDECAR_DIR, sidecar_path  # noqa: F401
 from labkit.session.peek import _attr, _pid_alive, _sidecars, _text  # noqa: F401
 from labkit.session.peek import is_session_file, writer_state  # noqa: F401
-from labkit.session.rewrite import PARTIAL_PREFIX, whole_group
+from labkit.session.rewrite import PARTIAL_PREFIX, whole_groups
 from labkit.session.superblock import read_superblock
 from labkit.session.writer import fixed_str
 
@@ -357,6 +357,13 @@ def _validate(r: _Reader) -> str:
     return major
 
 
+def _imu_of(r: _Reader, major: str, clock_model: dict, lazy: bool, lazy_above: int | None):
+    if not lazy and lazy_above is None:
+        return _imu(r, major, clock_model)
+    imu = _lazy_imu(r, major, clock_model)
+    return imu if lazy or len(imu) > lazy_above else _imu(r, major, clock_model)
+
+
 def _lazy_imu(r: _Reader, major: str, clock_model: dict) -> LazyImu:
     names = ["t_s", "t_host_s", "rate_dps", "accel_mps2", "temp_c", "counter"] if major == "1" \
         else [c.name for c in L.IMU.columns if f"imu/{c.name}" in r.f]
@@ -507,8 +514,9 @@ class SessionStore:
 
     @staticmethod
     def open(path, *, stale_after_s: float | None = None, results: bool = True,
-             lazy_imu: bool = False) -> Session:
-        """lazy_imu=True leaves the IMU samples in the file (Session.imu is a LazyImu)."""
+             lazy_imu: bool = False, lazy_above: int | None = None) -> Session:
+        """lazy_imu=True leaves the IMU samples in the file (Session.imu is a LazyImu);
+        lazy_above=n does so only for a record of more than n samples (read in the same open)."""
         path = pathlib.Path(path)
         r = _Reader(path, stale_after_s)
         try:
@@ -543,7 +551,7 @@ class SessionStore:
                 reason=why or end.get("reason", ""), traceback=end.get("traceback"), end=end,
                 identity=identity, procedure_text=_text(r.f[L.PROCEDURE_TEXT][()]),
                 station_yaml=station_yaml, station=station, site=site, site_source=site_source,
-                imu=(_lazy_imu if lazy_imu else _imu)(r, major, clock_model),
+                imu=_imu_of(r, major, clock_model, lazy_imu, lazy_above),
                 telemetry=Telemetry(tel["t_s"], tel["position_deg"], tel["rate_dps"]),
                 segments=segments, events=events,
                 quality={k: int(v) for k, v in zip(L.QUALITY_FIELDS, q)},
@@ -588,21 +596,34 @@ class SessionStore:
         `labkit_version` (the mark of a whole result). The session is rewritten whole or not
         at all (rewritten): a write cut short never leaves a result behind. A session still
         being recorded is refused; an existing name is never overwritten."""
+        SessionStore.add_results(path, [(name, arrays, attrs)])
+
+    @staticmethod
+    def add_results(path, entries) -> None:
+        """add_result of several (name, arrays, attrs) in one rewrite: all of them or none."""
         path = pathlib.Path(path)
-        if not name or "/" in name or name.startswith("."):
-            raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
-        doc = json.dumps(to_jsonable(attrs), sort_keys=True).encode("utf-8")
-        with whole_group(path, L.CALIBRATION_GROUP, name, f"result {name!r}") as g:
-            for k, v in arrays.items():
-                v = np.asarray(v)
-                opts = ({"compression": "gzip", "shuffle": True}
-                        if v.ndim and v.size > 64 else {})
-                g.create_dataset(k, data=v, **opts)
-            g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
-                             **({"compression": "gzip"} if len(doc) > 4096 else {}))
-            g.attrs["created_utc"] = fixed_str(
-                datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
-            g.attrs[WHOLE_MARK] = fixed_str(labkit.__version__)
+        for name, _, _ in entries:
+            if not name or "/" in name or name.startswith("."):
+                raise SessionError(f"{path}: result name {name!r}: use a plain name without '/'")
+        names = [e[0] for e in entries]
+        what = ", ".join(f"result {n!r}" for n in names)
+        with whole_groups(path, L.CALIBRATION_GROUP, names, what) as groups:
+            for g, (_, arrays, attrs) in zip(groups, entries):
+                _write_result(g, arrays, attrs)
+
+
+def _write_result(g, arrays: dict, attrs: dict) -> None:
+    doc = json.dumps(to_jsonable(attrs), sort_keys=True).encode("utf-8")
+    for k, v in arrays.items():
+        v = np.asarray(v)
+        opts = ({"compression": "gzip", "shuffle": True}
+                if v.ndim and v.size > 64 else {})
+        g.create_dataset(k, data=v, **opts)
+    g.create_dataset(RESULT_DOC, data=np.frombuffer(doc, np.uint8),
+                     **({"compression": "gzip"} if len(doc) > 4096 else {}))
+    g.attrs["created_utc"] = fixed_str(
+        datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+    g.attrs[WHOLE_MARK] = fixed_str(labkit.__version__)
 
 
 def open_session(path, **kw) -> Session:
