@@ -34,7 +34,7 @@ import numpy as np
 
 import labkit
 from labkit.core import fleet
-from labkit.registry.jobs import CalibrateJob, calibrate_job
+from labkit.flows.calibrate import CalibrateJob, calibrate_job
 from labkit.testing.synth import make_session
 from labkit.session.writer import SessionWriter
 
