@@ -44,7 +44,8 @@ steps:
   - record: {label: drive, duration_s: 2870, until: drive_end}
 """
 
-STATION = """imu:
+STATION = """base: builtin
+imu:
   port: sim
   units:
     default:

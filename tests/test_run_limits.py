@@ -146,5 +146,6 @@ def test_a_station_beyond_the_physical_envelope_is_refused_with_file_line_and_fi
     p = run_labkit(*args)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     (line,) = p.stderr.strip().splitlines()
-    assert line.startswith(f"labkit {command}: error: {st}:4: table.axes.outer.max_rate_dps: "), line
+    said = "check" if command == "check" else "station check"       # the subcommand's words
+    assert line.startswith(f"labkit {said}: error: {st}:4: table.axes.outer.max_rate_dps: "), line
     assert "5000 deg/s exceeds the 53M-2B's physical maximum of 500 deg/s" in line, line
