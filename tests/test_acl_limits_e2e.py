@@ -1,6 +1,7 @@
 """Station limits programmed into the simulated controller over TCP (pyvisa-py) by the lines a
-plan's start sends, read back, and enforced by the controller itself whatever is sent later. Time is a stepped clock: it moves only
-when the test or the driver sleeps, so no result depends on machine load."""
+plan's start sends, read back, and enforced by the controller itself whatever is sent later.
+Time is a stepped clock: it moves only when the test or the driver sleeps, so no result depends
+on machine load."""
 import math
 import socket
 import struct
@@ -38,7 +39,8 @@ from labkit.testing import StepClock, TableMoves  # noqa: E402
 
 SteppedClock = StepClock
 
-def rig(form=LimitForm(), **sim_options):
+def rig(form=None, **sim_options):
+    form = LimitForm() if form is None else form
     world = World(clock=SteppedClock())
     sim = TableSimulator(world, axes=FACTORY, **sim_options)
     drv = Acl3000(sim.start(), axes=STATION, clock=world.clock, limit_form=form, poll_s=0.05)
@@ -64,7 +66,8 @@ def test_the_start_s_limit_lines_are_held_and_read_back(name):
         for axis, lim in STATION.items():           # the controller's own state, not the reply
             g = sim.gimbal(axis)
             for m in "PRASTO":
-                assert (g.limits[m].rate_dps, g.limits[m].accel_dps2) == (lim.max_rate_dps, lim.max_accel_dps2)
+                assert ((g.limits[m].rate_dps, g.limits[m].accel_dps2)
+                        == (lim.max_rate_dps, lim.max_accel_dps2))
         assert (sim.gimbal("middle").position_min_deg, sim.gimbal("middle").position_max_deg) == (-90, 90)
         assert sim.gimbal("outer").continuous
         again = drv.read_limits()
@@ -86,7 +89,8 @@ def test_a_silently_ignored_limit_line_is_named_by_the_read_back(name):
         # only that line's values: the combined line also carries the acceleration
         assert len(bad) == (2 if name.startswith("combined") else 1)
         if name.startswith("combined"):
-            assert "middle axis (2) mode R acceleration: sent 100 deg/s^2, controller holds 366.693 deg/s^2" in bad
+            assert ("middle axis (2) mode R acceleration: sent 100 deg/s^2, "
+                    "controller holds 366.693 deg/s^2") in bad
     finally:
         drv.close()
         sim.stop()

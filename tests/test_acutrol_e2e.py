@@ -146,7 +146,8 @@ def test_injected_interlock_fault_latches_until_reset():
 
 
 def test_raw_tcp_framing_of_a_parse_error():
-    with TableSimulator(World(clock=SimClock(speed=20))) as sim, socket.create_connection(("127.0.0.1", sim.port), timeout=2.0) as s:
+    with (TableSimulator(World(clock=SimClock(speed=20))) as sim,
+          socket.create_connection(("127.0.0.1", sim.port), timeout=2.0) as s):
         s.sendall(b":D:P,3,10.5\n:Dem:Pos 3,10.5\n")
         code, n = struct.unpack("<iI", s.recv(8, socket.MSG_WAITALL))
         text = s.recv(n, socket.MSG_WAITALL).decode()
@@ -156,7 +157,8 @@ def test_raw_tcp_framing_of_a_parse_error():
 
 
 def test_gpib_framing_answers_queries_only_and_queues_errors():
-    with TableSimulator(World(clock=SimClock(speed=20)), framing="gpib") as sim, socket.create_connection(("127.0.0.1", sim.port), timeout=2.0) as s:
+    with (TableSimulator(World(clock=SimClock(speed=20)), framing="gpib") as sim,
+          socket.create_connection(("127.0.0.1", sim.port), timeout=2.0) as s):
         s.sendall(b":Util:Lock ON\n:Dem:Postion 1,3\n*IDN?\n:Q:Err?\n:Q:Err?\n")
         data = b""
         while data.count(b"\n") < 3:
@@ -187,7 +189,8 @@ def test_controller_vocabulary_beyond_the_driver():
     assert ask(sim, "*STB?") == (0, "1")
     assert ask(sim, ":Util:Lock?;:Util:Form?") == (0, "ON;Float")
     assert ask(sim, ":Stat:CSR? A2DYN") == (0, str(1 | 1 << 8))        # closed, at rest in OFF
-    assert ask(sim, ":Limit:Rate R,2,40;:Limit:Acc R,2,8;:Limit:Rate? R,2;Acc? R,2") == (0, "40.000000;8.000000")
+    assert (ask(sim, ":Limit:Rate R,2,40;:Limit:Acc R,2,8;:Limit:Rate? R,2;Acc? R,2")
+            == (0, "40.000000;8.000000"))
     assert ask(sim, ":Limit? 2,R") == (0, "40.000000,8.000000,10000.000000")
     assert ask(sim, ":Dem:Rate 2,50;:Mode:Rate 2")[0] == 0           # clamped to the R limit
     world.clock.sleep(10.0)

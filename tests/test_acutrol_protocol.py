@@ -178,7 +178,8 @@ POLL_2 = b":Int? 2;:Mode? 2;:Dem:Pos? 2;:Read:Pos? 2;Rate? 2;:Stat:CSR? A2DYN,8\
 def test_wait_in_position_polls_one_line_and_sleeps_on_the_clock(framing):
     drv, script = make(framing, [
         *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;9.5;-10.2;3;-4;0;0"),
-        *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;10;-10.0004;0;0.002;0;1"),  # bit unset on 1
+        # bit unset on 1
+        *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;10;-10.0004;0;0.002;0;1"),
         # continuous axis: 350 and -10 are the same place
         *ask(framing, POLL_13, "Close;Close;Position;Position;10;350;10.0002;-9.9996;0.001;-0.002;1;1"),
     ], poll_s=0.25)
@@ -214,7 +215,8 @@ def test_wait_in_position_refuses_what_is_not_a_held_position(framing, reply, er
 def test_wait_rate_steady_needs_the_rate_held_for_settle_time(framing):
     rates = [0.5, 5.0, 5.995, 6.004, 6.1, 6.0, 6.0, 6.0, 6.0, 6.0]
     # within 0.01 from poll 3, broken at poll 5 (6.1), steady from poll 6 to poll 10 (1 s later)
-    drv, script = make(framing, [x for r in rates for x in ask(framing, b":Int? 1;:Read:Rate? 1\n", f"Close;{r}")],
+    drv, script = make(framing, [x for r in rates
+                                 for x in ask(framing, b":Int? 1;:Read:Rate? 1\n", f"Close;{r}")],
                        poll_s=0.25)
     drv.wait_rate_steady("outer", 6.0, settle_s=1.0)
     script.assert_done()
@@ -232,7 +234,8 @@ READ = b":Read:Pos? 1;Pos? 2;Pos? 3;Rate? 1;Rate? 2;Rate? 3\n"
 @FRAMINGS
 def test_wait_at_rest_reads_until_the_named_axes_are_still(framing):
     # the outer axis brakes; the inner one turns on and is not waited for
-    drv, script = make(framing, [*ask(framing, READ, "0;0;0;2.5;0;10"), *ask(framing, READ, "0;0;0;0.02;0;10"),
+    drv, script = make(framing, [*ask(framing, READ, "0;0;0;2.5;0;10"),
+                                 *ask(framing, READ, "0;0;0;0.02;0;10"),
                                  *ask(framing, READ, "0;0;0;0.004;0;10")], poll_s=0.5)
     drv.wait_at_rest(["outer", "middle"])
     script.assert_done()
@@ -256,7 +259,8 @@ def test_a_wait_ends_at_once_when_cancelled(framing):
 
 def test_tcp_error_reply_raises_acl_error_with_the_controller_text():
     drv, script = make("tcp", [(b":Dem:Rate 1,6;:Mode:Rate 1\n",
-                                b"\x23\xff\xff\xff\x2c\x00\x00\x00outer axis interlock is open: close it first")])
+                                b"\x23\xff\xff\xff\x2c\x00\x00\x00"
+                                b"outer axis interlock is open: close it first")])
     with pytest.raises(AclError) as e:
         drv.send(acl.commands_rate(1, 6.0))
     assert e.value.code == -221 and e.value.text == "outer axis interlock is open: close it first"
@@ -296,7 +300,8 @@ SYSTEM = b":Query:System?\n"
 @pytest.mark.parametrize("first,second", [
     # (reply to :Query:System?, reply to *IDN?) as the controller might frame them
     (b"\x00\x00\x00\x00\x07\x00\x00\x003,1,2,3", b"\x00\x00\x00\x00\x03\x00\x00\x00A,B"),         # bare text
-    (b"\x00\x00\x00\x00\x08\x00\x00\x003,1,2,3\x00", b"\x00\x00\x00\x00\x04\x00\x00\x00A,B\x00"),  # NUL counted
+    # NUL counted
+    (b"\x00\x00\x00\x00\x08\x00\x00\x003,1,2,3\x00", b"\x00\x00\x00\x00\x04\x00\x00\x00A,B\x00"),
     (b"\x00\x00\x00\x00\x07\x00\x00\x003,1,2,3\x00", b"\x00\x00\x00\x00\x03\x00\x00\x00A,B\x00"),  # NUL after
     (b"\x00\x00\x00\x00\x08\x00\x00\x003,1,2,3\r", b"\x00\x00\x00\x00\x04\x00\x00\x00A,B\r"),      # CR
     (b"\x00\x00\x00\x00\x08\x00\x00\x003,1,2,3\n", b"\x00\x00\x00\x00\x04\x00\x00\x00A,B\n"),      # LF
@@ -344,7 +349,8 @@ def test_tcp_garbage_after_the_counted_text_is_refused():
 
 
 def test_tcp_uncounted_nul_missing_later_is_refused():
-    drv, script = make("tcp", [(SYSTEM, tcp_reply("3,1,2,3") + b"\x00"), (b"*IDN?\n", tcp_reply("A,B") + b"Z")])
+    drv, script = make("tcp", [(SYSTEM, tcp_reply("3,1,2,3") + b"\x00"),
+                               (b"*IDN?\n", tcp_reply("A,B") + b"Z")])
     drv.query_axes()
     with pytest.raises(TableError, match=r"expected b'\\x00'.*A,BZ"):
         drv.identify()

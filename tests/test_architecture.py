@@ -16,8 +16,8 @@ FLOORS = ["core", "instruments", "sim", "session", "nav", "calib", "procedure", 
           "registry", "watch", "flows"]
 TOP = {"cli", "ui", "testing", "__main__"}
 GROUND = "__init__"          # labkit/__init__.py: the version string, importing nothing
-CODECS = {"labkit.instruments.imu400_codec", "labkit.instruments.imu400_frame", "labkit.instruments.nmea_codec",
-          "labkit.instruments.gps_fix", "labkit.instruments.protocols"}
+CODECS = {"labkit.instruments.imu400_codec", "labkit.instruments.imu400_frame",
+          "labkit.instruments.nmea_codec", "labkit.instruments.gps_fix", "labkit.instruments.protocols"}
 
 
 def _modules():

@@ -431,9 +431,10 @@ def test_no_session_is_said_in_the_path_s_place():
 class Broken(io.StringIO):
     """A stream whose reader has gone: every write and flush fails as `error` says."""
 
-    def __init__(self, error=BrokenPipeError(32, "Broken pipe"), after: int = 0):
+    def __init__(self, error=None, after: int = 0):
         super().__init__()
-        self.error, self.after = error, after
+        self.error = BrokenPipeError(32, "Broken pipe") if error is None else error
+        self.after = after
 
     def write(self, text):
         if self.after <= 0:

@@ -4,9 +4,6 @@ truth; the same seed twice gives the same imu/ and gps/ data."""
 from __future__ import annotations
 
 import json
-import math
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime, timedelta, timezone
 

@@ -76,7 +76,7 @@ def runs(tmp_path_factory):
 
 
 def test_the_gps_imu_offset_is_what_the_model_says(runs):
-    for name, r in runs.items():
+    for r in runs.values():
         assert r.returncode == 0, r.stdout + r.stderr
     known = time_errors(session_of(runs["known"]))
     unknown = time_errors(session_of(runs["unknown"]))

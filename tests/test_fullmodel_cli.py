@@ -220,8 +220,8 @@ def test_report_has_a_full_model_section(lab, tmp_path):
 
 
 def test_single_orientation_session_behaves_as_before(tmp_path):
-    out = run_labkit("run", ROOT / "tests" / "procedures" / "static_short.yaml", "--out", tmp_path, "--seed", 5, "--quiet",
-                     "--no-calibrate")
+    out = run_labkit("run", ROOT / "tests" / "procedures" / "static_short.yaml", "--out", tmp_path,
+                     "--seed", 5, "--quiet", "--no-calibrate")
     assert out.returncode == 0, out.stderr
     path = session_of(out)
     cal = run_labkit("calibrate", path, "--json")

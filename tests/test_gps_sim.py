@@ -122,7 +122,8 @@ def test_nmea_set_with_date_and_clock_offset(sim_factory):
     gga = [m for m in kinds if isinstance(m, pynmea2.GGA)]
     assert zda and gga
     assert (zda[0].year, zda[0].month, zda[0].day) == (2006, 11, 20)
-    assert gga[0].gps_qual == 1 and float(gga[0].altitude) == pytest.approx(sim.world.site.height_m + 5.0, abs=1e-3)
+    assert gga[0].gps_qual == 1
+    assert float(gga[0].altitude) == pytest.approx(sim.world.site.height_m + 5.0, abs=1e-3)
     # Receiver UTC = start + world time of the epoch + offset, for every line sent.
     for sent in sim.sent:
         if math.isnan(sent.t_epoch_s):

@@ -7,7 +7,7 @@ from pydantic import ValidationError
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from labkit.core.errors import ConfigError, ImuError
+from labkit.core.errors import ImuError
 from labkit.instruments.imu400_codec import (PACKET_LEN, ImuUnit, StreamDecoder, counts_from_si,
                                              decode_buffer, encode_packets, fit_clock_model,
                                              sample_times, unwrap_counter, volts_from_counts)

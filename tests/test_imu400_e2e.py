@@ -241,7 +241,7 @@ def test_a_talking_stream_costs_no_round_of_its_own_and_silence_is_seen_on_time(
     host that looks once a second gets one read of the whole second per look (not four rounds a
     second), and a line silenced by a fault is called lost exactly the link timeout after it."""
     with streaming(25, 0.25) as (lab, sim, imu, chunks, errors):
-        t0, ticks0 = lab.clock.now(), lab.hub.ticks
+        ticks0 = lab.hub.ticks
         for _ in range(10):
             lab.clock.sleep(1.0)
         assert imu.error is None

@@ -17,7 +17,7 @@ from serial.serialutil import SerialBase, SerialException
 
 from labkit.core.errors import ImuError, ImuTimeout, LinkLost
 from labkit.instruments.imu400 import COMMANDS, Imu400
-from labkit.instruments.imu400_codec import ImuUnit, counts_from_si, encode_packets
+from labkit.instruments.imu400_codec import counts_from_si, encode_packets
 from labkit.core.clock import SimClock
 
 UNITS: dict[str, "ScriptedUnit"] = {}
@@ -120,7 +120,8 @@ def scripted_urls(monkeypatch):
     mod.Serial = ScriptedPort
     monkeypatch.setitem(sys.modules, "labkit_test_ports", pkg)
     monkeypatch.setitem(sys.modules, "labkit_test_ports.protocol_script", mod)
-    monkeypatch.setattr(serial, "protocol_handler_packages", ["labkit_test_ports"] + serial.protocol_handler_packages)
+    monkeypatch.setattr(serial, "protocol_handler_packages",
+                        ["labkit_test_ports"] + serial.protocol_handler_packages)
     UNITS.clear()
     yield
     UNITS.clear()

@@ -29,7 +29,8 @@ EPS = 1e-9
 
 def gimbal(clock, *, lo=None, hi=None, vtrip=math.inf, p0=0.0, off_acc=None):
     g = ProfiledGimbal(clock, AbsoluteLimits(50.0, 40.0, 0.0, lo, hi, vtrip), position_deg=p0,
-                       limits={m: ModeLimit(VMAX, AMAX) for m in "PRAST"} | {"O": ModeLimit(VMAX, off_acc or AMAX)})
+                       limits={m: ModeLimit(VMAX, AMAX) for m in "PRAST"}
+                       | {"O": ModeLimit(VMAX, off_acc or AMAX)})
     g.close_interlock(clock.now())
     return g
 

@@ -17,14 +17,13 @@ from labkit.calib.data import Segment, calib_input
 from labkit.calib.filter import _KERNEL_ARGS, FilterConfig, calibrate, filter_problem
 from labkit.calib.reduce import StaticReducer, reduce_input
 from labkit.instruments.acutrol import SENT_KEEP, Acl3000
-from labkit.instruments.imu400_codec import fit_clock_model
-from labkit.nav import kernels, spkf
+from labkit.nav import kernels
 from labkit.procedure.acquisition import ClockPairs
 from labkit.procedure.memtrace import MemoryTrace
 from labkit.report.allan_long import (allan_octave, frequency_to_phase, long_allan_set,
                                       oadev_phase, octave_factors)
 from labkit.report.build import ReportOptions, build_report, data_quality
-from labkit.report.long_record import decimated, interval_stats
+from labkit.report.long_record import decimated
 from labkit.session.store import LazyImu, SessionStore
 from labkit.session.writer import SessionWriter
 from labkit.testing import ProtocolScript, StepClock, tcp_reply

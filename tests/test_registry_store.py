@@ -163,7 +163,8 @@ def test_queries_by_unit_and_time_and_the_reports_built(registry_url, calibrated
     assert [e.id for e in registry.calibrations(registry_url)] == [ids[0], ids[3], ids[1], ids[2]]
     assert [e.id for e in registry.calibrations(registry_url, 77)] == [ids[3]]
     assert [e.id for e in registry.calibrations(registry_url, SERIAL, since="2026-04-01")] == ids[1:3]
-    assert [e.id for e in registry.calibrations(registry_url, SERIAL, until="2026-04-11T09:00:00Z")] == ids[:2]
+    until = "2026-04-11T09:00:00Z"
+    assert [e.id for e in registry.calibrations(registry_url, SERIAL, until=until)] == ids[:2]
     paths = registry.session_paths(registry_url, SERIAL, since="2026-04-01")
     assert paths == [registry.calibration(registry_url, i).session_path for i in ids[1:3]]
     with pytest.raises(registry.RegistryError, match="no current calibration of unit 5"):

@@ -1,9 +1,10 @@
 """The report of the fixture sessions against the simulator's truth recorded in them.
 
 Three mountings at 133 Hz are three power-ups of the simulated unit, each with its own turn-on
-biases (meta sim_truth); a fourth run of M1 lost its IMU link half-way and must stay out. What the unit adds on top of them under gravity (scale factor,
-misalignment, non-linearity) is the same for every mounting, so the spread across mountings
-and each mounting's deviation from the mean must match the injected ones, within the
+biases (meta sim_truth); a fourth run of M1 lost its IMU link half-way and must stay out. What
+the unit adds on top of them under gravity (scale factor, misalignment, non-linearity) is the
+same for every mounting, so the spread across mountings and each mounting's deviation from the
+mean must match the injected ones, within the
 estimation noise (the filter's 1-sigma) and the in-run wander of the simulated bias over one
 record (a first-order Markov process).
 

@@ -26,7 +26,8 @@ site: {name: LAB, latitude_deg: -23.2, longitude_deg: -45.9, height_m: 641}
 table:
   axes:
     outer: {number: 1, max_rate_dps: 500, max_accel_dps2: 275.02}
-    middle: {number: 2, max_rate_dps: 750, max_accel_dps2: 366.693, position_min_deg: -90, position_max_deg: 90}
+    middle: {number: 2, max_rate_dps: 750, max_accel_dps2: 366.693,
+             position_min_deg: -90, position_max_deg: 90}
     inner: {number: 3, max_rate_dps: 1000, max_accel_dps2: 859.437}
   resource: sim
 imu: {port: sim}

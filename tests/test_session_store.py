@@ -132,7 +132,8 @@ def test_kill_9_keeps_everything_up_to_the_last_flush(tmp_path):
               for i in range(0, 7 * (len(raw) // 126 + 1), 7)]
     assert raw == b"".join(blocks)[:len(raw)]
     ev = r.events
-    assert len(ev) >= last["events"] and [e.message for e in ev] == [f"sample {i}" for i in range(0, 140 * len(ev), 140)]
+    assert len(ev) >= last["events"]
+    assert [e.message for e in ev] == [f"sample {i}" for i in range(0, 140 * len(ev), 140)]
     assert [g.label for g in r.segments] == ["open"] and np.isnan(r.segments[0].t_end_s)
     ci = calib_input(r)                    # an open segment ends at the last sample
     assert ci.segments[0].t_end_s == imu.t_s[-1]
@@ -200,7 +201,8 @@ def test_calib_input_static_and_rate_segments(tmp_path):
     assert (level.kind, level.t_start_s, level.t_end_s, level.yaw_rate_dps) == ("static", 2.0, 8.0, 0.0)
     # table (outer, middle, inner) = (6, 1, 2) deg -> IMU (roll, pitch, yaw) = (2, 1, 6) deg
     assert spin.kind == "rate" and spin.attitude_deg == (2.0, 1.0, 6.0) and spin.yaw_rate_dps == 6.0
-    assert (ci.site.latitude_deg, ci.site.longitude_deg, ci.site.height_m) == (-23.21132308, -45.85917610, 641.2032368)
+    assert ((ci.site.latitude_deg, ci.site.longitude_deg, ci.site.height_m)
+            == (-23.21132308, -45.85917610, 641.2032368))
     assert ci.nominal_rate_hz == 133.0 and ci.meta["site_source"] == "station"
     only = calib_input(r, ["warmup"])
     assert [(s.label, s.kind) for s in only.segments] == [("warmup", "static")]

@@ -190,9 +190,11 @@ def main(argv=None) -> int:
           f"epochs); IMU times: {e.clock_basis}; load {before['load_1_5_15'][0]:.2f} -> "
           f"{after['load_1_5_15'][0]:.2f} on {after['cpus']} cores; "
           f"{'PASS' if ok else 'FAIL'} (within {1e3 * OFFSET_MAX_S:.0f} ms)")
-    print(json.dumps({"ok": ok, **e.to_dict(), "speed": None if a.virtual else a.speed, "scenario": a.scenario,
-                      "seed": a.seed, "reply_latency_ms": None if a.session else list(latency),
-                      "latch_ms": None if a.session else a.latch_ms, "wall_s": None if wall_s is None else round(wall_s, 1),
+    print(json.dumps({"ok": ok, **e.to_dict(), "speed": None if a.virtual else a.speed,
+                      "scenario": a.scenario, "seed": a.seed,
+                      "reply_latency_ms": None if a.session else list(latency),
+                      "latch_ms": None if a.session else a.latch_ms,
+                      "wall_s": None if wall_s is None else round(wall_s, 1),
                       "machine_before": before, "machine_after": after, "session": str(path)}))
     return 0 if ok else 1
 

@@ -74,7 +74,8 @@ MUTATIONS: tuple[Mutation, ...] = (
       ("tests/test_plan.py", "tests/test_acutrol_protocol.py"),
       "the end of a run leaves the interlocks closed: the axes hold under servo"),
     M("safe_stop_skipped_at_shutdown", "labkit/procedure/engine.py",
-      "            report = self.table.safe_stop(self.plan.safe_stop_acl)\n            self._log_stop(report)",
+      "            report = self.table.safe_stop(self.plan.safe_stop_acl)\n"
+      "            self._log_stop(report)",
       "            report = SafeStopReport((), {}, 0)\n            self._log_stop(report)",
       ("tests/test_engine.py",),
       "a run that started the table ends without stopping it"),
@@ -113,8 +114,10 @@ MUTATIONS: tuple[Mutation, ...] = (
       ("tests/test_safety_monitor.py::test_a_frozen_run_is_stopped_by_its_guardian_and_ends_saying_so",),
       "a frozen run's table turns on until the run wakes"),
     M("step_limit_not_read_back", "labkit/procedure/engine.py",
-      "            if held.mismatches:\n                raise TableError(f\"{self.table.resource}: the controller does not hold the \"",
-      "            if False:\n                raise TableError(f\"{self.table.resource}: the controller does not hold the \"",
+      "            if held.mismatches:\n"
+      "                raise TableError(f\"{self.table.resource}: the controller does not hold the \"",
+      "            if False:\n"
+      "                raise TableError(f\"{self.table.resource}: the controller does not hold the \"",
       ("tests/test_safety_monitor.py::test_a_controller_that_ignores_a_steps_limit_never_ramps_on_its_own",),
       "a ramp at the factory acceleration when the controller ignored the step's limit"),
     M("reconnect_not_verified", "labkit/instruments/acutrol.py",

@@ -6,8 +6,8 @@ host polls the unit every 50 ms of wall time, so a host that stalls for more tha
 gap that no code change can prevent. That is why this check lives here and not in the suite:
 run it on the lab's PC, idle, as an acceptance check.
 
-The default is the shipped static_20hz with its record cut to 60 s (about 90 s of wall time with its 30 s warm-up);
-`--full` runs the shipped procedure as it is (about 11 min).
+The default is the shipped static_20hz with its record cut to 60 s (about 90 s of wall time with
+its 30 s warm-up); `--full` runs the shipped procedure as it is (about 11 min).
 
     python validation/realtime_timing.py [--full] [--seed 1] [--out DIR]
 

@@ -133,7 +133,6 @@ def calib_input(session, labels: list[str] | None = None, site: Site | None = No
     zero having x = N, y = E, z = D; kind 'static' when all axis rates are 0, else 'rate' with
     the yaw rate of the outer axis (a turning middle or inner axis has no calibration model).
     """
-    path = session.path
     imu = session.imu
     t = imu.t_s
     t_last = float(t[-1]) if len(t) else np.nan

@@ -120,7 +120,7 @@ def _one_pass(data, groups, noise, mounting, base, psd, prior_sigma, kappa) -> F
             P[:, n_p:] *= phi
             P[n_p:, n_p:] += np.eye(gch.size) * (1.0 - phi ** 2)
         x, P = _update(x, P, z_all[k], np.diag(psd / mom.duration_s[k]),
-                       lambda chi: _measure(chi, scale, p_full, idx, gch, mom.take(k)), kappa, k,
+                       lambda chi, k=k: _measure(chi, scale, p_full, idx, gch, mom.take(k)), kappa, k,
                        float(mom.t_start_s[k]))
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
             raise spkf.FilterError("state or covariance became non-finite", k,

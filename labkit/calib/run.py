@@ -194,7 +194,8 @@ def calibrate_loaded(session, config: FilterConfig | None = None, progress=None,
                      warm_source: str | None = None, warm_sigma_scale: float = 1.0,
                      noise: NoiseRequest | None = None,
                      data: CalibInput | None = None) -> CalibResult:
-    """Calibrate an opened session (`data`: its input, when already built: session_input); a stored result of the same filter configuration is reused,
+    """Calibrate an opened session (`data`: its input, when already built: session_input); a
+    stored result of the same filter configuration is reused,
     so calibrating twice gives the same numbers. With `warm_from`, the filter starts from that
     result's estimate with its sigma x warm_sigma_scale as the prior (thesis section 4.2).
     Every record is checked first (labkit.calib.checks): a refused one is left out, a warning

@@ -61,7 +61,8 @@ def resolve_plain(text: str):
 
 
 _PREFIX = "tag:yaml.org,2002:"
-_TAGGED: dict[str, Callable[[str], object]] = {"str": str, "null": _null, "bool": _bool, "int": _int, "float": _float}
+_TAGGED: dict[str, Callable[[str], object]] = {"str": str, "null": _null, "bool": _bool, "int": _int,
+                                               "float": _float}
 
 
 def unsupported_tag(tag: str) -> str:

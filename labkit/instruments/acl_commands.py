@@ -82,7 +82,8 @@ def _chain(cmd: str, items: Iterable[str]) -> str:
 
 def commands_start(axis_numbers) -> list[str]:
     """Status cleared, exclusive remote control, ASCII replies, latched faults reset, axes in OFF."""
-    return ["*CLS", ":Util:Lock ON", ":Util:Form Float", ":Int:Reset", _chain(":Mode:Off", map(str, axis_numbers))]
+    return ["*CLS", ":Util:Lock ON", ":Util:Form Float", ":Int:Reset",
+            _chain(":Mode:Off", map(str, axis_numbers))]
 
 
 def commands_servo(axis_numbers, on: bool) -> list[str]:
@@ -132,7 +133,8 @@ def limit_mode_lines(axis_number: int, letter: str, rate_dps: float, accel_dps2:
     return [f":Limit:Rate {m},{axis_number},{rate}", f":Limit:Acceleration {m},{axis_number},{acc}"]
 
 
-def limit_program_lines(limits: Mapping[AxisKey, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
+def limit_program_lines(limits: Mapping[AxisKey, AxisLimits],
+                        form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
     """Every axis's max rate and acceleration for each profiler mode of the form, then High and
     Low position on limited axes. One unit per line: each is acknowledged (or refused) alone."""
     out: list[str] = []
@@ -157,7 +159,8 @@ class _Ask:
     what: str               # 'mode' (rate,acc[,jerk]), 'rate', 'accel', 'high', 'low'
 
 
-def _readback_plan(limits: Mapping[AxisKey, AxisLimits], form: LimitForm) -> list[tuple[AxisKey, str, list[_Ask]]]:
+def _readback_plan(limits: Mapping[AxisKey, AxisLimits],
+                   form: LimitForm) -> list[tuple[AxisKey, str, list[_Ask]]]:
     """(axis name, line, units) per axis: one round trip per axis, units chained in the line."""
     plan: list[tuple[AxisKey, str, list[_Ask]]] = []
     for name, a in limits.items():
@@ -167,7 +170,8 @@ def _readback_plan(limits: Mapping[AxisKey, AxisLimits], form: LimitForm) -> lis
             if form.style == "combined":
                 asks.append(_Ask(f"Limit? {n},{m}", letter, "mode"))
             else:
-                asks += [_Ask(f"Rate? {m},{n}", letter, "rate"), _Ask(f"Acceleration? {m},{n}", letter, "accel")]
+                asks += [_Ask(f"Rate? {m},{n}", letter, "rate"),
+                         _Ask(f"Acceleration? {m},{n}", letter, "accel")]
         pos = ([_Ask(f"HighPosition? {n}", None, "high"), _Ask(f"LowPosition? {n}", None, "low")]
                if a.limited else [])
         if form.style == "combined":
@@ -179,7 +183,8 @@ def _readback_plan(limits: Mapping[AxisKey, AxisLimits], form: LimitForm) -> lis
     return plan
 
 
-def limit_readback_queries(limits: Mapping[AxisKey, AxisLimits], form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
+def limit_readback_queries(limits: Mapping[AxisKey, AxisLimits],
+                           form: LimitForm = DEFAULT_LIMIT_FORM) -> list[str]:
     """The query lines that read back what `limit_program_lines` set, one line per axis."""
     return [line for _, line, _ in _readback_plan(limits, form)]
 

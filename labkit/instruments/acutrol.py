@@ -68,7 +68,8 @@ class _VisaLink(Protocol):
 class Acl3000:
     """ACL3000 over GPIB-style or TCP framing; axes are addressed by station name."""
 
-    def __init__(self, resource: str, *, framing: str = "tcp", axes: Mapping[AxisName, AxisLimits] | None = None,
+    def __init__(self, resource: str, *, framing: str = "tcp",
+                 axes: Mapping[AxisName, AxisLimits] | None = None,
                  timeout_s: float = 2.0, clock=None, visa_library: str = "@py",
                  tcp_length_byteorder: str = "little", position_tol_deg: float = 0.001,
                  rate_tol_dps: float = 0.01, use_status_bits: bool = True, poll_s: float = 0.05,
@@ -218,7 +219,8 @@ class Acl3000:
                     got += inst.read_bytes(1)
                 except pyvisa.errors.VisaIOError as e:
                     if e.error_code != pyvisa.constants.StatusCode.error_timeout:
-                        raise LinkLost(f"{self.resource}: reading after the reply to {line!r} failed: {e}") from e
+                        raise LinkLost(f"{self.resource}: reading after the reply to {line!r} "
+                                       f"failed: {e}") from e
                     break
         finally:
             inst.timeout = saved
@@ -576,11 +578,13 @@ class Acl3000:
                 dem, pos, rate = ([float(x) for x in parts[i * k:(i + 1) * k]] for i in (2, 3, 4))
                 bits = [int(float(x)) for x in parts[5 * k:6 * k]] if self.use_status_bits else [1] * k
             except ValueError:
-                raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}") from None
+                raise TableError(f"{self.resource}: unexpected reply to {line!r}: "
+                                 f"{';'.join(parts)!r}") from None
             pending = []
             for i, a in enumerate(names):
                 if modes[i] in ("rate", "synthesis", "arate"):
-                    raise TableError(f"{self.resource}: {a} axis is in {modes[i]} mode, not holding a position")
+                    raise TableError(f"{self.resource}: {a} axis is in {modes[i]} mode, "
+                                     "not holding a position")
                 err = pos[i] - dem[i]
                 err = wrap_deg(err) if self.axes[a].continuous else err
                 held = modes[i] != "position" or abs(err) <= self.position_tol_deg
@@ -589,7 +593,8 @@ class Acl3000:
             if not pending:
                 return
             if self.clock.now() >= deadline:
-                raise TableError(f"{self.resource}: not in position after {timeout_s:.2f} s: {'; '.join(pending)}")
+                raise TableError(f"{self.resource}: not in position after {timeout_s:.2f} s: "
+                                 f"{'; '.join(pending)}")
             self._pause(cancel)
 
     def wait_rate_steady(self, axis: str, rate_dps: float, timeout_s: float = 60.0,

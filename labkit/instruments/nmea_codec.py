@@ -8,7 +8,8 @@ bytes with a status saying why.
 
 | sentence       | fields labkit reads                                                     |
 |----------------|-------------------------------------------------------------------------|
-| $PASHR,POS     | solution, sats, UTC hhmmss.ss, lat, lon, alt, course, knots, vertical, PDOP HDOP VDOP, firmware |
+| $PASHR,POS     | solution, sats, UTC hhmmss.ss, lat, lon, alt, course, knots, vertical,  |
+|                | PDOP HDOP VDOP, firmware                                                |
 | $xxGGA         | UTC, lat, lon, quality (0 = no fix), sats, HDOP, MSL altitude + geoid separation |
 | $xxGSA         | fix mode (1 = none), PDOP, HDOP, VDOP                                   |
 | $xxRMC         | UTC, status (V = no fix), lat, lon, knots, course, date ddmmyy          |

@@ -3,8 +3,8 @@
 - Roll and pitch: accelerometer levelling over the static period, solved jointly with the
   accelerometer bias as a linear-Gaussian problem (mean specific force = C_n^b (0, 0, -g) + b_a):
   a horizontal bias and a tilt are indistinguishable at rest, so the prior comes out with their
-  correlation (roll error = b_y error / g, pitch error = -b_x error / g) instead of two independent sigmas; the vertical bias is
-  refined by |f| against g.
+  correlation (roll error = b_y error / g, pitch error = -b_x error / g) instead of two
+  independent sigmas; the vertical bias is refined by |f| against g.
 - Gyro drifts: mean rate over the static period minus the Earth rate in the body, fused with the
   prior (calibration or data sheet) by inverse variances.
 - Heading: the course of the displacement from the parked position (the thesis's P1) to the

@@ -16,13 +16,14 @@ enters the mechanization, so its sigma points would only carry the centre along.
 
 Update, per GPS epoch (predicted to the epoch's own instant by splitting the IMU interval):
 antenna position z = IMU position + C_b^n r + s_p u_p + s_f u_f + white, velocity
-z = v + C_b^n (w_eb^b x r) + s_v u_v + white, s the per-epoch scales (uere x DOP); an extended (linearised) Kalman update in
-NED metres with Joseph's form over the rows the epoch has and uses. The body rate in the lever
-arm's velocity (and in its Jacobian) is the caller's, w_epoch: the mean over the samples around
-the epoch. One gyro sample would do for the value, its noise counted in R; but the Jacobian of
-C_b^n (w x r) in yaw is then that noise times |r| (0.07 m/s per radian from a 20 Hz polled
-sample and a 5 m mast), and every epoch of a straight drive would "observe" the heading from it:
-information that is not there, which holds the yaw sigma still while the heading drifts.
+z = v + C_b^n (w_eb^b x r) + s_v u_v + white, s the per-epoch scales (uere x DOP); an extended
+(linearised) Kalman update in NED metres with Joseph's form over the rows the epoch has and uses. The body
+rate in the lever arm's velocity (and in its Jacobian) is the caller's, w_epoch: the mean over
+the samples around the epoch. One gyro sample would do for the value, its noise counted in R;
+but the Jacobian of C_b^n (w x r) in yaw is then that noise times |r| (0.07 m/s per radian from
+a 20 Hz polled sample and a 5 m mast), and every epoch of a straight drive would "observe" the
+heading from it: information that is not there, which holds the yaw sigma still while the
+heading drifts.
 
 The car does not slide sideways (non-holonomic constraint): every nhc_every IMU samples the
 car's lateral velocity, (C_n^b v)_y - m (C_n^b v)_x, is measured as zero with variance nhc_r (the

@@ -149,9 +149,10 @@ class Engine:
         # (axis, mode letter) -> (rate, acceleration): profiler limits steps have set since the
         # start, which the controller must hold instead of the station's
         self._limits_in_force: dict[tuple[str, str], tuple[float, float]] = {}
-        self._handlers: dict[type, Callable[[Any], None]] = {ServoStep: self._servo, MoveStep: self._move, RateStep: self._rate,
-                          StopStep: self._stop_axes, WaitStep: self._wait, WarmupStep: self._warmup,
-                          ImuStep: self._imu, RecordStep: self._record, CheckStep: self._check}
+        self._handlers: dict[type, Callable[[Any], None]] = {
+            ServoStep: self._servo, MoveStep: self._move, RateStep: self._rate,
+            StopStep: self._stop_axes, WaitStep: self._wait, WarmupStep: self._warmup,
+            ImuStep: self._imu, RecordStep: self._record, CheckStep: self._check}
 
     @property
     def has_table(self) -> bool:

@@ -240,7 +240,7 @@ def clock_info(clock, sims) -> dict:
     if sims is not None and sims.virtual:
         return dict(sims.clock_info)
     return {"kind": "wall", "speed": getattr(clock, "speed", 1.0) or 1.0,
-            "t0_mono_s": getattr(clock, "t0_mono_s")}
+            "t0_mono_s": clock.t0_mono_s}
 
 
 def _recv_within(wire, timeout_s: float) -> dict | None:

@@ -595,7 +595,8 @@ class _Compiler:
             "rate": self.rate, "stop": self.stop, "wait": self.wait, "warmup": self.warmup,
             "imu": self.imu_step, "record": self.record, "check": self.check, "gps": self.gps}
         self.expect_raw = [self._expect_raw(self._snapshot(), self._snapshot(), None)]
-        for self.i, step in enumerate(self.proc.steps):
+        for i, step in enumerate(self.proc.steps):
+            self.i = i
             kind = sch.step_kind(step)
             if self.field and kind in TABLE_STEPS:
                 raise self.err((kind,), f"a procedure with table: none has no table: a {kind} "

@@ -26,7 +26,8 @@ def format_list(entries: list[Entry], history: bool = False) -> str:
     for e in entries:
         rate = f"{e.nominal_rate_hz:g} Hz" if e.nominal_rate_hz else "?"
         row = (f"{e.id:>5}  {_t(e.time_utc):<16}  {e.unit_serial if e.unit_serial is not None else '—':>9}"
-               f"  {'SIMULATED' if e.simulated else 'hardware':<9} {e.mounting_id[:6]:<6} {(e.test_type + ' / ' + rate)[:21]:<22}"
+               f"  {'SIMULATED' if e.simulated else 'hardware':<9} {e.mounting_id[:6]:<6} "
+               f"{(e.test_type + ' / ' + rate)[:21]:<22}"
                f"{_vec(e, 'accel_bias', '+.5f'):<34}{_vec(e, 'gyro_drift', '+.5f'):<31}")
         if history:
             row += "current" if e.current else f"superseded by {e.superseded_by['id']}"

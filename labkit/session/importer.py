@@ -2,10 +2,10 @@
 
 A capture has no host receive times, so the nominal rate stands in for them: the k-th decoded
 packet was "received" at k / rate_hz, and the clock model fitted to the unit's counter against
-those times gives the sample times (a lost packet then shows as a gap, not a shift). The table is taken as held
-at `table_position_deg` turning at `table_rate_dps` for the whole record: one segment covers it
-and no telemetry is written. A field capture (table=False: the IMU in a car) has no table and no
-segment; its start time is the operator's (start_utc) or the file's.
+those times gives the sample times (a lost packet then shows as a gap, not a shift). The table
+is taken as held at `table_position_deg` turning at `table_rate_dps` for the whole record: one
+segment covers it and no telemetry is written. A field capture (table=False: the IMU in a car)
+has no table and no segment; its start time is the operator's (start_utc) or the file's.
 
 Nothing in a capture says whether the unit streamed or was polled, and that decides the noise the
 calibration must assume (a polled sample carries the native stream's noise), so the mode has no

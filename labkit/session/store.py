@@ -115,8 +115,10 @@ class LazyImu:
             f = r.f
             for a in range(start, stop, block_samples):
                 b = min(a + block_samples, stop)
-                cols = {c: r.get(lambda c=c: f[f"imu/{c}"][a:b], what=f"imu/{c}") for c in columns}
-                yield ImuBlock(a, r.get(lambda: self._t_s(f, a, b), what="imu sample times"), **cols)
+                cols = {c: r.get(lambda c=c, a=a, b=b: f[f"imu/{c}"][a:b], what=f"imu/{c}")
+                        for c in columns}
+                yield ImuBlock(a, r.get(lambda a=a, b=b: self._t_s(f, a, b), what="imu sample times"),
+                               **cols)
         finally:
             r.close()
 
@@ -358,8 +360,8 @@ def _validate(r: _Reader) -> str:
         raise SessionError(f"{r.path}: damaged labkit session: missing {missing or 'attributes'}")
     for n in names:       # touch first and last element: a lost chunk shows here, not later
         ds = r.f[n]
-        r.get(lambda: (ds[()] if ds.shape == () or ds.shape[0] == 0
-                       else (ds[0], ds[ds.shape[0] - 1])), what=n)
+        r.get(lambda ds=ds: (ds[()] if ds.shape == () or ds.shape[0] == 0
+                             else (ds[0], ds[ds.shape[0] - 1])), what=n)
     return major
 
 
@@ -590,7 +592,7 @@ class SessionStore:
         try:
             ds = r.f["raw/bytes"]
             for i in range(0, len(ds), block_bytes):
-                yield r.get(lambda: ds[i:i + block_bytes].tobytes(), what="raw/bytes")
+                yield r.get(lambda i=i: ds[i:i + block_bytes].tobytes(), what="raw/bytes")
         finally:
             r.close()
 

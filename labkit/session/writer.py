@@ -5,8 +5,8 @@ Appends are buffered in memory and written on a flush; a background thread flush
 grow with the record. Given a virtual clock, appends also flush every VIRTUAL_FLUSH_S of that
 clock, so that what is on disk at a simulated instant does not hang on how fast the host ran
 (a simulated minute can pass in a wall second).
-A flush that fails (a full disk) leaves the file claiming only the rows it holds. All methods take one lock: the IMU reader thread, the telemetry thread and
-the engine may all write.
+A flush that fails (a full disk) leaves the file claiming only the rows it holds. All methods
+take one lock: the IMU reader thread, the telemetry thread and the engine may all write.
 """
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ def _claim(out_dir: pathlib.Path, names: Callable[[int], str], exist_ok_suffix: 
             return path
         except FileExistsError:
             if not exist_ok_suffix:
-                raise SessionError(f"{path}: a session file of that name exists; not overwriting")
+                raise SessionError(f"{path}: a session file of that name exists; not overwriting") from None
         except OSError as e:
             raise SessionError(f"{path}: cannot create session file: {e.strerror}") from e
     raise SessionError(f"{out_dir / names(1)}: {_MAX_SUFFIX} files of that name exist")

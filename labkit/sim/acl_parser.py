@@ -166,7 +166,8 @@ def _convert(kind: str, raw: str, header: str):
             return "ALL"
         if not _INT.match(raw) or int(raw) < 1:
             raise AclParseError(-104, f"{header}: {raw!r} is not an axis number"
-                                + (" (ALL is accepted by commands, not queries)" if raw.upper() == "ALL" else ""))
+                                + (" (ALL is accepted by commands, not queries)"
+                                   if raw.upper() == "ALL" else ""))
         return int(raw)
     if kind == "num":
         if not _NUMBER.match(raw):

@@ -28,7 +28,8 @@ DEFAULT_IDN = f"ACUTRONIC,ACL3000 ({SIMULATOR_MARK}),SIM-53M2B,1.0"
 # Each simulator serving on a socket answers with a serial of its own (the third field), as two
 # controllers would: one controller reached two ways is one identity, two simulators are two.
 SIM_IDN = f"ACUTRONIC,ACL3000 ({SIMULATOR_MARK}),SIM-53M2B-{{pid}}-{{port}},1.0"
-_MODE_WORD = {"off": "Off", "position": "Position", "rate": "Rate", "synthesis": "Synthesis", "abort": "Abort"}
+_MODE_WORD = {"off": "Off", "position": "Position", "rate": "Rate", "synthesis": "Synthesis",
+              "abort": "Abort"}
 _INTERLOCK_WORD = {"close": "Close", "open": "Open", "fault": "Fault"}
 _NO_LIMIT = 1.0e38          # what :Limit:Absolute? reports for a continuous axis
 _VTRIP_FACTOR = 1.1         # factory velocity trip, above the factory rate limit
@@ -148,7 +149,8 @@ class AclController:
         self.esr = self.ese = self.sre = 0
         self._lock = threading.Lock()
         f = self.faults = faults or TableFaults()
-        if f.axis not in self.gimbals and (f.interlock_fault_at_s is not None or f.velocity_trip_at_s is not None):
+        if f.axis not in self.gimbals and (f.interlock_fault_at_s is not None
+                                           or f.velocity_trip_at_s is not None):
             raise ValueError(f"fault axis {f.axis!r} is not one of {', '.join(self.gimbals)}")
         if f.interlock_fault_at_s is not None:
             self.gimbals[f.axis].schedule_fault(f.interlock_fault_at_s, "interlock fault")
@@ -401,7 +403,8 @@ class AclController:
             return None
         if u.query:  # HighPosition, LowPosition, Vtrip
             g = self._one(a[0])
-            v = {"HighPosition": g.position_max_deg, "LowPosition": g.position_min_deg, "Vtrip": g.vtrip_dps}[leaf]
+            v = {"HighPosition": g.position_max_deg, "LowPosition": g.position_min_deg,
+                 "Vtrip": g.vtrip_dps}[leaf]
             v = self.unenforced.get((g.name, leaf), v)
             return f"{_NO_LIMIT:.1E}" if v is None else _f(v)
         for g in self._targets(a[0]):

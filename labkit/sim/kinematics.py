@@ -186,7 +186,8 @@ class ProfiledGimbal:
                 self._apply_events(min(float(t.max()), self.clock.now()))
             if self._arrays is None:
                 cols = [[getattr(s, f) for s in self._segs]
-                        for f in ("t0", "p0", "v0", "a0", "kind", "center", "amp", "omega", "phase", "ramp_s")]
+                        for f in ("t0", "p0", "v0", "a0", "kind", "center", "amp", "omega", "phase",
+                                  "ramp_s")]
                 self._arrays = [np.array(c, dtype=float) for c in cols]
             t0, p0, v0, a0, kind, center, amp, omega, phase, ramp = self._arrays
         i = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, None)
@@ -254,7 +255,8 @@ class ProfiledGimbal:
         with self._lock:
             t = self._now(t_s)
             if self.interlock == "fault":
-                raise GimbalError(f"{self.name} axis fault latched ({self.fault}): send :Interlock:Reset", -300)
+                raise GimbalError(f"{self.name} axis fault latched ({self.fault}): "
+                                  "send :Interlock:Reset", -300)
             if self.interlock == "close":
                 return
             self.interlock, self.mode = "close", "off"
@@ -342,7 +344,8 @@ class ProfiledGimbal:
         with self._lock:
             t = self._now(t_s)
             self.limits[letter] = limit
-            if self.interlock == "close" and _MODE_LETTER.get(self.mode) == letter and self.mode != "synthesis":
+            if (self.interlock == "close" and _MODE_LETTER.get(self.mode) == letter
+                    and self.mode != "synthesis"):
                 self._replan(t)
 
     def set_soft_limits(self, *, low_deg=None, high_deg=None, vtrip_dps=None, t_s=None):

@@ -18,8 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from campaign.runs import (children, cmdline, PROCEDURES, LiveRun, clocks_of, end_lines, read_sim_log, session_in,
-                           sim_logs_in)
+from campaign.runs import (children, cmdline, PROCEDURES, LiveRun, clocks_of, end_lines, read_sim_log,
+                           session_in, sim_logs_in)
 
 RECORD_LINE = r"step \d+/\d+ \(line \d+\): record '"
 YAW = PROCEDURES / "exit_yaw_6dps.yaml"

@@ -8,13 +8,12 @@ import fcntl
 import io
 import os
 import re
-import signal
 import subprocess
 import sys
 import termios
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
