@@ -27,8 +27,8 @@ TWO_PI = 2.0 * math.pi
 INV_TWO_PI = 1.0 / TWO_PI
 
 # The Earth model's own functions, compiled inline (labkit.core.earth writes them for this).
-_gravity = njit(inline="always", error_model="numpy", fastmath=FM)(earth.gravity_from_sin2_mps2)
-_radii = njit(inline="always", error_model="numpy", fastmath=FM)(earth.radii_from_sin_m)
+_gravity = njit(error_model="numpy", fastmath=FM)(earth.gravity_from_sin2_mps2)
+_radii = njit(error_model="numpy", fastmath=FM)(earth.radii_from_sin_m)
 
 # Status codes returned by run_filter (with the sample index).
 OK = 0
@@ -37,7 +37,7 @@ FAIL_UPDATE_CHOL = 2    # innovation covariance not positive definite
 FAIL_NONFINITE = 3      # the state or covariance became NaN/inf
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def wrap(a):
     """Angle folded into [-pi, pi)."""
     return a - TWO_PI * math.floor((a + math.pi) * INV_TWO_PI)
@@ -75,73 +75,72 @@ def sincos(a):
 # Flat workspace for the sigma points: row r of a (15-state) block lives at WS[r * MP + p] for
 # point p. One array with compile-time row offsets lets LLVM prove the rows independent and
 # vectorise the loops over points (separate 2-D arrays need more alias checks than it allows).
+# The slopes are always taken from the stage rows into the k4 rows (fixed offsets: one compiled
+# body, not one per stage) and copied to k1..k3 as the stages go.
 MP = 32                      # >= 2n + 1 = 31 points
 X_OFF = 0                    # rows 0..14: the points being propagated
 XS_OFF = 15 * MP             # rows 0..14: RK4 stage state
 K_OFF = (30 * MP, 39 * MP, 48 * MP, 57 * MP)   # RK4 slopes k1..k4, 9 rows each
+D_OFF = K_OFF[3]             # where _slopes writes
 WS_SIZE = 66 * MP
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
-def _deriv_point(WS, xo, do, p, gx, gy, gz, ax, ay, az):
-    """dx/dt of point p (state rows at WS[xo + r*MP + p]) into WS[do + r*MP + p], r < 9.
-
-    The equations of strapdown.nav_derivative, one state, with reciprocals taken once.
-    """
-    lat, h = WS[xo + p], WS[xo + 2 * MP + p]
-    vn, ve, vd = WS[xo + 3 * MP + p], WS[xo + 4 * MP + p], WS[xo + 5 * MP + p]
-    sl, cl = sincos(lat)
-    icl = 1.0 / cl
-    tl = sl * icl
-    r_m, r_n = _radii(sl)
-    irn = 1.0 / (r_n + h)
-    irm = 1.0 / (r_m + h)
-    sr, cr = sincos(WS[xo + 6 * MP + p])
-    sp, cp = sincos(WS[xo + 7 * MP + p])
-    sy, cy = sincos(WS[xo + 8 * MP + p])
-    icp = 1.0 / cp
-    # C_n^b = R1(roll) R2(pitch) R3(yaw)
-    c00 = cp * cy
-    c01 = cp * sy
-    c02 = -sp
-    c10 = sr * sp * cy - cr * sy
-    c11 = sr * sp * sy + cr * cy
-    c12 = sr * cp
-    c20 = cr * sp * cy + sr * sy
-    c21 = cr * sp * sy - sr * cy
-    c22 = cr * cp
-    # f^n = C_b^n (f_meas - b_a)
-    fx = ax - WS[xo + 9 * MP + p]
-    fy = ay - WS[xo + 10 * MP + p]
-    fz = az - WS[xo + 11 * MP + p]
-    fn = c00 * fx + c10 * fy + c20 * fz
-    fe = c01 * fx + c11 * fy + c21 * fz
-    fd = c02 * fx + c12 * fy + c22 * fz
-    g = _gravity(sl * sl, h)                          # g(phi, h), thesis appendix B
-    WS[do + p] = vn * irm
-    WS[do + MP + p] = ve * irn * icl
-    WS[do + 2 * MP + p] = -vd
-    WS[do + 3 * MP + p] = fn - 2.0 * OM * ve * sl + vn * vd * irm - ve * ve * tl * irn
-    WS[do + 4 * MP + p] = fe + 2.0 * OM * (vn * sl + vd * cl) + ve * vd * irn + vn * ve * tl * irn
-    WS[do + 5 * MP + p] = fd - 2.0 * OM * ve * cl - ve * ve * irn - vn * vn * irm + g
-    # w_in^n = w_ie^n + w_en^n; w_nb^b = (w_meas - b_g) - C_n^b w_in^n
-    wn = OM * cl + ve * irn
-    we = -vn * irm
-    wd = -OM * sl - ve * tl * irn
-    pr = gx - WS[xo + 12 * MP + p] - (c00 * wn + c01 * we + c02 * wd)
-    qr = gy - WS[xo + 13 * MP + p] - (c10 * wn + c11 * we + c12 * wd)
-    rr = gz - WS[xo + 14 * MP + p] - (c20 * wn + c21 * we + c22 * wd)
-    u = qr * sr + rr * cr
-    # Euler rates of the 3-2-1 sequence
-    WS[do + 6 * MP + p] = pr + u * sp * icp
-    WS[do + 7 * MP + p] = qr * cr - rr * sr
-    WS[do + 8 * MP + p] = u * icp
-
-
 @njit(cache=True, error_model="numpy", fastmath=FM)
-def _slopes(WS, xo, do, m, gx, gy, gz, ax, ay, az):
+def _slopes(WS, m, gx, gy, gz, ax, ay, az):
+    """dx/dt of points 0..m-1 (state rows at WS[XS_OFF + r*MP + p]) into WS[D_OFF + r*MP + p],
+    r < 9: the equations of strapdown.nav_derivative, one point at a time, with reciprocals
+    taken once."""
+    xo, do = XS_OFF, D_OFF
     for p in range(m):
-        _deriv_point(WS, xo, do, p, gx, gy, gz, ax, ay, az)
+        lat, h = WS[xo + p], WS[xo + 2 * MP + p]
+        vn, ve, vd = WS[xo + 3 * MP + p], WS[xo + 4 * MP + p], WS[xo + 5 * MP + p]
+        sl, cl = sincos(lat)
+        icl = 1.0 / cl
+        tl = sl * icl
+        r_m, r_n = _radii(sl)
+        irn = 1.0 / (r_n + h)
+        irm = 1.0 / (r_m + h)
+        sr, cr = sincos(WS[xo + 6 * MP + p])
+        sp, cp = sincos(WS[xo + 7 * MP + p])
+        sy, cy = sincos(WS[xo + 8 * MP + p])
+        icp = 1.0 / cp
+        # C_n^b = R1(roll) R2(pitch) R3(yaw)
+        c00 = cp * cy
+        c01 = cp * sy
+        c02 = -sp
+        c10 = sr * sp * cy - cr * sy
+        c11 = sr * sp * sy + cr * cy
+        c12 = sr * cp
+        c20 = cr * sp * cy + sr * sy
+        c21 = cr * sp * sy - sr * cy
+        c22 = cr * cp
+        # f^n = C_b^n (f_meas - b_a)
+        fx = ax - WS[xo + 9 * MP + p]
+        fy = ay - WS[xo + 10 * MP + p]
+        fz = az - WS[xo + 11 * MP + p]
+        fn = c00 * fx + c10 * fy + c20 * fz
+        fe = c01 * fx + c11 * fy + c21 * fz
+        fd = c02 * fx + c12 * fy + c22 * fz
+        g = _gravity(sl * sl, h)                          # g(phi, h), thesis appendix B
+        WS[do + p] = vn * irm
+        WS[do + MP + p] = ve * irn * icl
+        WS[do + 2 * MP + p] = -vd
+        WS[do + 3 * MP + p] = fn - 2.0 * OM * ve * sl + vn * vd * irm - ve * ve * tl * irn
+        WS[do + 4 * MP + p] = (fe + 2.0 * OM * (vn * sl + vd * cl) + ve * vd * irn
+                               + vn * ve * tl * irn)
+        WS[do + 5 * MP + p] = fd - 2.0 * OM * ve * cl - ve * ve * irn - vn * vn * irm + g
+        # w_in^n = w_ie^n + w_en^n; w_nb^b = (w_meas - b_g) - C_n^b w_in^n
+        wn = OM * cl + ve * irn
+        we = -vn * irm
+        wd = -OM * sl - ve * tl * irn
+        pr = gx - WS[xo + 12 * MP + p] - (c00 * wn + c01 * we + c02 * wd)
+        qr = gy - WS[xo + 13 * MP + p] - (c10 * wn + c11 * we + c12 * wd)
+        rr = gz - WS[xo + 14 * MP + p] - (c20 * wn + c21 * we + c22 * wd)
+        u = qr * sr + rr * cr
+        # Euler rates of the 3-2-1 sequence
+        WS[do + 6 * MP + p] = pr + u * sp * icp
+        WS[do + 7 * MP + p] = qr * cr - rr * sr
+        WS[do + 8 * MP + p] = u * icp
 
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
@@ -149,11 +148,11 @@ def nav_derivative(x, gyro, accel):
     """dx/dt (15,) of one state (biases constant): the compiled twin of strapdown.nav_derivative."""
     WS = np.zeros(WS_SIZE)
     for i in range(15):
-        WS[X_OFF + i * MP] = x[i]
-    _slopes(WS, X_OFF, K_OFF[0], 1, gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2])
+        WS[XS_OFF + i * MP] = x[i]
+    _slopes(WS, 1, gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2])
     out = np.zeros(15)
     for i in range(9):
-        out[i] = WS[K_OFF[0] + i * MP]
+        out[i] = WS[D_OFF + i * MP]
     return out
 
 
@@ -166,22 +165,28 @@ def rk4_points(WS, m, g0, a0, g1, a1, dt):
     gmx, gmy, gmz = 0.5 * (g0[0] + g1[0]), 0.5 * (g0[1] + g1[1]), 0.5 * (g0[2] + g1[2])
     amx, amy, amz = 0.5 * (a0[0] + a1[0]), 0.5 * (a0[1] + a1[1]), 0.5 * (a0[2] + a1[2])
     hh = 0.5 * dt
-    for i in range(9, 15):
+    for i in range(15):
         for p in range(m):
             WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p]
-    _slopes(WS, X_OFF, k1, m, g0[0], g0[1], g0[2], a0[0], a0[1], a0[2])
+    _slopes(WS, m, g0[0], g0[1], g0[2], a0[0], a0[1], a0[2])
     for i in range(9):
         for p in range(m):
-            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * WS[k1 + i * MP + p]
-    _slopes(WS, XS_OFF, k2, m, gmx, gmy, gmz, amx, amy, amz)
+            d = WS[D_OFF + i * MP + p]
+            WS[k1 + i * MP + p] = d
+            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * d
+    _slopes(WS, m, gmx, gmy, gmz, amx, amy, amz)
     for i in range(9):
         for p in range(m):
-            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * WS[k2 + i * MP + p]
-    _slopes(WS, XS_OFF, k3, m, gmx, gmy, gmz, amx, amy, amz)
+            d = WS[D_OFF + i * MP + p]
+            WS[k2 + i * MP + p] = d
+            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * d
+    _slopes(WS, m, gmx, gmy, gmz, amx, amy, amz)
     for i in range(9):
         for p in range(m):
-            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + dt * WS[k3 + i * MP + p]
-    _slopes(WS, XS_OFF, k4, m, g1[0], g1[1], g1[2], a1[0], a1[1], a1[2])
+            d = WS[D_OFF + i * MP + p]
+            WS[k3 + i * MP + p] = d
+            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + dt * d
+    _slopes(WS, m, g1[0], g1[1], g1[2], a1[0], a1[1], a1[2])     # k4: in place
     c = dt / 6.0
     for i in range(9):
         for p in range(m):
@@ -268,6 +273,26 @@ def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, w
     Scratch: L, A (15, 15); WS (WS_SIZE,); dev (MP, 16) and devw (16, MP) zeroed; wts (MP,);
     P16 (16, 16); mu16 (16,).
     """
+    m = sigma_points(x, P, n, kappa, L, A, WS, wts)
+    if m == 0:
+        return False
+    rk4_points(WS, padded(m), g0, a0, g1, a1, dt)
+    sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16)
+    return True
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def padded(m):
+    """m points rounded up to whole SIMD vectors (the pad is copies of x: propagated, never
+    weighted)."""
+    return min((m + 3) // 4 * 4, MP)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def sigma_points(x, P, n, kappa, L, A, WS, wts):
+    """The sigma points of (x, P) into the workspace, padded with copies of x (predict's first
+    step; run_filter_held calls the three steps itself, one call less deep). Returns their
+    number, 0 if (n + kappa) P is not PD."""
     lam = n + kappa
     w0 = kappa / lam
     wj = 0.5 / lam
@@ -275,7 +300,7 @@ def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, w
         for j in range(i + 1):
             A[i, j] = lam * P[i, j]
     if not cholesky(A, n, L):
-        return False
+        return 0
     c = 0
     if w0 != 0.0:
         for i in range(15):
@@ -291,12 +316,15 @@ def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, w
             wts[c] = wj
             c += 1
     m = c
-    # pad to whole SIMD vectors with copies of x (propagated, never weighted)
-    m_pad = min((m + 3) // 4 * 4, MP)
-    for c in range(m, m_pad):
+    for c in range(m, padded(m)):
         for i in range(15):
             WS[X_OFF + i * MP + c] = x[i]
-    rk4_points(WS, m_pad, g0, a0, g1, a1, dt)
+    return m
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16):
+    """Mean and covariance of the m propagated points into (x, P) (predict's last step)."""
     # deviations from the prior mean, one 16-wide row per point (columns >= n stay 0)
     for c in range(m):
         for i in range(n):
@@ -329,7 +357,6 @@ def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, w
         for j in range(i + 1):
             P[i, j] = 0.5 * (P16[i, j] + P16[j, i]) + Q[i, j]
             P[j, i] = P[i, j]
-    return True
 
 
 @njit(cache=True, error_model="numpy", fastmath=FM)
@@ -347,7 +374,7 @@ def update(x, P, n, z, r_diag, cmask, y, S, Ls, T, KT, Kf, P9, Pn):
         for j in range(9):
             S[i, j] = P[i, j]
         S[i, i] += r_diag[i]
-    if not cholesky(S, 9, Ls):
+    if not cholesky(S, y.shape[0], Ls):
         return False, 0.0
     # K^T = S^-1 P[:9, :]: forward then back substitution, all 16 columns at once
     for i in range(9):
@@ -412,7 +439,6 @@ def _finite(x, P, n):
     return True
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
 def run_filter(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
                q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every):
     """The whole per-sample loop: predict to each sample, update where do_update is set.
@@ -481,8 +507,11 @@ def run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
             dt = t[k] - t[k - 1]
             process_noise(x, dt, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, Q)
             j = k if (hold[0] if one_hold else hold[k]) else k - 1
-            if not predict(x, P, n, kappa, gyro[j], accel[j], gyro[k], accel[k], dt,
-                           Q, cmask, L, A, WS, dev, devw, wts, P16, mu16):
+            m = sigma_points(x, P, n, kappa, L, A, WS, wts)     # predict, step by step
+            if m > 0:
+                rk4_points(WS, padded(m), gyro[j], accel[j], gyro[k], accel[k], dt)
+                sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16)
+            else:
                 return (FAIL_PREDICT_CHOL, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
                         innov_sum, innov_sq, n_upd, nis_sum)
             if not _finite(x, P, n):
