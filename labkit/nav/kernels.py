@@ -502,44 +502,45 @@ def run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
     n_upd = 0
     nis_sum = 0.0
     row = 0
+    status, last = OK, N - 1
     for k in range(N):
         if k > 0:
             dt = t[k] - t[k - 1]
             process_noise(x, dt, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, Q)
             j = k if (hold[0] if one_hold else hold[k]) else k - 1
             m = sigma_points(x, P, n, kappa, L, A, WS, wts)     # predict, step by step
-            if m > 0:
+            if m == 0:
+                status = FAIL_PREDICT_CHOL
+            else:
                 rk4_points(WS, padded(m), gyro[j], accel[j], gyro[k], accel[k], dt)
                 sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16)
-            else:
-                return (FAIL_PREDICT_CHOL, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
-                        innov_sum, innov_sq, n_upd, nis_sum)
-            if not _finite(x, P, n):
-                return (FAIL_NONFINITE, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
-                        innov_sum, innov_sq, n_upd, nis_sum)
-        if do_update[k]:
+                if not _finite(x, P, n):
+                    status = FAIL_NONFINITE
+        if status == OK and do_update[k]:
             w = r_weight[0] if one_weight else r_weight[k]
             for i in range(9):
                 r_k[i] = r_diag[i] / w
             ok, nis = update(x, P, n, z[k], r_k, cmask, y, S, Ls, T, KT, Kf, P9, Pn)
-            if not ok:
-                return (FAIL_UPDATE_CHOL, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
-                        innov_sum, innov_sq, n_upd, nis_sum)
-            n_upd += 1
-            nis_sum += nis
-            for i in range(9):
-                innov_sum[i] += y[i]
-                innov_sq[i] += y[i] * y[i]
-        if not _finite(x, P, n):
-            return (FAIL_NONFINITE, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
-                    innov_sum, innov_sq, n_upd, nis_sum)
+            if ok:
+                n_upd += 1
+                nis_sum += nis
+                for i in range(9):
+                    innov_sum[i] += y[i]
+                    innov_sq[i] += y[i] * y[i]
+            else:
+                status = FAIL_UPDATE_CHOL
+        if status == OK and not _finite(x, P, n):
+            status = FAIL_NONFINITE
+        if status != OK:
+            last = k
+            break
         if k % every == 0 or k == N - 1:
             hist_t[row] = t[k]
             for i in range(15):
                 hist_x[row, i] = x[i]
                 hist_sd[row, i] = math.sqrt(P[i, i]) if i < n else 0.0
             row += 1
-    return (OK, N - 1, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd, innov_sum, innov_sq,
+    return (status, last, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd, innov_sum, innov_sq,
             n_upd, nis_sum)
 
 
@@ -578,3 +579,15 @@ def earth_terms(lat_rad, h_m):
     """(g, R_M, R_N, Omega) as the compiled code has them: held to labkit.core.earth by tests."""
     r_m, r_n = _radii(math.sin(lat_rad))
     return _gravity(math.sin(lat_rad) ** 2, h_m), r_m, r_n, OM
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) what an end-of-run calibration runs, for the types
+    labkit.calib.filter passes: run_filter_held on a two-sample record (labkit.core.kernel_worker
+    calls this in its own process while a run records)."""
+    t = np.array([0.0, 0.01])
+    imu = np.zeros((2, 3))
+    x0 = np.zeros(15)
+    run_filter_held(t, imu, imu.copy(), np.zeros((2, 9)), np.ones(2, np.bool_), x0, np.eye(15),
+                    np.ones(9), 15, 0.0, 1e-4, 1e-6, 0.0, 0.0, np.zeros(15, np.bool_), 1,
+                    np.zeros(1, np.bool_), np.ones(1))
