@@ -21,14 +21,19 @@ njit = tracking_njit(__file__, earth.__file__)
 
 # Floating-point contraction (a*b + c -> one FMA) only: no reassociation, NaN/inf kept.
 FM = {"contract"}
+# No kernel is called through a C function pointer: none gets that wrapper. The inner ones are
+# called from compiled code only, and get no Python entry point either (code that numba and LLVM
+# would build and optimise once per kernel and no run would use).
+OPTS = {"cache": True, "error_model": "numpy", "fastmath": FM, "no_cfunc_wrapper": True}
+INNER = {**OPTS, "no_cpython_wrapper": True}
 
 OM = earth.OMEGA_IE_RPS
 TWO_PI = 2.0 * math.pi
 INV_TWO_PI = 1.0 / TWO_PI
 
 # The Earth model's own functions, compiled inline (labkit.core.earth writes them for this).
-_gravity = njit(error_model="numpy", fastmath=FM)(earth.gravity_from_sin2_mps2)
-_radii = njit(error_model="numpy", fastmath=FM)(earth.radii_from_sin_m)
+_gravity = njit(**INNER)(earth.gravity_from_sin2_mps2)
+_radii = njit(**OPTS)(earth.radii_from_sin_m)
 
 # Status codes returned by run_filter (with the sample index).
 OK = 0
@@ -37,7 +42,7 @@ FAIL_UPDATE_CHOL = 2    # innovation covariance not positive definite
 FAIL_NONFINITE = 3      # the state or covariance became NaN/inf
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def wrap(a):
     """Angle folded into [-pi, pi)."""
     return a - TWO_PI * math.floor((a + math.pi) * INV_TWO_PI)
@@ -54,7 +59,7 @@ _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = (
     (-1) ** k / math.factorial(2 * k) for k in range(1, 9))
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
+@njit(inline="always", **OPTS)
 def sincos(a):
     """(sin a, cos a) for |a| < 1e6 rad."""
     k = math.floor(a * _TWO_OVER_PI + 0.5)
@@ -85,7 +90,7 @@ D_OFF = K_OFF[3]             # where _slopes writes
 WS_SIZE = 66 * MP
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def _slopes(WS, m, gx, gy, gz, ax, ay, az):
     """dx/dt of points 0..m-1 (state rows at WS[XS_OFF + r*MP + p]) into WS[D_OFF + r*MP + p],
     r < 9: the equations of strapdown.nav_derivative, one point at a time, with reciprocals
@@ -143,7 +148,7 @@ def _slopes(WS, m, gx, gy, gz, ax, ay, az):
         WS[do + 8 * MP + p] = u * icp
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**OPTS)
 def nav_derivative(x, gyro, accel):
     """dx/dt (15,) of one state (biases constant): the compiled twin of strapdown.nav_derivative."""
     WS = np.zeros(WS_SIZE)
@@ -156,45 +161,42 @@ def nav_derivative(x, gyro, accel):
     return out
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def rk4_points(WS, m, g0, a0, g1, a1, dt):
     """One RK4 step of dt for points 0..m-1 of the workspace, in place; inputs interpolated
     linearly between samples 0 and 1 (k1 at sample 0, k2 and k3 at the mean, k4 at sample 1).
-    Bias rows are carried unchanged."""
+    Bias rows are carried unchanged. The stage sums run over whole blocks of rows, every point
+    slot included (one short loop each, the same arithmetic per point); slots past m hold
+    copies or leftovers that nothing reads."""
     k1, k2, k3, k4 = K_OFF
     gmx, gmy, gmz = 0.5 * (g0[0] + g1[0]), 0.5 * (g0[1] + g1[1]), 0.5 * (g0[2] + g1[2])
     amx, amy, amz = 0.5 * (a0[0] + a1[0]), 0.5 * (a0[1] + a1[1]), 0.5 * (a0[2] + a1[2])
     hh = 0.5 * dt
-    for i in range(15):
-        for p in range(m):
-            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p]
+    nav = 9 * MP                 # the 9 navigation rows of a block
+    for e in range(15 * MP):
+        WS[XS_OFF + e] = WS[X_OFF + e]
     _slopes(WS, m, g0[0], g0[1], g0[2], a0[0], a0[1], a0[2])
-    for i in range(9):
-        for p in range(m):
-            d = WS[D_OFF + i * MP + p]
-            WS[k1 + i * MP + p] = d
-            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * d
+    for e in range(nav):
+        d = WS[D_OFF + e]
+        WS[k1 + e] = d
+        WS[XS_OFF + e] = WS[X_OFF + e] + hh * d
     _slopes(WS, m, gmx, gmy, gmz, amx, amy, amz)
-    for i in range(9):
-        for p in range(m):
-            d = WS[D_OFF + i * MP + p]
-            WS[k2 + i * MP + p] = d
-            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * d
+    for e in range(nav):
+        d = WS[D_OFF + e]
+        WS[k2 + e] = d
+        WS[XS_OFF + e] = WS[X_OFF + e] + hh * d
     _slopes(WS, m, gmx, gmy, gmz, amx, amy, amz)
-    for i in range(9):
-        for p in range(m):
-            d = WS[D_OFF + i * MP + p]
-            WS[k3 + i * MP + p] = d
-            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + dt * d
+    for e in range(nav):
+        d = WS[D_OFF + e]
+        WS[k3 + e] = d
+        WS[XS_OFF + e] = WS[X_OFF + e] + dt * d
     _slopes(WS, m, g1[0], g1[1], g1[2], a1[0], a1[1], a1[2])     # k4: in place
     c = dt / 6.0
-    for i in range(9):
-        for p in range(m):
-            WS[X_OFF + i * MP + p] += c * (WS[k1 + i * MP + p] + 2.0 * WS[k2 + i * MP + p]
-                                           + 2.0 * WS[k3 + i * MP + p] + WS[k4 + i * MP + p])
+    for e in range(nav):
+        WS[X_OFF + e] += c * (WS[k1 + e] + 2.0 * WS[k2 + e] + 2.0 * WS[k3 + e] + WS[k4 + e])
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**OPTS)
 def process_noise(x, dt_s, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, out):
     """Discrete process noise Q_d over one step, written into out[:n, :n].
 
@@ -240,7 +242,7 @@ def process_noise(x, dt_s, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, out):
             out[12 + i, 12 + i] = q_gyro_bias * dt_s
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def cholesky(a, n, out):
     """Lower Cholesky factor of a[:n, :n] into out; False if a pivot is not positive."""
     for j in range(n):
@@ -261,7 +263,7 @@ def cholesky(a, n, out):
     return True
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, wts, P16, mu16):
     """Sigma-point prediction of (x, P) over dt, in place. Returns False if P is not PD.
 
@@ -281,14 +283,14 @@ def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, w
     return True
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def padded(m):
     """m points rounded up to whole SIMD vectors (the pad is copies of x: propagated, never
     weighted)."""
     return min((m + 3) // 4 * 4, MP)
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def sigma_points(x, P, n, kappa, L, A, WS, wts):
     """The sigma points of (x, P) into the workspace, padded with copies of x (predict's first
     step; run_filter_held calls the three steps itself, one call less deep). Returns their
@@ -322,7 +324,7 @@ def sigma_points(x, P, n, kappa, L, A, WS, wts):
     return m
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16):
     """Mean and covariance of the m propagated points into (x, P) (predict's last step)."""
     # deviations from the prior mean, one 16-wide row per point (columns >= n stay 0)
@@ -359,7 +361,7 @@ def sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16):
             P[j, i] = P[i, j]
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def update(x, P, n, z, r_diag, cmask, y, S, Ls, T, KT, Kf, P9, Pn):
     """Linear Kalman update with H = [I_9 | 0], in place. Returns (ok, NIS).
 
@@ -428,7 +430,7 @@ def update(x, P, n, z, r_diag, cmask, y, S, Ls, T, KT, Kf, P9, Pn):
     return True, nis
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**INNER)
 def _finite(x, P, n):
     for i in range(15):
         if not math.isfinite(x[i]):
@@ -452,7 +454,7 @@ def run_filter(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
                            np.zeros(1, np.bool_), np.ones(1))
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**OPTS)
 def run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
                     q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every, hold, r_weight):
     """run_filter with two per-sample arrays (length N, or 1 for the same value everywhere):
@@ -544,7 +546,7 @@ def run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
             n_upd, nis_sum)
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**OPTS)
 def integrate(t, gyro, accel, x0, every):
     """Free RK4 integration from x0 through every sample (biases in x0 held constant).
 
@@ -574,7 +576,7 @@ def integrate(t, gyro, accel, x0, every):
     return x, hist_t, hist_x
 
 
-@njit(cache=True, error_model="numpy", fastmath=FM)
+@njit(**OPTS)
 def earth_terms(lat_rad, h_m):
     """(g, R_M, R_N, Omega) as the compiled code has them: held to labkit.core.earth by tests."""
     r_m, r_n = _radii(math.sin(lat_rad))
