@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import sys
+import time
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +21,7 @@ from labkit.nav import kernels
 from labkit.procedure import bench
 
 KERNELS = "labkit.nav.kernels"
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _problem(seconds=5.0, rate_hz=20.0, seed=3):
@@ -94,3 +98,27 @@ def test_a_run_starts_the_worker_only_when_it_calibrates_a_table_record(monkeypa
     monkeypatch.setitem(sys.modules, KERNELS, nothing_compiled)
     bench.start_calibration_kernels(table, calibrate=True)
     assert started == [KERNELS]
+
+
+def test_the_worker_ends_with_its_parent_even_while_it_compiles(tmp_path):
+    """A run that ends (or is killed) before its calibration leaves no worker behind."""
+    (tmp_path / "slow_kernels.py").write_text("import time\n\ndef warm():\n    time.sleep(120)\n")
+    parent = ("import os\nfrom labkit.core import kernel_worker\n"
+              "kernel_worker.start('slow_kernels')\n"
+              "print(kernel_worker.status('slow_kernels')['pid'], flush=True)\nos._exit(0)\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)])}
+    out = subprocess.run([sys.executable, "-c", parent], capture_output=True, text=True, env=env,
+                         timeout=60, check=True)
+    pid = int(out.stdout)
+    deadline = time.monotonic() + 10.0
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pid)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False

@@ -11,8 +11,8 @@ The machine code is the same in both processes (one source, one cache), so are t
 Without a worker for the kernel's module, or when the worker cannot answer (it failed to
 start, died, or the arguments are too large to be worth sending), `call` runs the kernel here:
 the worker only ever saves time. The worker is its own process group (a Ctrl-C at the terminal
-is this process's to handle), reads its calls from a pipe and ends when the pipe closes; it is
-stopped when this process exits.
+is this process's to handle), reads its calls from a pipe, and ends when the pipe closes or this
+process ends, compiling or not.
 """
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
 import time
 from typing import IO, cast
 
@@ -43,7 +44,7 @@ class _Worker:
         group = {"process_group": 0} if sys.version_info >= (3, 11) else {"start_new_session": True}
         with open(log_path or os.devnull, "ab") as log:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "labkit.core.kernel_worker", module],
+                [sys.executable, "-m", "labkit.core.kernel_worker", module, str(os.getpid())],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, **group)
         self._to = cast(IO[bytes], self.proc.stdin)
         self._from = cast(IO[bytes], self.proc.stdout)
@@ -151,9 +152,11 @@ def _nbytes(args) -> int:
     return sum(getattr(a, "nbytes", 0) for a in args)
 
 
-def _serve(module: str) -> None:
+def _serve(module: str, parent: int) -> None:
     """The worker's side: warm the module's kernels, say so, then run calls until the pipe
-    closes. Replies go through a copy of stdout; anything printed goes to stderr."""
+    closes. Replies go through a copy of stdout; anything printed goes to stderr. It ends with
+    its parent, even halfway through a compile."""
+    threading.Thread(target=_end_with, args=(parent,), daemon=True).start()
     out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
     inp = sys.stdin.buffer
@@ -178,10 +181,16 @@ def _serve(module: str) -> None:
         _reply(out, reply)
 
 
+def _end_with(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.2)
+    os._exit(0)
+
+
 def _reply(out, obj) -> None:
     pickle.dump(obj, out, protocol=pickle.HIGHEST_PROTOCOL)
     out.flush()
 
 
 if __name__ == "__main__":
-    _serve(sys.argv[1])
+    _serve(sys.argv[1], int(sys.argv[2]))
