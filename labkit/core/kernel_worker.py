@@ -45,7 +45,8 @@ class _Worker:
         with open(log_path or os.devnull, "ab") as log:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "labkit.core.kernel_worker", module, str(os.getpid())],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, **group)
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, env=_worker_env(),
+                **group)
         self._to = cast(IO[bytes], self.proc.stdin)
         self._from = cast(IO[bytes], self.proc.stdout)
 
@@ -102,6 +103,13 @@ class _Worker:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+
+
+def _worker_env() -> dict:
+    # numba's typing raises and formats thousands of errors while it tries overloads; with
+    # highlighting on, each one sets up and tears down colorama on stdout and stderr. Nobody
+    # reads the worker's messages in colour.
+    return {**os.environ, "NUMBA_DISABLE_ERROR_MESSAGE_HIGHLIGHTING": "1"}
 
 
 def _readable(f, timeout_s: float) -> bool:
