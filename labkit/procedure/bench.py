@@ -182,11 +182,10 @@ def open_gps(station, port, clock):
     return gps
 
 
-def preload(field_run: bool, virtual: bool, calibrate: bool = False) -> None:
-    """Import what the run needs next, so it overlaps the simulators' own start-up (the end-of-run
-    calibration's modules too, a second of imports that would otherwise follow the record). In
-    virtual time nothing waits for the framing kernel's compiler: it is loaded only if a read is
-    large enough to need it."""
+def preload(field_run: bool, virtual: bool) -> None:
+    """Import what the run needs next, so it overlaps the simulators' own start-up. In virtual
+    time nothing waits for the framing kernel's compiler: it is loaded only if a read is large
+    enough to need it."""
     import labkit.instruments.imu400  # noqa: F401
     import labkit.procedure.engine  # noqa: F401
     import labkit.session.writer  # noqa: F401
@@ -194,9 +193,6 @@ def preload(field_run: bool, virtual: bool, calibrate: bool = False) -> None:
 
     if not field_run:
         import labkit.instruments.acutrol  # noqa: F401
-    if calibrate and not field_run:
-        import labkit.calib.full_run  # noqa: F401
-        import labkit.calib.run  # noqa: F401
     if not virtual:
         warm_up()              # the framing kernel (numba), which a burst may need at once
 

@@ -194,8 +194,7 @@ class _Run:
         log_dir = self.prep.out / ".labkit"
         log_dir.mkdir(exist_ok=True)
         booting = spawn_subprocess(B.sim_config(self.prep, self.opts, self.seed, log_dir))
-        B.preload(self.prep.field, self.prep.speed is None,    # while the simulators start
-                  self.opts.calibrate)
+        B.preload(self.prep.field, self.prep.speed is None)   # while the simulators start
         self.bench.sims = booting.wait_ready()
         stack.callback(self._leave_simulators)
 
