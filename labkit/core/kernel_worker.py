@@ -17,6 +17,7 @@ process ends, compiling or not.
 from __future__ import annotations
 
 import atexit
+import gc
 import importlib
 import os
 import pickle
@@ -169,12 +170,14 @@ def _serve(module: str, parent: int) -> None:
     os.dup2(2, 1)
     inp = sys.stdin.buffer
     t0 = time.perf_counter()
+    gc.disable()        # numba's compiler makes millions of objects: a tenth of its time is GC
     try:
         mod = importlib.import_module(module)
         mod.warm()
     except Exception as e:  # noqa: BLE001 - said to the caller, which then runs the kernel itself
         _reply(out, ("failed", f"{type(e).__name__}: {e}"))
         return
+    gc.enable()
     print(f"{module}: ready in {time.perf_counter() - t0:.2f} s", file=sys.stderr, flush=True)
     _reply(out, ("ready", None))
     while True:
