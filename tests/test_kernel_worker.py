@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from labkit.calib.filter import _KERNEL_ARGS, FilterConfig, calibrate, filter_problem
-from labkit.testing.synth import make_session
+from labkit.calib.synth import make_session
 from labkit.core import kernel_worker
 from labkit.nav import kernels
 from labkit.procedure import bench
