@@ -17,7 +17,6 @@ from labkit.calib.mounting import mounting_effect
 from labkit.calib.models import (CIRCULAR, P0_APPENDIX_A, R_APPENDIX_A, CalibInputError,
                                  initial_state, measurement_schedule, reference_track)
 from labkit.calib.result import NAV_KEYS, CalibResult
-from labkit.core import kernel_worker
 from labkit.core.angles import wrap_rad
 from labkit.core.errors import ConfigError
 from labkit.core import earth
@@ -346,11 +345,12 @@ def _run(data: CalibInput, config: FilterConfig):
             "biases with the x and y axes level")
     pb = filter_problem(data, config)
     args = [pb[k] for k in _KERNEL_ARGS]
-    hold, r_weight = pb.get("hold", np.zeros(1, np.bool_)), pb.get("r_weight", np.ones(1))
-    if config.engine == "numba":      # in the kernel worker a run started, when there is one
-        out = kernel_worker.call(kernels.run_filter_held, *args, hold, r_weight)
+    if "hold" in pb:
+        runner = kernels.run_filter_held if config.engine == "numba" else spkf.run_reference
+        out = runner(*args, pb["hold"], pb["r_weight"])
     else:
-        out = spkf.run_reference(*args, hold, r_weight)
+        runner = kernels.run_filter if config.engine == "numba" else spkf.run_reference
+        out = runner(*args)
     status, idx = int(out[0]), int(out[1])
     if status != kernels.OK:
         raise spkf.FilterError(_FAILURES[status], idx, float(pb["t"][idx]))

@@ -21,19 +21,14 @@ njit = tracking_njit(__file__, earth.__file__)
 
 # Floating-point contraction (a*b + c -> one FMA) only: no reassociation, NaN/inf kept.
 FM = {"contract"}
-# No kernel is called through a C function pointer: none gets that wrapper. The inner ones are
-# called from compiled code only, and get no Python entry point either (code that numba and LLVM
-# would build and optimise once per kernel and no run would use).
-OPTS = {"cache": True, "error_model": "numpy", "fastmath": FM, "no_cfunc_wrapper": True}
-INNER = {**OPTS, "no_cpython_wrapper": True}
 
 OM = earth.OMEGA_IE_RPS
 TWO_PI = 2.0 * math.pi
 INV_TWO_PI = 1.0 / TWO_PI
 
 # The Earth model's own functions, compiled inline (labkit.core.earth writes them for this).
-_gravity = njit(**INNER)(earth.gravity_from_sin2_mps2)
-_radii = njit(**OPTS)(earth.radii_from_sin_m)
+_gravity = njit(inline="always", error_model="numpy", fastmath=FM)(earth.gravity_from_sin2_mps2)
+_radii = njit(inline="always", error_model="numpy", fastmath=FM)(earth.radii_from_sin_m)
 
 # Status codes returned by run_filter (with the sample index).
 OK = 0
@@ -42,7 +37,7 @@ FAIL_UPDATE_CHOL = 2    # innovation covariance not positive definite
 FAIL_NONFINITE = 3      # the state or covariance became NaN/inf
 
 
-@njit(**INNER)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
 def wrap(a):
     """Angle folded into [-pi, pi)."""
     return a - TWO_PI * math.floor((a + math.pi) * INV_TWO_PI)
@@ -59,7 +54,7 @@ _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = (
     (-1) ** k / math.factorial(2 * k) for k in range(1, 9))
 
 
-@njit(inline="always", **OPTS)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
 def sincos(a):
     """(sin a, cos a) for |a| < 1e6 rad."""
     k = math.floor(a * _TWO_OVER_PI + 0.5)
@@ -80,123 +75,121 @@ def sincos(a):
 # Flat workspace for the sigma points: row r of a (15-state) block lives at WS[r * MP + p] for
 # point p. One array with compile-time row offsets lets LLVM prove the rows independent and
 # vectorise the loops over points (separate 2-D arrays need more alias checks than it allows).
-# The slopes are always taken from the stage rows into the k4 rows (fixed offsets: one compiled
-# body, not one per stage) and copied to k1..k3 as the stages go.
 MP = 32                      # >= 2n + 1 = 31 points
 X_OFF = 0                    # rows 0..14: the points being propagated
 XS_OFF = 15 * MP             # rows 0..14: RK4 stage state
 K_OFF = (30 * MP, 39 * MP, 48 * MP, 57 * MP)   # RK4 slopes k1..k4, 9 rows each
-D_OFF = K_OFF[3]             # where _slopes writes
 WS_SIZE = 66 * MP
 
 
-@njit(**INNER)
-def _slopes(WS, m, gx, gy, gz, ax, ay, az):
-    """dx/dt of points 0..m-1 (state rows at WS[XS_OFF + r*MP + p]) into WS[D_OFF + r*MP + p],
-    r < 9: the equations of strapdown.nav_derivative, one point at a time, with reciprocals
-    taken once."""
-    xo, do = XS_OFF, D_OFF
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
+def _deriv_point(WS, xo, do, p, gx, gy, gz, ax, ay, az):
+    """dx/dt of point p (state rows at WS[xo + r*MP + p]) into WS[do + r*MP + p], r < 9.
+
+    The equations of strapdown.nav_derivative, one state, with reciprocals taken once.
+    """
+    lat, h = WS[xo + p], WS[xo + 2 * MP + p]
+    vn, ve, vd = WS[xo + 3 * MP + p], WS[xo + 4 * MP + p], WS[xo + 5 * MP + p]
+    sl, cl = sincos(lat)
+    icl = 1.0 / cl
+    tl = sl * icl
+    r_m, r_n = _radii(sl)
+    irn = 1.0 / (r_n + h)
+    irm = 1.0 / (r_m + h)
+    sr, cr = sincos(WS[xo + 6 * MP + p])
+    sp, cp = sincos(WS[xo + 7 * MP + p])
+    sy, cy = sincos(WS[xo + 8 * MP + p])
+    icp = 1.0 / cp
+    # C_n^b = R1(roll) R2(pitch) R3(yaw)
+    c00 = cp * cy
+    c01 = cp * sy
+    c02 = -sp
+    c10 = sr * sp * cy - cr * sy
+    c11 = sr * sp * sy + cr * cy
+    c12 = sr * cp
+    c20 = cr * sp * cy + sr * sy
+    c21 = cr * sp * sy - sr * cy
+    c22 = cr * cp
+    # f^n = C_b^n (f_meas - b_a)
+    fx = ax - WS[xo + 9 * MP + p]
+    fy = ay - WS[xo + 10 * MP + p]
+    fz = az - WS[xo + 11 * MP + p]
+    fn = c00 * fx + c10 * fy + c20 * fz
+    fe = c01 * fx + c11 * fy + c21 * fz
+    fd = c02 * fx + c12 * fy + c22 * fz
+    g = _gravity(sl * sl, h)                          # g(phi, h), thesis appendix B
+    WS[do + p] = vn * irm
+    WS[do + MP + p] = ve * irn * icl
+    WS[do + 2 * MP + p] = -vd
+    WS[do + 3 * MP + p] = fn - 2.0 * OM * ve * sl + vn * vd * irm - ve * ve * tl * irn
+    WS[do + 4 * MP + p] = fe + 2.0 * OM * (vn * sl + vd * cl) + ve * vd * irn + vn * ve * tl * irn
+    WS[do + 5 * MP + p] = fd - 2.0 * OM * ve * cl - ve * ve * irn - vn * vn * irm + g
+    # w_in^n = w_ie^n + w_en^n; w_nb^b = (w_meas - b_g) - C_n^b w_in^n
+    wn = OM * cl + ve * irn
+    we = -vn * irm
+    wd = -OM * sl - ve * tl * irn
+    pr = gx - WS[xo + 12 * MP + p] - (c00 * wn + c01 * we + c02 * wd)
+    qr = gy - WS[xo + 13 * MP + p] - (c10 * wn + c11 * we + c12 * wd)
+    rr = gz - WS[xo + 14 * MP + p] - (c20 * wn + c21 * we + c22 * wd)
+    u = qr * sr + rr * cr
+    # Euler rates of the 3-2-1 sequence
+    WS[do + 6 * MP + p] = pr + u * sp * icp
+    WS[do + 7 * MP + p] = qr * cr - rr * sr
+    WS[do + 8 * MP + p] = u * icp
+
+
+@njit(cache=True, error_model="numpy", fastmath=FM)
+def _slopes(WS, xo, do, m, gx, gy, gz, ax, ay, az):
     for p in range(m):
-        lat, h = WS[xo + p], WS[xo + 2 * MP + p]
-        vn, ve, vd = WS[xo + 3 * MP + p], WS[xo + 4 * MP + p], WS[xo + 5 * MP + p]
-        sl, cl = sincos(lat)
-        icl = 1.0 / cl
-        tl = sl * icl
-        r_m, r_n = _radii(sl)
-        irn = 1.0 / (r_n + h)
-        irm = 1.0 / (r_m + h)
-        sr, cr = sincos(WS[xo + 6 * MP + p])
-        sp, cp = sincos(WS[xo + 7 * MP + p])
-        sy, cy = sincos(WS[xo + 8 * MP + p])
-        icp = 1.0 / cp
-        # C_n^b = R1(roll) R2(pitch) R3(yaw)
-        c00 = cp * cy
-        c01 = cp * sy
-        c02 = -sp
-        c10 = sr * sp * cy - cr * sy
-        c11 = sr * sp * sy + cr * cy
-        c12 = sr * cp
-        c20 = cr * sp * cy + sr * sy
-        c21 = cr * sp * sy - sr * cy
-        c22 = cr * cp
-        # f^n = C_b^n (f_meas - b_a)
-        fx = ax - WS[xo + 9 * MP + p]
-        fy = ay - WS[xo + 10 * MP + p]
-        fz = az - WS[xo + 11 * MP + p]
-        fn = c00 * fx + c10 * fy + c20 * fz
-        fe = c01 * fx + c11 * fy + c21 * fz
-        fd = c02 * fx + c12 * fy + c22 * fz
-        g = _gravity(sl * sl, h)                          # g(phi, h), thesis appendix B
-        WS[do + p] = vn * irm
-        WS[do + MP + p] = ve * irn * icl
-        WS[do + 2 * MP + p] = -vd
-        WS[do + 3 * MP + p] = fn - 2.0 * OM * ve * sl + vn * vd * irm - ve * ve * tl * irn
-        WS[do + 4 * MP + p] = (fe + 2.0 * OM * (vn * sl + vd * cl) + ve * vd * irn
-                               + vn * ve * tl * irn)
-        WS[do + 5 * MP + p] = fd - 2.0 * OM * ve * cl - ve * ve * irn - vn * vn * irm + g
-        # w_in^n = w_ie^n + w_en^n; w_nb^b = (w_meas - b_g) - C_n^b w_in^n
-        wn = OM * cl + ve * irn
-        we = -vn * irm
-        wd = -OM * sl - ve * tl * irn
-        pr = gx - WS[xo + 12 * MP + p] - (c00 * wn + c01 * we + c02 * wd)
-        qr = gy - WS[xo + 13 * MP + p] - (c10 * wn + c11 * we + c12 * wd)
-        rr = gz - WS[xo + 14 * MP + p] - (c20 * wn + c21 * we + c22 * wd)
-        u = qr * sr + rr * cr
-        # Euler rates of the 3-2-1 sequence
-        WS[do + 6 * MP + p] = pr + u * sp * icp
-        WS[do + 7 * MP + p] = qr * cr - rr * sr
-        WS[do + 8 * MP + p] = u * icp
+        _deriv_point(WS, xo, do, p, gx, gy, gz, ax, ay, az)
 
 
-@njit(**OPTS)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def nav_derivative(x, gyro, accel):
     """dx/dt (15,) of one state (biases constant): the compiled twin of strapdown.nav_derivative."""
     WS = np.zeros(WS_SIZE)
     for i in range(15):
-        WS[XS_OFF + i * MP] = x[i]
-    _slopes(WS, 1, gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2])
+        WS[X_OFF + i * MP] = x[i]
+    _slopes(WS, X_OFF, K_OFF[0], 1, gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2])
     out = np.zeros(15)
     for i in range(9):
-        out[i] = WS[D_OFF + i * MP]
+        out[i] = WS[K_OFF[0] + i * MP]
     return out
 
 
-@njit(**INNER)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def rk4_points(WS, m, g0, a0, g1, a1, dt):
     """One RK4 step of dt for points 0..m-1 of the workspace, in place; inputs interpolated
     linearly between samples 0 and 1 (k1 at sample 0, k2 and k3 at the mean, k4 at sample 1).
-    Bias rows are carried unchanged. The stage sums run over whole blocks of rows, every point
-    slot included (one short loop each, the same arithmetic per point); slots past m hold
-    copies or leftovers that nothing reads."""
+    Bias rows are carried unchanged."""
     k1, k2, k3, k4 = K_OFF
     gmx, gmy, gmz = 0.5 * (g0[0] + g1[0]), 0.5 * (g0[1] + g1[1]), 0.5 * (g0[2] + g1[2])
     amx, amy, amz = 0.5 * (a0[0] + a1[0]), 0.5 * (a0[1] + a1[1]), 0.5 * (a0[2] + a1[2])
     hh = 0.5 * dt
-    nav = 9 * MP                 # the 9 navigation rows of a block
-    for e in range(15 * MP):
-        WS[XS_OFF + e] = WS[X_OFF + e]
-    _slopes(WS, m, g0[0], g0[1], g0[2], a0[0], a0[1], a0[2])
-    for e in range(nav):
-        d = WS[D_OFF + e]
-        WS[k1 + e] = d
-        WS[XS_OFF + e] = WS[X_OFF + e] + hh * d
-    _slopes(WS, m, gmx, gmy, gmz, amx, amy, amz)
-    for e in range(nav):
-        d = WS[D_OFF + e]
-        WS[k2 + e] = d
-        WS[XS_OFF + e] = WS[X_OFF + e] + hh * d
-    _slopes(WS, m, gmx, gmy, gmz, amx, amy, amz)
-    for e in range(nav):
-        d = WS[D_OFF + e]
-        WS[k3 + e] = d
-        WS[XS_OFF + e] = WS[X_OFF + e] + dt * d
-    _slopes(WS, m, g1[0], g1[1], g1[2], a1[0], a1[1], a1[2])     # k4: in place
+    for i in range(9, 15):
+        for p in range(m):
+            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p]
+    _slopes(WS, X_OFF, k1, m, g0[0], g0[1], g0[2], a0[0], a0[1], a0[2])
+    for i in range(9):
+        for p in range(m):
+            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * WS[k1 + i * MP + p]
+    _slopes(WS, XS_OFF, k2, m, gmx, gmy, gmz, amx, amy, amz)
+    for i in range(9):
+        for p in range(m):
+            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + hh * WS[k2 + i * MP + p]
+    _slopes(WS, XS_OFF, k3, m, gmx, gmy, gmz, amx, amy, amz)
+    for i in range(9):
+        for p in range(m):
+            WS[XS_OFF + i * MP + p] = WS[X_OFF + i * MP + p] + dt * WS[k3 + i * MP + p]
+    _slopes(WS, XS_OFF, k4, m, g1[0], g1[1], g1[2], a1[0], a1[1], a1[2])
     c = dt / 6.0
-    for e in range(nav):
-        WS[X_OFF + e] += c * (WS[k1 + e] + 2.0 * WS[k2 + e] + 2.0 * WS[k3 + e] + WS[k4 + e])
+    for i in range(9):
+        for p in range(m):
+            WS[X_OFF + i * MP + p] += c * (WS[k1 + i * MP + p] + 2.0 * WS[k2 + i * MP + p]
+                                           + 2.0 * WS[k3 + i * MP + p] + WS[k4 + i * MP + p])
 
 
-@njit(**OPTS)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def process_noise(x, dt_s, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, out):
     """Discrete process noise Q_d over one step, written into out[:n, :n].
 
@@ -242,7 +235,7 @@ def process_noise(x, dt_s, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, out):
             out[12 + i, 12 + i] = q_gyro_bias * dt_s
 
 
-@njit(**INNER)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def cholesky(a, n, out):
     """Lower Cholesky factor of a[:n, :n] into out; False if a pivot is not positive."""
     for j in range(n):
@@ -263,7 +256,7 @@ def cholesky(a, n, out):
     return True
 
 
-@njit(**INNER)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, wts, P16, mu16):
     """Sigma-point prediction of (x, P) over dt, in place. Returns False if P is not PD.
 
@@ -275,26 +268,6 @@ def predict(x, P, n, kappa, g0, a0, g1, a1, dt, Q, cmask, L, A, WS, dev, devw, w
     Scratch: L, A (15, 15); WS (WS_SIZE,); dev (MP, 16) and devw (16, MP) zeroed; wts (MP,);
     P16 (16, 16); mu16 (16,).
     """
-    m = sigma_points(x, P, n, kappa, L, A, WS, wts)
-    if m == 0:
-        return False
-    rk4_points(WS, padded(m), g0, a0, g1, a1, dt)
-    sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16)
-    return True
-
-
-@njit(**INNER)
-def padded(m):
-    """m points rounded up to whole SIMD vectors (the pad is copies of x: propagated, never
-    weighted)."""
-    return min((m + 3) // 4 * 4, MP)
-
-
-@njit(**INNER)
-def sigma_points(x, P, n, kappa, L, A, WS, wts):
-    """The sigma points of (x, P) into the workspace, padded with copies of x (predict's first
-    step; run_filter_held calls the three steps itself, one call less deep). Returns their
-    number, 0 if (n + kappa) P is not PD."""
     lam = n + kappa
     w0 = kappa / lam
     wj = 0.5 / lam
@@ -302,7 +275,7 @@ def sigma_points(x, P, n, kappa, L, A, WS, wts):
         for j in range(i + 1):
             A[i, j] = lam * P[i, j]
     if not cholesky(A, n, L):
-        return 0
+        return False
     c = 0
     if w0 != 0.0:
         for i in range(15):
@@ -318,15 +291,12 @@ def sigma_points(x, P, n, kappa, L, A, WS, wts):
             wts[c] = wj
             c += 1
     m = c
-    for c in range(m, padded(m)):
+    # pad to whole SIMD vectors with copies of x (propagated, never weighted)
+    m_pad = min((m + 3) // 4 * 4, MP)
+    for c in range(m, m_pad):
         for i in range(15):
             WS[X_OFF + i * MP + c] = x[i]
-    return m
-
-
-@njit(**INNER)
-def sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16):
-    """Mean and covariance of the m propagated points into (x, P) (predict's last step)."""
+    rk4_points(WS, m_pad, g0, a0, g1, a1, dt)
     # deviations from the prior mean, one 16-wide row per point (columns >= n stay 0)
     for c in range(m):
         for i in range(n):
@@ -359,9 +329,10 @@ def sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16):
         for j in range(i + 1):
             P[i, j] = 0.5 * (P16[i, j] + P16[j, i]) + Q[i, j]
             P[j, i] = P[i, j]
+    return True
 
 
-@njit(**INNER)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def update(x, P, n, z, r_diag, cmask, y, S, Ls, T, KT, Kf, P9, Pn):
     """Linear Kalman update with H = [I_9 | 0], in place. Returns (ok, NIS).
 
@@ -376,7 +347,7 @@ def update(x, P, n, z, r_diag, cmask, y, S, Ls, T, KT, Kf, P9, Pn):
         for j in range(9):
             S[i, j] = P[i, j]
         S[i, i] += r_diag[i]
-    if not cholesky(S, y.shape[0], Ls):
+    if not cholesky(S, 9, Ls):
         return False, 0.0
     # K^T = S^-1 P[:9, :]: forward then back substitution, all 16 columns at once
     for i in range(9):
@@ -430,7 +401,7 @@ def update(x, P, n, z, r_diag, cmask, y, S, Ls, T, KT, Kf, P9, Pn):
     return True, nis
 
 
-@njit(**INNER)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def _finite(x, P, n):
     for i in range(15):
         if not math.isfinite(x[i]):
@@ -441,6 +412,7 @@ def _finite(x, P, n):
     return True
 
 
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def run_filter(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
                q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every):
     """The whole per-sample loop: predict to each sample, update where do_update is set.
@@ -454,7 +426,7 @@ def run_filter(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
                            np.zeros(1, np.bool_), np.ones(1))
 
 
-@njit(**OPTS)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
                     q_accel, q_gyro, q_accel_bias, q_gyro_bias, circ, every, hold, r_weight):
     """run_filter with two per-sample arrays (length N, or 1 for the same value everywhere):
@@ -504,49 +476,45 @@ def run_filter_held(t, gyro, accel, z, do_update, x0, P0, r_diag, n, kappa,
     n_upd = 0
     nis_sum = 0.0
     row = 0
-    status, last = OK, N - 1
     for k in range(N):
         if k > 0:
             dt = t[k] - t[k - 1]
             process_noise(x, dt, n, q_accel, q_gyro, q_accel_bias, q_gyro_bias, Q)
             j = k if (hold[0] if one_hold else hold[k]) else k - 1
-            m = sigma_points(x, P, n, kappa, L, A, WS, wts)     # predict, step by step
-            if m == 0:
-                status = FAIL_PREDICT_CHOL
-            else:
-                rk4_points(WS, padded(m), gyro[j], accel[j], gyro[k], accel[k], dt)
-                sigma_moments(x, P, n, m, Q, cmask, WS, dev, devw, wts, P16, mu16)
-                if not _finite(x, P, n):
-                    status = FAIL_NONFINITE
-        if status == OK and do_update[k]:
+            if not predict(x, P, n, kappa, gyro[j], accel[j], gyro[k], accel[k], dt,
+                           Q, cmask, L, A, WS, dev, devw, wts, P16, mu16):
+                return (FAIL_PREDICT_CHOL, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
+                        innov_sum, innov_sq, n_upd, nis_sum)
+            if not _finite(x, P, n):
+                return (FAIL_NONFINITE, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
+                        innov_sum, innov_sq, n_upd, nis_sum)
+        if do_update[k]:
             w = r_weight[0] if one_weight else r_weight[k]
             for i in range(9):
                 r_k[i] = r_diag[i] / w
             ok, nis = update(x, P, n, z[k], r_k, cmask, y, S, Ls, T, KT, Kf, P9, Pn)
-            if ok:
-                n_upd += 1
-                nis_sum += nis
-                for i in range(9):
-                    innov_sum[i] += y[i]
-                    innov_sq[i] += y[i] * y[i]
-            else:
-                status = FAIL_UPDATE_CHOL
-        if status == OK and not _finite(x, P, n):
-            status = FAIL_NONFINITE
-        if status != OK:
-            last = k
-            break
+            if not ok:
+                return (FAIL_UPDATE_CHOL, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
+                        innov_sum, innov_sq, n_upd, nis_sum)
+            n_upd += 1
+            nis_sum += nis
+            for i in range(9):
+                innov_sum[i] += y[i]
+                innov_sq[i] += y[i] * y[i]
+        if not _finite(x, P, n):
+            return (FAIL_NONFINITE, k, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd,
+                    innov_sum, innov_sq, n_upd, nis_sum)
         if k % every == 0 or k == N - 1:
             hist_t[row] = t[k]
             for i in range(15):
                 hist_x[row, i] = x[i]
                 hist_sd[row, i] = math.sqrt(P[i, i]) if i < n else 0.0
             row += 1
-    return (status, last, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd, innov_sum, innov_sq,
+    return (OK, N - 1, x, P[:15, :15].copy(), hist_t, hist_x, hist_sd, innov_sum, innov_sq,
             n_upd, nis_sum)
 
 
-@njit(**OPTS)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def integrate(t, gyro, accel, x0, every):
     """Free RK4 integration from x0 through every sample (biases in x0 held constant).
 
@@ -576,20 +544,8 @@ def integrate(t, gyro, accel, x0, every):
     return x, hist_t, hist_x
 
 
-@njit(**OPTS)
+@njit(cache=True, error_model="numpy", fastmath=FM)
 def earth_terms(lat_rad, h_m):
     """(g, R_M, R_N, Omega) as the compiled code has them: held to labkit.core.earth by tests."""
     r_m, r_n = _radii(math.sin(lat_rad))
     return _gravity(math.sin(lat_rad) ** 2, h_m), r_m, r_n, OM
-
-
-def warm() -> None:
-    """Compile (or load from numba's cache) what an end-of-run calibration runs, for the types
-    labkit.calib.filter passes: run_filter_held on a two-sample record (labkit.core.kernel_worker
-    calls this in its own process while a run records)."""
-    t = np.array([0.0, 0.01])
-    imu = np.zeros((2, 3))
-    x0 = np.zeros(15)
-    run_filter_held(t, imu, imu.copy(), np.zeros((2, 9)), np.ones(2, np.bool_), x0, np.eye(15),
-                    np.ones(9), 15, 0.0, 1e-4, 1e-6, 0.0, 0.0, np.zeros(15, np.bool_), 1,
-                    np.zeros(1, np.bool_), np.ones(1))

@@ -196,20 +196,3 @@ def preload(field_run: bool, virtual: bool) -> None:
         import labkit.instruments.acutrol  # noqa: F401
     if not virtual:
         warm_up()              # the framing kernel (numba), which a burst may need at once
-
-
-def start_calibration_kernels(prep, calibrate: bool) -> None:
-    """A table run that calibrates at its end gets the filter's kernels compiled (or loaded from
-    numba's cache) in a worker process while it opens and records, and runs them there at the
-    end (labkit.core.kernel_worker): with an empty cache the compile is not waited for after
-    the record, and a warm run does not load numba's compiler at all."""
-    import sys
-
-    if not calibrate or prep.field:
-        return
-    k = sys.modules.get("labkit.nav.kernels")
-    if k is not None and k.run_filter_held.signatures:
-        return               # compiled in this process already (labkit run in-process)
-    from labkit.core import kernel_worker
-
-    kernel_worker.start("labkit.nav.kernels")

@@ -116,7 +116,6 @@ class _Run:
         prep, bench, guard = self.prep, self.bench, self.guard
         station = prep.station
         guard.check()
-        B.start_calibration_kernels(prep, self.opts.calibrate)
         if prep.simulated:
             self._start_simulators(stack)
         bench.clock = bench.sims.make_clock() if bench.sims is not None else _real_clock()
