@@ -122,6 +122,9 @@ def two_runs(bench: Bench, work: Path, env: dict | None = None,
         second = LiveRun("run", SHORT, *second_args, "--out", work / "second", "--no-calibrate",
                          env=env)
         second_rc = second.finish(120)
+        # The first run records a second more whatever the second took to be refused (a quick
+        # refusal would leave a record too short to show it whole).
+        time.sleep(1.0)
         first.send(signal.SIGINT)
         first_rc = first.finish(120)
     finally:
