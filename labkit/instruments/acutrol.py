@@ -464,42 +464,34 @@ class Acl3000:
 
     def read_with_interlocks(self) -> tuple[TableState, dict[str, str]]:
         """Position, rate and interlock of every axis in one round trip (telemetry)."""
-        names, nums = list(self.axes), [c.number for c in self.axes.values()]
-        line = (":Read:" + ";".join([f"Pos? {n}" for n in nums] + [f"Rate? {n}" for n in nums])
-                + ";:" + ";".join(f"Int? {n}" for n in nums))
-        parts = [p.strip() for p in self._query(line).split(";")]
-        k = len(nums)
-        try:
-            vals = [float(v) for v in parts[:2 * k]]
-        except ValueError:
-            vals = []
-        if len(vals) != 2 * k or len(parts) != 3 * k:
-            raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
-        state = TableState(position_deg=dict(zip(names, vals[:k])),
-                           rate_dps=dict(zip(names, vals[k:])))
-        locks = {a: interlock_of_reply(x) for a, x in zip(names, parts[2 * k:])}
-        return state, locks
+        state, parts = self._read_axes(("Int",))
+        return state, {a: interlock_of_reply(x) for a, x in zip(self.axes, parts[0])}
 
     def read_full(self) -> tuple[TableState, dict[str, str], dict[str, str]]:
         """Position, rate, interlock and mode of every axis in one round trip (the guardian's
         own read-back: the modes say what the controller is doing, besides what it reads)."""
+        state, (ints, modes) = self._read_axes(("Int", "Mode"))
+        return (state, {a: interlock_of_reply(x) for a, x in zip(self.axes, ints)},
+                {a: mode_of_reply(x) for a, x in zip(self.axes, modes)})
+
+    def _read_axes(self, extra: tuple[str, ...]) -> tuple[TableState, list[list[str]]]:
+        """One query line: every axis's position and rate, then each `extra` query per axis;
+        the state, and the replies of each extra query in axis order."""
         names, nums = list(self.axes), [c.number for c in self.axes.values()]
-        line = (":Read:" + ";".join([f"Pos? {n}" for n in nums] + [f"Rate? {n}" for n in nums])
-                + ";:" + ";".join(f"Int? {n}" for n in nums)
-                + ";:" + ";".join(f"Mode? {n}" for n in nums))
+        line = ":Read:" + ";".join([f"Pos? {n}" for n in nums] + [f"Rate? {n}" for n in nums])
+        for q in extra:
+            line += ";:" + ";".join(f"{q}? {n}" for n in nums)
         parts = [p.strip() for p in self._query(line).split(";")]
         k = len(nums)
         try:
             vals = [float(v) for v in parts[:2 * k]]
         except ValueError:
             vals = []
-        if len(vals) != 2 * k or len(parts) != 4 * k:
+        if len(vals) != 2 * k or len(parts) != (2 + len(extra)) * k:
             raise TableError(f"{self.resource}: unexpected reply to {line!r}: {';'.join(parts)!r}")
         state = TableState(position_deg=dict(zip(names, vals[:k])),
                            rate_dps=dict(zip(names, vals[k:])))
-        locks = {a: interlock_of_reply(x) for a, x in zip(names, parts[2 * k:3 * k])}
-        modes = {a: mode_of_reply(x) for a, x in zip(names, parts[3 * k:])}
-        return state, locks, modes
+        return state, [parts[(2 + i) * k:(3 + i) * k] for i in range(len(extra))]
 
     # --- limits -------------------------------------------------------------------------------
     def read_limits(self, overrides: Mapping[tuple, tuple] | None = None) -> LimitReadback:
